@@ -1,0 +1,289 @@
+"""ManiSkillEnv: a torch-native TorchRL ``EnvBase`` over any ManiSkill3 env id.
+
+TorchRL has no ManiSkill wrapper (pytorch/rl issue 2736) and ``GymWrapper`` does not see that
+ManiSkill envs are vectorized (partial resets fail, final observations differ), so this talks to
+the ManiSkill ``BaseEnv`` directly: torch tensors in and out on the sim's device, a batch
+dimension for GPU-batched sims, partial resets through ``"_reset"``, and its own time limit from
+the registered horizon (``truncated``), next to ManiSkill's ``terminated`` (success or fail).
+
+Output keys use TorchRL's VLA vocabulary (:mod:`torchrl.data.vla.schema`):
+
+- ``("observation", "state")``: float ``[*B, 8]``, TCP position (3), TCP quaternion wxyz (4),
+  gripper width (1).
+- ``("observation", "objects")``: float ``[*B, N, 12]``, object-centric privileged state of
+  SARL-Bench tasks (pose, half size, colour id, shape id); absent for envs that have no
+  ``object_features()``.
+- ``("observation", "image")``: uint8 ``[*B, 3, H, W]`` from the scene camera (``camera``,
+  "global" in SARL-Bench), only when ``image="step"``. With ``image="on_demand"`` the image is
+  not in the specs and :meth:`ManiSkillEnv.render_image` produces it when a caller (the VLA
+  transform, at decision points) needs it: a frame costs ~55 ms on software Vulkan, ~100x a
+  physics step.
+- ``"language_instruction"``: the task instruction (``NonTensorData``).
+- ``"success"`` ``[*B, 1]`` and ``("stages", <name>)`` ``[*B, 1]``: the task's evaluation flags.
+
+With ``num_envs == 1`` (the CPU sim's only option) the batch size is ``[]``, so that TorchRL's
+``ParallelEnv`` can run several of them in processes; with ``num_envs > 1`` (GPU sim) it is
+``[num_envs]``.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Literal
+
+import gymnasium as gym
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
+from torchrl.data.vla.schema import IMAGE_KEY, INSTRUCTION_KEY, STATE_KEY
+from torchrl.envs import EnvBase
+
+OBJECTS_KEY = ("observation", "objects")
+STATE_DIM = 8
+
+ImageMode = Literal["none", "step", "on_demand"]
+
+
+def _import_tasks() -> None:
+    # Registers mani_skill's own envs and SARL-Bench with gymnasium.
+    import mani_skill.envs  # noqa: F401
+
+    import sarl_torchrl.envs.tasks  # noqa: F401
+
+
+def registered_horizon(env_id: str) -> int | None:
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    spec = REGISTERED_ENVS.get(env_id)
+    return None if spec is None else spec.max_episode_steps
+
+
+class ManiSkillEnv(EnvBase):
+    """TorchRL env over a ManiSkill3 task.
+
+    Args:
+        env_id: a registered ManiSkill env id (``"SARL-PlaceCubeOnPlate-v1"``, ``"PickCube-v1"``...).
+        num_envs: parallel sims in one process (GPU backend only; the CPU sim allows 1).
+        sim_backend: ``"cpu"``, ``"gpu"`` or ``"auto"`` (ManiSkill's choice).
+        control_mode: ManiSkill controller; SARL-Bench uses ``"pd_ee_delta_pose"``.
+        reward_mode: ``"sparse"`` (success), ``"dense"`` / ``"normalized_dense"`` (stage progress
+            on SARL-Bench), ``"none"``.
+        image: ``"none"``, ``"step"`` (image in every observation) or ``"on_demand"``.
+        camera: the sensor camera the image comes from.
+        image_size: square image side (SARL-Bench tasks build their camera at this size; other
+            envs get their camera's configured size overridden).
+        max_episode_steps: horizon in base steps; defaults to the registered one.
+        instruction: overrides the task's language instruction (required for envs without one:
+            the env id is used then, with a warning).
+        env_kwargs: extra keyword arguments for ``gym.make``.
+    """
+
+    def __init__(
+        self,
+        env_id: str,
+        *,
+        num_envs: int = 1,
+        sim_backend: str = "cpu",
+        control_mode: str | None = "pd_ee_delta_pose",
+        reward_mode: str = "sparse",
+        image: ImageMode = "none",
+        camera: str = "global",
+        image_size: int = 64,
+        max_episode_steps: int | None = None,
+        instruction: str | None = None,
+        env_kwargs: dict | None = None,
+        device=None,
+    ):
+        if image not in ("none", "step", "on_demand"):
+            raise ValueError(f"image must be 'none', 'step' or 'on_demand', got {image!r}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if num_envs > 1 and sim_backend == "cpu":
+            raise ValueError(
+                "ManiSkill's CPU sim runs one env per process: use num_envs=1 with TorchRL's "
+                "ParallelEnv, or sim_backend='gpu' for num_envs > 1"
+            )
+        _import_tasks()
+        kwargs = dict(env_kwargs or {})
+        kwargs.update(num_envs=num_envs, sim_backend=sim_backend, obs_mode="none", reward_mode=reward_mode, render_mode="rgb_array")
+        if control_mode is not None:
+            kwargs["control_mode"] = control_mode
+        from sarl_torchrl.envs.tasks import TASKS
+
+        if env_id in TASKS:
+            kwargs.setdefault("camera_size", image_size)
+        elif image != "none":
+            kwargs.setdefault("sensor_configs", {camera: dict(width=image_size, height=image_size)})
+        try:
+            self._env = gym.make(env_id, **kwargs).unwrapped
+        except gym.error.Error as err:
+            raise ValueError(f"cannot make ManiSkill env {env_id!r}: {err}") from err
+        u = self._env
+        self.env_id = env_id
+        self.num_envs = num_envs
+        self.image_mode: ImageMode = image
+        self.camera = camera
+        if image != "none" and camera not in u._sensors:
+            raise ValueError(f"{env_id} has no camera {camera!r}; cameras: {tuple(u._sensors)}")
+        self.max_episode_steps = int(max_episode_steps or registered_horizon(env_id) or 0)
+        if self.max_episode_steps <= 0:
+            raise ValueError(f"{env_id} has no registered horizon: pass max_episode_steps")
+        if instruction is None:
+            instruction = getattr(u, "language_instruction", None)
+            if instruction is None:
+                warnings.warn(f"{env_id} has no language instruction; using the env id", stacklevel=2)
+                instruction = env_id
+        self.instruction = instruction
+        self.has_objects = hasattr(u, "object_features")
+
+        batch = torch.Size([]) if num_envs == 1 else torch.Size([num_envs])
+        super().__init__(device=device if device is not None else u.device, batch_size=batch)
+        self._sim_device = u.device
+        u.reset(seed=0)
+        info = u.evaluate()
+        self.stage_names = tuple(
+            k for k, v in info.items() if k not in ("success", "fail") and isinstance(v, torch.Tensor) and v.dtype == torch.bool
+        )
+        self.object_names = tuple(getattr(u, "object_names", ()))
+        self._make_specs()
+        self._next_seed: int | None = None
+
+    # ------------------------------------------------------------------ specs
+    @property
+    def unwrapped(self):
+        """The ManiSkill ``BaseEnv`` (privileged state for scripted skills, rendering, videos)."""
+        return self._env
+
+    def _make_specs(self) -> None:
+        b = self.batch_size
+        dev = self.device
+        obs = {STATE_KEY[1]: Unbounded((*b, STATE_DIM), device=dev)}
+        if self.has_objects:
+            n = len(self._env.OBJECTS) if hasattr(self._env, "OBJECTS") else self._env.object_features().shape[1]
+            obs[OBJECTS_KEY[1]] = Unbounded((*b, n, 12), device=dev)
+        if self.image_mode == "step":
+            obs[IMAGE_KEY[1]] = self._image_spec()
+        spec = {
+            "observation": Composite(obs, shape=b, device=dev),
+            INSTRUCTION_KEY: NonTensor(shape=b, example_data=self.instruction, device=dev),
+            "success": Categorical(2, shape=(*b, 1), dtype=torch.bool, device=dev),
+        }
+        if self.stage_names:
+            spec["stages"] = Composite(
+                {k: Categorical(2, shape=(*b, 1), dtype=torch.bool, device=dev) for k in self.stage_names},
+                shape=b,
+                device=dev,
+            )
+        self.observation_spec = Composite(spec, shape=b, device=dev)
+        space = self._env.single_action_space
+        self.action_spec = Bounded(
+            torch.as_tensor(space.low, device=dev).expand(*b, *space.shape),
+            torch.as_tensor(space.high, device=dev).expand(*b, *space.shape),
+            shape=(*b, *space.shape),
+            device=dev,
+        )
+        self.reward_spec = Unbounded((*b, 1), device=dev)
+        self.done_spec = Composite(
+            {k: Categorical(2, shape=(*b, 1), dtype=torch.bool, device=dev) for k in ("done", "terminated", "truncated")},
+            shape=b,
+            device=dev,
+        )
+
+    def _image_spec(self) -> Bounded:
+        cam = self._env._sensors[self.camera]
+        h, w = cam.config.height, cam.config.width
+        return Bounded(0, 255, shape=(*self.batch_size, 3, h, w), dtype=torch.uint8, device=self.device)
+
+    @property
+    def image_spec(self) -> Bounded:
+        """Spec of the image :meth:`render_image` returns (for transforms that add it on demand)."""
+        return self._image_spec()
+
+    # ------------------------------------------------------------ observation
+    def _unbatch(self, x: torch.Tensor) -> torch.Tensor:
+        x = x.to(self.device)
+        return x[0] if self.num_envs == 1 else x
+
+    def proprio(self) -> torch.Tensor:
+        """8-d proprio ``[*B, 8]``: TCP pose and gripper width (last two joints summed)."""
+        a = self._env.agent
+        width = a.robot.get_qpos()[:, -2:].sum(-1, keepdim=True)
+        return self._unbatch(torch.cat([a.tcp.pose.raw_pose, width], -1))
+
+    def render_image(self) -> torch.Tensor:
+        """Render the scene camera now: uint8 ``[*B, 3, H, W]``."""
+        u = self._env
+        for obj in getattr(u, "_hidden_objects", ()):
+            obj.hide_visual()
+        u.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+        cam = u._sensors[self.camera]
+        cam.capture()
+        rgb = cam.get_obs(rgb=True, depth=False, position=False, segmentation=False)["rgb"]
+        return self._unbatch(rgb[..., :3].permute(0, 3, 1, 2).contiguous())
+
+    def render_frame(self) -> torch.Tensor:
+        """A human-view frame ``[*B, H, W, 3]`` uint8 for videos (the high-resolution camera)."""
+        frame = self._env.render()
+        if not isinstance(frame, torch.Tensor):
+            frame = torch.as_tensor(frame)
+        return self._unbatch(frame[..., :3])
+
+    def _observe(self, info: dict | None = None) -> TensorDictBase:
+        u = self._env
+        info = u.evaluate() if info is None else info
+        obs = {"state": self.proprio()}
+        if self.has_objects:
+            obs["objects"] = self._unbatch(u.object_features())
+        if self.image_mode == "step":
+            obs["image"] = self.render_image()
+        out = TensorDict({"observation": TensorDict(obs, batch_size=self.batch_size)}, batch_size=self.batch_size, device=self.device)
+        out["success"] = self._unbatch(info["success"].bool()).unsqueeze(-1)
+        if self.stage_names:
+            out["stages"] = TensorDict(
+                {k: self._unbatch(info[k].bool()).unsqueeze(-1) for k in self.stage_names}, batch_size=self.batch_size
+            )
+        out.set_non_tensor(INSTRUCTION_KEY, self.instruction)
+        return out
+
+    # ---------------------------------------------------------------- step/reset
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        u = self._env
+        options = {}
+        reset = None if tensordict is None else tensordict.get("_reset", None)
+        if reset is not None and self.num_envs > 1:
+            idx = reset.reshape(self.num_envs).nonzero().squeeze(-1)
+            if idx.numel() == 0:
+                idx = torch.arange(self.num_envs)
+            options["env_idx"] = idx.to(self._sim_device)
+        seed, self._next_seed = self._next_seed, None
+        u.reset(seed=seed, options=options)
+        out = self._observe()
+        zeros = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
+        out.update({"done": zeros, "terminated": zeros.clone(), "truncated": zeros.clone()})
+        return out
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        u = self._env
+        action = tensordict.get("action").to(self._sim_device)
+        if self.num_envs == 1:
+            action = action.unsqueeze(0)
+        _, reward, terminated, _, info = u.step(action)
+        truncated = u.elapsed_steps >= self.max_episode_steps
+        out = self._observe(info)
+        terminated = self._unbatch(terminated.bool()).unsqueeze(-1)
+        truncated = self._unbatch(truncated.bool()).unsqueeze(-1)
+        out["reward"] = self._unbatch(reward.float()).unsqueeze(-1)
+        out["terminated"] = terminated
+        out["truncated"] = truncated
+        out["done"] = terminated | truncated
+        return out
+
+    def _set_seed(self, seed: int | None) -> None:
+        # Applied on the next reset: ManiSkill then derives every later episode seed from it.
+        self._next_seed = None if seed is None else int(seed)
+
+    def close(self, *, raise_if_closed: bool = True):
+        try:
+            self._env.close()
+        finally:
+            super().close(raise_if_closed=raise_if_closed)

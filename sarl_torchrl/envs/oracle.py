@@ -1,0 +1,111 @@
+"""Oracle plans: per SARL-Bench task, the sequence of scripted skills that solves it.
+
+An oracle may read what a policy may not (the episode's referents, e.g. which cube was leftmost
+at reset); it exists to show every task is solvable within its horizon and to generate demos.
+:class:`OraclePolicy` runs a plan as a TorchRL-style policy: ``policy(td)`` writes ``"action"``.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+from tensordict import TensorDictBase
+
+from . import skills as S
+
+PlanFn = Callable[[object], list[S.Skill]]
+
+
+def _ix(u, name: str) -> int:
+    return u.object_names.index(name)
+
+
+def _pick_place(u, obj: str, target: str) -> list[S.Skill]:
+    return [S.Pick(_ix(u, obj)), S.PlaceOn(_ix(u, target), held=_ix(u, obj))]
+
+
+def _leftmost_plan(u) -> list[S.Skill]:
+    from .tasks.leftmost_to_largest import CUBES
+
+    cube_rows = torch.tensor([_ix(u, c) for c in CUBES], device=u.target_cube.device)
+    target = cube_rows[u.target_cube]
+    return [S.Pick(target), S.PlaceOn(_ix(u, "large_plate"), held=target)]
+
+
+ORACLE_PLANS: dict[str, PlanFn] = {
+    "SARL-PlaceCubeOnPlate-v1": lambda u: _pick_place(u, "red_cube", "green_plate"),
+    "SARL-HammerToPlateThenGrasp-v1": lambda u: _pick_place(u, "hammer", "white_plate")
+    + [S.Pick(_ix(u, "purple_ball"), lift=0.08)],
+    "SARL-RightPlateAndBin-v1": lambda u: _pick_place(u, "red_cube", "right_plate") + _pick_place(u, "blue_cube", "bin"),
+    "SARL-LeftmostCubeToLargestPlate-v1": _leftmost_plan,
+    "SARL-StackTower-v1": lambda u: _pick_place(u, "green_cube", "red_cube") + _pick_place(u, "blue_cube", "green_cube"),
+    "SARL-BothCubesInBin-v1": lambda u: _pick_place(u, "red_cube", "bin") + _pick_place(u, "yellow_cube", "bin"),
+}
+
+
+class OraclePolicy:
+    """Runs a task's oracle plan on a :class:`~sarl_torchrl.envs.maniskill.ManiSkillEnv`.
+
+    Each env of the batch walks through the plan on its own: when its current skill is done the
+    next one starts from wherever the arm is. Call :meth:`reset` after every env reset (with the
+    reset mask for partial resets): referents are read from the freshly reset scene.
+    """
+
+    def __init__(self, env, plan: PlanFn | None = None):
+        if plan is None:
+            if env.env_id not in ORACLE_PLANS:
+                raise KeyError(f"no oracle plan for {env.env_id}; known: {sorted(ORACLE_PLANS)}")
+            plan = ORACLE_PLANS[env.env_id]
+        self.env, self.plan_fn = env, plan
+        self.skills: list[S.Skill] | None = None
+        self._pending: torch.Tensor | None = None
+
+    def _batched(self, td: TensorDictBase):
+        state, objects = td.get(("observation", "state")), td.get(("observation", "objects"))
+        if self.env.num_envs == 1:
+            state, objects = state.unsqueeze(0), objects.unsqueeze(0)
+        return state, objects
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        b = self.env.num_envs
+        self.skills = self.plan_fn(self.env.unwrapped)
+        if mask is None or self._pending is None:
+            self.stage = torch.zeros(b, dtype=torch.long)
+            self.grip = torch.full((b,), S.GRIP_OPEN)
+            self._pending = torch.ones(b, dtype=torch.bool)
+        else:
+            mask = mask.reshape(b).cpu()
+            self.stage[mask] = 0
+            self.grip[mask] = S.GRIP_OPEN
+            self._pending |= mask
+
+    @property
+    def plan_done(self) -> torch.Tensor:
+        return self.stage >= len(self.skills)
+
+    def __call__(self, td: TensorDictBase) -> TensorDictBase:
+        if self.skills is None:
+            self.reset()
+        state, objects = self._batched(td)
+        dev = state.device
+        if self._pending.any():
+            self.skills[0].start(state, objects, self._pending.to(dev))
+            self._pending[:] = False
+        action = torch.zeros(state.shape[0], 7, device=dev)
+        stage = self.stage.to(dev)
+        for k in stage.unique().tolist():
+            sel = stage == k
+            if k >= len(self.skills):
+                action[sel, 6] = self.grip.to(dev)[sel]
+                continue
+            a, done = self.skills[k].step(state, objects)
+            action[sel] = a[sel]
+            finished = sel & done
+            if finished.any():
+                self.stage[finished.cpu()] += 1
+                if k + 1 < len(self.skills):
+                    self.skills[k + 1].start(state, objects, finished)
+        self.grip = action[:, 6].detach().cpu().clone()
+        td.set("action", action[0] if self.env.num_envs == 1 else action)
+        return td

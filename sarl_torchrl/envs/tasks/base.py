@@ -1,0 +1,217 @@
+"""SARLBenchEnv: what every SARL-Bench task shares.
+
+A SARL-Bench task is a ManiSkill3 tabletop scene (Panda arm, ``pd_ee_delta_pose``) made of named
+primitives (see :mod:`.objects`), a language instruction, a randomized layout, and an
+``evaluate()`` that returns ``success`` plus one boolean flag per stage. Subclasses declare
+``OBJECTS``, ``INSTRUCTION`` and ``STAGES``, optionally per-object layout regions, and implement
+``_evaluate_stages``. The reward is sparse success by default; ``reward_mode="dense"`` gives the
+stage-progress reward (number of stage flags that hold, plus one on success) and
+``"normalized_dense"`` divides it by ``len(STAGES) + 1``.
+
+Frame conventions: the table top is z = 0 and the robot base stands at x = -0.615 facing +x.
+The scene camera "global" stands across the table facing the robot, and "left"/"right" in
+instructions are as seen in its image (as a VLM looking at that image would use them): image left
+is -y (the robot's right), image right is +y.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import sapien
+import torch
+
+from mani_skill.agents.robots import Panda
+from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
+from mani_skill.utils.scene_builder.table import TableSceneBuilder
+from mani_skill.utils.structs.pose import Pose
+
+from . import objects as O
+
+#: Where objects are laid out by default: ((x_min, y_min), (x_max, y_max)) on the table.
+DEFAULT_REGION = ((-0.17, -0.25), (0.15, 0.25))
+#: Gap kept between object footprints when sampling a layout (metres).
+LAYOUT_GAP = 0.02
+#: Pose of the "global" scene camera (and of the video camera, at a higher resolution).
+GLOBAL_CAMERA_POSE = sapien_utils.look_at(eye=[0.45, 0.0, 0.7], target=[-0.05, 0.0, 0.0])
+
+
+def yaw_to_quat(yaw: torch.Tensor) -> torch.Tensor:
+    """Quaternions (w, x, y, z) of rotations by ``yaw`` about +z."""
+    half = yaw / 2
+    zeros = torch.zeros_like(half)
+    return torch.stack([torch.cos(half), zeros, zeros, torch.sin(half)], dim=-1)
+
+
+class SARLBenchEnv(BaseEnv):
+    """Base class of the SARL-Bench tasks (not registered itself)."""
+
+    SUPPORTED_ROBOTS = ["panda"]
+    SUPPORTED_REWARD_MODES = ("sparse", "dense", "normalized_dense", "none")
+    agent: Panda
+
+    #: The objects of the scene, in the row order of ``("observation", "objects")``.
+    OBJECTS: ClassVar[tuple[O.ObjectSpec, ...]] = ()
+    #: The task's language instruction.
+    INSTRUCTION: ClassVar[str] = ""
+    #: Names of the stage flags ``evaluate()`` returns beside ``success``, in task order.
+    STAGES: ClassVar[tuple[str, ...]] = ()
+    #: Optional per-object layout regions (object name -> ((x0, y0), (x1, y1))).
+    REGIONS: ClassVar[dict[str, tuple[tuple[float, float], tuple[float, float]]]] = {}
+    #: Movable objects get a random yaw; receptacles keep yaw 0 unless listed here.
+    RANDOM_YAW_RECEPTACLES: ClassVar[bool] = False
+
+    def __init__(self, *args, robot_uids="panda", robot_init_qpos_noise=0.02, camera_size=64, **kwargs):
+        if not self.OBJECTS or not self.INSTRUCTION:
+            raise TypeError(f"{type(self).__name__} must declare OBJECTS and INSTRUCTION")
+        self.robot_init_qpos_noise = robot_init_qpos_noise
+        self.camera_size = int(camera_size)
+        self.object_names = tuple(o.name for o in self.OBJECTS)
+        if len(set(self.object_names)) != len(self.object_names):
+            raise ValueError(f"duplicate object names in {self.object_names}")
+        kwargs.setdefault("control_mode", "pd_ee_delta_pose")
+        super().__init__(*args, robot_uids=robot_uids, **kwargs)
+
+    # ------------------------------------------------------------------ scene
+    @property
+    def language_instruction(self) -> str:
+        return self.INSTRUCTION
+
+    @property
+    def _default_sensor_configs(self):
+        # Scene camera across the table, facing the robot: image left is -y.
+        return [CameraConfig("global", GLOBAL_CAMERA_POSE, self.camera_size, self.camera_size, np.deg2rad(60), 0.01, 10)]
+
+    @property
+    def _default_human_render_camera_configs(self):
+        return CameraConfig("render_camera", GLOBAL_CAMERA_POSE, 384, 384, np.deg2rad(60), 0.01, 10)
+
+    def _load_agent(self, options: dict):
+        super()._load_agent(options, sapien.Pose(p=[-0.615, 0, 0]))
+
+    def _load_scene(self, options: dict):
+        self.table_scene = TableSceneBuilder(env=self, robot_init_qpos_noise=self.robot_init_qpos_noise)
+        self.table_scene.build()
+        self.actors = {spec.name: O.build_object(self.scene, spec) for spec in self.OBJECTS}
+        self.specs = {spec.name: spec for spec in self.OBJECTS}
+        rows = []
+        for spec in self.OBJECTS:
+            rows.append([*spec.half_size, spec.colour_id, spec.shape_id])
+        self._static_features = torch.tensor(rows, dtype=torch.float32, device=self.device)
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        with torch.device(self.device):
+            b = len(env_idx)
+            self.table_scene.initialize(env_idx)
+            xy = self._sample_layout(b)
+            for i, spec in enumerate(self.OBJECTS):
+                p = torch.zeros(b, 3)
+                p[:, :2] = xy[:, i]
+                p[:, 2] = spec.rest_z
+                if spec.movable or self.RANDOM_YAW_RECEPTACLES:
+                    yaw = (torch.rand(b) * 2 - 1) * np.pi
+                else:
+                    yaw = torch.zeros(b)
+                self.actors[spec.name].set_pose(Pose.create_from_pq(p=p, q=yaw_to_quat(yaw)))
+            self._after_layout(env_idx)
+
+    def _after_layout(self, env_idx: torch.Tensor) -> None:
+        """Hook for tasks whose referents depend on the layout (e.g. "the leftmost cube")."""
+
+    def _sample_layout(self, b: int, tries: int = 64, attempts: int = 50) -> torch.Tensor:
+        """Collision-free xy positions ``[b, n_objects, 2]``.
+
+        Objects are placed largest first, each by rejection sampling in its region; an env whose
+        layout cannot be completed is redrawn whole (up to ``attempts`` times).
+        """
+        n = len(self.OBJECTS)
+        out = torch.zeros(b, n, 2)
+        radii = torch.tensor([s.footprint for s in self.OBJECTS])
+        order = sorted(range(n), key=lambda i: -radii[i].item())
+        todo = torch.arange(b)
+        for _ in range(attempts):
+            m = len(todo)
+            xy = torch.zeros(m, n, 2)
+            ok_env = torch.ones(m, dtype=torch.bool)
+            for k, i in enumerate(order):
+                (x0, y0), (x1, y1) = self.REGIONS.get(self.OBJECTS[i].name, DEFAULT_REGION)
+                lo, hi = torch.tensor([x0, y0]), torch.tensor([x1, y1])
+                cand = lo + torch.rand(m, tries, 2) * (hi - lo)
+                ok = torch.ones(m, tries, dtype=torch.bool)
+                for j in order[:k]:
+                    d = torch.linalg.norm(cand - xy[:, j : j + 1], dim=-1)
+                    ok &= d >= radii[i] + radii[j] + LAYOUT_GAP
+                ok_env &= ok.any(1)
+                xy[:, i] = cand[torch.arange(m), ok.float().argmax(1)]
+            out[todo[ok_env]] = xy[ok_env]
+            todo = todo[~ok_env]
+            if len(todo) == 0:
+                return out
+        raise RuntimeError(f"{type(self).__name__}: no collision-free layout found; widen REGIONS")
+
+    # ------------------------------------------------------------- state
+    def object_features(self) -> torch.Tensor:
+        """Object-centric privileged state ``[B, n_objects, 12]`` (see :mod:`.objects`)."""
+        poses = torch.stack([self.actors[n].pose.raw_pose for n in self.object_names], dim=1)
+        static = self._static_features.expand(poses.shape[0], -1, -1)
+        return torch.cat([poses, static], dim=-1)
+
+    def pos(self, name: str) -> torch.Tensor:
+        return self.actors[name].pose.p
+
+    # --------------------------------------------------------- predicates
+    def is_on(self, obj: str, support: str, xy_tol: float | None = None, z_tol: float = 0.012):
+        """``obj`` rests on top of ``support`` (a plate or another object)."""
+        o, s = self.specs[obj], self.specs[support]
+        po, ps = self.pos(obj), self.pos(support)
+        dxy = torch.linalg.norm(po[:, :2] - ps[:, :2], dim=-1)
+        if xy_tol is None:
+            xy_tol = s.half_size[0] if s.shape == "plate" else float(np.hypot(*s.half_size[:2])) * 0.8
+        z_goal = ps[:, 2] + s.half_size[2] + o.half_size[2]
+        return (dxy <= xy_tol) & ((po[:, 2] - z_goal).abs() <= z_tol)
+
+    def is_in_bin(self, obj: str, bin_name: str):
+        """``obj`` is inside the walls of ``bin_name`` and below their top."""
+        po, pb = self.pos(obj), self.pos(bin_name)
+        inner = O.bin_inner_half(self.specs[bin_name])
+        d = (po[:, :2] - pb[:, :2]).abs()
+        top = pb[:, 2] + self.specs[bin_name].half_size[2]
+        return (d[:, 0] <= inner) & (d[:, 1] <= inner) & (po[:, 2] <= top)
+
+    def is_grasped(self, obj: str):
+        return self.agent.is_grasping(self.actors[obj])
+
+    def is_released(self, obj: str):
+        return ~self.agent.is_grasping(self.actors[obj])
+
+    def is_static(self, obj: str):
+        # 3 cm/s: a settled stack of cubes jitters at ~1.7 cm/s in the CPU sim; a falling or
+        # sliding object moves far faster.
+        return self.actors[obj].is_static(lin_thresh=3e-2, ang_thresh=0.5)
+
+    def is_lifted(self, obj: str, height: float = 0.03):
+        return self.pos(obj)[:, 2] >= self.specs[obj].rest_z + height
+
+    # ---------------------------------------------------------- evaluate
+    def _evaluate_stages(self) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """Return (stage flags by name, success)."""
+        raise NotImplementedError
+
+    def evaluate(self) -> dict[str, torch.Tensor]:
+        stages, success = self._evaluate_stages()
+        if tuple(stages) != self.STAGES:
+            raise RuntimeError(f"{type(self).__name__} evaluated stages {tuple(stages)} != STAGES {self.STAGES}")
+        return {**{k: v.bool() for k, v in stages.items()}, "success": success.bool()}
+
+    def _get_obs_extra(self, info: dict):
+        return dict(tcp_pose=self.agent.tcp.pose.raw_pose, objects=self.object_features().flatten(1))
+
+    def compute_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        progress = torch.stack([info[k].float() for k in self.STAGES], dim=-1).sum(-1)
+        return progress + info["success"].float()
+
+    def compute_normalized_dense_reward(self, obs: Any, action: torch.Tensor, info: dict):
+        return self.compute_dense_reward(obs, action, info) / (len(self.STAGES) + 1)

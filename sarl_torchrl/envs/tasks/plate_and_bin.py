@@ -1,0 +1,49 @@
+from mani_skill.utils.registration import register_env
+
+from . import objects as O
+from .base import SARLBenchEnv
+
+
+@register_env("SARL-RightPlateAndBin-v1", max_episode_steps=240)
+class RightPlateAndBinEnv(SARLBenchEnv):
+    """
+    **Task Description:**
+    "put the red cube on the plate on the right and the blue cube in the bin" — two
+    pick-and-places, one with a spatial referent (modelled on the paper's real task 2 and
+    LIBERO-10's "left plate / right plate" tasks). Both plates are white: only their position
+    tells them apart. Right is image right in the "global" camera (+y, the robot's left).
+
+    **Randomizations:**
+    - one plate on each half of the table (y < -0.07 and y > 0.07), xy within that half
+    - xy of both cubes and the bin, collision-free; cube yaw in [-pi, pi]
+    - robot initial joint positions (noise 0.02)
+
+    **Success Conditions:**
+    - the red cube rests on the right plate; the blue cube is inside the bin
+    - both cubes are released and static
+
+    **Stages:** ``red_cube_on_right_plate``, ``blue_cube_in_bin``.
+
+    **Horizon:** 240 base steps.
+    """
+
+    OBJECTS = (
+        O.cube("red"),
+        O.cube("blue"),
+        O.plate("white", name="left_plate"),
+        O.plate("white", name="right_plate"),
+        O.bin_("brown", name="bin"),
+    )
+    REGIONS = {
+        "left_plate": ((-0.17, -0.25), (0.15, -0.07)),
+        "right_plate": ((-0.17, 0.07), (0.15, 0.25)),
+    }
+    INSTRUCTION = "put the red cube on the plate on the right and the blue cube in the bin"
+    STAGES = ("red_cube_on_right_plate", "blue_cube_in_bin")
+
+    def _evaluate_stages(self):
+        red = self.is_on("red_cube", "right_plate")
+        blue = self.is_in_bin("blue_cube", "bin")
+        settled = self.is_released("red_cube") & self.is_released("blue_cube")
+        settled &= self.is_static("red_cube") & self.is_static("blue_cube")
+        return {"red_cube_on_right_plate": red, "blue_cube_in_bin": blue}, red & blue & settled

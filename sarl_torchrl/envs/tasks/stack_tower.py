@@ -1,0 +1,38 @@
+from mani_skill.utils.registration import register_env
+
+from . import objects as O
+from .base import SARLBenchEnv
+
+
+@register_env("SARL-StackTower-v1", max_episode_steps=260)
+class StackTowerEnv(SARLBenchEnv):
+    """
+    **Task Description:**
+    "stack the red, green and blue cubes, red at the bottom" — a three-cube tower, built in two
+    stages (green onto red, then blue onto green).
+
+    **Randomizations:**
+    - xy of the three cubes, collision-free; yaw in [-pi, pi]
+    - robot initial joint positions (noise 0.02)
+
+    **Success Conditions:**
+    - green rests on red and blue rests on green
+    - no cube is grasped; all three are static
+
+    **Stages:** ``green_on_red``, ``blue_on_green``.
+
+    **Horizon:** 260 base steps.
+    """
+
+    OBJECTS = (O.cube("red"), O.cube("green"), O.cube("blue"))
+    REGIONS = {}
+    INSTRUCTION = "stack the red, green and blue cubes, red at the bottom"
+    STAGES = ("green_on_red", "blue_on_green")
+
+    def _evaluate_stages(self):
+        g = self.is_on("green_cube", "red_cube")
+        b = self.is_on("blue_cube", "green_cube")
+        settled = self.is_released("green_cube") & self.is_released("blue_cube")
+        for c in ("red_cube", "green_cube", "blue_cube"):
+            settled &= self.is_static(c)
+        return {"green_on_red": g, "blue_on_green": b}, g & b & settled

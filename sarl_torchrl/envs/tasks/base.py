@@ -106,13 +106,13 @@ class SARLBenchEnv(BaseEnv):
         with torch.device(self.device):
             b = len(env_idx)
             self.table_scene.initialize(env_idx)
-            xy = self._sample_layout(b)
+            xy = self._sample_layout(env_idx)
             for i, spec in enumerate(self.OBJECTS):
                 p = torch.zeros(b, 3)
                 p[:, :2] = xy[:, i]
                 p[:, 2] = spec.rest_z
                 if spec.movable or self.RANDOM_YAW_RECEPTACLES:
-                    yaw = (torch.rand(b) * 2 - 1) * np.pi
+                    yaw = (self._uniform(env_idx) * 2 - 1) * np.pi
                 else:
                     yaw = torch.zeros(b)
                 self.actors[spec.name].set_pose(Pose.create_from_pq(p=p, q=yaw_to_quat(yaw)))
@@ -121,13 +121,23 @@ class SARLBenchEnv(BaseEnv):
     def _after_layout(self, env_idx: torch.Tensor) -> None:
         """Hook for tasks whose referents depend on the layout (e.g. "the leftmost cube")."""
 
-    def _sample_layout(self, b: int, tries: int = 64, attempts: int = 50) -> torch.Tensor:
+    def _uniform(self, env_idx: torch.Tensor, *shape: int) -> torch.Tensor:
+        """U[0, 1) draws ``[len(env_idx), *shape]`` from ManiSkill's per-env episode RNG.
+
+        Not the global torch RNG: episodes must depend only on the env's seed, never on what
+        other code (rendering, policies) drew from torch in between.
+        """
+        idx = env_idx.cpu().numpy()
+        draws = self._batched_episode_rng[idx].random_sample(shape) if shape else self._batched_episode_rng[idx].random_sample()
+        return torch.as_tensor(np.asarray(draws), dtype=torch.float32).reshape(len(idx), *shape)
+
+    def _sample_layout(self, env_idx: torch.Tensor, tries: int = 64, attempts: int = 50) -> torch.Tensor:
         """Collision-free xy positions ``[b, n_objects, 2]``.
 
         Objects are placed largest first, each by rejection sampling in its region; an env whose
         layout cannot be completed is redrawn whole (up to ``attempts`` times).
         """
-        n = len(self.OBJECTS)
+        b, n = len(env_idx), len(self.OBJECTS)
         out = torch.zeros(b, n, 2)
         radii = torch.tensor([s.footprint for s in self.OBJECTS])
         order = sorted(range(n), key=lambda i: -radii[i].item())
@@ -139,7 +149,7 @@ class SARLBenchEnv(BaseEnv):
             for k, i in enumerate(order):
                 (x0, y0), (x1, y1) = self.REGIONS.get(self.OBJECTS[i].name, DEFAULT_REGION)
                 lo, hi = torch.tensor([x0, y0]), torch.tensor([x1, y1])
-                cand = lo + torch.rand(m, tries, 2) * (hi - lo)
+                cand = lo + self._uniform(env_idx[todo], tries, 2) * (hi - lo)
                 ok = torch.ones(m, tries, dtype=torch.bool)
                 for j in order[:k]:
                     d = torch.linalg.norm(cand - xy[:, j : j + 1], dim=-1)

@@ -1,0 +1,37 @@
+# One-command set-up and entry points. `make test` and `make demo` work on a fresh machine:
+# they create .venv, install torch (CPU build, first) and the package, and provide a Vulkan
+# device SAPIEN accepts (scripts/setup_vulkan.sh), then run.
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+TORCH  := torch==2.13.0
+
+.PHONY: setup vulkan test test-fast demo oracle-all clean
+
+setup: $(STAMP) vulkan
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q $(TORCH)
+	$(BIN)/python -m pip install -q -e ".[dev]"
+	touch $(STAMP)
+
+vulkan: $(STAMP)
+	bash scripts/setup_vulkan.sh $(BIN)/python
+
+test: setup
+	$(BIN)/python -m pytest
+
+test-fast: setup
+	$(BIN)/python -m pytest -m "not slow"
+
+demo: setup
+	$(BIN)/sarl oracle task=SARL-PlaceCubeOnPlate-v1 eval.num_evaluations=5 video.enabled=true out=outputs/demo
+
+oracle-all: setup
+	$(BIN)/sarl oracle task=all eval.num_evaluations=20 out=outputs/oracle-all
+
+clean:
+	rm -rf $(VENV) outputs .pytest_cache

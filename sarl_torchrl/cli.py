@@ -1,0 +1,56 @@
+"""The `sarl` command: `sarl <command> key=value ...` (Hydra overrides, DESIGN.md section 6).
+
+Each command has a config in ``sarl_torchrl/configs/<command>.yaml``; overrides use Hydra's
+syntax and its checks (an unknown key is an error, ``+key=value`` adds one). Every command
+writes ``<out>/summary.json``. ``python -m sarl_torchrl.cli`` is the same entry point.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+COMMANDS = {
+    "oracle": "sarl_torchrl.recipes.oracle",
+}
+USAGE = f"usage: sarl <command> [key=value ...]\ncommands: {', '.join(COMMANDS)}"
+
+
+def load_config(command: str, overrides: list[str]):
+    from hydra import compose, initialize_config_module
+
+    with initialize_config_module(config_module="sarl_torchrl.configs", version_base="1.3"):
+        return compose(config_name=command, overrides=overrides)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(USAGE)
+        return 0
+    command, overrides = argv[0], argv[1:]
+    if command not in COMMANDS:
+        print(f"sarl: unknown command {command!r}\n{USAGE}", file=sys.stderr)
+        return 2
+    bad = [o for o in overrides if "=" not in o]
+    if bad:
+        print(f"sarl: arguments must be key=value, got {bad}", file=sys.stderr)
+        return 2
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        cfg = load_config(command, overrides)
+    except (HydraException, OmegaConfBaseException) as err:
+        print(f"sarl {command}: bad override: {err}", file=sys.stderr)
+        return 2
+    import importlib
+
+    summary = importlib.import_module(COMMANDS[command]).run(cfg)
+    print(json.dumps({k: summary[k] for k in ("command", "task", "method", "seed", "final_success_rate")}))
+    print(f"wrote {cfg.out}/summary.json")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

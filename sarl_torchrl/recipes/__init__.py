@@ -1,0 +1,1 @@
+"""Composable run loops behind the `sarl` commands."""

@@ -312,7 +312,7 @@ class ResetHome(Skill):
     def __init__(self, open_gripper: bool = True):
         super().__init__()
         self.grip = GRIP_OPEN if open_gripper else None
-        self.phases = (self._rise, self._home, _wait(4, GRIP_OPEN) if open_gripper else self._noop)
+        self.phases = (self._rise, self._home, _wait(8, GRIP_OPEN) if open_gripper else self._noop)
 
     def _g(self, sk, b, dev):
         return sk.last_grip if self.grip is None else _const(b, self.grip, dev)
@@ -545,13 +545,12 @@ class Push(Skill):
 
     def _push(self, state, objects, sk):
         o = select(objects, self.idx)
-        # Servo the contact point so the object's centre ends at the goal.
-        rest = o[:, :2] - self._standoff(o)
-        xy = self.goal + 0.0 * rest - self.dir.to(o.device) * (o[:, O.HALF][:, :2].norm(dim=-1, keepdim=True) + 0.01)
+        d = self.dir.to(o.device)
+        # Creep forward by at most 2 cm per step so the object stops where it should.
+        remaining = ((self.goal - o[:, :2]) * d).sum(-1)
+        xy = state[:, :2] + d * remaining.clamp(0, 0.02)[:, None]
         pos = torch.cat([xy, state[:, 2:3]], -1)
-        err = ((o[:, :2] - self.goal) * self.dir.to(o.device)).sum(-1)
-        reached = err > -0.01
-        return Cmd(pos, _const(state.shape[0], HOME_YAW, state.device), torch.full_like(err, GRIP_CLOSE), reached)
+        return Cmd(pos, _const(state.shape[0], HOME_YAW, state.device), torch.full_like(remaining, GRIP_CLOSE), remaining < 0.005)
 
     def _retreat(self, state, objects, sk):
         pos = sk.entry_pos + torch.tensor([0.0, 0.0, 0.06], device=state.device)

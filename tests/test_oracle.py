@@ -1,0 +1,56 @@
+"""Oracle plans and the `sarl oracle` command."""
+
+import json
+
+import pytest
+
+from sarl_torchrl.cli import main
+from sarl_torchrl.envs.oracle import ORACLE_PLANS
+from sarl_torchrl.envs.tasks import TASKS
+
+
+def test_every_task_has_an_oracle_plan():
+    assert set(TASKS) <= set(ORACLE_PLANS)
+
+
+def test_cli_oracle_writes_summary_and_episodes(tmp_path):
+    out = tmp_path / "run"
+    rc = main(["oracle", "task=SARL-PlaceCubeOnPlate-v1", "eval.num_evaluations=2", "seed=1", f"out={out}"])
+    assert rc == 0
+    s = json.loads((out / "summary.json").read_text())
+    for key in ("command", "task", "method", "seed", "episodes", "evals", "final_success_rate"):
+        assert key in s
+    assert s["command"] == "oracle" and s["seed"] == 1 and s["episodes"] == 2
+    assert s["evals"][0]["num_evaluations"] == 2
+    assert s["final_success_rate"] == 1.0
+    assert s["max_length"] <= s["horizon"]
+    rows = (out / "episodes.csv").read_text().strip().splitlines()
+    assert len(rows) == 3 and rows[0].startswith("episode,success,length")
+
+
+@pytest.mark.render
+def test_cli_oracle_video(tmp_path):
+    import cv2
+
+    out = tmp_path / "vid"
+    assert main(["oracle", "task=SARL-PlaceCubeOnPlate-v1", "eval.num_evaluations=1", "video.enabled=true", f"out={out}"]) == 0
+    cap = cv2.VideoCapture(str(out / "video.mp4"))
+    ok, frame = cap.read()
+    assert ok and frame.shape[0] == 384 and frame.std() > 10
+
+
+def test_cli_rejects_bad_input(tmp_path, capsys):
+    assert main(["oracle", "no_such_key=3", f"out={tmp_path}"]) == 2
+    assert main(["oracle", "justaword"]) == 2
+    assert main(["frobnicate"]) == 2
+    with pytest.raises(SystemExit, match="no oracle plan"):
+        main(["oracle", "task=PickCube-v1", f"out={tmp_path}"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", list(TASKS))
+def test_oracle_solves_each_task_in_90_percent_of_20_seeded_episodes(task, tmp_path):
+    assert main(["oracle", f"task={task}", "eval.num_evaluations=20", "seed=0", f"out={tmp_path}"]) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["final_success_rate"] >= 0.9, s
+    assert s["max_length"] <= s["horizon"]

@@ -142,10 +142,5 @@ def build_object(scene, spec: ObjectSpec):
     return actor
 
 
-def bin_floor_top(spec: ObjectSpec) -> float:
-    """Height of the inside floor of a bin resting on the table."""
-    return BIN_WALL
-
-
 def bin_inner_half(spec: ObjectSpec) -> float:
     return spec.half_size[0] - BIN_WALL

@@ -311,19 +311,14 @@ class ResetHome(Skill):
 
     def __init__(self, open_gripper: bool = True):
         super().__init__()
-        self.grip = GRIP_OPEN if open_gripper else None
         self.phases = (self._rise, self._home, _wait(8, GRIP_OPEN) if open_gripper else self._noop)
-
-    def _g(self, sk, b, dev):
-        return sk.last_grip if self.grip is None else _const(b, self.grip, dev)
 
     def _rise(self, state, objects, sk):
         b, dev = state.shape[0], state.device
         z = max(HOME_POS[2], 0.12)
         pos = torch.cat([state[:, :2], torch.full((b, 1), z, device=dev)], -1)
         reached = state[:, 2] >= z - 0.02
-        g = sk.last_grip
-        return Cmd(pos, tcp_yaw(state[:, 3:7]), g, reached)
+        return Cmd(pos, tcp_yaw(state[:, 3:7]), sk.last_grip, reached)
 
     def _home(self, state, objects, sk):
         b, dev = state.shape[0], state.device
@@ -438,7 +433,7 @@ class PlaceOn(Skill):
         z = support_z(tgt) + held[:, O.HALF][:, 2] + self.clearance
         z = torch.where(is_bin, torch.maximum(z, top_z(tgt) - held[:, O.HALF][:, 2]), z)
         xy = torch.where(is_bin[:, None], self._free_spot_in_bin(objects, tgt), tgt[:, :2])
-        return torch.cat([xy, z[:, None]], -1), tgt
+        return torch.cat([xy, z[:, None]], -1)
 
     def _free_spot_in_bin(self, objects, tgt):
         """Of five spots in the bin (centre and four off-centre), the one farthest from objects
@@ -456,7 +451,7 @@ class PlaceOn(Skill):
         return spots[torch.arange(b, device=dev), d.argmax(-1)]
 
     def _above(self, state, objects, sk):
-        goal, tgt = self._goal_obj_pos(objects)
+        goal = self._goal_obj_pos(objects)
         held = select(objects, self.h_idx)
         offset = state[:, :3] - held[:, :3]
         pos = goal + offset
@@ -465,7 +460,7 @@ class PlaceOn(Skill):
         return Cmd(pos, tcp_yaw(state[:, 3:7]), torch.full_like(dxy, GRIP_CLOSE), dxy < 0.01)
 
     def _descend(self, state, objects, sk):
-        goal, tgt = self._goal_obj_pos(objects)
+        goal = self._goal_obj_pos(objects)
         held = select(objects, self.h_idx)
         pos = state[:, :3] + (goal - held[:, :3])
         err = (held[:, :3] - goal).norm(dim=-1)

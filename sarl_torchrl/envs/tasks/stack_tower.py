@@ -25,7 +25,6 @@ class StackTowerEnv(SARLBenchEnv):
     """
 
     OBJECTS = (O.cube("red"), O.cube("green"), O.cube("blue"))
-    REGIONS = {}
     INSTRUCTION = "stack the red, green and blue cubes, red at the bottom"
     STAGES = ("green_on_red", "blue_on_green")
 

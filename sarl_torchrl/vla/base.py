@@ -1,0 +1,131 @@
+"""The VLA interface: (observation, one prompt per env[, initial noise]) -> action chunk.
+
+Every low-level policy SARL, DSRL and Residual RL steer implements :class:`VLA`. It *is* a
+:class:`torchrl.modules.vla.VLAWrapperBase` (a ``TensorDictModuleBase``), so it reads and writes
+TorchRL's VLA vocabulary: the prompt at ``"language_instruction"``, proprio at
+``("observation", "state")``, the image (when a VLA wants one) at ``("observation", "image")``,
+and the chunk ``[*B, chunk_size, action_dim]`` at ``("vla_action", "chunk")``.
+
+Where we differ from ``VLAWrapperBase``, and why:
+
+- **Object-centric input.** Our VLAs perceive ``("observation", "objects")`` (one row per object,
+  see :mod:`sarl_torchrl.envs.tasks.objects`) rather than pixels, because rendering is the
+  bottleneck on CPU. The image is an input only when ``use_image=True`` (a pixel VLA, e.g. an
+  openpi client, sets it); ``VLAWrapperBase`` always lists the image in ``in_keys``.
+- **Explicit initial noise.** DSRL steers a generative VLA through its initial noise, so the
+  noise is an optional input at ``"vla_noise"`` (shape ``[*B, *noise_shape]``); ``noise_shape``
+  is ``None`` for VLAs without one.
+- **State across calls.** ``reset(mask)`` forgets per-env internal state (closed-loop
+  controllers keep some); callers call it at episode starts and at each new decision.
+- **A plain tensor API.** :meth:`VLA.act` takes batched tensors and a list of strings: the
+  transforms call it directly, and a new VLA implements only ``act``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data.vla.schema import IMAGE_KEY, INSTRUCTION_KEY, STATE_KEY
+from torchrl.modules.vla import VLAWrapperBase
+
+from ..envs.maniskill import OBJECTS_KEY
+
+#: Where the VLA's initial noise travels (DSRL writes it; generative VLAs read it).
+NOISE_KEY: NestedKey = "vla_noise"
+#: Where the chunk goes (TorchRL's name).
+CHUNK_KEY: NestedKey = ("vla_action", "chunk")
+
+
+def prompts_from(value, batch: int) -> list[str]:
+    """One prompt string per env from a str, a list, or a NonTensorData/NonTensorStack."""
+    data = value.tolist() if hasattr(value, "tolist") else value
+    if isinstance(data, str):
+        return [data] * batch
+    flat: list[str] = []
+
+    def walk(x):
+        if isinstance(x, (list, tuple)):
+            for y in x:
+                walk(y)
+        else:
+            flat.append(str(x))
+
+    walk(data)
+    if len(flat) == 1 and batch != 1:
+        flat = flat * batch
+    if len(flat) != batch:
+        raise ValueError(f"expected {batch} prompts, got {len(flat)}")
+    return flat
+
+
+class VLA(VLAWrapperBase):
+    """Base class of every VLA in this project. Subclasses implement :meth:`act`.
+
+    Keyword Args:
+        action_dim: size of one base action (7 for ``pd_ee_delta_pose``).
+        chunk_size: base actions per query.
+        noise_shape: shape of one env's initial noise, or ``None``.
+        use_image: whether ``("observation", "image")`` is an input.
+    """
+
+    @dataclass
+    class _AcceptedKeys(VLAWrapperBase._AcceptedKeys):
+        objects: NestedKey = OBJECTS_KEY
+        noise: NestedKey = NOISE_KEY
+
+    def __init__(self, *, action_dim: int = 7, chunk_size: int, noise_shape: Sequence[int] | None = None,
+                 use_image: bool = False, **kwargs):
+        self.use_image = bool(use_image)
+        self._noise_shape = None if noise_shape is None else tuple(int(s) for s in noise_shape)
+        kwargs.setdefault("return_vla_action_container", False)
+        super().__init__(action_dim=action_dim, chunk_size=chunk_size, action_head="continuous", **kwargs)
+
+    @property
+    def noise_shape(self) -> tuple[int, ...] | None:
+        return self._noise_shape
+
+    def _update_keys(self) -> None:
+        super()._update_keys()
+        keys = self._tensor_keys
+        in_keys = [keys.state, keys.objects, keys.instruction]
+        if self.use_image:
+            in_keys.insert(0, keys.image)
+        self.in_keys = in_keys
+
+    # -- the API a VLA implements -------------------------------------------------------------
+    def act(self, state: torch.Tensor, objects: torch.Tensor, prompts: list[str], noise: torch.Tensor | None = None,
+            image: torch.Tensor | None = None) -> torch.Tensor:
+        """Return the chunk ``[B, chunk_size, action_dim]`` for a flat batch ``B``."""
+        raise NotImplementedError
+
+    def reset(self, mask: torch.Tensor | None = None) -> None:
+        """Forget internal state for the masked envs (all when ``mask`` is None)."""
+
+    def sample_noise(self, batch: int, generator: torch.Generator | None = None, device=None) -> torch.Tensor:
+        if self.noise_shape is None:
+            raise RuntimeError(f"{type(self).__name__} takes no initial noise")
+        return torch.randn(batch, *self.noise_shape, generator=generator, device=device)
+
+    # -- TensorDict path (VLAWrapperBase.forward calls _predict_chunk) -------------------------
+    def _predict_chunk(self, tensordict: TensorDictBase) -> torch.Tensor:
+        keys = self._tensor_keys
+        state = tensordict.get(keys.state)
+        batch_shape = state.shape[:-1]
+        b = int(torch.Size(batch_shape).numel())
+        objects = tensordict.get(keys.objects)
+        prompts = prompts_from(tensordict.get(keys.instruction), b)
+        noise = tensordict.get(keys.noise, None)
+        if noise is not None:
+            noise = noise.reshape(b, *noise.shape[len(batch_shape):])
+        image = tensordict.get(keys.image) if self.use_image else None
+        if image is not None:
+            image = image.reshape(b, *image.shape[len(batch_shape):])
+        chunk = self.act(state.reshape(b, -1), objects.reshape(b, *objects.shape[-2:]), prompts, noise=noise, image=image)
+        return chunk.reshape(*batch_shape, self.chunk_size, self.action_dim)
+
+
+__all__ = ["VLA", "NOISE_KEY", "CHUNK_KEY", "IMAGE_KEY", "STATE_KEY", "INSTRUCTION_KEY", "OBJECTS_KEY", "prompts_from"]

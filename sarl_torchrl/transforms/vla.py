@@ -1,0 +1,246 @@
+"""VLATransform: the VLA as a TorchRL transform, turning one semantic action into base steps.
+
+The outer action is an index into a prompt list (``prompts``: the semantic action space's cache,
+or ``[instruction]`` for zero-shot). One outer step (a *decision*) runs ``high_level_step`` base
+steps: the VLA is queried with the chosen prompt, its chunk is executed for
+``policy_chunk_size`` base steps, then it is queried again with fresh observations, and so on.
+Rewards are summed, each env stops at its first done (the remaining base steps are not taken),
+the number of base steps used is reported at ``"base_steps"``, and the scene image is rendered
+once, at the end of the decision (rendering is the CPU bottleneck), when ``render_image=True``.
+
+How it sits in TorchRL: the inverse pass maps the prompt index to the first base action; the
+base env takes that step; :meth:`_step` then runs the rest of the decision through the parent
+env, so transforms *after* this one (``StepCounter``, ``RewardSum``...) see one step per
+decision, and a decision is never empty (a decision only starts from a non-done state).
+Prompts that :func:`~sarl_torchrl.transforms.reset_home.is_reset_home` accepts are run by the
+auxiliary :class:`~sarl_torchrl.transforms.reset_home.ResetHomeController`, not the VLA.
+
+Batched (GPU-sim) envs step all sub-envs together; an env that is done keeps the outputs of the
+step where it finished, and is given zero pose actions (holding its gripper) until the others
+are done.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Categorical, Composite, NonTensor, Unbounded
+from torchrl.envs.transforms import Transform
+
+from ..envs.maniskill import OBJECTS_KEY
+from ..vla.base import NOISE_KEY, VLA
+from .reset_home import ResetHomeController, is_reset_home
+
+STATE_KEY = ("observation", "state")
+IMAGE_KEY = ("observation", "image")
+_DONE_KEYS = ("done", "terminated", "truncated")
+
+
+class VLATransform(Transform):
+    """Semantic action (prompt index) -> VLA -> ``high_level_step`` base env steps.
+
+    Args:
+        vla: the low-level policy (:class:`~sarl_torchrl.vla.base.VLA`).
+        prompts: the prompt list the action indexes. It is read at every decision, so a caller
+            may change its entries in place (the semantic action space does); its length fixes
+            the action spec ``Categorical(len(prompts))``.
+        high_level_step: base steps per decision.
+        policy_chunk_size: base steps executed from each VLA chunk before re-querying (capped by
+            the VLA's ``chunk_size``). ``None`` = the VLA's chunk size.
+        render_image: render ``("observation", "image")`` at each decision end and at reset
+            (needs a :class:`~sarl_torchrl.envs.maniskill.ManiSkillEnv` with ``image="on_demand"``).
+        reset_home: the auxiliary controller for "reset to home" (``None`` disables routing;
+            by default a :class:`ResetHomeController`).
+        action_key, prompt_key, base_steps_key: keys of the outer action, the chosen prompt
+            (written to the output for logging) and the base-step count.
+        noise_key: if the input holds this key, it is passed to the VLA as its initial noise for
+            every query of the decision (DSRL); otherwise the VLA samples its own.
+    """
+
+    def __init__(self, vla: VLA, prompts: Sequence[str], *, high_level_step: int, policy_chunk_size: int | None = None,
+                 render_image: bool = False, reset_home: ResetHomeController | None | bool = True,
+                 action_key: NestedKey = "action", prompt_key: NestedKey = "prompt",
+                 base_steps_key: NestedKey = "base_steps", noise_key: NestedKey = NOISE_KEY):
+        if high_level_step < 1:
+            raise ValueError(f"high_level_step must be >= 1, got {high_level_step}")
+        if len(prompts) < 1:
+            raise ValueError("VLATransform needs at least one prompt")
+        chunk = vla.chunk_size if policy_chunk_size is None else int(policy_chunk_size)
+        if chunk < 1:
+            raise ValueError(f"policy_chunk_size must be >= 1, got {policy_chunk_size}")
+        super().__init__(in_keys=[], out_keys=[base_steps_key, prompt_key], in_keys_inv=[action_key], out_keys_inv=[action_key])
+        self.vla = vla
+        self.prompts = prompts
+        self.high_level_step = int(high_level_step)
+        self.policy_chunk_size = min(chunk, vla.chunk_size)
+        self.render_image = bool(render_image)
+        self.reset_home = ResetHomeController() if reset_home is True else (reset_home or None)
+        self.action_key, self.prompt_key, self.base_steps_key, self.noise_key = action_key, prompt_key, base_steps_key, noise_key
+        self._decision: dict | None = None
+        self.num_vla_queries = 0
+
+    # ------------------------------------------------------------------------- helpers
+    @property
+    def base(self):
+        env = self.parent
+        while hasattr(env, "base_env"):
+            env = env.base_env
+        return env
+
+    def _flat(self, td: TensorDictBase):
+        state = td.get(STATE_KEY)
+        batch = state.shape[:-1]
+        b = int(batch.numel())
+        return batch, b, state.reshape(b, -1), td.get(OBJECTS_KEY).reshape(b, *td.get(OBJECTS_KEY).shape[-2:])
+
+    def _query(self, td: TensorDictBase) -> torch.Tensor:
+        """A chunk ``[*B, C, A]`` for the current decision's prompts from observation ``td``."""
+        batch, b, state, objects = self._flat(td)
+        d = self._decision
+        chunk = None
+        for source, idx in d["routes"]:
+            sub = torch.as_tensor(idx, dtype=torch.long)
+            noise = None if d["noise"] is None or source is not self.vla else d["noise"][sub]
+            c = source.act(state[sub], objects[sub], [d["prompts"][i] for i in idx], noise=noise)
+            c = c[:, : self.policy_chunk_size]
+            if c.shape[1] < self.policy_chunk_size:  # a closed-loop source (chunk 1): re-query each step
+                c = torch.cat([c, c[:, -1:].expand(-1, self.policy_chunk_size - c.shape[1], -1)], 1)
+            if chunk is None:
+                chunk = torch.zeros(b, self.policy_chunk_size, c.shape[-1], device=c.device)
+            chunk[sub] = c
+        self.num_vla_queries += 1
+        spec = self.base.full_action_spec[self.action_key]
+        chunk = chunk.clamp(spec.space.low.reshape(-1).to(chunk.device), spec.space.high.reshape(-1).to(chunk.device))
+        return chunk.reshape(*batch, *chunk.shape[1:])
+
+    def _requery_every(self) -> int:
+        sources = {id(s) for s, _ in self._decision["routes"]}
+        per = self.policy_chunk_size
+        if self.reset_home is not None and id(self.reset_home) in sources:
+            per = 1
+        return per if all(s.chunk_size >= per for s, _ in self._decision["routes"]) else 1
+
+    # ---------------------------------------------------------------------- inverse pass
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(self.action_key)
+        idx = action.reshape(-1).long().tolist()
+        n = len(self.prompts)
+        if any(i < 0 or i >= n for i in idx):
+            raise IndexError(f"prompt index out of range [0, {n}): {idx}")
+        prompts = [self.prompts[i] for i in idx]
+        if any(p is None or p == "" for p in prompts):
+            raise ValueError(f"chosen prompt slot is empty: indices {idx} -> {prompts!r}")
+        home = [i for i, p in enumerate(prompts) if self.reset_home is not None and is_reset_home(p)]
+        rest = [i for i in range(len(prompts)) if i not in home]
+        routes = ([(self.vla, rest)] if rest else []) + ([(self.reset_home, home)] if home else [])
+        noise = tensordict.get(self.noise_key, None)
+        if noise is not None:
+            noise = noise.reshape(len(prompts), *noise.shape[action.ndim:])
+        self._decision = {"prompts": prompts, "routes": routes, "noise": noise}
+        self.vla.reset()
+        if self.reset_home is not None:
+            self.reset_home.reset()
+        self._chunk = self._query(tensordict)
+        self._every = self._requery_every()
+        tensordict.set(self.action_key, self._chunk[..., 0, :])
+        return tensordict
+
+    # ------------------------------------------------------------------------- forward
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        if self._decision is None:
+            raise RuntimeError("VLATransform._step without a decision (inverse pass not run)")
+        parent = self.parent
+        shape = next_tensordict.batch_size
+        done = next_tensordict.get("done").clone()
+        reward = next_tensordict.get("reward").clone()
+        steps = torch.ones(done.shape, dtype=torch.long, device=done.device)
+        final = next_tensordict.copy()
+        cur = next_tensordict
+        k = 1
+        for t in range(1, self.high_level_step):
+            if bool(done.all()):
+                break
+            if k >= self._every:
+                self._chunk, k = self._query(cur), 0
+            a = self._chunk[..., k, :].clone()
+            k += 1
+            if bool(done.any()):
+                a[..., :6] = torch.where(done, torch.zeros_like(a[..., :6]), a[..., :6])
+            step_in = cur.exclude("reward", *_DONE_KEYS).set(self.action_key, a)
+            out = parent.step(step_in).get("next")
+            active = ~done
+            reward = reward + torch.where(active, out.get("reward"), torch.zeros_like(reward))
+            steps = steps + active.long()
+            if len(shape) == 0:
+                final = out
+            else:
+                final = _merge(final, out, active.reshape(shape))
+            done = done | out.get("done")
+            cur = out
+        next_tensordict.update(final.exclude("reward"))
+        next_tensordict.set("reward", reward)
+        next_tensordict.set(self.base_steps_key, steps)
+        next_tensordict.set_non_tensor(self.prompt_key, self._decision["prompts"][0] if len(shape) == 0 else list(self._decision["prompts"]))
+        if self.render_image:
+            next_tensordict.set(IMAGE_KEY, self.base.render_image())
+        self._decision = None
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        shape = tensordict_reset.batch_size
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        self.vla.reset(None if mask is None else mask.reshape(-1))
+        if self.reset_home is not None:
+            self.reset_home.set_home(tensordict_reset.get(STATE_KEY), None if mask is None else mask.reshape(-1))
+        tensordict_reset.set(self.base_steps_key, torch.zeros((*shape, 1), dtype=torch.long, device=tensordict_reset.device))
+        tensordict_reset.set_non_tensor(self.prompt_key, "")
+        if self.render_image:
+            tensordict_reset.set(IMAGE_KEY, self.base.render_image())
+        return tensordict_reset
+
+    # --------------------------------------------------------------------------- specs
+    def transform_input_spec(self, input_spec: Composite) -> Composite:
+        input_spec = input_spec.clone()
+        key = ("full_action_spec", *((self.action_key,) if isinstance(self.action_key, str) else self.action_key))
+        old = input_spec[key]
+        batch = old.shape[:-1]
+        input_spec[key] = Categorical(len(self.prompts), shape=batch, device=old.device)
+        return input_spec
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        shape, dev = observation_spec.shape, observation_spec.device
+        observation_spec[self.base_steps_key] = Unbounded((*shape, 1), dtype=torch.long, device=dev)
+        observation_spec[self.prompt_key] = NonTensor(shape=shape, example_data=self.prompts[0], device=dev)
+        if self.render_image:
+            base = self.base
+            if not hasattr(base, "image_spec"):
+                raise TypeError("render_image=True needs a ManiSkillEnv base env (image='on_demand')")
+            observation_spec[IMAGE_KEY] = base.image_spec
+        return observation_spec
+
+    def transform_output_spec(self, output_spec: Composite) -> Composite:
+        output_spec = super().transform_output_spec(output_spec)
+        return output_spec
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(vla={type(self.vla).__name__}, prompts={len(self.prompts)}, "
+                f"high_level_step={self.high_level_step}, policy_chunk_size={self.policy_chunk_size})")
+
+
+def _merge(final: TensorDictBase, out: TensorDictBase, active: torch.Tensor) -> TensorDictBase:
+    """Per env: take ``out`` where active, keep ``final`` elsewhere (tensor leaves only)."""
+    merged = final.copy()
+    for key in out.keys(True, True):
+        v = out.get(key)
+        if not isinstance(v, torch.Tensor):
+            continue
+        old = final.get(key, None)
+        if old is None:
+            merged.set(key, v)
+            continue
+        m = active.reshape(*active.shape, *([1] * (v.ndim - active.ndim)))
+        merged.set(key, torch.where(m, v, old))
+    return merged

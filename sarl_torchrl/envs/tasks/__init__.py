@@ -1,7 +1,8 @@
 """SARL-Bench: multi-stage language tasks for ManiSkill3, built from primitives only.
 
 Importing this package registers the tasks with ManiSkill (``gym.make("SARL-...-v1")``).
-``TASKS`` maps each env id to its class.
+``TASKS`` maps each env id to its class; ``PRETRAIN_SCENES`` are the VLA's pretraining scenes
+(not benchmark tasks).
 """
 
 from .base import SARLBenchEnv
@@ -10,6 +11,7 @@ from .hammer_to_plate import HammerToPlateThenGraspEnv
 from .leftmost_to_largest import LeftmostCubeToLargestPlateEnv
 from .place_cube_on_plate import PlaceCubeOnPlateEnv
 from .plate_and_bin import RightPlateAndBinEnv
+from .pretrain_scenes import PRETRAIN_SCENES
 from .stack_tower import StackTowerEnv
 
 TASKS: dict[str, type[SARLBenchEnv]] = {
@@ -21,4 +23,4 @@ TASKS: dict[str, type[SARLBenchEnv]] = {
     "SARL-BothCubesInBin-v1": BothCubesInBinEnv,
 }
 
-__all__ = ["SARLBenchEnv", "TASKS", *[c.__name__ for c in TASKS.values()]]
+__all__ = ["SARLBenchEnv", "TASKS", "PRETRAIN_SCENES", *[c.__name__ for c in TASKS.values()]]

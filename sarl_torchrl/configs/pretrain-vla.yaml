@@ -1,0 +1,33 @@
+# sarl pretrain-vla: atomic-skill demos on the pretraining scenes -> FlowVLA checkpoint.
+command: pretrain-vla
+method: flow_vla
+task: pretraining-scenes
+seed: 0
+out: outputs/pretrain_vla
+data:
+  scenes: []               # empty = every SARL-Pretrain-*-v1 scene
+  steps: 250000            # base steps of successful demo segments to record
+  workers: 2               # demo processes
+  random_start_prob: 0.5   # chains that start from a random arm pose / gripper state
+  min_segments: 3
+  max_segments: 5
+  save: true               # keep DIR/demos.pt (about 100 MB) to retrain without re-generating
+  load: null               # path of a demos.pt to train on instead of generating
+model:
+  chunk_size: 10           # actions per chunk (pi0.5's action horizon in the paper's sim setup)
+  d_model: 128
+  layers: 2
+  heads: 4
+  head_hidden: 512
+  prompt_tokens: false     # true: objects also cross-attend to the prompt's word embeddings (was not better here)
+  integration_steps: 10    # Euler steps noise -> chunk
+train:
+  steps: 13000
+  batch_size: 256
+  time_samples: 4          # flow times per observation per step
+  lr: 0.0006
+  weight_decay: 0.0001
+  threads: 2
+eval:
+  per_family: 30           # held-out segments per skill family
+  policy_chunk_size: 5     # base steps executed per chunk before re-querying

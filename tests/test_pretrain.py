@@ -1,0 +1,88 @@
+"""FlowVLA pretraining: chunk labels, demo family checks, the demo generator, the CLI."""
+
+import json
+import random
+
+import pytest
+import torch
+
+from sarl_torchrl.envs import skills as S
+from sarl_torchrl.vla import demos as D
+from sarl_torchrl.vla.pretrain import chunk_targets
+
+
+def test_chunk_targets_stay_in_segment_then_hold():
+    action = torch.arange(5 * 7, dtype=torch.float32).view(5, 7)
+    segment = torch.tensor([0, 0, 0, 1, 1])
+    out = chunk_targets(action, segment, 3)
+    assert out.shape == (5, 3, 7)
+    assert torch.equal(out[0], action[0:3])
+    # step 1: actions 1, 2 of segment 0, then hold (zero pose, last gripper of segment 0)
+    assert torch.equal(out[1, :2], action[1:3])
+    assert torch.equal(out[1, 2, :6], torch.zeros(6)) and out[1, 2, 6] == action[2, 6]
+    assert torch.equal(out[3, :2], action[3:5]) and out[3, 2, 6] == action[4, 6]
+    assert torch.equal(out[4, 1:, :6], torch.zeros(2, 6))
+
+
+def _state(pos, width=S.OPEN_WIDTH):
+    return torch.tensor([*pos, 0, 1, 0, 0, width])
+
+
+def test_family_checks_by_hand():
+    o0 = torch.zeros(2, 12)
+    o0[:, 7:10] = 0.02
+    o0[1, 11] = 3  # a plate
+    o0[1, 7:10] = torch.tensor([0.06, 0.06, 0.004])
+    o0[0, :3] = torch.tensor([0.0, 0.0, 0.02])
+    o0[1, :3] = torch.tensor([0.1, 0.1, 0.004])
+    s0 = _state([0, 0, 0.17])
+    lifted = o0.clone()
+    lifted[0, 2] = 0.12
+    assert D.check(D.Segment("pick up the cube", "pick", obj=0), s0, o0, _state([0, 0, 0.12], 0.04), lifted)
+    assert not D.check(D.Segment("pick up the cube", "pick", obj=0), s0, o0, _state([0, 0, 0.12], 0.04), o0)
+    placed = o0.clone()
+    placed[0, :3] = torch.tensor([0.11, 0.09, 0.004 + 0.004 + 0.02])
+    assert D.check(D.Segment("place it on the plate", "place", obj=0, target=1), s0, o0, _state([0.1, 0.1, 0.2]), placed)
+    assert not D.check(D.Segment("place it on the plate", "place", obj=0, target=1), s0, o0, _state([0.1, 0.1, 0.2]), o0)
+    assert D.check(D.Segment("move left", "move", direction="left"), s0, o0, _state([0, -0.08, 0.17]), o0)
+    assert not D.check(D.Segment("move left", "move", direction="left"), s0, o0, _state([0, 0.08, 0.17]), o0)
+    pushed = o0.clone()
+    pushed[0, 0] += 0.07
+    assert D.check(D.Segment("push the cube forward", "push", obj=0, direction="forward"), s0, o0, s0, pushed)
+    assert D.check(D.Segment("close the gripper", "gripper", direction="close"), s0, o0, _state([0, 0, 0.17], 0.0), o0)
+
+
+def test_describe_round_trips_through_the_grammar():
+    from sarl_torchrl.envs.tasks import objects as O
+    from sarl_torchrl.vla import grammar as G
+
+    rng = random.Random(0)
+    objects = torch.zeros(4, 12)
+    objects[:, 7:10] = torch.tensor([[0.02] * 3, [0.02] * 3, [0.045, 0.045, 0.004], [0.075, 0.075, 0.004]])
+    objects[:, 11] = torch.tensor([0, 0, 3, 3], dtype=torch.float32)  # two cubes, two white plates
+    objects[:, 10] = torch.tensor([O.COLOUR_NAMES.index(c) for c in ("red", "blue", "white", "white")], dtype=torch.float32)
+    objects[:, 1] = torch.tensor([-0.1, 0.1, -0.15, 0.15])
+    state = _state([0, 0, 0.17])
+    for i, role in [(0, "object"), (1, "object"), (2, "target"), (3, "target")]:
+        for _ in range(6):
+            text = D.describe(rng, objects, i, state, role)
+            assert text is not None
+            p = G.parse(f"pick up the {text}").obj if role == "object" else G.parse(f"place it on the {text}").target
+            assert G.ground(p, state, objects, role) == i, text
+    # objects are named by colour (and shape), receptacles also by side or size
+    texts = {D.describe(rng, objects, 3, state, "target") for _ in range(40)}
+    assert any("right" in t for t in texts) and any(w in t for t in texts for w in ("large", "big"))
+
+
+@pytest.mark.slow
+def test_pretrain_cli_smoke(tmp_path):
+    from sarl_torchrl.cli import main
+
+    out = tmp_path / "pv"
+    rc = main(["pretrain-vla", f"out={out}", "data.steps=400", "data.workers=1", "train.steps=20",
+               "eval.per_family=1", "data.scenes=[SARL-Pretrain-A-v1]"])
+    assert rc == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["demo_steps"] >= 400 and (out / "flow_vla.safetensors").exists()
+    assert set(summary["family_success"]) <= set(D.FAMILIES) and len(summary["family_success"]) >= 5
+    assert (out / "train_loss.csv").read_text().startswith("step,loss")

@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup vulkan test test-fast demo oracle-all clean
+.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla clean
 
 setup: $(STAMP) vulkan
 
@@ -32,6 +32,19 @@ demo: setup
 
 oracle-all: setup
 	$(BIN)/sarl oracle task=all eval.num_evaluations=20 out=outputs/oracle-all
+
+# The VLA layer's premise table: zero-shot vs prompt-oracle, SkillVLA vs FlowVLA, 50 episodes each.
+PREMISE := docs/results/premise
+premise: setup
+	for m in zero_shot prompt_oracle; do for v in skill flow; do \
+	  $(BIN)/sarl eval method=$$m vla=$$v task=all eval.num_evaluations=50 seed=0 out=$(PREMISE)/$$m-$$v || exit 1; \
+	done; done
+	$(BIN)/python scripts/premise_table.py $(PREMISE)
+
+# Re-make the shipped FlowVLA checkpoint (about 25 min on 2 CPU cores).
+pretrain-vla: setup
+	$(BIN)/sarl pretrain-vla seed=0 out=outputs/pretrain_vla
+	cp outputs/pretrain_vla/flow_vla.safetensors sarl_torchrl/vla/checkpoints/flow_vla.safetensors
 
 clean:
 	rm -rf $(VENV) outputs .pytest_cache

@@ -12,6 +12,8 @@ import sys
 
 COMMANDS = {
     "oracle": "sarl_torchrl.recipes.oracle",
+    "eval": "sarl_torchrl.recipes.eval",
+    "pretrain-vla": "sarl_torchrl.vla.pretrain",
 }
 USAGE = f"usage: sarl <command> [key=value ...]\ncommands: {', '.join(COMMANDS)}"
 

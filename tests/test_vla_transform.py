@@ -18,12 +18,13 @@ class RecordingVLA(VLA):
 
     def __init__(self, chunk_size=10):
         super().__init__(chunk_size=chunk_size)
-        self.queried, self.resets = [], 0
+        self.queried, self.resets, self.noises = [], 0, []
 
     def act(self, state, objects, prompts, noise=None, image=None):
         self.queried.append((state[:, :3].clone(), list(prompts)))
+        self.noises.append(noise)
         a = torch.zeros(state.shape[0], self.chunk_size, 7)
-        a[..., 0] = 0.5
+        a[..., 0] = 0.15
         a[..., 6] = 1.0
         return a
 
@@ -82,16 +83,16 @@ def test_success_stops_the_decision_and_reward_is_summed():
     base = ManiSkillEnv(TASK, reward_mode="dense")
     try:
         prompts = ["pick up the red cube", "place it on the green plate"]
-        env = make(base, SkillVLA(), prompts, high_level_step=120)
+        env = make(base, SkillVLA(), prompts, high_level_step=60)
         env.set_seed(3)
         td = env.reset()
         td["action"] = torch.tensor(0)
         first = env.step(td)["next"]
         # dense reward = number of stages done at each step, summed over the decision's base steps
-        assert float(first["reward"]) >= 1.0 and int(first["base_steps"]) == 120
+        assert float(first["reward"]) >= 1.0 and int(first["base_steps"]) == 60
         first["action"] = torch.tensor(1)
         second = env.step(first)["next"]
-        assert bool(second["success"]) and bool(second["done"]) and int(second["base_steps"]) < 120
+        assert bool(second["success"]) and bool(second["done"]) and int(second["base_steps"]) < 60
         assert float(second["episode_reward"]) == pytest.approx(float(first["reward"]) + float(second["reward"]))
     finally:
         base.close()
@@ -142,3 +143,18 @@ def test_bad_arguments():
         VLATransform(SkillVLA(), [], high_level_step=5)
     with pytest.raises(ValueError):
         VLATransform(SkillVLA(), ["a"], high_level_step=0)
+
+
+def test_initial_noise_in_the_input_reaches_every_query_of_the_decision(base):
+    vla = RecordingVLA(chunk_size=10)
+    env = make(base, vla, ["move forward"], high_level_step=10, policy_chunk_size=5)
+    td = env.reset()
+    td["action"] = torch.tensor(0)
+    td["vla_noise"] = torch.full((10, 7), 0.25)
+    env.step(td)
+    assert len(vla.noises) == 2 and all(torch.equal(n, torch.full((1, 10, 7), 0.25)) for n in vla.noises)
+    vla.noises.clear()
+    td = env.reset()
+    td["action"] = torch.tensor(0)
+    env.step(td)
+    assert vla.noises == [None, None]  # no noise given: the VLA samples its own

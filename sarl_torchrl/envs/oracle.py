@@ -109,3 +109,24 @@ class OraclePolicy:
         self.grip = action[:, 6].detach().cpu().clone()
         td.set("action", action[0] if self.env.num_envs == 1 else action)
         return td
+
+
+# ----------------------------------------------------------------------------- prompt oracles
+def _leftmost_prompts(u) -> list[str]:
+    from .tasks.leftmost_to_largest import CUBES
+
+    colour = CUBES[int(u.target_cube[0])].split("_")[0]
+    return [f"pick up the {colour} cube", "place it on the large plate"]
+
+
+#: Per task, the sequence of *atomic* prompts (ones the VLAs were taught) that solves it, one
+#: decision each. Like ``ORACLE_PLANS`` it may read the episode's referents (which cube was
+#: leftmost); it measures whether SARL's search space holds a solution, not what a VLM knows.
+PROMPT_ORACLES: dict[str, Callable[[object], list[str]]] = {
+    "SARL-PlaceCubeOnPlate-v1": lambda u: ["pick up the red cube", "place it on the green plate"],
+    "SARL-HammerToPlateThenGrasp-v1": lambda u: ["pick up the gray bar", "place it on the white plate", "pick up the purple ball"],
+    "SARL-RightPlateAndBin-v1": lambda u: ["pick up the red cube", "place it on the right plate", "pick up the blue cube", "put it in the bin"],
+    "SARL-LeftmostCubeToLargestPlate-v1": _leftmost_prompts,
+    "SARL-StackTower-v1": lambda u: ["pick up the green cube", "place it on the red cube", "pick up the blue cube", "place it on the green cube"],
+    "SARL-BothCubesInBin-v1": lambda u: ["pick up the red cube", "put it in the bin", "pick up the yellow cube", "put it in the bin"],
+}

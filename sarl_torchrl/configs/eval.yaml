@@ -1,0 +1,24 @@
+# sarl eval: run a VLA on SARL-Bench tasks without learning.
+#   method=zero_shot      the task instruction at every decision
+#   method=prompt_oracle  the per-task sequence of atomic prompts (envs/oracle.py PROMPT_ORACLES)
+defaults:
+  - vla: flow
+  - _self_
+command: eval
+method: zero_shot
+task: SARL-PlaceCubeOnPlate-v1   # an env id, or "all"
+seed: 0
+out: outputs/eval
+outer_policy:
+  high_level_step: null   # base steps per decision; null = the task's value in configs/tasks.yaml
+  policy_chunk_size: 5    # base steps executed from each VLA chunk before re-querying (paper sim: 10)
+env:
+  sim_backend: cpu
+  reward_mode: sparse
+  image_size: 64
+eval:
+  num_evaluations: 50
+video:
+  enabled: false          # DIR/video.mp4 of the first `video.episodes` episodes, prompt on frames
+  episodes: 2
+  fps: 20

@@ -1,0 +1,44 @@
+"""`sarl eval`: zero-shot and prompt-oracle runs through VLATransform, summary schema, errors."""
+
+import json
+
+import pytest
+
+from sarl_torchrl.cli import main
+from sarl_torchrl.envs.oracle import PROMPT_ORACLES
+from sarl_torchrl.envs.tasks import TASKS
+from sarl_torchrl.vla import grammar as G
+
+REQUIRED = {"command", "task", "method", "seed", "episodes", "evals", "final_success_rate"}
+
+
+def test_prompt_oracle_with_skill_vla_solves_place_cube(tmp_path):
+    rc = main(["eval", "method=prompt_oracle", "vla=skill", "task=SARL-PlaceCubeOnPlate-v1", "eval.num_evaluations=2",
+               f"out={tmp_path}"])
+    assert rc == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert REQUIRED <= set(s) and s["method"] == "prompt_oracle" and s["vla"] == "skill"
+    assert s["final_success_rate"] == 1.0 and s["mean_decisions"] <= 2
+    assert s["prompt_sequence_example"].startswith("pick up the red cube | place it on the green plate")
+    assert (tmp_path / "episodes.csv").exists()
+
+
+def test_zero_shot_sends_the_instruction(tmp_path):
+    rc = main(["eval", "method=zero_shot", "vla=skill", "task=SARL-StackTower-v1", "eval.num_evaluations=1",
+               f"out={tmp_path}"])
+    assert rc == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert set(s["prompt_sequence_example"].split(" | ")) == {"stack the red, green and blue cubes, red at the bottom"}
+    assert s["final_success_rate"] == 0.0  # the compound instruction falls into a wrong mode
+
+
+def test_bad_method_is_an_error(tmp_path):
+    with pytest.raises(ValueError, match="method"):
+        main(["eval", "method=nope", "vla=skill", f"out={tmp_path}", "eval.num_evaluations=1"])
+    assert main(["eval", "vla=nonexistent"]) == 2
+
+
+def test_every_task_has_a_prompt_oracle_of_known_atomic_prompts():
+    assert set(PROMPT_ORACLES) == set(TASKS)
+    for seq in [PROMPT_ORACLES[t](None) for t in TASKS if "Leftmost" not in t]:
+        assert all(G.parse(p).mode in ("pick", "place") for p in seq)

@@ -42,3 +42,14 @@ def test_every_task_has_a_prompt_oracle_of_known_atomic_prompts():
     assert set(PROMPT_ORACLES) == set(TASKS)
     for seq in [PROMPT_ORACLES[t](None) for t in TASKS if "Leftmost" not in t]:
         assert all(G.parse(p).mode in ("pick", "place") for p in seq)
+
+
+def test_video_has_one_captioned_frame_per_base_step(tmp_path):
+    import cv2
+
+    rc = main(["eval", "method=prompt_oracle", "vla=skill", "task=SARL-PlaceCubeOnPlate-v1", "eval.num_evaluations=1",
+               "video.enabled=true", "video.episodes=1", f"out={tmp_path}"])
+    assert rc == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    cap = cv2.VideoCapture(str(tmp_path / "video.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == s["base_steps"]

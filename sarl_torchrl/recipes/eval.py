@@ -70,10 +70,18 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
     vla = make_vla(cfg, seed)
     prompts: list[str] = [base.instruction]
     hls = high_level_step(cfg, task)
-    vt = VLATransform(vla, prompts, high_level_step=hls, policy_chunk_size=int(cfg.outer_policy.policy_chunk_size))
+    frames: list = []
+    recording = {"on": False, "ep": 0}
+
+    def grab(sent, _next):
+        if recording["on"]:
+            frames.append(caption(base.render_frame().cpu().numpy(), f"ep {recording['ep']}  prompt: {sent[0]}"))
+
+    vt = VLATransform(vla, prompts, high_level_step=hls, policy_chunk_size=int(cfg.outer_policy.policy_chunk_size),
+                      on_base_step=grab)
     env = TransformedEnv(base, Compose(vt, StepCounter(), RewardSum()))
     env.set_seed(seed)
-    rows, frames = [], []
+    rows = []
     base_total, t0 = 0, time.perf_counter()
     want_video = bool(cfg.video.enabled)
     try:
@@ -82,7 +90,7 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
             sequence = [base.instruction] if method == "zero_shot" else PROMPT_ORACLES[task](base.unwrapped)
             ever = {k: False for k in base.stage_names}
             decisions, steps, sent = 0, 0, []
-            record = want_video and ep < int(cfg.video.episodes)
+            recording.update(on=want_video and ep < int(cfg.video.episodes), ep=ep)
             while True:
                 prompt = sequence[min(decisions, len(sequence) - 1)]
                 prompts[0] = prompt
@@ -94,8 +102,6 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
                 steps += int(nxt["base_steps"])
                 for k in ever:
                     ever[k] |= bool(nxt["stages", k].any())
-                if record:
-                    frames.append(caption(base.render_frame().cpu().numpy(), f"ep {ep}  decision {decisions}: {prompt}"))
                 if bool(nxt["done"].all()):
                     break
                 td = nxt

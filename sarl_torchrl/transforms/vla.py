@@ -58,12 +58,13 @@ class VLATransform(Transform):
             (written to the output for logging) and the base-step count.
         noise_key: if the input holds this key, it is passed to the VLA as its initial noise for
             every query of the decision (DSRL); otherwise the VLA samples its own.
+        on_base_step: optional ``callback(prompts, next_td)`` after every base step (videos).
     """
 
     def __init__(self, vla: VLA, prompts: Sequence[str], *, high_level_step: int, policy_chunk_size: int | None = None,
                  render_image: bool = False, reset_home: ResetHomeController | None | bool = True,
                  action_key: NestedKey = "action", prompt_key: NestedKey = "prompt",
-                 base_steps_key: NestedKey = "base_steps", noise_key: NestedKey = NOISE_KEY):
+                 base_steps_key: NestedKey = "base_steps", noise_key: NestedKey = NOISE_KEY, on_base_step=None):
         if high_level_step < 1:
             raise ValueError(f"high_level_step must be >= 1, got {high_level_step}")
         if len(prompts) < 1:
@@ -81,6 +82,7 @@ class VLATransform(Transform):
         self.action_key, self.prompt_key, self.base_steps_key, self.noise_key = action_key, prompt_key, base_steps_key, noise_key
         self._decision: dict | None = None
         self.num_vla_queries = 0
+        self.on_base_step = on_base_step
 
     # ------------------------------------------------------------------------- helpers
     @property
@@ -159,6 +161,8 @@ class VLATransform(Transform):
         steps = torch.ones(done.shape, dtype=torch.long, device=done.device)
         final = next_tensordict.copy()
         cur = next_tensordict
+        if self.on_base_step is not None:
+            self.on_base_step(self._decision["prompts"], next_tensordict)
         k = 1
         for t in range(1, self.high_level_step):
             if bool(done.all()):
@@ -180,6 +184,8 @@ class VLATransform(Transform):
                 final = _merge(final, out, active.reshape(shape))
             done = done | out.get("done")
             cur = out
+            if self.on_base_step is not None:
+                self.on_base_step(self._decision["prompts"], out)
         next_tensordict.update(final.exclude("reward"))
         next_tensordict.set("reward", reward)
         next_tensordict.set(self.base_steps_key, steps)

@@ -21,7 +21,7 @@ from tqdm import tqdm
 from sarl_torchrl.envs.maniskill import ManiSkillEnv
 from sarl_torchrl.envs.oracle import PROMPT_ORACLES
 from sarl_torchrl.transforms.vla import VLATransform
-from sarl_torchrl.utils.outputs import caption, write_csv, write_summary, write_video
+from sarl_torchrl.utils.outputs import caption, write_run, write_summary
 
 METHODS = ("zero_shot", "prompt_oracle")
 
@@ -126,12 +126,7 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
         "wall_time_s": wall, "base_steps_per_s": base_total / wall,
         "prompt_sequence_example": rows[0]["prompts"],
     }
-    write_csv(out / "episodes.csv", rows)
-    if frames:
-        write_video(out / "video.mp4", frames, fps=int(cfg.video.fps))
-        summary["video"] = str(out / "video.mp4")
-    write_summary(out, summary)
-    return summary
+    return write_run(out, summary, rows, frames, fps=int(cfg.video.fps))
 
 
 def run(cfg: DictConfig) -> dict:

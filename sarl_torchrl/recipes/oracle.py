@@ -16,7 +16,7 @@ from tqdm import tqdm
 
 from sarl_torchrl.envs.maniskill import ManiSkillEnv
 from sarl_torchrl.envs.oracle import OraclePolicy
-from sarl_torchrl.utils.outputs import caption, write_csv, write_summary, write_video
+from sarl_torchrl.utils.outputs import caption, write_run, write_summary
 
 
 def run_oracle_task(task: str, cfg: DictConfig, out: Path) -> dict:
@@ -82,12 +82,7 @@ def run_oracle_task(task: str, cfg: DictConfig, out: Path) -> dict:
         "wall_time_s": wall,
         "base_steps_per_s": steps_total / wall,
     }
-    write_csv(out / "episodes.csv", rows)
-    if frames:
-        write_video(out / "video.mp4", frames, fps=int(cfg.video.fps))
-        summary["video"] = str(out / "video.mp4")
-    write_summary(out, summary)
-    return summary
+    return write_run(out, summary, rows, frames, fps=int(cfg.video.fps))
 
 
 def run(cfg: DictConfig) -> dict:

@@ -64,3 +64,13 @@ def caption(frame: np.ndarray, text: str) -> np.ndarray:
     cv2.rectangle(out, (0, 0), (out.shape[1], int(22 * scale * 1.6)), (0, 0, 0), -1)
     cv2.putText(out, text, (4, int(16 * scale * 1.6)), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale * 1.6, (255, 255, 255), 1, cv2.LINE_AA)
     return out
+
+
+def write_run(out: Path, summary: dict, rows: Sequence[dict], frames: Sequence[np.ndarray] = (), fps: int = 20) -> dict:
+    """A rollout command's outputs: ``episodes.csv``, ``video.mp4`` (if frames), ``summary.json``."""
+    write_csv(out / "episodes.csv", rows)
+    if len(frames):
+        write_video(out / "video.mp4", frames, fps=fps)
+        summary["video"] = str(out / "video.mp4")
+    write_summary(out, summary)
+    return summary

@@ -9,6 +9,7 @@ method: zero_shot
 task: SARL-PlaceCubeOnPlate-v1   # an env id, or "all"
 seed: 0
 out: outputs/eval
+threads: 1                # torch intra-op threads (the VLA's networks are small)
 outer_policy:
   high_level_step: null   # base steps per decision; null = the task's value in configs/tasks.yaml
   policy_chunk_size: 5    # base steps executed from each VLA chunk before re-querying (paper sim: 10)

@@ -66,6 +66,9 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
         raise ValueError(f"no prompt oracle for {task}; known: {sorted(PROMPT_ORACLES)}")
     seed = int(cfg.seed)
     torch.manual_seed(seed)
+    # Small per-step networks gain nothing from intra-op threads, and threads thrash when
+    # several runs share the CPU (make premise runs them side by side).
+    torch.set_num_threads(int(cfg.threads))
     base = ManiSkillEnv(task, sim_backend=cfg.env.sim_backend, reward_mode=cfg.env.reward_mode, image_size=cfg.env.image_size)
     vla = make_vla(cfg, seed)
     prompts: list[str] = [base.instruction]

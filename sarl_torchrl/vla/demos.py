@@ -204,3 +204,10 @@ def run_segment(env, td, seg: Segment, policy, record: list | None, budget: int 
                 break
     ok = check(seg, s0, o0, td["observation", "state"], td["observation", "objects"])
     return td, ok, steps
+
+
+def hold_steps(seg: Segment) -> int:
+    """Hold steps recorded after a segment. None after relative motions: "move left" has no
+    observable end (a stateless VLA cannot tell "about to move" from "just moved"), so its demos
+    teach the motion, not a stop."""
+    return 0 if seg.family in ("move", "lift") else HOLD_STEPS

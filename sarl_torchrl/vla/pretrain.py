@@ -69,7 +69,7 @@ def generate_worker(scenes: list[str], seed: int, quota: int, cfg: dict, queue) 
                 if seg is None:
                     continue
                 rec: list = []
-                td, ok, _ = D.run_segment(env, td, seg, vla, rec)
+                td, ok, _ = D.run_segment(env, td, seg, vla, rec, hold=D.hold_steps(seg))
                 stats[seg.family][0] += int(ok)
                 stats[seg.family][1] += 1
                 if ok and rec:

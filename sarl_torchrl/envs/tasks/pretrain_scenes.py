@@ -28,6 +28,8 @@ SCENE_OBJECTS: dict[str, tuple[O.ObjectSpec, ...]] = {
     "F": (O.cube("red"), O.cube("green"), O.cube("blue"), O.cube("yellow"), O.plate("white", radius=0.06)),
     "G": (O.cube("yellow"), O.ball("red"), O.bar("green"), O.plate("white", name="plate_a"),
           O.plate("white", name="plate_b"), O.bin_("brown")),
+    "H": (O.cube("yellow"), O.cube("orange"), O.cube("blue"), O.plate("white", radius=0.045, name="small_plate"),
+          O.plate("white", radius=0.06, name="medium_plate"), O.plate("white", radius=0.075, name="large_plate")),
 }
 PRETRAIN_SCENES: dict[str, type[SARLBenchEnv]] = {}
 

@@ -184,7 +184,9 @@ def train(cfg, dataset: dict, seed: int, out: Path):
     n = proprio.shape[0]
     steps, bs, k_t = int(cfg.train.steps), int(cfg.train.batch_size), int(cfg.train.time_samples)
     opt = torch.optim.AdamW(net.parameters(), lr=float(cfg.train.lr), weight_decay=float(cfg.train.weight_decay))
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=float(cfg.train.lr), total_steps=steps, pct_start=0.05)
+    # 5% warm-up (at least 2 steps: OneCycleLR divides by the warm-up length), then cosine decay.
+    warmup = min(0.5, max(0.05, 2.0 / steps))
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=float(cfg.train.lr), total_steps=steps, pct_start=warmup)
     gen = torch.Generator().manual_seed(seed)
     rows, ema = [], None
     net.train()

@@ -28,7 +28,7 @@ test-fast: setup
 	$(BIN)/python -m pytest -m "not slow"
 
 demo: setup
-	$(BIN)/sarl eval method=prompt_oracle vla=flow task=SARL-StackTower-v1 eval.num_evaluations=3 video.enabled=true out=outputs/demo
+	$(BIN)/sarl eval method=prompt_oracle vla=flow task=SARL-RightPlateAndBin-v1 eval.num_evaluations=3 video.enabled=true out=outputs/demo
 
 oracle-all: setup
 	$(BIN)/sarl oracle task=all eval.num_evaluations=20 out=outputs/oracle-all

@@ -2,7 +2,6 @@
 
 import pytest
 import torch
-from tensordict import TensorDict
 
 from sarl_torchrl.envs.maniskill import ManiSkillEnv
 from sarl_torchrl.vla import CHUNK_KEY, SkillVLA
@@ -27,7 +26,7 @@ def env():
 
 def test_pick_prompt_lifts_the_named_cube(env):
     env.set_seed(0)
-    td = run_prompt(env, SkillVLA(), "pick up the blue cube", 70)
+    run_prompt(env, SkillVLA(), "pick up the blue cube", 70)
     u = env.unwrapped
     assert bool(u.is_grasped("blue_cube")) and bool(u.is_lifted("blue_cube"))
     assert not bool(u.is_lifted("red_cube"))

@@ -88,7 +88,3 @@ class ResetHomeController(VLA):
         drot = (-u[:, 3:]).clamp(-1, 1)  # the Panda turns by minus the command (see skills.py)
         grip = torch.full_like(state[:, :1], S.GRIP_OPEN)
         return torch.cat([dpos, drot, grip], -1)[:, None]
-
-    def at_home(self, state: torch.Tensor, tol: float = 0.015) -> torch.Tensor:
-        e = self.error(state.reshape(-1, state.shape[-1]).float())
-        return (e[:, :3].norm(dim=-1) < tol) & (e[:, 3:].norm(dim=-1) < 0.05)

@@ -81,6 +81,7 @@ class VLATransform(Transform):
         self.reset_home = ResetHomeController() if reset_home is True else (reset_home or None)
         self.action_key, self.prompt_key, self.base_steps_key, self.noise_key = action_key, prompt_key, base_steps_key, noise_key
         self._decision: dict | None = None
+        self._bounds: tuple[torch.Tensor, torch.Tensor] | None = None
         self.num_vla_queries = 0
         self.on_base_step = on_base_step
 
@@ -93,37 +94,33 @@ class VLATransform(Transform):
         return env
 
     def _flat(self, td: TensorDictBase):
-        state = td.get(STATE_KEY)
+        state, objects = td.get(STATE_KEY), td.get(OBJECTS_KEY)
         batch = state.shape[:-1]
         b = int(batch.numel())
-        return batch, b, state.reshape(b, -1), td.get(OBJECTS_KEY).reshape(b, *td.get(OBJECTS_KEY).shape[-2:])
+        return batch, b, state.reshape(b, -1), objects.reshape(b, *objects.shape[-2:])
+
+    def _action_bounds(self, device) -> tuple[torch.Tensor, torch.Tensor]:
+        """The base env's action box, read once (walking the parent chain is not free)."""
+        if self._bounds is None:
+            space = self.base.full_action_spec[self.action_key].space
+            self._bounds = (space.low.reshape(-1), space.high.reshape(-1))
+        return self._bounds[0].to(device), self._bounds[1].to(device)
 
     def _query(self, td: TensorDictBase) -> torch.Tensor:
-        """A chunk ``[*B, C, A]`` for the current decision's prompts from observation ``td``."""
+        """A chunk ``[*B, every, A]`` for the current decision's prompts from observation ``td``."""
         batch, b, state, objects = self._flat(td)
         d = self._decision
         chunk = None
         for source, idx in d["routes"]:
             sub = torch.as_tensor(idx, dtype=torch.long)
             noise = None if d["noise"] is None or source is not self.vla else d["noise"][sub]
-            c = source.act(state[sub], objects[sub], [d["prompts"][i] for i in idx], noise=noise)
-            c = c[:, : self.policy_chunk_size]
-            if c.shape[1] < self.policy_chunk_size:  # a closed-loop source (chunk 1): re-query each step
-                c = torch.cat([c, c[:, -1:].expand(-1, self.policy_chunk_size - c.shape[1], -1)], 1)
+            c = source.act(state[sub], objects[sub], [d["prompts"][i] for i in idx], noise=noise)[:, : self._every]
             if chunk is None:
-                chunk = torch.zeros(b, self.policy_chunk_size, c.shape[-1], device=c.device)
+                chunk = torch.zeros(b, self._every, c.shape[-1], device=c.device)
             chunk[sub] = c
         self.num_vla_queries += 1
-        spec = self.base.full_action_spec[self.action_key]
-        chunk = chunk.clamp(spec.space.low.reshape(-1).to(chunk.device), spec.space.high.reshape(-1).to(chunk.device))
+        chunk = chunk.clamp(*self._action_bounds(chunk.device))
         return chunk.reshape(*batch, *chunk.shape[1:])
-
-    def _requery_every(self) -> int:
-        sources = {id(s) for s, _ in self._decision["routes"]}
-        per = self.policy_chunk_size
-        if self.reset_home is not None and id(self.reset_home) in sources:
-            per = 1
-        return per if all(s.chunk_size >= per for s, _ in self._decision["routes"]) else 1
 
     # ---------------------------------------------------------------------- inverse pass
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -145,8 +142,9 @@ class VLATransform(Transform):
         self.vla.reset()
         if self.reset_home is not None:
             self.reset_home.reset()
+        # Re-query after policy_chunk_size base steps, or every step if a source is closed-loop.
+        self._every = min([self.policy_chunk_size] + [source.chunk_size for source, _ in routes])
         self._chunk = self._query(tensordict)
-        self._every = self._requery_every()
         tensordict.set(self.action_key, self._chunk[..., 0, :])
         return tensordict
 
@@ -226,10 +224,6 @@ class VLATransform(Transform):
                 raise TypeError("render_image=True needs a ManiSkillEnv base env (image='on_demand')")
             observation_spec[IMAGE_KEY] = base.image_spec
         return observation_spec
-
-    def transform_output_spec(self, output_spec: Composite) -> Composite:
-        output_spec = super().transform_output_spec(output_spec)
-        return output_spec
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(vla={type(self.vla).__name__}, prompts={len(self.prompts)}, "

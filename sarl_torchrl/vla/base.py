@@ -105,11 +105,6 @@ class VLA(VLAWrapperBase):
     def reset(self, mask: torch.Tensor | None = None) -> None:
         """Forget internal state for the masked envs (all when ``mask`` is None)."""
 
-    def sample_noise(self, batch: int, generator: torch.Generator | None = None, device=None) -> torch.Tensor:
-        if self.noise_shape is None:
-            raise RuntimeError(f"{type(self).__name__} takes no initial noise")
-        return torch.randn(batch, *self.noise_shape, generator=generator, device=device)
-
     # -- TensorDict path (VLAWrapperBase.forward calls _predict_chunk) -------------------------
     def _predict_chunk(self, tensordict: TensorDictBase) -> torch.Tensor:
         keys = self._tensor_keys

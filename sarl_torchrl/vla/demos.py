@@ -184,7 +184,7 @@ def run_segment(env, td, seg: Segment, policy, record: list | None, budget: int 
     s0, o0 = td["observation", "state"].clone(), td["observation", "objects"].clone()
     policy.reset()
     scripted = isinstance(policy, SkillVLA)
-    steps, extra, plan = 0, 0, None
+    steps, extra, plan, plan_k = 0, 0, None, 0
     while steps < budget:
         if plan is None or plan_k >= plan.shape[0]:
             plan = policy.act(td["observation", "state"][None], td["observation", "objects"][None], [seg.prompt])[0][:chunk]

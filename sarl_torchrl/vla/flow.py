@@ -196,9 +196,6 @@ class FlowVLA(VLA):
         vla.checkpoint_meta = meta
         return vla
 
-    def save(self, path: str | Path, **meta) -> None:
-        save_flow_net(self.net, path, **meta)
-
     def sample_chunk(self, state, objects, prompts: list[str], noise, obj_mask=None) -> torch.Tensor:
         proprio, feats = featurize(state.float(), objects.float())
         if obj_mask is None:

@@ -72,10 +72,6 @@ class SkillVLA(VLA):
             if i < len(self._programs):
                 self._programs[i], self._prompts[i] = None, None
 
-    def describe(self, prompt: str) -> G.Parse:
-        """The parse of a prompt (for logging and for the docs)."""
-        return G.parse(prompt)
-
     def act(self, state, objects, prompts, noise=None, image=None):
         b = state.shape[0]
         if len(self._programs) != b:

@@ -1,0 +1,6 @@
+"""Candidate-prompt proposers (the paper's VLM): one interface, an offline scripted default."""
+
+from .base import VLM
+from .scripted import SceneVLM
+
+__all__ = ["VLM", "SceneVLM"]

@@ -1,0 +1,86 @@
+"""The proposer interface SARL restricts its prompt space with (paper Section 4.2, Algorithm 2).
+
+A VLM is asked, from the current image and the task instruction, either for ``n`` candidate
+prompts in its own words (:meth:`VLM.propose`, the cache-filling phase) or for ``n`` prompts
+chosen from the prompt cache (:meth:`VLM.select`, once the cache is full). Every public call is
+counted in :attr:`VLM.num_calls`, so a run can show where its VLM queries went (acting, never TD
+backups).
+
+``scene`` is an optional, structured view of the same observation: the object rows
+``("observation", "objects")`` ``[N, 12]`` and proprio ``("observation", "state")`` ``[8]``.
+A real VLM reads the image and ignores it; the offline :class:`~sarl_torchrl.vlm.scripted.SceneVLM`
+perceives the scene from it (colours, shapes, rough positions, what is in the gripper). Neither
+may read success predicates or oracle plans.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+
+
+@dataclass
+class Scene:
+    """What a VLM can see, as tensors for one env: object rows ``[N, 12]`` and proprio ``[8]``."""
+
+    objects: torch.Tensor
+    state: torch.Tensor
+
+
+class VLM(ABC):
+    """Candidate proposer. Subclasses implement :meth:`_propose` and :meth:`_select`."""
+
+    def __init__(self):
+        self.num_calls = 0
+
+    def propose(self, image: torch.Tensor | None, instruction: str, n: int, scene: Scene | None = None) -> list[str]:
+        """Up to ``n`` distinct prompts, open-ended (they may join the prompt cache)."""
+        if n < 1:
+            raise ValueError(f"n must be >= 1, got {n}")
+        self.num_calls += 1
+        out = _distinct(self._propose(image, instruction, n, scene))[:n]
+        if not out:
+            raise RuntimeError(f"{type(self).__name__}.propose returned no prompt")
+        return out
+
+    def select(self, image: torch.Tensor | None, instruction: str, cache: Sequence[str], n: int,
+               scene: Scene | None = None) -> list[str]:
+        """Up to ``n`` distinct prompts, each an entry of ``cache``."""
+        if n < 1:
+            raise ValueError(f"n must be >= 1, got {n}")
+        cache = [c for c in cache if c]
+        if not cache:
+            raise ValueError("select needs a non-empty cache")
+        self.num_calls += 1
+        out = _distinct(self._select(image, instruction, cache, n, scene))[:n]
+        foreign = [p for p in out if p not in cache]
+        if foreign:
+            raise RuntimeError(f"{type(self).__name__}.select returned prompts outside the cache: {foreign}")
+        if not out:
+            raise RuntimeError(f"{type(self).__name__}.select returned no prompt")
+        return out
+
+    @abstractmethod
+    def _propose(self, image, instruction: str, n: int, scene: Scene | None) -> list[str]: ...
+
+    @abstractmethod
+    def _select(self, image, instruction: str, cache: list[str], n: int, scene: Scene | None) -> list[str]: ...
+
+    # Resumable runs save and restore the proposer's randomness with the rest of the state.
+    def state_dict(self) -> dict:
+        return {"num_calls": self.num_calls}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.num_calls = int(state["num_calls"])
+
+
+def _distinct(prompts: Sequence[str]) -> list[str]:
+    seen: list[str] = []
+    for p in prompts:
+        p = " ".join(str(p).split())
+        if p and p not in seen:
+            seen.append(p)
+    return seen

@@ -1,0 +1,211 @@
+"""SceneVLM: an offline stand-in for the paper's VLM, from the instruction text and the visible scene.
+
+It proposes what a VLM asked "which short commands could a robot policy follow next?" tends to
+answer, and nothing it could not know:
+
+- **decompositions in the instruction's own words**, ungrounded: "move the hammer to the plate,
+  then grasp the purple ball" gives "pick up the hammer", "place it on the plate", "grasp the
+  purple ball"; the instruction itself is a candidate too;
+- **attribute prompts** for what it sees: "pick up the gray bar", "place it on the white plate",
+  "put it in the bin", "place it on the red cube";
+- **spatial and size words** where the scene has several of a kind: "place it on the right
+  plate", "place it on the largest plate", "pick up the left cube";
+- **primitives**: motions, "lift up", "move down and grasp", open/close the gripper, and
+  "reset to home".
+
+Each candidate gets a plausibility score from what the image shows and the words of the task:
+prompts about objects the instruction names score higher, and "pick" prompts score higher with
+an empty gripper, "place" prompts with something in it. Proposals and selections are drawn
+without replacement with probability proportional to ``exp(score / noise)``, so ``noise``
+sets how often a less plausible prompt is offered (``noise -> 0``: always the top ``n``).
+
+What it reads: the object rows (colour id, shape id, position, size: what the image shows) and
+proprio (what is between the fingers). It never reads success flags, stages or oracle plans.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+
+from ..envs.tasks import objects as O
+from ..vla import grammar as G
+from .base import VLM, Scene
+
+#: How a VLM names each shape (first: its usual word).
+SHAPE_WORDS = {"cube": "cube", "ball": "ball", "bar": "bar", "plate": "plate", "bin": "bin"}
+RECEPTACLES = ("plate", "bin")
+PRIMITIVES = ("move left", "move right", "move forward", "move backward", "lift up", "move down and grasp",
+              "open the gripper", "close the gripper")
+RESET_HOME = "reset to home"
+_VERBS = r"(?:pick up|put|move|place|stack|grasp|grab|take|bring|lift)"
+_PREPS = r"(?:onto|on top of|on|into|in|to)"
+_CLAUSE = re.compile(rf"^(?:(?P<verb>{_VERBS})\s+)?(?:both\s+)?(?:the\s+)?(?P<obj>.+?)(?:\s+{_PREPS}\s+(?:the\s+)?(?P<rec>.+))?$")
+
+
+class SceneVLM(VLM):
+    """Scripted candidate proposer (see the module docstring).
+
+    Args:
+        noise: sampling temperature over plausibility scores (0 = deterministic top-n).
+        seed: seed of its own generator (it never touches global RNGs).
+        primitives: offer motion/gripper primitives and "reset to home".
+    """
+
+    def __init__(self, noise: float = 0.3, seed: int = 0, primitives: bool = True):
+        super().__init__()
+        if noise < 0:
+            raise ValueError(f"noise must be >= 0, got {noise}")
+        self.noise = float(noise)
+        self.primitives = bool(primitives)
+        self.rng = np.random.default_rng(seed)
+
+    # ------------------------------------------------------------------ interface
+    def _propose(self, image, instruction, n, scene):
+        scores = self.vocabulary(instruction, self._need(scene))
+        return self._draw(scores, n)
+
+    def _select(self, image, instruction, cache, n, scene):
+        known = self.vocabulary(instruction, scene)
+        words = set(_words(instruction))
+        held = G.held_object(scene.state, scene.objects) is not None
+        scores = {p: known.get(p, _overlap_score(p, words, held)) for p in cache}
+        return self._draw(scores, n)
+
+    def state_dict(self) -> dict:
+        return {**super().state_dict(), "rng": self.rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        self.rng.bit_generator.state = state["rng"]
+
+    # ------------------------------------------------------------------ candidates
+    @staticmethod
+    def _need(scene: Scene | None) -> Scene:
+        if scene is None:
+            raise ValueError("SceneVLM perceives the scene from Scene(objects, state); pass scene=")
+        return scene
+
+    def vocabulary(self, instruction: str, scene: Scene | None) -> dict[str, float]:
+        """Every prompt it could say in this scene, with its plausibility score."""
+        scene = self._need(scene)
+        objs, state = scene.objects, scene.state
+        held = G.held_object(state, objs)
+        words = set(_words(instruction))
+        things = [_describe(objs, i) for i in range(objs.shape[0])]
+        movable = [t for t in things if t["shape"] in O.MOVABLE_SHAPES]
+        receptacles = [t for t in things if t["shape"] in RECEPTACLES]
+        out: dict[str, float] = {}
+
+        def add(prompt: str, score: float, kind: str):
+            if kind == "pick":
+                score += 0.6 if held is None else -0.6
+            elif kind == "place":
+                score += 0.6 if held is not None else -0.6
+            out[prompt] = max(out.get(prompt, -math.inf), score)
+
+        add(" ".join(instruction.split()), 0.3, "task")
+        # Decompositions that reuse the instruction's words (ungrounded).
+        for verb, obj, rec in _clauses(instruction):
+            if obj:
+                add(f"pick up the {obj}", 1.0, "pick")
+                if verb in ("grasp", "grab", "take", "pick up"):
+                    add(f"{verb} the {obj}", 0.9, "pick")
+            if rec:
+                add(_place(rec), 1.0, "place")
+        # What it sees: attribute prompts, boosted when the instruction names the colour or shape.
+        for t in movable:
+            add(f"pick up the {t['colour']} {t['noun']}", 0.4 + _mention(t, words), "pick")
+        for t in receptacles:
+            add(_place(f"{t['colour']} {t['noun']}"), 0.4 + _mention(t, words), "place")
+        for t in movable:
+            if t["shape"] == "cube":
+                add(f"place it on the {t['colour']} cube", 0.1 + _mention(t, words) + (0.4 if "stack" in words else 0.0), "place")
+        # Spatial and size words where there are several of a kind.
+        for kind_list, role in ((receptacles, "place"), (movable, "pick")):
+            by_noun: dict[str, list[dict]] = {}
+            for t in kind_list:
+                by_noun.setdefault(t["noun"], []).append(t)
+            for noun, group in by_noun.items():
+                if len(group) < 2:
+                    continue
+                base = 0.3 + (0.4 if noun in words else 0.0)
+                bonus = lambda w: 0.4 if w in words else 0.0  # noqa: E731
+                for side in ("left", "right"):
+                    phrase = f"{side} {noun}" if role == "place" else f"{side} {noun}"
+                    text = _place(phrase) if role == "place" else f"pick up the {phrase}"
+                    add(text, base + bonus(side) + bonus(side + "most"), role)
+                if role == "place":
+                    sizes = [t["size"] for t in group]
+                    if max(sizes) > 1.2 * min(sizes):
+                        add(_place(f"largest {noun}"), base + bonus("largest") + bonus("large"), role)
+                        add(_place(f"smallest {noun}"), base + bonus("smallest") + bonus("small"), role)
+                        add(_place(f"large {noun}"), base + 0.5 * bonus("largest"), role)
+        if self.primitives:
+            for p in PRIMITIVES:
+                add(p, -0.2, "primitive")
+            add(RESET_HOME, 0.0, "primitive")
+        return out
+
+    def _draw(self, scores: dict[str, float], n: int) -> list[str]:
+        prompts = list(scores)
+        s = np.array([scores[p] for p in prompts], dtype=np.float64)
+        if self.noise > 0:
+            keys = s / self.noise + self.rng.gumbel(size=len(s))  # Gumbel-top-n = sampling without replacement
+        else:
+            keys = s + 1e-9 * -np.arange(len(s))
+        order = np.argsort(-keys, kind="stable")
+        return [prompts[i] for i in order[:n]]
+
+
+# ------------------------------------------------------------------------- helpers
+def _words(text: str) -> list[str]:
+    return re.findall(r"[a-z]+", text.lower())
+
+
+def _describe(objects, i: int) -> dict:
+    shape = O.SHAPES[int(objects[i, O.SHAPE])]
+    colour = O.COLOUR_NAMES[int(objects[i, O.COLOUR])]
+    half = objects[i, O.HALF]
+    return {"shape": shape, "noun": SHAPE_WORDS[shape], "colour": colour, "size": float(half[0] * half[1]),
+            "y": float(objects[i, 1])}
+
+
+def _mention(t: dict, words: set[str]) -> float:
+    return 0.4 * (t["colour"] in words) + 0.2 * (t["noun"] in words or t["noun"] + "s" in words)
+
+
+def _place(receptacle: str) -> str:
+    return f"put it in the {receptacle}" if receptacle.split()[-1] in ("bin", "basket", "box") else f"place it on the {receptacle}"
+
+
+def _clauses(instruction: str) -> list[tuple[str | None, str | None, str | None]]:
+    """(verb, object phrase, receptacle phrase) per clause; verbless clauses reuse the last verb."""
+    text = instruction.lower().strip().rstrip(".")
+    parts = [p.strip() for p in re.split(r",\s*then\s+|,\s*and\s+|\s+then\s+|,\s*|\s+and\s+(?=the\s)", text) if p.strip()]
+    out, verb = [], None
+    for part in parts:
+        m = _CLAUSE.match(part)
+        if not m:
+            continue
+        verb = m.group("verb") or verb
+        obj, rec = m.group("obj"), m.group("rec")
+        obj = obj.strip() if obj else None
+        # A colour list ("the red, green and blue cubes") or a bare colour is no object phrase.
+        if obj and (len(obj.split()) > 4 or {"and", "at", "on", "in"} & set(obj.split()) or obj.split()[-1] in O.COLOURS):
+            obj = None
+        out.append((verb, obj, rec.strip() if rec else None))
+    return out
+
+
+def _overlap_score(prompt: str, words: set[str], held: bool) -> float:
+    """Plausibility of a cached prompt it did not generate itself (e.g. a demo's)."""
+    w = _words(prompt)
+    score = 0.2 + 0.5 * len(set(w) & words) / max(len(set(w)), 1)
+    if {"pick", "grasp", "grab"} & set(w):
+        score += -0.6 if held else 0.6
+    if {"place", "put", "drop"} & set(w):
+        score += 0.6 if held else -0.6
+    return score

@@ -1,0 +1,198 @@
+"""SemanticActionSpace: the prompt cache, each decision's candidate set and its action mask.
+
+The paper's in-practice prompt space (Appendix "In-practice Optimizations", Algorithm 2): a cache
+C of at most ``cache_size`` (k) prompts; the semantic action is an index into C, so the action
+spec is ``Categorical(k)`` and each decision's candidate set is a boolean ``action_mask`` over
+those k slots. While C has free slots, a refresh asks the VLM *open-endedly* and its new prompts
+join C; once C is full, the VLM may only *select* from C. At most ``max_candidates`` prompts are
+offered per decision, refreshed at decisions 1, 1 + t_vlm, 1 + 2 t_vlm, ... of each episode and
+reused in between (``GetCandidates``).
+
+The cache list is shared with :class:`~sarl_torchrl.transforms.vla.VLATransform` (pass it as
+that transform's ``prompts``), which turns the chosen index into the prompt string; this
+transform sits after it, so the VLM sees the observation (and image) at each decision end and
+its candidates are in the *next* observation: the replay buffer then holds the next state's mask
+and TD backups never call the VLM. Put TorchRL's :class:`~torchrl.envs.transforms.ActionMask`
+after it to keep the action spec's mask in step (``env.rand_action()`` then samples candidates).
+
+Counts its VLM calls (:attr:`num_vlm_calls`), writes the candidate prompts (joined by " | ") at
+``candidates_key`` for logs, rejects a chosen action outside the mask, and saves/restores the
+cache, the refresh clocks and the VLM's randomness with the module's ``state_dict``.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import Binary, Composite, NonTensor
+from torchrl.envs.transforms import Transform
+
+from ..envs.maniskill import OBJECTS_KEY
+from ..vlm.base import VLM, Scene
+
+STATE_KEY = ("observation", "state")
+IMAGE_KEY = ("observation", "image")
+CANDIDATE_SEPARATOR = " | "
+
+
+class SemanticActionSpace(Transform):
+    """Prompt cache + per-decision candidate mask (see the module docstring).
+
+    Args:
+        vlm: the candidate proposer.
+        cache: the prompt list shared with ``VLATransform`` (length k; ``""`` = free slot).
+        instruction: the task instruction the VLM is given.
+        max_candidates: ``outer_policy.max_candidates``.
+        t_vlm: refresh period in decisions (``t_vlm``; 1 = refresh every decision).
+        mask_key, action_key, candidates_key: output / checked keys.
+    """
+
+    def __init__(self, vlm: VLM, cache: list[str], instruction: str, *, max_candidates: int, t_vlm: int = 1,
+                 mask_key: NestedKey = "action_mask", action_key: NestedKey = "action",
+                 candidates_key: NestedKey = "candidates"):
+        if len(cache) < 1:
+            raise ValueError("the prompt cache needs at least one slot")
+        if max_candidates < 1 or t_vlm < 1:
+            raise ValueError(f"max_candidates and t_vlm must be >= 1, got {max_candidates}, {t_vlm}")
+        super().__init__(in_keys=[], out_keys=[mask_key, candidates_key], in_keys_inv=[action_key], out_keys_inv=[action_key])
+        self.vlm, self.cache, self.instruction = vlm, cache, instruction
+        self.max_candidates, self.t_vlm = int(max_candidates), int(t_vlm)
+        self.mask_key, self.action_key, self.candidates_key = mask_key, action_key, candidates_key
+        self._t: list[int] = []          # per env: 1-based index of the decision about to be taken
+        self._prev: list[list[int]] = []  # per env: the current candidate slots
+        self.num_vlm_calls = 0
+
+    # -------------------------------------------------------------------- the cache
+    @property
+    def cache_size(self) -> int:
+        return len(self.cache)
+
+    @property
+    def filled(self) -> int:
+        return sum(1 for p in self.cache if p)
+
+    @property
+    def full(self) -> bool:
+        return self.filled >= self.cache_size
+
+    def index(self, prompt: str) -> int | None:
+        try:
+            return self.cache.index(prompt)
+        except ValueError:
+            return None
+
+    def add_prompts(self, prompts: Sequence[str]) -> list[int]:
+        """Put prompts into free slots (demo prompts join C); returns their slots."""
+        slots = []
+        for p in prompts:
+            p = " ".join(p.split())
+            if not p:
+                raise ValueError("empty prompt")
+            i = self.index(p)
+            if i is None:
+                if self.full:
+                    raise ValueError(f"prompt cache is full ({self.cache_size}); cannot add {p!r}")
+                i = self.cache.index("")
+                self.cache[i] = p
+            slots.append(i)
+        return slots
+
+    # -------------------------------------------------------------------- candidates
+    def _scene(self, td: TensorDictBase, b: int, i: int) -> tuple[torch.Tensor | None, Scene | None]:
+        objects, state, image = td.get(OBJECTS_KEY, None), td.get(STATE_KEY, None), td.get(IMAGE_KEY, None)
+        scene = None
+        if objects is not None and state is not None:
+            scene = Scene(objects.reshape(b, *objects.shape[-2:])[i], state.reshape(b, -1)[i])
+        img = None if image is None else image.reshape(b, *image.shape[-3:])[i]
+        return img, scene
+
+    def _get_candidates(self, td: TensorDictBase, b: int, i: int) -> list[int]:
+        """GetCandidates of Algorithm 2 for env ``i`` at its decision ``self._t[i]``."""
+        if (self._t[i] - 1) % self.t_vlm != 0 and self._prev[i]:
+            return self._prev[i]
+        image, scene = self._scene(td, b, i)
+        self.num_vlm_calls += 1
+        if not self.full:
+            proposals = self.vlm.propose(image, self.instruction, self.max_candidates, scene=scene)
+            for p in proposals:
+                if self.index(p) is None and not self.full:
+                    self.cache[self.cache.index("")] = p
+            slots = [s for s in (self.index(p) for p in proposals) if s is not None]
+            if slots:
+                return slots
+            self.num_vlm_calls += 1  # every proposal was new and the cache filled up: select instead
+        chosen = self.vlm.select(image, self.instruction, [p for p in self.cache if p], self.max_candidates, scene=scene)
+        return [self.index(p) for p in chosen]
+
+    def _write(self, td: TensorDictBase, b: int, envs: Sequence[int]) -> TensorDictBase:
+        shape = td.batch_size
+        old = td.get(self.mask_key, None)
+        mask = old.reshape(b, -1).clone() if old is not None and old.shape[-1] == self.cache_size else \
+            torch.zeros(b, self.cache_size, dtype=torch.bool, device=td.device)
+        for i in envs:
+            slots = self._get_candidates(td, b, i)
+            self._prev[i] = slots
+            mask[i] = False
+            mask[i, slots] = True
+        td.set(self.mask_key, mask.reshape(*shape, self.cache_size))
+        texts = [CANDIDATE_SEPARATOR.join(self.cache[s] for s in self._prev[i]) for i in range(b)]
+        td.set_non_tensor(self.candidates_key, texts[0] if len(shape) == 0 else texts)
+        return td
+
+    def candidates(self, env: int = 0) -> list[str]:
+        """The prompts currently offered to env ``env``."""
+        return [self.cache[s] for s in self._prev[env]]
+
+    # -------------------------------------------------------------------- TorchRL hooks
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        b = int(tensordict_reset.batch_size.numel())
+        if len(self._t) != b:
+            self._t, self._prev = [1] * b, [[] for _ in range(b)]
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        envs = list(range(b)) if mask is None else mask.reshape(-1).nonzero().squeeze(-1).tolist()
+        for i in envs:
+            self._t[i], self._prev[i] = 1, []
+        return self._write(tensordict_reset, b, envs)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        b = int(next_tensordict.batch_size.numel())
+        for i in range(b):
+            self._t[i] += 1
+        return self._write(next_tensordict, b, range(b))
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(self.action_key)
+        b = int(action.numel())
+        if not self._prev or len(self._prev) != b:
+            raise RuntimeError("SemanticActionSpace: step before reset")
+        for i, a in enumerate(action.reshape(-1).tolist()):
+            if a not in self._prev[i]:
+                raise ValueError(f"action {a} ({self.cache[a]!r}) is not a candidate of env {i}: "
+                                 f"{[(s, self.cache[s]) for s in self._prev[i]]}")
+        return tensordict
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        shape, dev = observation_spec.shape, observation_spec.device
+        observation_spec[self.mask_key] = Binary(n=self.cache_size, shape=(*shape, self.cache_size), dtype=torch.bool, device=dev)
+        observation_spec[self.candidates_key] = NonTensor(shape=shape, example_data="a | b", device=dev)
+        return observation_spec
+
+    # -------------------------------------------------------------------- persistence
+    def get_extra_state(self) -> dict:
+        return {"cache": list(self.cache), "t": list(self._t), "prev": [list(p) for p in self._prev],
+                "num_vlm_calls": self.num_vlm_calls, "vlm": self.vlm.state_dict()}
+
+    def set_extra_state(self, state: dict) -> None:
+        if len(state["cache"]) != self.cache_size:
+            raise ValueError(f"saved cache has {len(state['cache'])} slots, this one {self.cache_size}")
+        self.cache[:] = state["cache"]  # in place: VLATransform holds the same list
+        self._t, self._prev = list(state["t"]), [list(p) for p in state["prev"]]
+        self.num_vlm_calls = int(state["num_vlm_calls"])
+        self.vlm.load_state_dict(state["vlm"])
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(cache={self.filled}/{self.cache_size}, max_candidates={self.max_candidates}, "
+                f"t_vlm={self.t_vlm}, vlm={type(self.vlm).__name__})")

@@ -22,6 +22,7 @@ cache, the refresh clocks and the VLM's randomness with the module's ``state_dic
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from typing import Sequence
 
 import torch
@@ -64,6 +65,16 @@ class SemanticActionSpace(Transform):
         self._t: list[int] = []          # per env: 1-based index of the decision about to be taken
         self._prev: list[list[int]] = []  # per env: the current candidate slots
         self.num_vlm_calls = 0
+        self._operator = False
+
+    @contextmanager
+    def operator(self):
+        """Accept any filled cache slot as the action (demos: the operator is not limited to the VLM's candidates)."""
+        self._operator = True
+        try:
+            yield self
+        finally:
+            self._operator = False
 
     # -------------------------------------------------------------------- the cache
     @property
@@ -169,6 +180,8 @@ class SemanticActionSpace(Transform):
         if not self._prev or len(self._prev) != b:
             raise RuntimeError("SemanticActionSpace: step before reset")
         for i, a in enumerate(action.reshape(-1).tolist()):
+            if self._operator and 0 <= a < self.cache_size and self.cache[a]:
+                continue
             if a not in self._prev[i]:
                 raise ValueError(f"action {a} ({self.cache[a]!r}) is not a candidate of env {i}: "
                                  f"{[(s, self.cache[s]) for s in self._prev[i]]}")

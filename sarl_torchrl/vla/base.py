@@ -105,6 +105,15 @@ class VLA(VLAWrapperBase):
     def reset(self, mask: torch.Tensor | None = None) -> None:
         """Forget internal state for the masked envs (all when ``mask`` is None)."""
 
+    def get_rng_state(self) -> torch.Tensor | None:
+        """State of the VLA's own sampling generator (``self._gen``), for resumable runs."""
+        gen = getattr(self, "_gen", None)
+        return None if gen is None else gen.get_state()
+
+    def set_rng_state(self, state: torch.Tensor | None) -> None:
+        if state is not None:
+            self._gen.set_state(state)
+
     # -- TensorDict path (VLAWrapperBase.forward calls _predict_chunk) -------------------------
     def _predict_chunk(self, tensordict: TensorDictBase) -> torch.Tensor:
         keys = self._tensor_keys

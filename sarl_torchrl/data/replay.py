@@ -1,0 +1,54 @@
+"""Replay buffer of decisions: (s, l, r, s', done, candidate mask of s').
+
+Algorithm 2 caches the next state's candidate set with each transition, so a TD backup reads the
+mask from storage and never calls the VLM. A transition is the TorchRL step tensordict of one
+decision, reduced to tensors: the observation (proprio, object rows and, for pixel runs, the
+64x64 image), ``"action"`` (the cache slot), ``"action_mask"`` (the candidates it was chosen
+from) and under ``"next"`` the next observation, ``"reward"`` (summed over the decision's base
+steps), ``"done"``/``"terminated"``/``"truncated"`` and the next ``"action_mask"``. Plus
+``"collected_by"`` (0 random, 1 policy, 2 demo) for bookkeeping.
+
+Storage is TorchRL's: in memory (``LazyTensorStorage``) or memory-mapped on disk
+(``LazyMemmapStorage``, for image buffers that outgrow RAM); ``rb.dumps(dir)`` /
+``rb.loads(dir)`` persist it for resume.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import RandomSampler
+
+OBS_KEYS = (("observation", "state"), ("observation", "objects"), ("observation", "image"))
+TRANSITION_KEYS = (*OBS_KEYS, "action", "action_mask", "collected_by",
+                   *[("next", k) for k in OBS_KEYS],
+                   ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"), ("next", "action_mask"))
+COLLECTED_BY = {"random": 0, "policy": 1, "demo": 2}
+
+
+def transition(step: TensorDictBase, collected_by: str) -> TensorDictBase:
+    """The stored part of one env step's tensordict (the one holding ``"next"``)."""
+    if collected_by not in COLLECTED_BY:
+        raise ValueError(f"collected_by must be one of {sorted(COLLECTED_BY)}")
+    missing = [k for k in ("action", "action_mask", ("next", "action_mask"), ("next", "reward")) if k not in step.keys(True)]
+    if missing:
+        raise KeyError(f"step tensordict lacks {missing} (is SemanticActionSpace in the env?)")
+    out = step.select(*TRANSITION_KEYS, strict=False).clone()
+    out.set("collected_by", torch.full(step.batch_size, COLLECTED_BY[collected_by], dtype=torch.long))
+    return out
+
+
+def make_replay_buffer(capacity: int, batch_size: int, storage: str = "memory", scratch_dir: str | Path | None = None) -> TensorDictReplayBuffer:
+    """A uniform-sampling buffer (with replacement) over ``capacity`` decisions."""
+    if capacity < 1 or batch_size < 1:
+        raise ValueError(f"capacity and batch_size must be >= 1, got {capacity}, {batch_size}")
+    if storage == "memory":
+        store = LazyTensorStorage(capacity)
+    elif storage == "memmap":
+        store = LazyMemmapStorage(capacity, scratch_dir=None if scratch_dir is None else str(scratch_dir))
+    else:
+        raise ValueError(f"storage must be 'memory' or 'memmap', got {storage!r}")
+    return TensorDictReplayBuffer(storage=store, sampler=RandomSampler(), batch_size=batch_size)

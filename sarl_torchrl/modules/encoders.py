@@ -1,0 +1,61 @@
+"""Observation encoders for the semantic Q-function.
+
+``PixelEncoder`` is the paper's critic encoder (Table "SARL hyperparameters": ``sac.cnn_features``
+[32, 32, 32, 32], ``sac.cnn_strides`` [2, 2, 2, 2], ``sac.cnn_padding`` VALID,
+``sac.cnn_latent_dim`` 50) on the 64x64 scene image, with proprio (``outer_policy.state_dim`` 8)
+appended after the latent. ``StateEncoder`` is the fast CPU variant: proprio plus the flattened
+object rows (positions, orientations, sizes, colour and shape ids), i.e. privileged state in
+place of pixels; it is what makes a 100-episode run take minutes instead of hours on 2 cores.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import nn
+
+
+class PixelEncoder(nn.Module):
+    """uint8 image ``[*B, 3, H, W]`` + proprio ``[*B, 8]`` -> features ``[*B, latent + 8]``."""
+
+    def __init__(self, image_size: int = 64, features: Sequence[int] = (32, 32, 32, 32), strides: Sequence[int] = (2, 2, 2, 2),
+                 padding: str = "VALID", latent_dim: int = 50, state_dim: int = 8):
+        super().__init__()
+        if len(features) != len(strides):
+            raise ValueError(f"cnn_features {list(features)} and cnn_strides {list(strides)} differ in length")
+        pad = {"VALID": 0, "SAME": "same"}.get(str(padding).upper())
+        if pad is None:
+            raise ValueError(f"cnn_padding must be VALID or SAME, got {padding!r}")
+        layers, c = [], 3
+        for f, s in zip(features, strides):
+            if pad == "same" and s != 1:
+                raise ValueError("SAME padding with stride > 1 is not supported by torch's Conv2d")
+            layers += [nn.Conv2d(c, f, 3, stride=s, padding=pad), nn.ReLU()]
+            c = f
+        self.conv = nn.Sequential(*layers, nn.Flatten())
+        with torch.no_grad():
+            flat = self.conv(torch.zeros(1, 3, image_size, image_size)).shape[-1]
+        # DrQ-style trunk: linear -> LayerNorm -> tanh keeps the latent bounded.
+        self.trunk = nn.Sequential(nn.Linear(flat, latent_dim), nn.LayerNorm(latent_dim), nn.Tanh())
+        self.out_dim = latent_dim + state_dim
+
+    def forward(self, image: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        batch = image.shape[:-3]
+        x = image.reshape(-1, *image.shape[-3:]).float() / 255.0 - 0.5
+        z = self.trunk(self.conv(x)).reshape(*batch, -1)
+        return torch.cat([z, state.to(z.dtype)], -1)
+
+
+class StateEncoder(nn.Module):
+    """Proprio ``[*B, 8]`` + object rows ``[*B, N, 12]`` -> features ``[*B, 8 + 12 N]`` (no parameters)."""
+
+    def __init__(self, num_objects: int, state_dim: int = 8, object_features: int = 12):
+        super().__init__()
+        self.num_objects = int(num_objects)
+        self.out_dim = state_dim + object_features * self.num_objects
+
+    def forward(self, state: torch.Tensor, objects: torch.Tensor) -> torch.Tensor:
+        if objects.shape[-2] != self.num_objects:
+            raise ValueError(f"StateEncoder built for {self.num_objects} objects, got {objects.shape[-2]}")
+        return torch.cat([state, objects.flatten(-2)], -1)

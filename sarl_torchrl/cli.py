@@ -14,6 +14,7 @@ COMMANDS = {
     "oracle": "sarl_torchrl.recipes.oracle",
     "eval": "sarl_torchrl.recipes.eval",
     "pretrain-vla": "sarl_torchrl.vla.pretrain",
+    "train": "sarl_torchrl.recipes.sarl",
 }
 USAGE = f"usage: sarl <command> [key=value ...]\ncommands: {', '.join(COMMANDS)}"
 

@@ -1,0 +1,67 @@
+# sarl train: SARL (paper Algorithm 2 with the appendix's optimizations) on one task.
+# Keys and defaults are the paper's sim values (Table "SARL hyperparameters"); a task's
+# high_level_step comes from configs/tasks.yaml and gamma = 1 - 1/H from the task horizon H.
+defaults:
+  - vla: flow
+  - _self_
+command: train
+method: sarl
+task: SARL-RightPlateAndBin-v1
+seed: 0
+out: outputs/train
+threads: 1                  # torch intra-op threads (runs side by side thrash with more)
+resume: false               # continue from <out>/checkpoint if it exists
+outer_policy:
+  max_candidates: 4         # |A^t|, prompts offered per decision
+  cache_size: 32            # k, the prompt cache
+  action_dim: ${outer_policy.cache_size}   # one-hot over cached prompts
+  state_dim: 8              # proprio
+  high_level_step: null     # base steps per decision; null = configs/tasks.yaml
+  policy_chunk_size: 5      # base steps per VLA query (paper sim: 10 with pi0.5's chunk)
+  t_vlm: 1                  # refresh candidates every t_vlm decisions
+  obs: state                # state: proprio + object rows (fast on CPU) | pixels: 64x64 "global" camera + proprio
+  image_resolution: [64, 64]
+  camera_names: [global]
+vlm:
+  name: scene               # SceneVLM, offline (vlm/scripted.py)
+  noise: 0.3                # its sampling temperature over plausibility scores
+  primitives: true          # also offer motions, gripper commands and "reset to home"
+sac:
+  batch_size: 256
+  critic_lr: 3.0e-4
+  hidden_dims: [128, 128, 128]
+  cnn_features: [32, 32, 32, 32]
+  cnn_strides: [2, 2, 2, 2]
+  cnn_padding: VALID
+  cnn_latent_dim: 50
+  tau: 0.005
+  critic_reduction: min
+  num_qs: 10
+  dropout_rate: 0.0
+  layer_norm: true          # LayerNorm after each hidden layer of the Q head
+  softmax_temp: 0.03        # T
+  discount: null            # null = 1 - 1/H
+train:
+  num_episodes: 100
+  human_demos: 0            # operator demos (prompt-oracle sequences) seeded before learning
+  learning_starts: 25       # episodes of uniformly random candidates first
+  multi_grad_step: 20       # gradient steps per new transition
+  offline_multi_grad_step: 5   # gradient steps per transition collected before learning starts
+  buffer_size: 100000
+  buffer_storage: memory    # memory | memmap
+  checkpoint_every: 10      # episodes
+eval:
+  eval_every: 50            # training episodes between evaluations
+  num_evaluations: 64
+  at_start: false           # also evaluate before training
+  deterministic: false      # greedy over the mask instead of softmax(Q/T)
+env:
+  sim_backend: cpu
+  reward_mode: sparse
+logger:
+  wandb: true               # offline (WANDB_MODE=offline), under <out>/wandb
+  project: sarl-torchrl
+video:
+  enabled: true             # <out>/video.mp4: the final evaluation's first episodes, prompt on frames
+  episodes: 1
+  fps: 20

@@ -1,0 +1,143 @@
+"""SemanticActionSpace: cache fill/select phases, t_vlm reuse, the mask, errors, persistence."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.envs import ActionMask, Compose, EnvBase, TransformedEnv
+from torchrl.envs.utils import step_mdp
+
+from sarl_torchrl.transforms.prompt_space import SemanticActionSpace
+from sarl_torchrl.vlm.base import VLM
+
+
+class CountingVLM(VLM):
+    """Proposes fresh prompts "p0", "p1", ... and selects the first n cached ones in reverse."""
+
+    def __init__(self):
+        super().__init__()
+        self.next = 0
+
+    def _propose(self, image, instruction, n, scene):
+        assert scene is not None and scene.objects.shape == (2, 12)
+        out = [f"p{self.next + i}" for i in range(n)]
+        self.next += n
+        return out
+
+    def _select(self, image, instruction, cache, n, scene):
+        return list(reversed(cache))[:n]
+
+    def state_dict(self):
+        return {**super().state_dict(), "next": self.next}
+
+    def load_state_dict(self, state):
+        super().load_state_dict(state)
+        self.next = state["next"]
+
+
+class TinyEnv(EnvBase):
+    """Observation state [8] + objects [2, 12]; done after `length` steps."""
+
+    def __init__(self, k: int, length: int = 4):
+        super().__init__()
+        self.length = length
+        self.observation_spec = Composite(observation=Composite(state=Unbounded(8), objects=Unbounded((2, 12))))
+        self.action_spec = Categorical(k)
+        self.reward_spec = Unbounded(1)
+
+    def _obs(self):
+        return TensorDict({"observation": {"state": torch.zeros(8), "objects": torch.zeros(2, 12)}}, [])
+
+    def _reset(self, td=None):
+        self.t = 0
+        out = self._obs()
+        out["done"] = torch.zeros(1, dtype=torch.bool)
+        out["terminated"] = torch.zeros(1, dtype=torch.bool)
+        return out
+
+    def _step(self, td):
+        self.t += 1
+        out = self._obs()
+        done = torch.tensor([self.t >= self.length])
+        out.update({"reward": torch.zeros(1), "done": done, "terminated": done.clone()})
+        return out
+
+    def _set_seed(self, seed):
+        pass
+
+
+def make(k=6, n=2, t_vlm=1, length=4):
+    cache = [""] * k
+    space = SemanticActionSpace(CountingVLM(), cache, "do the task", max_candidates=n, t_vlm=t_vlm)
+    env = TransformedEnv(TinyEnv(k, length), Compose(space, ActionMask()))
+    return env, space, cache
+
+
+def test_fill_then_select_and_mask_matches_candidates():
+    env, space, cache = make(k=6, n=2)
+    td = env.reset()
+    assert cache[:2] == ["p0", "p1"] and td["action_mask"].tolist() == [True, True, False, False, False, False]
+    assert td["candidates"] == "p0 | p1"
+    td = step_mdp(env.step(td.set("action", torch.tensor(1))))
+    td = step_mdp(env.step(td.set("action", torch.tensor(3))))
+    assert space.full and cache == ["p0", "p1", "p2", "p3", "p4", "p5"]
+    td = step_mdp(env.step(td.set("action", torch.tensor(5))))
+    # Full: the VLM only selects from the cache (CountingVLM picks the last two).
+    assert space.candidates() == ["p5", "p4"] and td["action_mask"].nonzero().squeeze(-1).tolist() == [4, 5]
+    assert cache == ["p0", "p1", "p2", "p3", "p4", "p5"]
+    assert space.num_vlm_calls == 4
+
+
+def test_t_vlm_reuses_candidates_between_refreshes():
+    env, space, _ = make(k=32, n=2, t_vlm=3, length=7)
+    td = env.reset()
+    seen = [space.candidates()]
+    while True:
+        td = env.step(td.set("action", torch.tensor(space.cache.index(space.candidates()[0]))))
+        seen.append(space.candidates())
+        if td["next", "done"]:
+            break
+        td = step_mdp(td)
+    # decisions 1..8 (7 steps + the final state): refreshes at 1, 4, 7
+    assert space.num_vlm_calls == 3
+    assert seen[0] == seen[1] == seen[2] != seen[3] == seen[4] == seen[5] != seen[6]
+
+
+def test_actions_outside_the_mask_are_rejected_and_rand_action_respects_it():
+    env, space, _ = make(k=6, n=2)
+    td = env.reset()
+    with pytest.raises(ValueError, match="not a candidate"):
+        env.step(td.clone().set("action", torch.tensor(4)))
+    for _ in range(20):
+        a = env.full_action_spec["action"].rand()
+        assert bool(td["action_mask"][a])
+    with space.operator():  # demos may send any cached prompt
+        space._prev = [[0]]
+        env.step(td.clone().set("action", torch.tensor(1)))
+
+
+def test_demo_prompts_join_the_cache_and_a_full_cache_refuses_new_ones():
+    env, space, cache = make(k=3, n=1)
+    env.reset()
+    assert space.add_prompts(["pick up the red cube", "p0"]) == [1, 0]
+    assert space.add_prompts(["put it in the bin"]) == [2]
+    with pytest.raises(ValueError, match="full"):
+        space.add_prompts(["one more"])
+
+
+def test_state_dict_restores_cache_in_place_and_the_clock():
+    env, space, cache = make(k=6, n=2, t_vlm=2)
+    td = env.reset()
+    env.step(td.set("action", torch.tensor(0)))
+    state = space.state_dict()
+    env2, space2, cache2 = make(k=6, n=2, t_vlm=2)
+    space2.load_state_dict(state)
+    assert cache2 == cache and space2.cache is cache2  # VLATransform's list is the same object
+    assert space2._t == space._t and space2.num_vlm_calls == space.num_vlm_calls and space2.vlm.next == space.vlm.next
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError):
+        SemanticActionSpace(CountingVLM(), [], "x", max_candidates=2)
+    with pytest.raises(ValueError):
+        SemanticActionSpace(CountingVLM(), [""], "x", max_candidates=0)

@@ -1,0 +1,49 @@
+"""The decision replay buffer: what a transition holds, sampling, persistence."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from sarl_torchrl.data import make_replay_buffer, transition
+
+
+def step_td(i: int) -> TensorDict:
+    return TensorDict({
+        "observation": {"state": torch.full((8,), float(i)), "objects": torch.zeros(2, 12)},
+        "action": torch.tensor(i % 4), "action_mask": torch.tensor([True, True, False, True]), "prompt": "ignored",
+        "next": {"observation": {"state": torch.full((8,), i + 1.0), "objects": torch.zeros(2, 12)},
+                 "reward": torch.tensor([float(i)]), "done": torch.tensor([False]), "terminated": torch.tensor([False]),
+                 "truncated": torch.tensor([False]), "action_mask": torch.tensor([False, True, True, False]),
+                 "episode_reward": torch.tensor([1.0])}}, [])
+
+
+def test_transition_keeps_the_next_candidate_mask_and_drops_logs():
+    t = transition(step_td(3), "policy")
+    assert t["next", "action_mask"].tolist() == [False, True, True, False]
+    assert t["collected_by"].item() == 1 and "prompt" not in t.keys() and ("next", "episode_reward") not in t.keys(True)
+    with pytest.raises(KeyError, match="SemanticActionSpace"):
+        transition(step_td(0).exclude(("next", "action_mask")), "policy")
+    with pytest.raises(ValueError):
+        transition(step_td(0), "teleop")
+
+
+@pytest.mark.parametrize("storage", ["memory", "memmap"])
+def test_sample_and_dumps_loads_roundtrip(tmp_path, storage):
+    rb = make_replay_buffer(100, batch_size=16, storage=storage, scratch_dir=tmp_path / "mm")
+    for i in range(10):
+        rb.extend(transition(step_td(i), "random").unsqueeze(0))
+    b = rb.sample()
+    assert b.batch_size == (16,) and b["next", "action_mask"].shape == (16, 4)
+    assert torch.equal(b["next", "observation", "state"], b["observation", "state"] + 1)
+    rb.dumps(tmp_path / "saved")
+    rb2 = make_replay_buffer(100, batch_size=16, storage=storage, scratch_dir=tmp_path / "mm2")
+    rb2.loads(tmp_path / "saved")
+    assert len(rb2) == 10
+    assert torch.equal(rb2[:]["next", "reward"], rb[:]["next", "reward"])
+
+
+def test_bad_buffer_arguments():
+    with pytest.raises(ValueError):
+        make_replay_buffer(0, 1)
+    with pytest.raises(ValueError, match="storage"):
+        make_replay_buffer(10, 1, storage="cloud")

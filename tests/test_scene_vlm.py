@@ -1,0 +1,93 @@
+"""SceneVLM: proposals from the instruction and the visible scene, selection from the cache."""
+
+import pytest
+import torch
+
+from sarl_torchrl.envs.tasks import objects as O
+from sarl_torchrl.vlm.base import Scene, VLM
+from sarl_torchrl.vlm.scripted import SceneVLM, _clauses
+
+INSTR = "move the hammer to the plate, then grasp the purple ball"
+
+
+def _row(name_shape, colour, x, y, z, half):
+    return [x, y, z, 1, 0, 0, 0, *half, O.COLOUR_NAMES.index(colour), O.SHAPES.index(name_shape)]
+
+
+def hammer_scene(held: bool) -> Scene:
+    bar_pos = (0.0, 0.0, 0.12) if held else (0.05, -0.1, 0.02)
+    objects = torch.tensor([
+        _row("bar", "gray", *bar_pos, (0.08, 0.015, 0.015)),
+        _row("ball", "purple", -0.05, 0.12, 0.02, (0.02, 0.02, 0.02)),
+        _row("plate", "white", 0.1, 0.1, 0.004, (0.08, 0.08, 0.004)),
+        _row("cube", "orange", -0.1, -0.15, 0.02, (0.02, 0.02, 0.02)),
+    ])
+    state = torch.tensor([0.0, 0.0, 0.12 if held else 0.3, 1, 0, 0, 0, 0.03 if held else 0.08])
+    return Scene(objects, state)
+
+
+def test_instruction_is_decomposed_in_its_own_words():
+    assert _clauses(INSTR) == [("move", "hammer", "plate"), ("grasp", "purple ball", None)]
+    voc = SceneVLM().vocabulary(INSTR, hammer_scene(False))
+    for p in ("pick up the hammer", "place it on the plate", "grasp the purple ball", INSTR,  # ungrounded decomposition
+              "pick up the gray bar", "place it on the white plate", "pick up the orange cube",  # what it sees
+              "reset to home", "open the gripper"):
+        assert p in voc, p
+
+
+def test_gripper_state_flips_pick_and_place_plausibility():
+    empty = SceneVLM().vocabulary(INSTR, hammer_scene(False))
+    held = SceneVLM().vocabulary(INSTR, hammer_scene(True))
+    assert empty["pick up the gray bar"] > empty["place it on the white plate"]
+    assert held["place it on the white plate"] > held["pick up the gray bar"]
+    top = SceneVLM(noise=0.0).propose(None, INSTR, 2, scene=hammer_scene(True))
+    assert all(p.startswith("place") or p.startswith("put") for p in top)
+
+
+def test_propose_and_select_contract():
+    vlm = SceneVLM(noise=0.5, seed=3)
+    props = vlm.propose(None, INSTR, 4, scene=hammer_scene(False))
+    assert len(props) == 4 and len(set(props)) == 4
+    cache = ["pick up the gray bar", "place it on the white plate", "a prompt from a demo", "lift up"]
+    for _ in range(20):
+        sel = vlm.select(None, INSTR, cache, 3, scene=hammer_scene(False))
+        assert len(sel) == 3 and set(sel) <= set(cache)
+    assert vlm.num_calls == 21
+    with pytest.raises(ValueError, match="scene"):
+        vlm.propose(None, INSTR, 4)
+    with pytest.raises(ValueError, match="non-empty"):
+        vlm.select(None, INSTR, ["", ""], 2, scene=hammer_scene(False))
+
+
+def test_noise_zero_is_deterministic_and_seeds_reproduce():
+    a = [SceneVLM(noise=0.0).propose(None, INSTR, 4, scene=hammer_scene(False)) for _ in range(3)]
+    assert a[0] == a[1] == a[2]
+    x, y = SceneVLM(noise=1.0, seed=7), SceneVLM(noise=1.0, seed=7)
+    assert [x.propose(None, INSTR, 4, scene=hammer_scene(False)) for _ in range(5)] == \
+           [y.propose(None, INSTR, 4, scene=hammer_scene(False)) for _ in range(5)]
+    # Higher noise offers a wider variety of prompts.
+    spread = lambda v: len({p for _ in range(50) for p in v.propose(None, INSTR, 4, scene=hammer_scene(False))})  # noqa: E731
+    assert spread(SceneVLM(noise=2.0)) > spread(SceneVLM(noise=0.05))
+
+
+def test_state_dict_restores_its_randomness():
+    v = SceneVLM(noise=1.0, seed=1)
+    v.propose(None, INSTR, 4, scene=hammer_scene(False))
+    saved = v.state_dict()
+    after = [v.propose(None, INSTR, 4, scene=hammer_scene(False)) for _ in range(3)]
+    w = SceneVLM(noise=1.0, seed=99)
+    w.load_state_dict(saved)
+    assert [w.propose(None, INSTR, 4, scene=hammer_scene(False)) for _ in range(3)] == after
+    assert w.num_calls == 4
+
+
+def test_a_vlm_returning_foreign_prompts_on_select_is_an_error():
+    class Bad(VLM):
+        def _propose(self, image, instruction, n, scene):
+            return ["x"]
+
+        def _select(self, image, instruction, cache, n, scene):
+            return ["not in the cache"]
+
+    with pytest.raises(RuntimeError, match="outside the cache"):
+        Bad().select(None, "task", ["a"], 1)

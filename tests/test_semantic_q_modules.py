@@ -1,0 +1,55 @@
+"""Encoders, the Q head and the Boltzmann actor: shapes, the paper's CNN, masks respected."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from sarl_torchrl.modules import BoltzmannActor, PixelEncoder, StateEncoder, make_semantic_q
+from sarl_torchrl.modules.actor import masked_softmax
+
+
+def test_pixel_encoder_is_the_papers_cnn():
+    enc = PixelEncoder(64, (32, 32, 32, 32), (2, 2, 2, 2), "VALID", 50, 8)
+    convs = [m for m in enc.conv if isinstance(m, torch.nn.Conv2d)]
+    assert [c.out_channels for c in convs] == [32] * 4 and all(c.stride == (2, 2) and c.padding == (0, 0) for c in convs)
+    # 64 -> 31 -> 15 -> 7 -> 3 with 3x3 VALID stride-2 convolutions
+    assert enc.trunk[0].in_features == 32 * 3 * 3 and enc.trunk[0].out_features == 50
+    out = enc(torch.randint(0, 256, (5, 3, 64, 64), dtype=torch.uint8), torch.randn(5, 8))
+    assert out.shape == (5, 58) and enc.out_dim == 58
+    with pytest.raises(ValueError, match="padding"):
+        PixelEncoder(padding="FULL")
+
+
+def test_state_encoder_and_heads():
+    enc = StateEncoder(num_objects=3)
+    assert enc(torch.randn(4, 8), torch.randn(4, 3, 12)).shape == (4, 8 + 36)
+    with pytest.raises(ValueError, match="3 objects"):
+        enc(torch.randn(4, 8), torch.randn(4, 2, 12))
+    encoder, head = make_semantic_q(32, obs="state", num_objects=3)
+    td = TensorDict({"observation": {"state": torch.randn(4, 8), "objects": torch.randn(4, 3, 12)}}, [4])
+    assert head(encoder(td))["action_value"].shape == (4, 32)
+    encoder, head = make_semantic_q(16, obs="pixels")
+    td = TensorDict({"observation": {"state": torch.randn(2, 8), "image": torch.zeros(2, 3, 64, 64, dtype=torch.uint8)}}, [2])
+    assert head(encoder(td))["action_value"].shape == (2, 16)
+    with pytest.raises(ValueError):
+        make_semantic_q(8, obs="lidar")
+
+
+def test_masked_softmax_and_actor_respect_the_mask():
+    q = torch.tensor([[5.0, 0.0, 1.0, 9.0]])
+    mask = torch.tensor([[False, True, True, False]])
+    p = masked_softmax(q, mask, 1.0)
+    assert p[0, 0] == 0 and p[0, 3] == 0 and p[0, 1:3].sum().item() == pytest.approx(1.0)
+    actor = BoltzmannActor(lambda td: q.expand(td.batch_size[0], 4), temperature=1.0)
+    td = TensorDict({"action_mask": mask.expand(2000, 4)}, [2000])
+    a = actor(td)["action"]
+    assert set(a.tolist()) == {1, 2}
+    assert (a == 2).float().mean().item() == pytest.approx(p[0, 2].item(), abs=0.04)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        assert set(actor(td.clone())["action"].tolist()) == {2}
+    uniform = BoltzmannActor(lambda td: q, temperature=1.0, uniform=True)
+    u = uniform(TensorDict({"action_mask": mask.expand(2000, 4)}, [2000]))["action"]
+    assert (u == 1).float().mean().item() == pytest.approx(0.5, abs=0.05)
+    with pytest.raises(ValueError, match="empty"):
+        masked_softmax(q, torch.zeros_like(mask), 1.0)

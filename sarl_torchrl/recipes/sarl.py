@@ -222,11 +222,22 @@ class SARLRun:
                          "diag": self.diag, "wall": self.wall_before + (time.perf_counter() - self._t0)},
             "buffer_len": len(self.rb),
         }, tmp / "state.pt")
-        shutil.rmtree(self.ckpt_dir, ignore_errors=True)
+        # Never a moment without a whole checkpoint on disk: old -> .old, new -> in place, drop .old.
+        old = self.out / "checkpoint.old"
+        shutil.rmtree(old, ignore_errors=True)
+        if self.ckpt_dir.exists():
+            os.replace(self.ckpt_dir, old)
         os.replace(tmp, self.ckpt_dir)
+        shutil.rmtree(old, ignore_errors=True)
 
-    def load(self) -> None:
-        state = torch.load(self.ckpt_dir / "state.pt", weights_only=False)
+    def _existing_checkpoint(self) -> Path | None:
+        for d in (self.ckpt_dir, self.out / "checkpoint.old"):  # .old: killed between the two renames
+            if (d / "state.pt").exists():
+                return d
+        return None
+
+    def load(self, ckpt: Path) -> None:
+        state = torch.load(ckpt / "state.pt", weights_only=False)
         self.loss.load_state_dict(state["loss"])
         self.optim.load_state_dict(state["optim"])
         self.space.load_state_dict(state["space"])
@@ -235,7 +246,7 @@ class SARLRun:
         np.random.set_state(state["numpy_rng"])
         random.setstate(state["python_rng"])
         if state["buffer_len"]:
-            self.rb.loads(self.ckpt_dir / "buffer")
+            self.rb.loads(ckpt / "buffer")
         if len(self.rb) != state["buffer_len"]:
             raise RuntimeError(f"checkpoint buffer has {len(self.rb)} transitions, expected {state['buffer_len']}")
         p = state["progress"]
@@ -249,8 +260,9 @@ class SARLRun:
         cfg, tr = self.cfg, self.cfg.train
         self._t0 = time.perf_counter()
         resumed = False
-        if bool(cfg.resume) and (self.ckpt_dir / "state.pt").exists():
-            self.load()
+        ckpt = self._existing_checkpoint() if bool(cfg.resume) else None
+        if ckpt is not None:
+            self.load(ckpt)
             resumed = True
         logger = self._logger()
         n_eps, starts = int(tr.num_episodes), int(tr.learning_starts)
@@ -284,6 +296,7 @@ class SARLRun:
                                 eval=None if not self.evals else self.evals[-1]["success_rate"])
                 if self.episode % int(tr.checkpoint_every) == 0 or self.episode == n_eps:
                     self.save()
+                    write_csv(self.out / "episodes.csv", self.episode_rows)  # readable while it runs
         finally:
             bar.close()
             logger.close()
@@ -386,7 +399,8 @@ def _plot_curve(path: Path, evals: list[dict], rows: list[dict], task: str, star
     ax.set_ylabel("success rate")
     ax.set_ylim(-0.02, 1.02)
     ax.set_title(f"SARL on {task}", fontsize=9)
-    ax.legend(fontsize=7, loc="upper left")
+    if rows or evals:
+        ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)

@@ -33,7 +33,7 @@ def test_recipe_runs_a_few_episodes_and_writes_its_outputs(tmp_path):
     assert 0.0 <= diag["oracle_prompt_in_candidates"] <= 1.0 and sum(diag["decisions"]) == sum(decisions)
     cached = [p for p in s["prompt_cache"] if p]
     assert len(cached) == len(set(cached)) > 0
-    assert s["gamma"] == pytest.approx(1 - 1 / s["horizon"])
+    assert s["gamma"] == pytest.approx(1 - 1 / s["decision_horizon"]) and s["decision_horizon"] == -(-s["horizon"] // s["high_level_step"])
     for f in ("curve.png", "video.mp4", "evals.csv", "checkpoint/state.pt"):
         assert (tmp_path / f).exists(), f
 

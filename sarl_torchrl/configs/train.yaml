@@ -1,6 +1,8 @@
 # sarl train: SARL (paper Algorithm 2 with the appendix's optimizations) on one task.
 # Keys and defaults are the paper's sim values (Table "SARL hyperparameters"); a task's
-# high_level_step comes from configs/tasks.yaml and gamma = 1 - 1/H from the task horizon H.
+# high_level_step comes from configs/tasks.yaml. gamma = 1 - 1/H with H counted in decisions (the
+# semantic MDP's steps): with H in base steps (~240) gamma ~ 0.996 per decision, and the min over
+# 10 target critics then drags every value of a sparse-reward task far below zero (measured: -0.9).
 defaults:
   - vla: flow
   - _self_
@@ -40,7 +42,7 @@ sac:
   dropout_rate: 0.0
   layer_norm: true          # LayerNorm after each hidden layer of the Q head
   softmax_temp: 0.03        # T
-  discount: null            # null = 1 - 1/H
+  discount: null            # null = 1 - 1/H, H = decisions per episode (ceil(horizon / high_level_step))
 train:
   num_episodes: 100
   human_demos: 0            # operator demos (prompt-oracle sequences) seeded before learning
@@ -57,7 +59,8 @@ eval:
   deterministic: false      # greedy over the mask instead of softmax(Q/T)
 env:
   sim_backend: cpu
-  reward_mode: sparse
+  reward_mode: sparse       # sparse (success) | stage_progress (+ stage_bonus per stage a decision completes) | dense | normalized_dense
+  stage_bonus: 1.0
 logger:
   wandb: true               # offline (WANDB_MODE=offline), under <out>/wandb
   project: sarl-torchrl

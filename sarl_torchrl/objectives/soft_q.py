@@ -123,15 +123,17 @@ class SemanticSoftQLoss(LossModule):
 
     # ------------------------------------------------------------------ the loss
     @torch.no_grad()
-    def target(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(y, V(s'))``, both ``[*B]``."""
+    def target(self, td: TensorDictBase, next_online: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(y, V(s'))``, both ``[*B]``; ``next_online`` = the online ensemble's mean Q(s', .) if known."""
         k = self.tensor_keys
         nxt = td.get("next")
         mask = nxt.get(k.action_mask).bool()
         terminated = nxt.get(k.terminated).reshape(mask.shape[:-1]).bool()
         # A terminal state's mask does not matter (its value is cut); keep softmax defined there.
         mask = torch.where(terminated.unsqueeze(-1) & ~mask.any(-1, keepdim=True), torch.ones_like(mask), mask)
-        pi = masked_softmax(self.action_values(nxt).mean(0), mask, self.softmax_temp)
+        if next_online is None:
+            next_online = self.action_values(nxt).mean(0)
+        pi = masked_softmax(next_online, mask, self.softmax_temp)
         qbar = self._reduce(self.action_values(nxt, target=True))
         v = torch.where(mask, pi * qbar, torch.zeros_like(qbar)).sum(-1)
         r = nxt.get(k.reward).reshape(v.shape)
@@ -140,8 +142,13 @@ class SemanticSoftQLoss(LossModule):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         k = self.tensor_keys
-        y, v = self.target(tensordict)
-        q = self.action_values(tensordict)                                   # [E, *B, k]
+        # One online pass over s and s' together (s' only feeds the policy in the target).
+        keys = self.encoder.in_keys
+        b = tensordict.shape[0]
+        both = torch.cat([tensordict.select(*keys), tensordict.get("next").select(*keys)], 0)
+        q_both = self.action_values(both)                                      # [E, 2B, k]
+        q = q_both[:, :b]
+        y, v = self.target(tensordict, next_online=q_both[:, b:].detach().mean(0))
         a = tensordict.get(k.action).long().reshape(q.shape[1:-1])
         q_taken = q.gather(-1, a.unsqueeze(0).unsqueeze(-1).expand(q.shape[0], *a.shape, 1)).squeeze(-1)  # [E, *B]
         loss = (q_taken - y.unsqueeze(0)).pow(2).mean()

@@ -43,6 +43,7 @@ from ..envs.oracle import PROMPT_ORACLES
 from ..modules import BoltzmannActor, make_semantic_q
 from ..objectives import SemanticSoftQLoss
 from ..transforms.prompt_space import SemanticActionSpace
+from ..transforms.stage_reward import StageProgressReward
 from ..transforms.vla import VLATransform
 from ..utils.outputs import caption, write_csv, write_summary, write_video
 from .eval import high_level_step, make_vla
@@ -83,21 +84,25 @@ class SARLRun:
         np.random.seed(self.seed)
         torch.set_num_threads(int(cfg.threads))
         self.pixels = op.obs == "pixels"
-        self.base = ManiSkillEnv(self.task, sim_backend=cfg.env.sim_backend, reward_mode=cfg.env.reward_mode,
+        progress = cfg.env.reward_mode == "stage_progress"
+        self.base = ManiSkillEnv(self.task, sim_backend=cfg.env.sim_backend, reward_mode="sparse" if progress else cfg.env.reward_mode,
                                  image_size=int(op.image_resolution[0]))
         self.horizon = int(self.base.max_episode_steps)
-        self.gamma = float(sac.discount) if sac.discount is not None else 1.0 - 1.0 / self.horizon
+        self.hls = high_level_step(cfg, self.task)
+        # H in the semantic MDP's own steps (decisions); see the note in configs/train.yaml.
+        self.decision_horizon = -(-self.horizon // self.hls)
+        self.gamma = float(sac.discount) if sac.discount is not None else 1.0 - 1.0 / self.decision_horizon
         self.vla = make_vla(cfg, self.seed)
         self.vlm = make_vlm(cfg, self.seed)
         self.cache: list[str] = [""] * int(op.cache_size)
-        self.hls = high_level_step(cfg, self.task)
         self.frames: list[np.ndarray] = []
         self.recording: dict = {"on": False, "label": ""}
         self.vt = VLATransform(self.vla, self.cache, high_level_step=self.hls, policy_chunk_size=int(op.policy_chunk_size),
                                render_image=self.pixels, on_base_step=self._grab)
         self.space = SemanticActionSpace(self.vlm, self.cache, self.base.instruction, max_candidates=int(op.max_candidates),
                                          t_vlm=int(op.t_vlm))
-        self.env = TransformedEnv(self.base, Compose(self.vt, self.space, ActionMask(), StepCounter(), RewardSum()))
+        extra = [StageProgressReward(self.base.stage_names, float(cfg.env.stage_bonus))] if progress else []
+        self.env = TransformedEnv(self.base, Compose(self.vt, *extra, self.space, ActionMask(), StepCounter(), RewardSum()))
         n_obj = self.base.observation_spec["observation", "objects"].shape[-2] if not self.pixels else None
         encoder, head = make_semantic_q(int(op.action_dim), obs=op.obs, num_objects=n_obj, image_size=int(op.image_resolution[0]),
                                         hidden_dims=list(sac.hidden_dims), cnn_features=list(sac.cnn_features),
@@ -340,7 +345,7 @@ class SARLRun:
             } if self.oracle is not None else None,
             "prompt_cache": list(self.cache),
             "transitions": len(self.rb), "grad_steps": self.grad_steps,
-            "high_level_step": self.hls, "horizon": self.horizon, "gamma": self.gamma,
+            "high_level_step": self.hls, "horizon": self.horizon, "decision_horizon": self.decision_horizon, "gamma": self.gamma,
             "reward_mode": self.cfg.env.reward_mode,
             "wall_time_s": wall, "resumed": resumed,
             "config": OmegaConf.to_container(self.cfg, resolve=True),

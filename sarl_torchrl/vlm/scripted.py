@@ -98,6 +98,7 @@ class SceneVLM(VLM):
         movable = [t for t in things if t["shape"] in O.MOVABLE_SHAPES]
         receptacles = [t for t in things if t["shape"] in RECEPTACLES]
         out: dict[str, float] = {}
+        kinds: dict[str, str] = {}
 
         def add(prompt: str, score: float, kind: str):
             if kind == "pick":
@@ -105,6 +106,7 @@ class SceneVLM(VLM):
             elif kind == "place":
                 score += 0.6 if held is not None else -0.6
             out[prompt] = max(out.get(prompt, -math.inf), score)
+            kinds[prompt] = kind
 
         add(" ".join(instruction.split()), 0.3, "task")
         # Decompositions that reuse the instruction's words (ungrounded).
@@ -147,7 +149,39 @@ class SceneVLM(VLM):
             for p in PRIMITIVES:
                 add(p, -0.2, "primitive")
             add(RESET_HOME, 0.0, "primitive")
+        self._reason(out, kinds, instruction, objs, things, held)
         return out
+
+    @staticmethod
+    def _reason(out: dict[str, float], kinds: dict[str, str], instruction: str, objs, things: list[dict], held: int | None) -> None:
+        """What a VLM infers from the instruction and the image together.
+
+        Holding an object the instruction gives a destination ("the red cube ... on the plate
+        on the right"): prompts naming that destination are more plausible. An object that
+        already lies on or in a receptacle of the kind the instruction sends it to looks done:
+        picking it up again is less plausible.
+        """
+        clauses = [(set(_words(o)), set(_words(r)) - _STOP) for _, o, r in _clauses(instruction) if o and r]
+        if held is not None:
+            for obj_words, rec_words in clauses:
+                if _names(things[held], obj_words):
+                    for p, kind in kinds.items():
+                        if kind == "place":
+                            target = set(_words(p.split(" the ", 1)[-1])) - _STOP
+                            out[p] += 0.7 * len(target & rec_words) / max(len(target), 1)
+        done = []
+        for i, t in enumerate(things):
+            if t["shape"] not in O.MOVABLE_SHAPES or i == held:
+                continue
+            j = _resting_on(objs, i)
+            if j is None:
+                continue
+            for obj_words, rec_words in clauses:
+                if _names(t, obj_words) and things[j]["noun"] in rec_words:
+                    done.append(t)
+        for p, kind in kinds.items():
+            if kind == "pick" and any({t["colour"], t["noun"]} <= set(_words(p)) for t in done):
+                out[p] -= 0.8
 
     def _draw(self, scores: dict[str, float], n: int) -> list[str]:
         prompts = list(scores)
@@ -171,6 +205,29 @@ def _describe(objects, i: int) -> dict:
     half = objects[i, O.HALF]
     return {"shape": shape, "noun": SHAPE_WORDS[shape], "colour": colour, "size": float(half[0] * half[1]),
             "y": float(objects[i, 1])}
+
+
+_STOP = {"the", "it", "on", "in", "to", "onto", "into", "of", "top", "place", "put", "a"}
+
+
+def _names(t: dict, phrase_words: set[str]) -> bool:
+    """Does an instruction phrase ("red cube", "leftmost cube", "hammer") name this object?"""
+    colours = phrase_words & set(O.COLOUR_NAMES)
+    if colours:
+        return t["colour"] in colours
+    return t["noun"] in phrase_words or t["noun"] + "s" in phrase_words
+
+
+def _resting_on(objects, i: int) -> int | None:
+    """Receptacle row that object ``i`` visibly lies on or in (footprint overlap, low height)."""
+    p = objects[i, :3]
+    for j in range(objects.shape[0]):
+        if O.SHAPES[int(objects[j, O.SHAPE])] not in RECEPTACLES:
+            continue
+        q, half = objects[j, :3], objects[j, O.HALF]
+        if abs(float(p[0] - q[0])) < float(half[0]) and abs(float(p[1] - q[1])) < float(half[1]) and float(p[2]) < 0.08:
+            return j
+    return None
 
 
 def _mention(t: dict, words: set[str]) -> float:

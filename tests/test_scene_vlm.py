@@ -91,3 +91,31 @@ def test_a_vlm_returning_foreign_prompts_on_select_is_an_error():
 
     with pytest.raises(RuntimeError, match="outside the cache"):
         Bad().select(None, "task", ["a"], 1)
+
+
+PLATE_BIN = "put the red cube on the plate on the right and the blue cube in the bin"
+
+
+def plate_bin_scene(red_at, held_red: bool) -> Scene:
+    objects = torch.tensor([
+        _row("cube", "red", *red_at, (0.02, 0.02, 0.02)),
+        _row("cube", "blue", -0.1, 0.0, 0.02, (0.02, 0.02, 0.02)),
+        _row("plate", "white", 0.05, 0.15, 0.004, (0.07, 0.07, 0.004)),
+        _row("plate", "white", 0.05, -0.15, 0.004, (0.07, 0.07, 0.004)),
+        _row("bin", "brown", -0.1, 0.2, 0.017, (0.08, 0.08, 0.017)),
+    ])
+    state = torch.tensor([*red_at, 1, 0, 0, 0, 0.03]) if held_red else torch.tensor([0.0, 0.0, 0.3, 1, 0, 0, 0, 0.08])
+    return Scene(objects, state)
+
+
+def test_a_held_object_makes_its_instructed_destination_plausible():
+    voc = SceneVLM().vocabulary(PLATE_BIN, plate_bin_scene((0.0, 0.0, 0.12), held_red=True))
+    assert voc["place it on the plate on the right"] > voc["put it in the bin"]
+    assert voc["place it on the right plate"] > voc["put it in the bin"]
+
+
+def test_an_object_already_where_the_instruction_sends_it_is_rarely_picked_again():
+    on_plate = SceneVLM().vocabulary(PLATE_BIN, plate_bin_scene((0.05, 0.15, 0.028), held_red=False))
+    on_table = SceneVLM().vocabulary(PLATE_BIN, plate_bin_scene((0.15, -0.02, 0.02), held_red=False))
+    assert on_plate["pick up the red cube"] < on_table["pick up the red cube"] - 0.5
+    assert on_plate["pick up the blue cube"] == on_table["pick up the blue cube"]

@@ -22,8 +22,16 @@ def test_pixel_encoder_is_the_papers_cnn():
 
 
 def test_state_encoder_and_heads():
-    enc = StateEncoder(num_objects=3)
+    enc = StateEncoder(num_objects=3, features="raw")
     assert enc(torch.randn(4, 8), torch.randn(4, 3, 12)).shape == (4, 8 + 36)
+    geo = StateEncoder(num_objects=3)
+    state, objects = torch.zeros(1, 8), torch.zeros(1, 3, 12)
+    state[0, :3] = torch.tensor([0.1, 0.0, 0.2])
+    state[0, 7] = 0.04
+    objects[0, 1, :3] = torch.tensor([0.1, 0.0, 0.05])
+    f = geo(state, objects)[0]
+    assert f.shape == (4 + 18,) and f[3].item() == pytest.approx(0.4)  # width in dm
+    assert f[4 + 9 + 3: 4 + 9 + 6].tolist() == pytest.approx([0.0, 0.0, -1.5])  # object 1 is 15 cm below the TCP
     with pytest.raises(ValueError, match="3 objects"):
         enc(torch.randn(4, 8), torch.randn(4, 2, 12))
     encoder, head = make_semantic_q(32, obs="state", num_objects=3)

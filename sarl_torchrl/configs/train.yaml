@@ -22,6 +22,7 @@ outer_policy:
   policy_chunk_size: 5      # base steps per VLA query (paper sim: 10 with pi0.5's chunk)
   t_vlm: 1                  # refresh candidates every t_vlm decisions
   obs: state                # state: proprio + object rows (fast on CPU) | pixels: 64x64 "global" camera + proprio
+  state_features: geometry  # obs=state: geometry (positions, TCP offsets, in dm) | raw (proprio + whole rows)
   image_resolution: [64, 64]
   camera_names: [global]
 vlm:

@@ -3,9 +3,8 @@
 ``PixelEncoder`` is the paper's critic encoder (Table "SARL hyperparameters": ``sac.cnn_features``
 [32, 32, 32, 32], ``sac.cnn_strides`` [2, 2, 2, 2], ``sac.cnn_padding`` VALID,
 ``sac.cnn_latent_dim`` 50) on the 64x64 scene image, with proprio (``outer_policy.state_dim`` 8)
-appended after the latent. ``StateEncoder`` is the fast CPU variant: proprio plus the flattened
-object rows (positions, orientations, sizes, colour and shape ids), i.e. privileged state in
-place of pixels; it is what makes a 100-episode run take minutes instead of hours on 2 cores.
+appended after the latent. ``StateEncoder`` is the fast CPU variant: proprio plus the object rows'
+geometry, i.e. privileged state in place of pixels; it is what makes a 100-episode run take minutes instead of hours on 2 cores.
 """
 
 from __future__ import annotations
@@ -48,14 +47,29 @@ class PixelEncoder(nn.Module):
 
 
 class StateEncoder(nn.Module):
-    """Proprio ``[*B, 8]`` + object rows ``[*B, N, 12]`` -> features ``[*B, 8 + 12 N]`` (no parameters)."""
+    """Proprio ``[*B, 8]`` + object rows ``[*B, N, 12]`` -> features, no parameters.
 
-    def __init__(self, num_objects: int, state_dim: int = 8, object_features: int = 12):
+    ``features="geometry"`` (default): what changes within a task, in decimetres so that a 2 cm
+    lift is a 0.2 change: TCP position, gripper width, each object's position and its offset
+    from the TCP (``4 + 6 N`` values). Colour/shape ids and sizes are constant within a task and
+    yaw is irrelevant to these tasks; raw, they would drown a few hundred samples' signal.
+    ``features="raw"``: proprio and the flattened rows as they are (``8 + 12 N``).
+    """
+
+    SCALE = 10.0
+
+    def __init__(self, num_objects: int, state_dim: int = 8, object_features: int = 12, features: str = "geometry"):
         super().__init__()
-        self.num_objects = int(num_objects)
-        self.out_dim = state_dim + object_features * self.num_objects
+        if features not in ("geometry", "raw"):
+            raise ValueError(f"features must be 'geometry' or 'raw', got {features!r}")
+        self.num_objects, self.features = int(num_objects), features
+        self.out_dim = (4 + 6 * self.num_objects) if features == "geometry" else state_dim + object_features * self.num_objects
 
     def forward(self, state: torch.Tensor, objects: torch.Tensor) -> torch.Tensor:
         if objects.shape[-2] != self.num_objects:
             raise ValueError(f"StateEncoder built for {self.num_objects} objects, got {objects.shape[-2]}")
-        return torch.cat([state, objects.flatten(-2)], -1)
+        if self.features == "raw":
+            return torch.cat([state, objects.flatten(-2)], -1)
+        tcp, width, pos = state[..., :3], state[..., 7:8], objects[..., :3]
+        rel = pos - tcp.unsqueeze(-2)
+        return self.SCALE * torch.cat([tcp, width, pos.flatten(-2), rel.flatten(-2)], -1)

@@ -43,12 +43,13 @@ def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, layer_norm: bool = Tru
 def make_semantic_q(action_dim: int, *, obs: str = "state", num_objects: int | None = None, image_size: int = 64,
                     hidden_dims: Sequence[int] = (128, 128, 128), cnn_features: Sequence[int] = (32, 32, 32, 32),
                     cnn_strides: Sequence[int] = (2, 2, 2, 2), cnn_padding: str = "VALID", cnn_latent_dim: int = 50,
-                    state_dim: int = 8, layer_norm: bool = True, dropout: float = 0.0) -> tuple[TensorDictModule, TensorDictModule]:
+                    state_dim: int = 8, layer_norm: bool = True, dropout: float = 0.0,
+                    state_features: str = "geometry") -> tuple[TensorDictModule, TensorDictModule]:
     """(encoder, head) for ``obs="state"`` (proprio + objects) or ``obs="pixels"`` (image + proprio)."""
     if obs == "state":
         if num_objects is None:
             raise ValueError("obs='state' needs num_objects")
-        enc = StateEncoder(num_objects, state_dim)
+        enc = StateEncoder(num_objects, state_dim, features=state_features)
         encoder = TensorDictModule(enc, in_keys=[STATE_KEY, OBJECTS_KEY], out_keys=[FEATURES_KEY])
     elif obs == "pixels":
         enc = PixelEncoder(image_size, cnn_features, cnn_strides, cnn_padding, cnn_latent_dim, state_dim)

@@ -108,7 +108,8 @@ class SARLRun:
                                         hidden_dims=list(sac.hidden_dims), cnn_features=list(sac.cnn_features),
                                         cnn_strides=list(sac.cnn_strides), cnn_padding=str(sac.cnn_padding),
                                         cnn_latent_dim=int(sac.cnn_latent_dim), state_dim=int(op.state_dim),
-                                        layer_norm=bool(sac.layer_norm), dropout=float(sac.dropout_rate))
+                                        layer_norm=bool(sac.layer_norm), dropout=float(sac.dropout_rate),
+                                        state_features=str(op.state_features))
         self.loss = SemanticSoftQLoss(encoder, head, num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp),
                                       gamma=self.gamma, critic_reduction=str(sac.critic_reduction))
         self.updater = SoftUpdate(self.loss, tau=float(sac.tau))

@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla clean
+.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results clean
 
 setup: $(STAMP) vulkan
 
@@ -27,8 +27,12 @@ test: setup
 test-fast: setup
 	$(BIN)/python -m pytest -m "not slow"
 
+# SARL with FlowVLA on RightPlateAndBin, state-Q, 100 training episodes (~10 min on 2 cores):
+# outputs/demo/curve.png (success vs episodes), summary.json, video.mp4 (chosen prompt on frames).
+SARL_ARGS := env.reward_mode=stage_progress eval.eval_every=25 eval.num_evaluations=20
 demo: setup
-	$(BIN)/sarl eval method=prompt_oracle vla=flow task=SARL-RightPlateAndBin-v1 eval.num_evaluations=3 video.enabled=true out=outputs/demo
+	$(BIN)/sarl train task=SARL-RightPlateAndBin-v1 seed=0 $(SARL_ARGS) out=outputs/demo
+	@echo "curve: outputs/demo/curve.png   video: outputs/demo/video.mp4"
 
 oracle-all: setup
 	$(BIN)/sarl oracle task=all eval.num_evaluations=20 out=outputs/oracle-all
@@ -45,6 +49,18 @@ premise: setup
 pretrain-vla: setup
 	$(BIN)/sarl pretrain-vla seed=0 out=outputs/pretrain_vla
 	cp outputs/pretrain_vla/flow_vla.safetensors sarl_torchrl/vla/checkpoints/flow_vla.safetensors
+
+# The SARL results under docs/results/sarl: tasks x 3 seeds (+ one pixel-Q run), then the table.
+SARL_RESULTS := docs/results/sarl
+SARL_TASKS := SARL-RightPlateAndBin-v1 SARL-HammerToPlateThenGrasp-v1 SARL-LeftmostCubeToLargestPlate-v1
+sarl-results: setup
+	for t in $(SARL_TASKS); do for s in 0 1 2; do \
+	  $(BIN)/sarl train task=$$t seed=$$s $(SARL_ARGS) video.enabled=$$([ $$s = 0 ] && echo true || echo false) \
+	    out=$(SARL_RESULTS)/state/$$t/seed$$s || exit 1; \
+	done; done
+	$(BIN)/sarl train task=SARL-RightPlateAndBin-v1 seed=0 outer_policy.obs=pixels $(SARL_ARGS) out=$(SARL_RESULTS)/pixels/SARL-RightPlateAndBin-v1/seed0
+	rm -rf $(SARL_RESULTS)/*/*/*/checkpoint $(SARL_RESULTS)/*/*/*/wandb $(SARL_RESULTS)/*/*/*/logs
+	$(BIN)/python scripts/sarl_table.py $(SARL_RESULTS)
 
 clean:
 	rm -rf $(VENV) outputs .pytest_cache

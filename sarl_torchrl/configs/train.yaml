@@ -50,7 +50,7 @@ train:
   learning_starts: 25       # episodes of uniformly random candidates first
   multi_grad_step: 20       # gradient steps per new transition
   offline_multi_grad_step: 5   # gradient steps per transition collected before learning starts
-  buffer_size: 100000
+  buffer_size: 10000         # decisions (100 episodes of 4 decisions = 400); allocated whole at first write
   buffer_storage: memory    # memory | memmap
   checkpoint_every: 10      # episodes
 eval:

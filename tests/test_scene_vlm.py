@@ -119,3 +119,13 @@ def test_an_object_already_where_the_instruction_sends_it_is_rarely_picked_again
     on_table = SceneVLM().vocabulary(PLATE_BIN, plate_bin_scene((0.15, -0.02, 0.02), held_red=False))
     assert on_plate["pick up the red cube"] < on_table["pick up the red cube"] - 0.5
     assert on_plate["pick up the blue cube"] == on_table["pick up the blue cube"]
+
+
+def test_real_vlm_prompt_templates_fill_in():
+    from sarl_torchrl.vlm.prompts import fields, render
+
+    assert fields("open_ended") == {"instruction", "n"} and fields("from_cache") == {"instruction", "n", "cache"}
+    text = render("from_cache", INSTR, 2, ["pick up the gray bar", "reset to home"])
+    assert INSTR in text and "1. reset to home" in text and "JSON list of 2 numbers" in text
+    with pytest.raises(ValueError):
+        render("from_cache", INSTR, 2)

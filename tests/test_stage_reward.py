@@ -42,12 +42,25 @@ class FlagEnv(EnvBase):
         pass
 
 
+def rewards(script, scale=0.5):
+    env = TransformedEnv(FlagEnv(script), StageProgressReward(("a", "b"), scale=scale))
+    return env.rollout(10, break_when_any_done=True)["next", "reward"].squeeze(-1).tolist()
+
+
 def test_rewards_are_stage_increments_plus_the_task_reward():
-    script = [(False, False), (True, False), (False, False), (True, False), (True, True)]
-    env = TransformedEnv(FlagEnv(script), StageProgressReward(("a", "b"), scale=0.5))
-    r = env.rollout(10, break_when_any_done=True)
-    assert r["next", "reward"].squeeze(-1).tolist() == [0.5, -0.5, 0.5, 1.5]
-    assert r["next", "reward"].sum().item() == pytest.approx(0.5 * 2 + 1.0)  # scale * Phi(final) + success
+    r = rewards([(False, False), (True, False), (False, False), (True, False), (True, True)])
+    assert r == [0.5, -0.5, 0.5, 1.5]
+    assert sum(r) == pytest.approx(0.5 * 2 + 1.0)  # scale * Phi(final) + success
+
+
+def test_a_stage_reached_out_of_order_earns_nothing():
+    # b before a: nothing; then a: +1 and b (still holding) now counts too.
+    assert rewards([(False, False), (False, True), (True, True), (True, True)], scale=1.0) == [0.0, 2.0, 1.0]
+
+
+def test_a_transient_earlier_stage_stays_reached():
+    # a ("grasped") is reached, then released as b ("on plate") comes true: b still counts.
+    assert rewards([(False, False), (True, False), (False, True), (False, True)], scale=1.0) == [1.0, 0.0, 1.0]
 
 
 def test_needs_stage_flags():

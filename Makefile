@@ -51,14 +51,17 @@ pretrain-vla: setup
 	cp outputs/pretrain_vla/flow_vla.safetensors sarl_torchrl/vla/checkpoints/flow_vla.safetensors
 
 # The SARL results under docs/results/sarl: tasks x 3 seeds (+ one pixel-Q run), then the table.
+# (They were run two at a time with exactly these commands; ~10 min per state run on 2 cores.)
+# The pixel run takes 2 (not 20) gradient steps per transition: a pixel update costs ~0.8 s on CPU.
 SARL_RESULTS := docs/results/sarl
 SARL_TASKS := SARL-RightPlateAndBin-v1 SARL-HammerToPlateThenGrasp-v1 SARL-LeftmostCubeToLargestPlate-v1
 sarl-results: setup
 	for t in $(SARL_TASKS); do for s in 0 1 2; do \
-	  $(BIN)/sarl train task=$$t seed=$$s $(SARL_ARGS) video.enabled=$$([ $$s = 0 ] && echo true || echo false) \
+	  $(BIN)/sarl train task=$$t seed=$$s $(SARL_ARGS) video.enabled=$$([ $$s = 0 ] && echo true || echo false) logger.wandb=false \
 	    out=$(SARL_RESULTS)/state/$$t/seed$$s || exit 1; \
 	done; done
-	$(BIN)/sarl train task=SARL-RightPlateAndBin-v1 seed=0 outer_policy.obs=pixels $(SARL_ARGS) out=$(SARL_RESULTS)/pixels/SARL-RightPlateAndBin-v1/seed0
+	$(BIN)/sarl train task=SARL-RightPlateAndBin-v1 seed=0 outer_policy.obs=pixels train.multi_grad_step=2 train.offline_multi_grad_step=1 \
+	  $(SARL_ARGS) logger.wandb=false out=$(SARL_RESULTS)/pixels/SARL-RightPlateAndBin-v1/seed0
 	rm -rf $(SARL_RESULTS)/*/*/*/checkpoint $(SARL_RESULTS)/*/*/*/wandb $(SARL_RESULTS)/*/*/*/logs
 	$(BIN)/python scripts/sarl_table.py $(SARL_RESULTS)
 

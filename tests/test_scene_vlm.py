@@ -129,3 +129,12 @@ def test_real_vlm_prompt_templates_fill_in():
     assert INSTR in text and "1. reset to home" in text and "JSON list of 2 numbers" in text
     with pytest.raises(ValueError):
         render("from_cache", INSTR, 2)
+
+
+def test_an_unknown_noun_is_grounded_to_the_object_it_must_mean():
+    # "the hammer" is no shape name; the only long thin movable object the instruction does not
+    # otherwise name is the gray bar: a VLM looking at the image offers it.
+    voc = SceneVLM().vocabulary(INSTR, hammer_scene(False))
+    assert voc["pick up the gray bar"] > voc["pick up the orange cube"] + 0.5
+    held = SceneVLM().vocabulary(INSTR, hammer_scene(True))
+    assert held["place it on the white plate"] > held["place it on the orange cube"]

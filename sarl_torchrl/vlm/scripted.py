@@ -117,9 +117,13 @@ class SceneVLM(VLM):
                     add(f"{verb} the {obj}", 0.9, "pick")
             if rec:
                 add(_place(rec), 1.0, "place")
-        # What it sees: attribute prompts, boosted when the instruction names the colour or shape.
+        # What it sees: attribute prompts, boosted when the instruction names the colour or shape
+        # or calls it by a name the VLA may not know (e.g. the gray bar is "the hammer").
+        alias = _ground_unknown_nouns(instruction, things)
+        for i, t in enumerate(things):
+            t["alias"] = alias.get(i, set())
         for t in movable:
-            add(f"pick up the {t['colour']} {t['noun']}", 0.4 + _mention(t, words), "pick")
+            add(f"pick up the {t['colour']} {t['noun']}", 0.4 + _mention(t, words) + (0.6 if t["alias"] else 0.0), "pick")
         for t in receptacles:
             add(_place(f"{t['colour']} {t['noun']}"), 0.4 + _mention(t, words), "place")
         for t in movable:
@@ -210,8 +214,37 @@ def _describe(objects, i: int) -> dict:
 _STOP = {"the", "it", "on", "in", "to", "onto", "into", "of", "top", "place", "put", "a"}
 
 
+#: Nouns of things a VLM would recognise as long and thin (SARL-Bench shows them as bars).
+ELONGATED_NOUNS = {"hammer", "stick", "rod", "tool", "spatula", "knife", "spoon", "screwdriver", "wrench", "pen", "marker", "bat"}
+KNOWN_NOUNS = {"cube", "cubes", "block", "blocks", "ball", "balls", "sphere", "bar", "bars", "plate", "plates", "dish",
+               "bin", "basket", "container", "box", "gripper"}
+
+
+def _ground_unknown_nouns(instruction: str, things: list[dict]) -> dict[int, set[str]]:
+    """Open-vocabulary grounding a VLM does from the image: an instruction noun that is no shape
+    name ("the hammer") goes to the one visible movable object the instruction names no other
+    way and whose look fits (long and thin for tool-like nouns). Returns {row: {noun}}."""
+    words = _words(instruction)
+    named = {i for i, t in enumerate(things) if t["colour"] in words or t["noun"] in words or t["noun"] + "s" in words}
+    out: dict[int, set[str]] = {}
+    for _, obj, _ in _clauses(instruction):
+        if not obj:
+            continue
+        head = _words(obj)[-1]
+        if head in KNOWN_NOUNS or head in O.COLOURS:
+            continue
+        pool = [i for i, t in enumerate(things) if t["shape"] in O.MOVABLE_SHAPES and i not in named]
+        if head in ELONGATED_NOUNS:
+            pool = [i for i in pool if things[i]["shape"] == "bar"]
+        if len(pool) == 1:
+            out.setdefault(pool[0], set()).add(head)
+    return out
+
+
 def _names(t: dict, phrase_words: set[str]) -> bool:
     """Does an instruction phrase ("red cube", "leftmost cube", "hammer") name this object?"""
+    if phrase_words & t.get("alias", set()):
+        return True
     colours = phrase_words & set(O.COLOUR_NAMES)
     if colours:
         return t["colour"] in colours

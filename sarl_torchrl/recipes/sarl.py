@@ -22,7 +22,6 @@ would send there (envs/oracle.py, used for this log only) among the offered cand
 
 from __future__ import annotations
 
-import json
 import os
 import random
 import shutil

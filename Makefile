@@ -50,19 +50,27 @@ pretrain-vla: setup
 	$(BIN)/sarl pretrain-vla seed=0 out=outputs/pretrain_vla
 	cp outputs/pretrain_vla/flow_vla.safetensors sarl_torchrl/vla/checkpoints/flow_vla.safetensors
 
-# The SARL results under docs/results/sarl: tasks x 3 seeds (+ one pixel-Q run), then the table.
-# (They were run two at a time with exactly these commands; ~10 min per state run on 2 cores.)
-# The pixel run takes 2 (not 20) gradient steps per transition: a pixel update costs ~0.8 s on CPU.
+# The SARL results under docs/results/sarl, run two at a time with exactly these commands
+# (5-10 min per state-Q run on 2 cores): state/ = state-Q with the stage-progress reward, three
+# tasks x 3 seeds; sparse/ = state-Q with the paper's sparse reward (RightPlate seeds 0-1,
+# Hammer seed 0: what the session's time allowed); pixels/ = one pixel-Q run, which takes 2
+# (not 20) gradient steps per transition because a pixel update costs ~0.8 s on CPU.
 SARL_RESULTS := docs/results/sarl
 SARL_TASKS := SARL-RightPlateAndBin-v1 SARL-HammerToPlateThenGrasp-v1 SARL-LeftmostCubeToLargestPlate-v1
+SARL_EVAL := eval.eval_every=25 eval.num_evaluations=20 logger.wandb=false
 sarl-results: setup
 	for t in $(SARL_TASKS); do for s in 0 1 2; do \
-	  $(BIN)/sarl train task=$$t seed=$$s $(SARL_ARGS) video.enabled=$$([ $$s = 0 ] && echo true || echo false) logger.wandb=false \
+	  $(BIN)/sarl train task=$$t seed=$$s env.reward_mode=stage_progress $(SARL_EVAL) video.enabled=$$([ $$s = 0 ] && echo true || echo false) \
 	    out=$(SARL_RESULTS)/state/$$t/seed$$s || exit 1; \
 	done; done
+	for ts in SARL-RightPlateAndBin-v1:0 SARL-RightPlateAndBin-v1:1 SARL-HammerToPlateThenGrasp-v1:0; do \
+	  t=$${ts%:*}; s=$${ts#*:}; \
+	  $(BIN)/sarl train task=$$t seed=$$s env.reward_mode=sparse $(SARL_EVAL) video.enabled=false \
+	    out=$(SARL_RESULTS)/sparse/$$t/seed$$s || exit 1; \
+	done
 	$(BIN)/sarl train task=SARL-RightPlateAndBin-v1 seed=0 outer_policy.obs=pixels train.multi_grad_step=2 train.offline_multi_grad_step=1 \
-	  $(SARL_ARGS) logger.wandb=false out=$(SARL_RESULTS)/pixels/SARL-RightPlateAndBin-v1/seed0
-	rm -rf $(SARL_RESULTS)/*/*/*/checkpoint $(SARL_RESULTS)/*/*/*/wandb $(SARL_RESULTS)/*/*/*/logs
+	  env.reward_mode=stage_progress $(SARL_EVAL) out=$(SARL_RESULTS)/pixels/SARL-RightPlateAndBin-v1/seed0
+	rm -rf $(SARL_RESULTS)/*/*/*/checkpoint $(SARL_RESULTS)/*/*/*/logs
 	$(BIN)/python scripts/sarl_table.py $(SARL_RESULTS)
 
 clean:

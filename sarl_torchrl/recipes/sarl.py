@@ -169,7 +169,8 @@ class SARLRun:
         self.env.set_seed(seed)
         td = self.env.reset()
         actor = self.random_actor if mode == "random" else self.actor
-        sequence = self.oracle(self.base.unwrapped) if self.oracle is not None else None
+        # The oracle sequence only feeds the training-time candidate diagnostic.
+        sequence = self.oracle(self.base.unwrapped) if self.oracle is not None and mode != "eval" else None
         hits: list[int] = []
         t, prompts, stats = 0, [], {}
         exploration = ExplorationType.DETERMINISTIC if mode == "eval" and bool(self.cfg.eval.deterministic) else ExplorationType.RANDOM

@@ -15,7 +15,7 @@ its candidates are in the *next* observation: the replay buffer then holds the n
 and TD backups never call the VLM. Put TorchRL's :class:`~torchrl.envs.transforms.ActionMask`
 after it to keep the action spec's mask in step (``env.rand_action()`` then samples candidates).
 
-Counts its VLM calls (:attr:`num_vlm_calls`), writes the candidate prompts (joined by " | ") at
+Reports its VLM's call count (:attr:`num_vlm_calls`), writes the candidate prompts (joined by " | ") at
 ``candidates_key`` for logs, rejects a chosen action outside the mask, and saves/restores the
 cache, the refresh clocks and the VLM's randomness with the module's ``state_dict``.
 """
@@ -64,7 +64,6 @@ class SemanticActionSpace(Transform):
         self.mask_key, self.action_key, self.candidates_key = mask_key, action_key, candidates_key
         self._t: list[int] = []          # per env: 1-based index of the decision about to be taken
         self._prev: list[list[int]] = []  # per env: the current candidate slots
-        self.num_vlm_calls = 0
         self._operator = False
 
     @contextmanager
@@ -125,7 +124,6 @@ class SemanticActionSpace(Transform):
         if (self._t[i] - 1) % self.t_vlm != 0 and self._prev[i]:
             return self._prev[i]
         image, scene = self._scene(td, b, i)
-        self.num_vlm_calls += 1
         if not self.full:
             proposals = self.vlm.propose(image, self.instruction, self.max_candidates, scene=scene)
             for p in proposals:
@@ -134,7 +132,7 @@ class SemanticActionSpace(Transform):
             slots = [s for s in (self.index(p) for p in proposals) if s is not None]
             if slots:
                 return slots
-            self.num_vlm_calls += 1  # every proposal was new and the cache filled up: select instead
+            # every proposal was new and the cache filled up: select instead
         chosen = self.vlm.select(image, self.instruction, [p for p in self.cache if p], self.max_candidates, scene=scene)
         return [self.index(p) for p in chosen]
 
@@ -152,6 +150,11 @@ class SemanticActionSpace(Transform):
         texts = [CANDIDATE_SEPARATOR.join(self.cache[s] for s in self._prev[i]) for i in range(b)]
         td.set_non_tensor(self.candidates_key, texts[0] if len(shape) == 0 else texts)
         return td
+
+    @property
+    def num_vlm_calls(self) -> int:
+        """The proposer's own call count (every propose/select)."""
+        return self.vlm.num_calls
 
     def candidates(self, env: int = 0) -> list[str]:
         """The prompts currently offered to env ``env``."""
@@ -196,14 +199,13 @@ class SemanticActionSpace(Transform):
     # -------------------------------------------------------------------- persistence
     def get_extra_state(self) -> dict:
         return {"cache": list(self.cache), "t": list(self._t), "prev": [list(p) for p in self._prev],
-                "num_vlm_calls": self.num_vlm_calls, "vlm": self.vlm.state_dict()}
+                "vlm": self.vlm.state_dict()}
 
     def set_extra_state(self, state: dict) -> None:
         if len(state["cache"]) != self.cache_size:
             raise ValueError(f"saved cache has {len(state['cache'])} slots, this one {self.cache_size}")
         self.cache[:] = state["cache"]  # in place: VLATransform holds the same list
         self._t, self._prev = list(state["t"]), [list(p) for p in state["prev"]]
-        self.num_vlm_calls = int(state["num_vlm_calls"])
         self.vlm.load_state_dict(state["vlm"])
 
     def __repr__(self) -> str:

@@ -63,6 +63,3 @@ class StageProgressReward(Transform):
         next_tensordict.set("reward", reward + self.scale * (phi - self._phi).reshape(reward.shape).to(reward.dtype))
         self._phi = phi
         return next_tensordict
-
-    def transform_reward_spec(self, reward_spec):
-        return reward_spec

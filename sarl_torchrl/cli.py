@@ -14,7 +14,8 @@ COMMANDS = {
     "oracle": "sarl_torchrl.recipes.oracle",
     "eval": "sarl_torchrl.recipes.eval",
     "pretrain-vla": "sarl_torchrl.vla.pretrain",
-    "train": "sarl_torchrl.recipes.sarl",
+    "train": "sarl_torchrl.recipes.methods",
+    "compare": "sarl_torchrl.recipes.compare",
 }
 USAGE = f"usage: sarl <command> [key=value ...]\ncommands: {', '.join(COMMANDS)}"
 

@@ -48,9 +48,9 @@ def test_demos_seed_the_buffer_and_the_cache(tmp_path):
     assert s["transitions"] >= 2
 
 
-def test_unknown_method_and_bad_keys_are_errors(tmp_path):
-    with pytest.raises(ValueError, match="method"):
-        main(["train", *TINY, "method=ppo", f"out={tmp_path}"])
+def test_unknown_method_and_bad_keys_are_errors(tmp_path, capsys):
+    assert main(["train", *TINY, "method=ppo", f"out={tmp_path}"]) == 2  # configs/method/ has no ppo.yaml
+    assert "method" in capsys.readouterr().err
     with pytest.raises(ValueError, match="action_dim"):
         main(["train", *TINY, "outer_policy.action_dim=5", f"out={tmp_path}"])
 

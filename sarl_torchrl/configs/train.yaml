@@ -3,11 +3,13 @@
 # high_level_step comes from configs/tasks.yaml. gamma = 1 - 1/H with H counted in decisions (the
 # semantic MDP's steps): with H in base steps (~240) gamma ~ 0.996 per decision, and the min over
 # 10 target critics then drags every value of a sparse-reward task far below zero (measured: -0.9).
+# method=sarl|dsrl|residual|icl_vlm|zero_shot picks configs/method/<m>.yaml, which overrides
+# the keys below where that method's paper table differs (SARL's values are the defaults here).
 defaults:
   - vla: flow
   - _self_
+  - method: sarl
 command: train
-method: sarl
 task: SARL-RightPlateAndBin-v1
 seed: 0
 out: outputs/train
@@ -20,6 +22,8 @@ outer_policy:
   state_dim: 8              # proprio
   high_level_step: null     # base steps per decision; null = configs/tasks.yaml
   policy_chunk_size: 5      # base steps per VLA query (paper sim: 10 with pi0.5's chunk)
+  noise_mode: repeated      # dsrl: repeated (one noise row over the chunk, the paper's) | full (the whole chunk's noise)
+  action_magnitude: 1.0     # dsrl: noise = action_magnitude * (action scaled to sac.action_range)
   t_vlm: 1                  # refresh candidates every t_vlm decisions
   obs: state                # state: proprio + object rows (fast on CPU) | pixels: 64x64 "global" camera + proprio
   state_features: geometry  # obs=state: geometry (positions, TCP offsets, in dm) | raw (proprio + whole rows)
@@ -32,6 +36,11 @@ vlm:
 sac:
   batch_size: 256
   critic_lr: 3.0e-4
+  actor_lr: 1.0e-4          # dsrl / residual (SAC actor)
+  temp_lr: 3.0e-4           # dsrl / residual (SAC entropy coefficient)
+  init_temperature: 1.0     # dsrl / residual
+  target_entropy: null      # dsrl / residual; null = -action_dim / 2
+  action_range: [-1.0, 1.0] # dsrl / residual: where SAC's [-1, 1] lands before execution
   hidden_dims: [128, 128, 128]
   cnn_features: [32, 32, 32, 32]
   cnn_strides: [2, 2, 2, 2]

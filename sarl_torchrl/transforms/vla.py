@@ -37,6 +37,8 @@ from .reset_home import ResetHomeController, is_reset_home
 STATE_KEY = ("observation", "state")
 IMAGE_KEY = ("observation", "image")
 _DONE_KEYS = ("done", "terminated", "truncated")
+#: Base actions a caller wants executed at the start of the decision (see ``planned_chunk_key``).
+PLANNED_CHUNK_KEY: NestedKey = "planned_chunk"
 
 
 class VLATransform(Transform):
@@ -58,13 +60,17 @@ class VLATransform(Transform):
             (written to the output for logging) and the base-step count.
         noise_key: if the input holds this key, it is passed to the VLA as its initial noise for
             every query of the decision (DSRL); otherwise the VLA samples its own.
+        planned_chunk_key: if the input holds this key (``[*B, T, A]``, T <= ``high_level_step``),
+            those T base actions are executed first instead of the VLA's first query (Residual RL
+            executes the VLA's proposal plus its correction); later queries are the VLA's.
         on_base_step: optional ``callback(prompts, next_td)`` after every base step (videos).
     """
 
     def __init__(self, vla: VLA, prompts: Sequence[str], *, high_level_step: int, policy_chunk_size: int | None = None,
                  render_image: bool = False, reset_home: ResetHomeController | None | bool = True,
                  action_key: NestedKey = "action", prompt_key: NestedKey = "prompt",
-                 base_steps_key: NestedKey = "base_steps", noise_key: NestedKey = NOISE_KEY, on_base_step=None):
+                 base_steps_key: NestedKey = "base_steps", noise_key: NestedKey = NOISE_KEY,
+                 planned_chunk_key: NestedKey = PLANNED_CHUNK_KEY, on_base_step=None):
         if high_level_step < 1:
             raise ValueError(f"high_level_step must be >= 1, got {high_level_step}")
         if len(prompts) < 1:
@@ -80,6 +86,7 @@ class VLATransform(Transform):
         self.render_image = bool(render_image)
         self.reset_home = ResetHomeController() if reset_home is True else (reset_home or None)
         self.action_key, self.prompt_key, self.base_steps_key, self.noise_key = action_key, prompt_key, base_steps_key, noise_key
+        self.planned_chunk_key = planned_chunk_key
         self._decision: dict | None = None
         self._bounds: tuple[torch.Tensor, torch.Tensor] | None = None
         self.num_vla_queries = 0
@@ -144,7 +151,14 @@ class VLATransform(Transform):
             self.reset_home.reset()
         # Re-query after policy_chunk_size base steps, or every step if a source is closed-loop.
         self._every = min([self.policy_chunk_size] + [source.chunk_size for source, _ in routes])
-        self._chunk = self._query(tensordict)
+        planned = tensordict.get(self.planned_chunk_key, None)
+        if planned is None:
+            self._chunk = self._query(tensordict)
+        else:
+            if planned.ndim < 2 or planned.shape[-2] > self.high_level_step or planned.shape[-2] < 1:
+                raise ValueError(f"planned chunk must be [*B, T, A] with 1 <= T <= high_level_step={self.high_level_step}, "
+                                 f"got {tuple(planned.shape)}")
+            self._chunk = planned.clamp(*self._action_bounds(planned.device))
         tensordict.set(self.action_key, self._chunk[..., 0, :])
         return tensordict
 
@@ -165,7 +179,7 @@ class VLATransform(Transform):
         for t in range(1, self.high_level_step):
             if bool(done.all()):
                 break
-            if k >= self._every:
+            if k >= self._chunk.shape[-2]:
                 self._chunk, k = self._query(cur), 0
             a = self._chunk[..., k, :].clone()
             k += 1

@@ -1,6 +1,6 @@
 """Candidate-prompt proposers (the paper's VLM): one interface, an offline scripted default."""
 
-from .base import VLM
+from .base import VLM, Scene, Turn
 from .scripted import SceneVLM
 
-__all__ = ["VLM", "SceneVLM"]
+__all__ = ["VLM", "Scene", "Turn", "SceneVLM"]

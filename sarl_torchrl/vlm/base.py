@@ -2,7 +2,9 @@
 
 A VLM is asked, from the current image and the task instruction, either for ``n`` candidate
 prompts in its own words (:meth:`VLM.propose`, the cache-filling phase) or for ``n`` prompts
-chosen from the prompt cache (:meth:`VLM.select`, once the cache is full). Every public call is
+chosen from the prompt cache (:meth:`VLM.select`, once the cache is full). The ICL-VLM baseline
+instead asks it for the one command to send next, given the episode's earlier turns
+(:meth:`VLM.next_prompt`). Every public call is
 counted in :attr:`VLM.num_calls`, so a run can show where its VLM queries went (acting, never TD
 backups).
 
@@ -28,6 +30,15 @@ class Scene:
 
     objects: torch.Tensor
     state: torch.Tensor
+
+
+@dataclass
+class Turn:
+    """One earlier ICL turn: the command sent and what the VLM saw when it sent it."""
+
+    prompt: str
+    image: torch.Tensor | None = None
+    scene: Scene | None = None
 
 
 class VLM(ABC):
@@ -62,6 +73,18 @@ class VLM(ABC):
         if not out:
             raise RuntimeError(f"{type(self).__name__}.select returned no prompt")
         return out
+
+    def next_prompt(self, image: torch.Tensor | None, instruction: str, history: Sequence["Turn"],
+                    scene: Scene | None = None) -> str:
+        """The single command to send next, given the episode's earlier turns (the ICL-VLM baseline)."""
+        self.num_calls += 1
+        out = _distinct([self._next_prompt(image, instruction, list(history), scene)])
+        if not out:
+            raise RuntimeError(f"{type(self).__name__}.next_prompt returned no prompt")
+        return out[0]
+
+    def _next_prompt(self, image, instruction: str, history: list["Turn"], scene: Scene | None) -> str:
+        raise NotImplementedError(f"{type(self).__name__} does not implement next_prompt (the ICL-VLM baseline)")
 
     @abstractmethod
     def _propose(self, image, instruction: str, n: int, scene: Scene | None) -> list[str]: ...

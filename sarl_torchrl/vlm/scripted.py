@@ -74,6 +74,32 @@ class SceneVLM(VLM):
         scores = {p: known.get(p, _overlap_score(p, words, held)) for p in cache}
         return self._draw(scores, n)
 
+    def _next_prompt(self, image, instruction, history, scene):
+        """ICL-VLM: the most plausible command (sampled at ``noise``) in light of the history.
+
+        From the earlier turns it reads what a VLM sees in the images: if the scene changed since
+        the last command was first sent (the arm or an object moved), that command seems to be
+        working and is kept with a bonus; if nothing moved, it seems stuck and is penalised, more
+        the longer it has been repeated. It does not know what the VLA does with a command, only
+        what the words and the scene suggest: the paper's "semantically meaningful, but lacks
+        grounding".
+        """
+        scores = self.vocabulary(instruction, self._need(scene))
+        if history:
+            last = history[-1].prompt
+            run = 0
+            for turn in reversed(history):
+                if turn.prompt != last:
+                    break
+                run += 1
+            first = history[-run].scene
+            if last in scores and first is not None:
+                moved = _scene_moved(first, scene)
+                scores[last] += self.PERSIST if moved else -self.STUCK * run
+        return self._draw(scores, 1)[0]
+
+    PERSIST, STUCK = 0.5, 0.4
+
     def state_dict(self) -> dict:
         return {**super().state_dict(), "rng": self.rng.bit_generator.state}
 
@@ -261,6 +287,13 @@ def _resting_on(objects, i: int) -> int | None:
         if abs(float(p[0] - q[0])) < float(half[0]) and abs(float(p[1] - q[1])) < float(half[1]) and float(p[2]) < 0.08:
             return j
     return None
+
+
+def _scene_moved(before: Scene, now: Scene, tol: float = 0.01) -> bool:
+    """Did the arm or any object visibly move (more than ``tol`` m) between two views?"""
+    tcp = float((now.state[:3] - before.state[:3]).norm())
+    objs = float((now.objects[:, :3] - before.objects[:, :3]).norm(dim=-1).max()) if now.objects.shape[0] else 0.0
+    return max(tcp, objs) > tol
 
 
 def _mention(t: dict, words: set[str]) -> float:

@@ -1,0 +1,24 @@
+# sarl compare: every method x task x seed as resumable `sarl train` runs, then the figure + table.
+command: compare
+task: all                     # an env id, a list of them, or all (SARL-Bench)
+methods: [sarl, dsrl, residual, icl_vlm, zero_shot]
+seeds: [0, 1, 2]
+out: outputs/compare
+num_episodes: 100             # training episodes per learning run
+jobs: 2                       # runs in parallel processes (one per core here)
+threads: 1                    # torch threads per run
+video_seed: 0                 # runs of this seed record an eval video
+common:                       # overrides every run gets
+  - train.num_episodes=${num_episodes}
+  - env.reward_mode=stage_progress
+  - eval.eval_every=25
+  - eval.num_evaluations=20
+overrides:                    # per method, e.g. overrides.dsrl='[train.multi_grad_step=4]'
+  sarl: []
+  dsrl: []
+  residual: []
+  icl_vlm: []
+  zero_shot: []
+table_episodes: [25, 50, 75, 100]
+dry_run: false                # print the runs it would start, start none
+aggregate_only: false         # only rebuild figure/table from the runs on disk

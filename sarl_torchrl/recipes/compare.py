@@ -1,0 +1,332 @@
+"""`sarl compare`: every method on every task and seed, then the paper's figure and a table.
+
+Each (task, method, seed) is one ``sarl train`` run in its own process (``jobs`` at a time,
+seed-major order), written to ``out/<task>/<method>/seed<s>/`` with ``resume=true``: a finished
+run (its ``summary.json`` exists) is kept, an interrupted one continues from its checkpoint, so
+``sarl compare`` can be re-run until the grid is complete; a run another live ``sarl compare``
+holds (``run.lock`` with its pid) is left to it, so several can share a grid.
+A kept run must have been made with the settings asked for now (else it is an error, never a
+silent mix). Every run gets ``common`` plus ``overrides[<method>]``.
+
+Then, from all summaries found: ``curves.png`` (eval success vs training episodes, mean +- standard
+error over seeds, one panel per task; methods that do not learn are flat lines),
+``curves_env_steps.png`` (the same against environment steps), ``compare.md`` (table) and
+``summary.json`` (everything in the table, machine-readable).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shlex
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+from tqdm import tqdm
+
+from ..utils.outputs import write_summary
+from .methods import METHODS
+
+LABELS = {"sarl": "SARL", "dsrl": "DSRL", "residual": "Residual RL", "icl_vlm": "ICL-VLM", "zero_shot": "zero-shot"}
+COLOURS = {"sarl": "C0", "dsrl": "C1", "residual": "C2", "icl_vlm": "C3", "zero_shot": "0.4"}
+#: What each SARL-Bench task tests (DESIGN.md section 4); the must-show margin is over multi-stage ones.
+TASK_KIND = {
+    "SARL-PlaceCubeOnPlate-v1": "single-stage",
+    "SARL-HammerToPlateThenGrasp-v1": "multi-stage (unknown noun)",
+    "SARL-RightPlateAndBin-v1": "multi-stage",
+    "SARL-LeftmostCubeToLargestPlate-v1": "referring expression",
+    "SARL-StackTower-v1": "multi-stage",
+    "SARL-BothCubesInBin-v1": "multi-stage",
+}
+
+
+def run_dir(out: Path, task: str, method: str, seed: int) -> Path:
+    return out / task / method / f"seed{seed}"
+
+
+def run_overrides(cfg: DictConfig, task: str, method: str, seed: int) -> list[str]:
+    extra = list(cfg.common) + list((cfg.overrides or {}).get(method, []) or [])
+    video = "true" if seed == int(cfg.video_seed) else "false"
+    return [f"method={method}", f"task={task}", f"seed={seed}", f"threads={int(cfg.threads)}", f"video.enabled={video}",
+            *extra, "resume=true"]
+
+
+def _check_kept(summary: dict, overrides: list[str], where: Path) -> None:
+    """A finished run is reused only if it was made with the values asked for now."""
+    conf = summary.get("config", {})
+    bad = []
+    for o in overrides:
+        key, _, want = o.partition("=")
+        key = key.lstrip("+")
+        if key in ("resume", "threads", "video.enabled"):
+            continue
+        node = conf
+        for part in key.split("."):
+            node = node.get(part) if isinstance(node, dict) else None
+        if node is None and want.lower() in ("null", "none"):
+            continue
+        if isinstance(node, dict) and "name" in node:  # a config group (vla=flow): its name
+            node = node["name"]
+        got = json.dumps(node) if isinstance(node, (list, dict)) else str(node)
+        if got.replace(" ", "").lower() != want.replace(" ", "").lower().strip("'\""):
+            bad.append(f"{key}: run has {got}, asked {want}")
+    if bad:
+        raise RuntimeError(f"{where} was made with other settings ({'; '.join(bad)}); move it away or change the overrides")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _take(lock: Path) -> bool:
+    """Claim a run for this process (``run.lock`` holds the owner's pid); stale locks are taken over."""
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    for _ in range(2):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            try:
+                pid = int(lock.read_text() or 0)
+            except (OSError, ValueError):
+                pid = 0
+            if pid and _alive(pid):
+                return False
+            lock.unlink(missing_ok=True)
+            continue
+        with os.fdopen(fd, "w") as f:
+            f.write(str(os.getpid()))
+        return True
+    return False
+
+
+def _launch(cmd: list[str], d: Path) -> int | None:
+    """Run one training process unless another compare owns it; None = skipped."""
+    lock = d / "run.lock"
+    if not _take(lock):
+        return None
+    try:
+        with (d / "run.log").open("a") as f:
+            return subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT).returncode
+    finally:
+        lock.unlink(missing_ok=True)
+
+
+def run_grid(cfg: DictConfig, out: Path, tasks: list[str]) -> list[str]:
+    """Run whatever is missing; returns the failures (as 'task/method/seed: log')."""
+    todo = []
+    # Seed-major: a grid cut short still covers every task and method at the first seeds.
+    for seed in cfg.seeds:
+        for task in tasks:
+            for method in cfg.methods:
+                d = run_dir(out, task, method, int(seed))
+                ov = run_overrides(cfg, task, method, int(seed))
+                if (d / "summary.json").exists():
+                    _check_kept(json.loads((d / "summary.json").read_text()), ov, d)
+                    continue
+                todo.append((d, [sys.executable, "-m", "sarl_torchrl.cli", "train", *ov, f"out={d}"]))
+    if bool(cfg.dry_run):
+        for _, cmd in todo:
+            print(shlex.join(cmd[2:]))
+        return []
+    failures = []
+    with ThreadPoolExecutor(max_workers=max(1, int(cfg.jobs))) as pool, tqdm(total=len(todo), desc="compare runs", unit="run") as bar:
+        futures = {pool.submit(_launch, cmd, d): d for d, cmd in todo}
+        for fut, d in futures.items():
+            rc = fut.result()
+            if rc not in (0, None):
+                failures.append(f"{d}: exit {rc}, see {d / 'run.log'}")
+            bar.update(1)
+            bar.set_postfix(failed=len(failures))
+    return failures
+
+
+# ------------------------------------------------------------------------------ aggregation
+def collect(out: Path, tasks: list[str], methods: list[str], seeds: list[int]) -> dict:
+    """{task: {method: [summary per finished seed]}}."""
+    found: dict = {}
+    for task in tasks:
+        for method in methods:
+            runs = []
+            for seed in seeds:
+                p = run_dir(out, task, method, int(seed)) / "summary.json"
+                if p.exists():
+                    runs.append(json.loads(p.read_text()))
+            if runs:
+                found.setdefault(task, {})[method] = runs
+    return found
+
+
+def curve(runs: list[dict], x: str = "episode") -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """x, mean and standard error of eval success over the seeds that share each x."""
+    points: dict[float, list[float]] = {}
+    for r in runs:
+        for e in r["evals"]:
+            points.setdefault(float(e.get(x, 0) or 0) if x == "env_steps" else float(e["episode"]), []).append(e["success_rate"])
+    if x == "env_steps":  # seeds differ in env steps: average each eval index instead
+        by_i: dict[int, list[tuple[float, float]]] = {}
+        for r in runs:
+            for i, e in enumerate(r["evals"]):
+                by_i.setdefault(i, []).append((float(e.get("env_steps", 0) or 0), e["success_rate"]))
+        xs = np.array([np.mean([a for a, _ in v]) for v in by_i.values()])
+        vals = [[b for _, b in v] for v in by_i.values()]
+    else:
+        xs = np.array(sorted(points))
+        vals = [points[k] for k in sorted(points)]
+    mean = np.array([np.mean(v) for v in vals])
+    se = np.array([np.std(v, ddof=1) / np.sqrt(len(v)) if len(v) > 1 else 0.0 for v in vals])
+    return xs, mean, se, len(runs)
+
+
+def table_rows(found: dict, checkpoints: list[int]) -> list[dict]:
+    rows = []
+    for task, per in found.items():
+        for method, runs in per.items():
+            learns = any(r.get("learns", True) for r in runs)
+            row = {"task": task, "kind": TASK_KIND.get(task, "?"), "method": method, "seeds": len(runs), "learns": learns}
+            for c in checkpoints:
+                vals = []
+                for r in runs:
+                    if not learns:
+                        vals.append(r["evals"][-1]["success_rate"])
+                        continue
+                    hit = [e["success_rate"] for e in r["evals"] if e["episode"] == c]
+                    if hit:
+                        vals.append(hit[0])
+                row[f"ep{c}"] = vals
+            row["wall_time_min"] = float(np.mean([r.get("wall_time_s", 0) for r in runs])) / 60
+            row["env_steps"] = float(np.mean([r.get("env_steps", 0) or 0 for r in runs]))
+            rows.append(row)
+    return rows
+
+
+def margins(rows: list[dict], final: int) -> dict:
+    """Per task: SARL's mean success at ``final`` minus the best other learner/ICL-VLM's."""
+    out = {}
+    by_task: dict = {}
+    for r in rows:
+        by_task.setdefault(r["task"], {})[r["method"]] = r
+    for task, per in by_task.items():
+        sarl = per.get("sarl", {}).get(f"ep{final}")
+        others = {m: per[m][f"ep{final}"] for m in ("dsrl", "residual", "icl_vlm") if m in per and per[m][f"ep{final}"]}
+        if not sarl or not others:
+            continue
+        best = max(others, key=lambda m: np.mean(others[m]))
+        out[task] = {"sarl": float(np.mean(sarl)), "best_other": best, "best_other_success": float(np.mean(others[best])),
+                     "margin": float(np.mean(sarl) - np.mean(others[best])), "complete": len(others) == 3}
+    return out
+
+
+def _fmt(vals: list[float]) -> str:
+    if not vals:
+        return "–"
+    per = ", ".join(f"{100 * v:.0f}" for v in vals)
+    return f"{100 * np.mean(vals):.0f}% ({per})"
+
+
+def write_table(path: Path, rows: list[dict], checkpoints: list[int], marg: dict, command: str) -> None:
+    head = "| task | kind | method | seeds | " + " | ".join(f"ep {c}" for c in checkpoints) + " | env steps / run | wall time / run |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for r in rows:
+        cells = [_fmt(r[f"ep{c}"]) if r["learns"] else (_fmt(r[f"ep{c}"]) + " *") for c in checkpoints]
+        lines.append(f"| `{r['task']}` | {r['kind']} | {LABELS.get(r['method'], r['method'])} | {r['seeds']} | " + " | ".join(cells)
+                     + f" | {r['env_steps']:.0f} | {r['wall_time_min']:.1f} min |")
+    lines += ["", "Eval success rate after that many training episodes, mean over seeds (per seed in brackets).",
+              "\\* does not learn: one evaluation on the same layouts, shown in every column.", ""]
+    if marg:
+        lines += ["| task | SARL at the last episode | best of DSRL / Residual / ICL-VLM | margin (points) |", "|---|---|---|---|"]
+        for task, m in marg.items():
+            lines.append(f"| `{task}` | {100 * m['sarl']:.0f}% | {LABELS[m['best_other']]} {100 * m['best_other_success']:.0f}%"
+                         f"{'' if m['complete'] else ' (not all baselines run yet)'} | {100 * m['margin']:+.0f} |")
+        lines.append("")
+    lines += [f"Made by: `{command}`", ""]
+    path.write_text("\n".join(lines))
+
+
+def plot(path: Path, found: dict, methods: list[str], x: str, num_episodes: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = list(found)
+    cols = min(3, max(1, len(tasks)))
+    rows = -(-len(tasks) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False)
+    for ax, task in zip(axes.flat, tasks):
+        xmax = 0.0
+        for method in methods:
+            runs = found[task].get(method)
+            if not runs or not any(r.get("learns", True) for r in runs):
+                continue
+            xs, mean, se, n = curve(runs, x)
+            xmax = max(xmax, float(xs.max()) if len(xs) else 0.0)
+            ax.plot(xs, mean, "o-", ms=3, color=COLOURS.get(method), label=f"{LABELS.get(method, method)} (n={n})")
+            ax.fill_between(xs, mean - se, mean + se, color=COLOURS.get(method), alpha=0.2)
+        xmax = xmax or float(num_episodes)
+        for method in methods:
+            runs = found[task].get(method)
+            if not runs or any(r.get("learns", True) for r in runs):
+                continue
+            vals = [r["final_success_rate"] for r in runs]
+            m = float(np.mean(vals))
+            se = float(np.std(vals, ddof=1) / np.sqrt(len(vals))) if len(vals) > 1 else 0.0
+            ax.plot([0, xmax], [m, m], "--", color=COLOURS.get(method), label=f"{LABELS.get(method, method)} (n={len(vals)})")
+            ax.fill_between([0, xmax], [m - se] * 2, [m + se] * 2, color=COLOURS.get(method), alpha=0.12)
+        ax.set_title(f"{task}\n{TASK_KIND.get(task, '')}", fontsize=8)
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_xlabel("training episodes" if x == "episode" else "environment steps (training)", fontsize=8)
+        ax.set_ylabel("eval success rate", fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.legend(fontsize=6, loc="upper left")
+    for ax in list(axes.flat)[len(tasks):]:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run(cfg: DictConfig) -> dict:
+    from ..envs.tasks import TASKS
+
+    out = Path(cfg.out)
+    tasks = list(TASKS) if cfg.task == "all" else ([cfg.task] if isinstance(cfg.task, str) else list(cfg.task))
+    unknown = [t for t in tasks if t not in TASKS]
+    bad_methods = [m for m in cfg.methods if m not in METHODS]
+    if unknown or bad_methods:
+        raise ValueError(f"unknown task(s) {unknown} / method(s) {bad_methods}; tasks: {list(TASKS)}, methods: {list(METHODS)}")
+    failures = [] if bool(cfg.aggregate_only) else run_grid(cfg, out, tasks)
+    if bool(cfg.dry_run):
+        return {"command": "compare", "task": cfg.task, "method": "compare", "seed": list(cfg.seeds), "episodes": 0,
+                "evals": [], "final_success_rate": None}
+    found = collect(out, tasks, list(cfg.methods), [int(s) for s in cfg.seeds])
+    checkpoints = [int(c) for c in cfg.table_episodes]
+    rows = table_rows(found, checkpoints)
+    marg = margins(rows, checkpoints[-1])
+    out.mkdir(parents=True, exist_ok=True)
+    if found:
+        plot(out / "curves.png", found, list(cfg.methods), "episode", int(cfg.num_episodes))
+        plot(out / "curves_env_steps.png", found, list(cfg.methods), "env_steps", int(cfg.num_episodes))
+    argv = sys.argv[1:] if sys.argv[1:2] == ["compare"] else ["compare"]
+    write_table(out / "compare.md", rows, checkpoints, marg, shlex.join(["sarl", *argv]))
+    final = {f"{r['task']}/{r['method']}": (float(np.mean(r[f'ep{checkpoints[-1]}'])) if r[f"ep{checkpoints[-1]}"] else None)
+             for r in rows}
+    summary = {"command": "compare", "task": cfg.task, "method": "compare", "seed": [int(s) for s in cfg.seeds],
+               "episodes": int(cfg.num_episodes), "evals": [], "final_success_rate": final,
+               "rows": rows, "sarl_margin_at_last_episode": marg, "failures": failures,
+               "missing": [f"{t}/{m}/seed{s}" for t in tasks for m in cfg.methods for s in cfg.seeds
+                           if not (run_dir(out, t, m, int(s)) / "summary.json").exists()],
+               "config": OmegaConf.to_container(cfg, resolve=True)}
+    write_summary(out, summary)
+    if failures:
+        print("sarl compare: failed runs:\n  " + "\n  ".join(failures), file=sys.stderr)
+    return summary

@@ -1,0 +1,378 @@
+"""The training loop every learning method shares: schedule, evaluation, checkpoints, outputs.
+
+SARL (:mod:`~sarl_torchrl.recipes.sarl`) and the action-space baselines DSRL and Residual RL
+(:mod:`~sarl_torchrl.recipes.steering`) differ in their outer action, learner and stored
+transition; the paper runs them under one schedule (Tables "SARL/DSRL/Residual RL
+hyperparameters"), which lives here once:
+
+- ``train.human_demos`` demo episodes (where a method can ingest them), then
+  ``train.learning_starts`` episodes of uniformly random outer actions;
+- when they are done, ``train.offline_multi_grad_step`` gradient steps per transition so far;
+  from then on ``train.multi_grad_step`` gradient steps after every new transition;
+- every ``eval.eval_every`` training episodes, ``eval.num_evaluations`` episodes on a fixed set of
+  layouts (seeds ``EVAL_SEED_BASE + i``, the same for every method, so curves compare);
+- every ``train.checkpoint_every`` episodes a crash-safe checkpoint (learner, optimizers, buffer,
+  method state, RNGs, progress); ``resume=true`` continues from it.
+
+Outputs under ``out``: ``summary.json`` (DESIGN.md section 6 + wall time, environment steps),
+``episodes.csv``, ``evals.csv``, ``curve.png``, ``video.mp4`` (final evaluation), TorchRL CSV logs
+and wandb's offline run.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDictBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+from tqdm import tqdm
+
+from ..envs.maniskill import ManiSkillEnv
+from ..utils.outputs import caption, write_csv, write_summary, write_video
+from .eval import high_level_step, make_vla
+
+TRAIN_SEED_STRIDE = 100_003
+EVAL_SEED_BASE = 7_000_000
+DEMO_SEED_BASE = 9_000_000
+
+
+class OuterLoopRun:
+    """One training run. Subclasses build ``self.env`` and the learner and implement the hooks."""
+
+    method = "?"
+
+    def __init__(self, cfg: DictConfig):
+        self.cfg = cfg
+        self.out = Path(cfg.out)
+        self.task, self.seed = cfg.task, int(cfg.seed)
+        torch.manual_seed(self.seed)
+        random.seed(self.seed)
+        np.random.seed(self.seed)
+        torch.set_num_threads(int(cfg.threads))
+        op = cfg.outer_policy
+        if op.obs not in ("state", "pixels"):
+            raise ValueError(f"outer_policy.obs must be state or pixels, got {op.obs!r}")
+        if list(op.camera_names) != ["global"]:
+            raise ValueError("SARL-Bench tasks have one scene camera: outer_policy.camera_names=[global]")
+        if op.image_resolution[0] != op.image_resolution[1]:
+            raise ValueError("outer_policy.image_resolution must be square")
+        self.pixels = op.obs == "pixels"
+        self.progress_reward = cfg.env.reward_mode == "stage_progress"
+        self.base = ManiSkillEnv(self.task, sim_backend=cfg.env.sim_backend,
+                                 reward_mode="sparse" if self.progress_reward else cfg.env.reward_mode,
+                                 image_size=int(op.image_resolution[0]))
+        self.horizon = int(self.base.max_episode_steps)
+        self.hls = high_level_step(cfg, self.task)
+        # H in the high-level MDP's own steps (decisions): paper Table "MDP Definition".
+        self.decision_horizon = -(-self.horizon // self.hls)
+        sac = cfg.sac
+        self.gamma = float(sac.discount) if sac.discount is not None else 1.0 - 1.0 / self.decision_horizon
+        self.vla = make_vla(cfg, self.seed)
+        self.frames: list[np.ndarray] = []
+        self.recording: dict = {"on": False, "label": ""}
+        self.vlm = None
+        # Progress (checkpointed).
+        self.episode = 0
+        self.demos_done = False
+        self.offline_done = False
+        self.grad_steps = 0
+        self.env_steps = 0
+        self.vlm_calls_in_updates = 0
+        self.episode_rows: list[dict] = []
+        self.eval_rows: list[dict] = []
+        self.evals: list[dict] = []
+        self.wall_before = 0.0
+
+    # ------------------------------------------------------------------ hooks
+    def act(self, td: TensorDictBase, mode: str) -> TensorDictBase:
+        """Write the outer action for ``mode`` random | policy | eval."""
+        raise NotImplementedError
+
+    def learn(self, batch: TensorDictBase) -> dict:
+        """One gradient step on ``batch``; returns its losses (tensors)."""
+        raise NotImplementedError
+
+    def store(self, td: TensorDictBase, mode: str) -> None:
+        """Add the decision ``td`` (holding ``"next"``) to the replay buffer."""
+        raise NotImplementedError
+
+    def episode_start(self, mode: str) -> None:
+        """Called after each reset (SARL starts its candidate diagnostic here)."""
+
+    def decision_start(self, t: int, mode: str) -> None:
+        """Called before each decision."""
+
+    def episode_extras(self) -> dict:
+        return {}
+
+    def learner_state(self) -> dict:
+        raise NotImplementedError
+
+    def load_learner_state(self, state: dict) -> None:
+        raise NotImplementedError
+
+    def summary_extras(self) -> dict:
+        return {}
+
+    def ingest_demos(self, n: int) -> None:
+        raise ValueError(f"method={self.method} cannot ingest train.human_demos")
+
+    # ------------------------------------------------------------------ helpers
+    def _grab(self, prompts, _next):
+        if self.recording["on"]:
+            frame = self.base.render_frame().cpu().numpy()
+            self.frames.append(caption(frame, f"{self.recording['label']}  {self.frame_label(prompts)}"))
+
+    def frame_label(self, prompts) -> str:
+        return f"prompt: {prompts[0]}"
+
+    def update(self, n: int) -> dict:
+        """``n`` gradient steps; counts any VLM call made meanwhile (there must be none)."""
+        calls = self.vlm.num_calls if self.vlm is not None else 0
+        stats = None
+        for _ in range(n):
+            stats = self.learn(self.rb.sample())
+            self.grad_steps += 1
+        if self.vlm is not None:
+            self.vlm_calls_in_updates += self.vlm.num_calls - calls
+        return {} if stats is None else {k: float(v.detach()) for k, v in stats.items() if v.numel() == 1}
+
+    def run_episode(self, seed: int, mode: str, learn: bool, label: str = "") -> dict:
+        """One episode; ``mode`` random | policy | eval. Training transitions go to the buffer."""
+        self.env.set_seed(seed)
+        td = self.env.reset()
+        self.episode_start(mode)
+        t, prompts, stats, steps = 0, [], {}, 0
+        exploration = ExplorationType.DETERMINISTIC if mode == "eval" and bool(self.cfg.eval.deterministic) else ExplorationType.RANDOM
+        self.recording["label"] = label
+        while True:
+            self.decision_start(t, mode)
+            with set_exploration_type(exploration), torch.no_grad():
+                td = self.act(td, mode)
+            td = self.env.step(td)
+            prompts.append(td["next", "prompt"])
+            steps += int(td["next", "base_steps"].sum())
+            t += 1
+            if mode != "eval":
+                self.store(td, mode)
+                if learn:
+                    stats = self.update(int(self.cfg.train.multi_grad_step))
+            if bool(td["next", "done"].all()):
+                break
+            td = step_mdp(td)
+        if mode != "eval":
+            self.env_steps += steps
+        nxt = td["next"]
+        shown = prompts if len(set(prompts)) > 1 else prompts[:1]
+        return {"success": bool(nxt["success"].all()), "return": float(nxt["episode_reward"].sum()), "decisions": t,
+                "base_steps": steps, "prompts": " | ".join(shown), **self.episode_extras(), **stats}
+
+    def evaluate(self, record: bool) -> dict:
+        n = int(self.cfg.eval.num_evaluations)
+        successes = []
+        for i in range(n):
+            self.recording["on"] = record and i < int(self.cfg.video.episodes)
+            r = self.run_episode(EVAL_SEED_BASE + i, "eval", learn=False, label=f"eval ep {i}")
+            successes.append(r["success"])
+            self.eval_rows.append({"after_episode": self.episode, "eval_episode": i, "success": r["success"],
+                                   "decisions": r["decisions"], "prompts": r["prompts"]})
+        self.recording["on"] = False
+        entry = {"episode": self.episode, "env_steps": self.env_steps, "success_rate": float(np.mean(successes)),
+                 "num_evaluations": n}
+        self.evals.append(entry)
+        return entry
+
+    # ------------------------------------------------------------------ checkpoint
+    @property
+    def ckpt_dir(self) -> Path:
+        return self.out / "checkpoint"
+
+    def save(self) -> None:
+        tmp = self.out / "checkpoint.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        self.rb.dumps(tmp / "buffer")
+        torch.save({
+            "learner": self.learner_state(),
+            "vla_rng": self.vla.get_rng_state(), "torch_rng": torch.get_rng_state(),
+            "numpy_rng": np.random.get_state(), "python_rng": random.getstate(),
+            "progress": {"episode": self.episode, "demos_done": self.demos_done, "offline_done": self.offline_done,
+                         "grad_steps": self.grad_steps, "env_steps": self.env_steps,
+                         "vlm_calls_in_updates": self.vlm_calls_in_updates,
+                         "episode_rows": self.episode_rows, "eval_rows": self.eval_rows, "evals": self.evals,
+                         "wall": self.wall_before + (time.perf_counter() - self._t0)},
+            "buffer_len": len(self.rb),
+        }, tmp / "state.pt")
+        # Never a moment without a whole checkpoint on disk: old -> .old, new -> in place, drop .old.
+        old = self.out / "checkpoint.old"
+        shutil.rmtree(old, ignore_errors=True)
+        if self.ckpt_dir.exists():
+            os.replace(self.ckpt_dir, old)
+        os.replace(tmp, self.ckpt_dir)
+        shutil.rmtree(old, ignore_errors=True)
+
+    def _existing_checkpoint(self) -> Path | None:
+        for d in (self.ckpt_dir, self.out / "checkpoint.old"):  # .old: killed between the two renames
+            if (d / "state.pt").exists():
+                return d
+        return None
+
+    def load(self, ckpt: Path) -> None:
+        state = torch.load(ckpt / "state.pt", weights_only=False)
+        self.load_learner_state(state["learner"])
+        self.vla.set_rng_state(state["vla_rng"])
+        torch.set_rng_state(state["torch_rng"])
+        np.random.set_state(state["numpy_rng"])
+        random.setstate(state["python_rng"])
+        if state["buffer_len"]:
+            self.rb.loads(ckpt / "buffer")
+        if len(self.rb) != state["buffer_len"]:
+            raise RuntimeError(f"checkpoint buffer has {len(self.rb)} transitions, expected {state['buffer_len']}")
+        p = state["progress"]
+        self.episode, self.demos_done, self.offline_done = p["episode"], p["demos_done"], p["offline_done"]
+        self.grad_steps, self.env_steps, self.vlm_calls_in_updates = p["grad_steps"], p["env_steps"], p["vlm_calls_in_updates"]
+        self.episode_rows, self.eval_rows, self.evals = p["episode_rows"], p["eval_rows"], p["evals"]
+        self.wall_before = p["wall"]
+
+    # ------------------------------------------------------------------ the loop
+    def train(self) -> dict:
+        cfg, tr = self.cfg, self.cfg.train
+        self._t0 = time.perf_counter()
+        resumed = False
+        ckpt = self._existing_checkpoint() if bool(cfg.resume) else None
+        if ckpt is not None:
+            self.load(ckpt)
+            resumed = True
+        logger = _Logger(self.out, bool(cfg.logger.wandb), str(cfg.logger.project), f"{self.method}-{self.task}-s{self.seed}",
+                         OmegaConf.to_container(cfg, resolve=True))
+        n_eps, starts = int(tr.num_episodes), int(tr.learning_starts)
+        if not self.demos_done and int(tr.human_demos) > 0:
+            self.ingest_demos(int(tr.human_demos))
+        self.demos_done = True
+        if cfg.eval.at_start and not self.evals:
+            self.evaluate(record=False)
+        bar = tqdm(total=n_eps, initial=self.episode, desc=f"{self.method} {self.task}", unit="ep")
+        try:
+            while self.episode < n_eps:
+                ep = self.episode
+                if ep >= starts and not self.offline_done:
+                    # Learning starts: offline_multi_grad_step updates per transition so far.
+                    self.update(int(tr.offline_multi_grad_step) * len(self.rb))
+                    self.offline_done = True
+                mode = "random" if ep < starts else "policy"
+                row = self.run_episode(self.seed * TRAIN_SEED_STRIDE + ep, mode, learn=mode == "policy")
+                self.episode += 1
+                row = {"episode": self.episode, "mode": mode, "buffer": len(self.rb), "grad_steps": self.grad_steps,
+                       "env_steps": self.env_steps, **self.row_extras(), **row}
+                self.episode_rows.append(row)
+                logger.log({k: v for k, v in row.items() if isinstance(v, (int, float, bool)) and v is not None}, step=self.episode)
+                if self.episode % int(cfg.eval.eval_every) == 0 or self.episode == n_eps:
+                    if not self.evals or self.evals[-1]["episode"] != self.episode:
+                        ev = self.evaluate(record=bool(cfg.video.enabled) and self.episode == n_eps)
+                        logger.log({"eval/success_rate": ev["success_rate"]}, step=self.episode)
+                bar.update(1)
+                bar.set_postfix(success=row["success"], eval=None if not self.evals else self.evals[-1]["success_rate"],
+                                **self.bar_extras())
+                if self.episode % int(tr.checkpoint_every) == 0 or self.episode == n_eps:
+                    self.save()
+                    write_csv(self.out / "episodes.csv", self.episode_rows)  # readable while it runs
+        finally:
+            bar.close()
+            logger.close()
+            self.env.close()
+        return self._finish(resumed)
+
+    def row_extras(self) -> dict:
+        return {}
+
+    def bar_extras(self) -> dict:
+        return {}
+
+    def _finish(self, resumed: bool) -> dict:
+        out = self.out
+        wall = self.wall_before + (time.perf_counter() - self._t0)
+        write_csv(out / "episodes.csv", self.episode_rows)
+        if self.eval_rows:
+            write_csv(out / "evals.csv", self.eval_rows)
+        if self.frames:
+            write_video(out / "video.mp4", self.frames, fps=int(self.cfg.video.fps))
+        plot_curve(out / "curve.png", self.evals, self.episode_rows, f"{self.method} on {self.task}",
+                   int(self.cfg.train.learning_starts))
+        summary = {
+            "command": "train", "task": self.task, "method": self.method, "seed": self.seed,
+            "episodes": self.episode, "evals": self.evals,
+            "final_success_rate": self.evals[-1]["success_rate"] if self.evals else None,
+            "vla": self.cfg.vla.name, "obs": self.cfg.outer_policy.obs,
+            "train_success_rate_last_25": float(np.mean([r["success"] for r in self.episode_rows[-25:]])) if self.episode_rows else None,
+            **self.summary_extras(),
+            "transitions": len(self.rb), "grad_steps": self.grad_steps, "env_steps": self.env_steps,
+            "high_level_step": self.hls, "horizon": self.horizon, "decision_horizon": self.decision_horizon, "gamma": self.gamma,
+            "reward_mode": self.cfg.env.reward_mode,
+            "wall_time_s": wall, "resumed": resumed,
+            "config": OmegaConf.to_container(self.cfg, resolve=True),
+        }
+        write_summary(out, summary)
+        return summary
+
+
+class _Logger:
+    """TorchRL's CSV logger, plus wandb (offline) when asked."""
+
+    def __init__(self, out: Path, use_wandb: bool, project: str, name: str, config: dict):
+        from torchrl.record.loggers.csv import CSVLogger
+
+        self.loggers = [CSVLogger(exp_name=name, log_dir=str(out / "logs"))]
+        if use_wandb:
+            os.environ.setdefault("WANDB_MODE", "offline")
+            os.environ.setdefault("WANDB_SILENT", "true")
+            from torchrl.record.loggers.wandb import WandbLogger
+
+            (out / "wandb").mkdir(parents=True, exist_ok=True)
+            wl = WandbLogger(exp_name=name, offline=True, save_dir=str(out), project=project)
+            wl.log_hparams(config)
+            self.loggers.append(wl)
+
+    def log(self, scalars: dict, step: int) -> None:
+        for logger in self.loggers:
+            for k, v in scalars.items():
+                logger.log_scalar(k, float(v), step=step)
+
+    def close(self) -> None:
+        for logger in self.loggers:
+            exp = getattr(logger, "experiment", None)
+            if hasattr(exp, "finish"):
+                exp.finish()
+
+
+def plot_curve(path: Path, evals: list[dict], rows: list[dict], title: str, starts: int) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    if rows:
+        s = np.array([r["success"] for r in rows], dtype=float)
+        w = min(10, len(s))
+        ma = np.convolve(s, np.ones(w) / w, mode="valid")
+        ax.plot(np.arange(w, len(s) + 1), ma, color="0.6", label=f"training episodes ({w}-ep mean)")
+    if evals:
+        ax.plot([e["episode"] for e in evals], [e["success_rate"] for e in evals], "o-", color="C0", label="evaluation")
+    ax.axvline(starts, color="0.8", ls="--", lw=1)
+    ax.set_xlabel("training episodes")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title, fontsize=9)
+    if rows or evals:
+        ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

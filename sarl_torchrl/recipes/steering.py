@@ -1,0 +1,132 @@
+"""`sarl train method=dsrl|residual`: the action-space steering baselines, on TorchRL's own ``SACLoss``.
+
+Both keep the VLA's prompt fixed to the task instruction (as every published DSRL / Residual RL
+evaluation does, paper Section 5) and learn a continuous outer action with stock SAC:
+
+- **DSRL** (``method=dsrl``): the action is the VLA's initial noise
+  (:class:`~sarl_torchrl.transforms.noise.DSRLNoise`; ``outer_policy.noise_mode`` repeated | full);
+- **Residual RL** (``method=residual``): the action is a correction in ``sac.action_range`` added to
+  the VLA's proposed actions, which the policy sees (:class:`~sarl_torchrl.transforms.residual.ResidualAction`).
+
+Pipeline: ``ManiSkillEnv -> VLATransform([instruction]) -> DSRLNoise | ResidualAction ->
+[StageProgressReward] -> StepCounter -> RewardSum``; :func:`~sarl_torchrl.modules.sac.make_sac_modules`
+(same encoder family as SARL); ``SACLoss`` with ``sac.num_qs`` critics (it reduces them by min,
+as the paper's tables say), target entropy ``-action_dim / 2`` unless ``sac.target_entropy`` is set,
+separate Adam optimizers at ``sac.actor_lr`` / ``sac.critic_lr`` / ``sac.temp_lr``; ``SoftUpdate``.
+Schedule, evaluation, checkpoints and outputs are :class:`~sarl_torchrl.recipes.loop.OuterLoopRun`'s.
+Warm-up episodes sample actions uniformly in ``[-1, 1]`` (i.e. uniformly over ``sac.action_range``);
+evaluation acts with the policy's mode when ``eval.deterministic`` (the default here).
+"""
+
+from __future__ import annotations
+
+import torch
+from omegaconf import DictConfig
+from torchrl.envs import Compose, RewardSum, StepCounter, TransformedEnv
+from torchrl.objectives import SACLoss, SoftUpdate
+
+from ..data import make_replay_buffer
+from ..envs.maniskill import OBJECTS_KEY
+from ..modules.sac import make_sac_modules
+from ..transforms.noise import DSRLNoise
+from ..transforms.residual import ResidualAction
+from ..transforms.stage_reward import StageProgressReward
+from ..transforms.vla import IMAGE_KEY, STATE_KEY, VLATransform
+from ..vla.base import CHUNK_KEY
+from .loop import OuterLoopRun
+
+METHODS = ("dsrl", "residual")
+
+
+class SteeringRun(OuterLoopRun):
+    """One DSRL or Residual RL run (see the module docstring)."""
+
+    def __init__(self, cfg: DictConfig):
+        if cfg.method not in METHODS:
+            raise ValueError(f"SteeringRun runs method in {METHODS}, got {cfg.method!r}")
+        self.method = str(cfg.method)
+        super().__init__(cfg)
+        op, sac, tr = cfg.outer_policy, cfg.sac, cfg.train
+        if int(tr.human_demos) > 0 and self.method == "dsrl":
+            raise ValueError("DSRL learns over the VLA's noise and cannot ingest action demos (paper Section 5): train.human_demos=0")
+        if str(sac.critic_reduction) != "min":
+            raise ValueError("the stock SACLoss reduces its critics by min; sac.critic_reduction must be min")
+        instruction = self.base.instruction
+        self.vt = VLATransform(self.vla, [instruction], high_level_step=self.hls, policy_chunk_size=int(op.policy_chunk_size),
+                               render_image=self.pixels, on_base_step=self._grab)
+        lo, hi = (float(x) for x in sac.action_range)
+        if self.method == "dsrl":
+            self.outer = DSRLNoise(self.vla.noise_shape, mode=str(op.noise_mode), action_range=(lo, hi),
+                                   action_magnitude=float(op.action_magnitude))
+            extra = {}
+        else:
+            self.outer = ResidualAction(self.vla, instruction, self.hls, action_range=(lo, hi))
+            extra = {CHUNK_KEY: self.outer.action_dim}
+        dim = self.outer.action_dim
+        if op.action_dim is not None and int(op.action_dim) != dim:
+            raise ValueError(f"outer_policy.action_dim={op.action_dim} but {self.method} here acts in {dim} dims; "
+                             "set it to null (derived) or to that value")
+        self.action_dim = dim
+        rewards = [StageProgressReward(self.base.stage_names, float(cfg.env.stage_bonus))] if self.progress_reward else []
+        self.env = TransformedEnv(self.base, Compose(self.vt, self.outer, *rewards, StepCounter(), RewardSum()))
+        n_obj = self.base.observation_spec["observation", "objects"].shape[-2]
+        self.actor, qvalue = make_sac_modules(dim, obs=op.obs, num_objects=n_obj, image_size=int(op.image_resolution[0]),
+                                              hidden_dims=list(sac.hidden_dims), cnn_features=list(sac.cnn_features),
+                                              cnn_strides=list(sac.cnn_strides), cnn_padding=str(sac.cnn_padding),
+                                              cnn_latent_dim=int(sac.cnn_latent_dim), state_dim=int(op.state_dim),
+                                              layer_norm=bool(sac.layer_norm), dropout=float(sac.dropout_rate),
+                                              state_features=str(op.state_features), extra_keys=extra)
+        self.target_entropy = float(sac.target_entropy) if sac.target_entropy is not None else -dim / 2.0
+        self.loss = SACLoss(self.actor, qvalue, num_qvalue_nets=int(sac.num_qs), loss_function="l2",
+                            alpha_init=float(sac.init_temperature), target_entropy=self.target_entropy,
+                            action_spec=self.env.action_spec)
+        self.loss.make_value_estimator(gamma=self.gamma)
+        self.updater = SoftUpdate(self.loss, tau=float(sac.tau))
+        self.optims = {
+            "actor": torch.optim.Adam(list(self.loss.actor_network_params.flatten_keys().values()), lr=float(sac.actor_lr)),
+            "critic": torch.optim.Adam(list(self.loss.qvalue_network_params.flatten_keys().values()), lr=float(sac.critic_lr)),
+            "alpha": torch.optim.Adam([self.loss.log_alpha], lr=float(sac.temp_lr)),
+        }
+        self.rb = make_replay_buffer(int(tr.buffer_size), int(sac.batch_size), storage=str(tr.buffer_storage),
+                                     scratch_dir=self.out / "buffer_memmap")
+        obs = [STATE_KEY, OBJECTS_KEY] + ([IMAGE_KEY] if self.pixels else []) + ([CHUNK_KEY] if extra else [])
+        self.keys = [*obs, "action", *[("next", k) for k in obs],
+                     ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated")]
+
+    # ------------------------------------------------------------------ hooks
+    def act(self, td, mode):
+        if mode == "random":
+            td.set("action", self.env.action_spec.rand())
+            return td
+        return self.actor(td)
+
+    def learn(self, batch):
+        out = self.loss(batch)
+        for opt in self.optims.values():
+            opt.zero_grad(set_to_none=True)
+        (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
+        for opt in self.optims.values():
+            opt.step()
+        self.updater.step()
+        return out
+
+    def store(self, td, mode):
+        self.rb.extend(td.select(*self.keys).clone().unsqueeze(0))
+
+    def frame_label(self, prompts):
+        return f"{self.method} on prompt: {prompts[0]}"
+
+    def learner_state(self):
+        return {"loss": self.loss.state_dict(), "optims": {k: o.state_dict() for k, o in self.optims.items()}}
+
+    def load_learner_state(self, state):
+        self.loss.load_state_dict(state["loss"])
+        for k, o in self.optims.items():
+            o.load_state_dict(state["optims"][k])
+
+    def summary_extras(self):
+        op = self.cfg.outer_policy
+        return {"action_dim": self.action_dim, "target_entropy": self.target_entropy,
+                "action_range": list(self.cfg.sac.action_range), "policy_chunk_size": int(op.policy_chunk_size),
+                "noise_mode": str(op.noise_mode) if self.method == "dsrl" else None,
+                "alpha": float(self.loss.log_alpha.detach().exp())}

@@ -1,0 +1,94 @@
+"""`sarl compare`: the grid runner (resume, locks, kept runs) and the aggregation (curves, table)."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+from sarl_torchrl.cli import load_config, main
+from sarl_torchrl.recipes import compare as C
+
+TASK = "SARL-RightPlateAndBin-v1"
+
+
+def _summary(method, seed, evals, learns=True, **extra):
+    s = {"command": "train", "task": TASK, "method": method, "seed": seed, "episodes": 100 if learns else 0,
+         "evals": [{"episode": e, "env_steps": 240 * e, "success_rate": r, "num_evaluations": 20} for e, r in evals],
+         "final_success_rate": evals[-1][1], "wall_time_s": 60.0, "env_steps": 240 * evals[-1][0],
+         "config": {"method": method, "task": TASK, "seed": seed, "env": {"reward_mode": "stage_progress"}, "eval": {"eval_every": 25, "num_evaluations": 20},
+                    "train": {"num_episodes": 100, "multi_grad_step": 20}}, **extra}
+    if not learns:
+        s["learns"] = False
+    return s
+
+
+def _write(out, s):
+    d = C.run_dir(out, TASK, s["method"], s["seed"])
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "summary.json").write_text(json.dumps(s))
+
+
+@pytest.fixture
+def grid(tmp_path):
+    _write(tmp_path, _summary("sarl", 0, [(50, 0.6), (100, 0.8)]))
+    _write(tmp_path, _summary("sarl", 1, [(50, 0.4), (100, 0.9)]))
+    _write(tmp_path, _summary("dsrl", 0, [(50, 0.0), (100, 0.1)]))
+    _write(tmp_path, _summary("icl_vlm", 0, [(0, 0.3)], learns=False))
+    return tmp_path
+
+
+def test_curve_is_the_mean_and_standard_error_over_seeds(grid):
+    found = C.collect(grid, [TASK], ["sarl", "dsrl", "icl_vlm"], [0, 1])
+    xs, mean, se, n = C.curve(found[TASK]["sarl"])
+    assert xs.tolist() == [50, 100] and n == 2
+    assert mean.tolist() == pytest.approx([0.5, 0.85])
+    assert se.tolist() == pytest.approx([np.std([0.6, 0.4], ddof=1) / np.sqrt(2), np.std([0.8, 0.9], ddof=1) / np.sqrt(2)])
+    xs, _, _, _ = C.curve(found[TASK]["sarl"], "env_steps")
+    assert xs.tolist() == [12000, 24000]
+
+
+def test_table_margin_and_figures(grid, tmp_path):
+    found = C.collect(grid, [TASK], ["sarl", "dsrl", "icl_vlm"], [0, 1])
+    rows = C.table_rows(found, [50, 100])
+    by = {r["method"]: r for r in rows}
+    assert by["sarl"]["ep100"] == [0.8, 0.9] and by["dsrl"]["ep100"] == [0.1]
+    assert by["icl_vlm"]["ep50"] == [0.3] and by["icl_vlm"]["learns"] is False  # flat: one evaluation
+    m = C.margins(rows, 100)[TASK]
+    assert m["best_other"] == "icl_vlm" and m["margin"] == pytest.approx(0.85 - 0.3) and m["complete"] is False
+    C.write_table(tmp_path / "t.md", rows, [50, 100], {TASK: m}, "sarl compare")
+    text = (tmp_path / "t.md").read_text()
+    assert "85% (80, 90)" in text and "+55" in text
+    C.plot(tmp_path / "c.png", found, ["sarl", "dsrl", "icl_vlm"], "episode", 100)
+    C.plot(tmp_path / "s.png", found, ["sarl", "dsrl", "icl_vlm"], "env_steps", 100)
+    assert (tmp_path / "c.png").stat().st_size > 0 and (tmp_path / "s.png").stat().st_size > 0
+
+
+def test_a_kept_run_must_match_the_settings_asked_for(grid):
+    cfg = load_config("compare", [f"task={TASK}", f"out={grid}"])
+    d = C.run_dir(grid, TASK, "sarl", 0)
+    s = json.loads((d / "summary.json").read_text())
+    C._check_kept(s, C.run_overrides(cfg, TASK, "sarl", 0), d)  # same settings: fine
+    cfg = load_config("compare", [f"task={TASK}", f"out={grid}", 'overrides.sarl=["train.multi_grad_step=4"]'])
+    with pytest.raises(RuntimeError, match="multi_grad_step"):
+        C._check_kept(s, C.run_overrides(cfg, TASK, "sarl", 0), d)
+
+
+def test_a_live_lock_keeps_a_run_for_its_owner(tmp_path):
+    lock = tmp_path / "r" / "run.lock"
+    assert C._take(lock) and not C._take(lock)  # held by this (live) process
+    lock.write_text("999999999")  # a dead owner: taken over
+    assert C._take(lock) and lock.read_text() == str(os.getpid())
+
+
+def test_compare_runs_the_missing_runs_then_aggregates(tmp_path):
+    args = ["compare", f"task={TASK}", "methods=[zero_shot,icl_vlm]", "seeds=[0]", "video_seed=-1", "jobs=2",
+            'common=["vla=skill","eval.num_evaluations=1"]', f"out={tmp_path}"]
+    assert main(args) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["missing"] == [] and s["failures"] == []
+    assert {r["method"] for r in s["rows"]} == {"zero_shot", "icl_vlm"}
+    assert (tmp_path / "curves.png").exists() and (tmp_path / "compare.md").exists()
+    mtime = (C.run_dir(tmp_path, TASK, "zero_shot", 0) / "summary.json").stat().st_mtime
+    assert main(args) == 0  # everything is kept the second time
+    assert (C.run_dir(tmp_path, TASK, "zero_shot", 0) / "summary.json").stat().st_mtime == mtime

@@ -1,0 +1,52 @@
+"""`sarl train method=dsrl|residual`: stock SACLoss baselines, a few episodes end to end."""
+
+import json
+
+import pytest
+from torchrl.objectives import SACLoss
+
+from sarl_torchrl.cli import load_config, main
+from sarl_torchrl.recipes.methods import make_run
+
+TINY = ["task=SARL-PlaceCubeOnPlate-v1", "train.num_episodes=3", "train.learning_starts=1", "train.multi_grad_step=2",
+        "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=8", "eval.eval_every=3", "eval.num_evaluations=1",
+        "logger.wandb=false", "threads=1", "video.enabled=false"]
+
+
+@pytest.mark.parametrize("method,dim", [("dsrl", 7), ("residual", 70)])
+def test_recipe_runs_a_few_episodes_with_torchrls_sac(tmp_path, method, dim):
+    out = tmp_path / method
+    assert main(["train", f"method={method}", *TINY, f"out={out}"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["method"] == method and s["action_dim"] == dim and s["target_entropy"] == -dim / 2
+    assert s["high_level_step"] == 10 and s["episodes"] == 3
+    assert s["transitions"] > 0 and s["grad_steps"] > 0 and s["env_steps"] >= s["transitions"] * 1
+    assert [e["episode"] for e in s["evals"]] == [3] and s["evals"][0]["env_steps"] == s["env_steps"]
+    assert (out / "curve.png").exists() and (out / "episodes.csv").exists()
+    cfg = load_config("train", [f"method={method}", *TINY, f"out={tmp_path / 'x'}"])
+    run = make_run(cfg)
+    assert type(run.loss) is SACLoss  # the stock loss, not a copy
+    assert run.loss.num_qvalue_nets == 2
+    run.env.close()
+
+
+def test_full_noise_dsrl_and_resume_continue_the_same_run(tmp_path):
+    out = tmp_path / "full"
+    args = ["train", "method=dsrl", "outer_policy.noise_mode=full", *TINY, "train.checkpoint_every=1"]
+    assert main([*args, "train.num_episodes=2", f"out={out}"]) == 0
+    first = json.loads((out / "summary.json").read_text())
+    assert first["action_dim"] == 70
+    assert main([*args, "train.num_episodes=3", "resume=true", f"out={out}"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["resumed"] and s["episodes"] == 3 and s["transitions"] > first["transitions"]
+
+
+def test_bad_settings_are_errors(tmp_path):
+    with pytest.raises(ValueError, match="demos"):
+        main(["train", "method=dsrl", *TINY, "train.human_demos=1", f"out={tmp_path}"])
+    with pytest.raises(ValueError, match="noise"):
+        main(["train", "method=dsrl", "vla=skill", *TINY, f"out={tmp_path}"])
+    with pytest.raises(ValueError, match="action_dim"):
+        main(["train", "method=residual", *TINY, "outer_policy.action_dim=7", f"out={tmp_path}"])
+    with pytest.raises(ValueError, match="min"):
+        main(["train", "method=residual", *TINY, "sac.critic_reduction=mean", f"out={tmp_path}"])

@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results clean
+.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results compare-results clean
 
 setup: $(STAMP) vulkan
 
@@ -72,6 +72,18 @@ sarl-results: setup
 	  env.reward_mode=stage_progress $(SARL_EVAL) out=$(SARL_RESULTS)/pixels/SARL-RightPlateAndBin-v1/seed0
 	rm -rf $(SARL_RESULTS)/*/*/*/checkpoint $(SARL_RESULTS)/*/*/*/logs
 	$(BIN)/python scripts/sarl_table.py $(SARL_RESULTS)
+
+# The paper's comparison (issue 5): every method x SARL-Bench task x 3 seeds, 100 training
+# episodes, one process per core. Resumable: re-run until docs/results/compare/summary.json lists
+# no missing run. DSRL / Residual RL run 4 gradient steps per transition instead of the paper's 20
+# (CPU budget: 24 decisions per episode make UTD 20 ~30 min per run here; 4 gives them ~1.5x SARL's
+# gradient steps). The SARL runs of RightPlate, Hammer and Leftmost are the docs/results/sarl/state ones
+# (same settings, copied in).
+COMPARE := docs/results/compare
+COMPARE_ARGS := 'overrides.dsrl=["train.multi_grad_step=4"]' 'overrides.residual=["train.multi_grad_step=4"]'
+compare-results: setup
+	$(BIN)/sarl compare task=all 'methods=[sarl,dsrl,residual,icl_vlm,zero_shot]' seeds=[0,1,2] jobs=2 $(COMPARE_ARGS) out=$(COMPARE)
+	rm -rf $(COMPARE)/*/*/*/checkpoint $(COMPARE)/*/*/*/logs
 
 clean:
 	rm -rf $(VENV) outputs .pytest_cache

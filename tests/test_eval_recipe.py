@@ -33,8 +33,9 @@ def test_zero_shot_sends_the_instruction(tmp_path):
 
 
 def test_bad_method_is_an_error(tmp_path):
-    with pytest.raises(ValueError, match="method"):
-        main(["eval", "method=nope", "vla=skill", f"out={tmp_path}", "eval.num_evaluations=1"])
+    assert main(["eval", "method=nope", "vla=skill", f"out={tmp_path}", "eval.num_evaluations=1"]) == 2  # no such config
+    with pytest.raises(ValueError, match="method"):  # a training method is not an eval mode
+        main(["eval", "method=dsrl", "vla=skill", f"out={tmp_path}", "eval.num_evaluations=1"])
     assert main(["eval", "vla=nonexistent"]) == 2
 
 

@@ -1,11 +1,12 @@
 # sarl eval: run a VLA on SARL-Bench tasks without learning.
 #   method=zero_shot      the task instruction at every decision
 #   method=prompt_oracle  the per-task sequence of atomic prompts (envs/oracle.py PROMPT_ORACLES)
+# `method` is the config group configs/method/ (shared with sarl train), so it is chosen there.
 defaults:
   - vla: flow
   - _self_
+  - method: zero_shot
 command: eval
-method: zero_shot
 task: SARL-PlaceCubeOnPlate-v1   # an env id, or "all"
 seed: 0
 out: outputs/eval

@@ -36,6 +36,17 @@ def scale_to_range(a: torch.Tensor, low: float, high: float) -> torch.Tensor:
     return low + (a.clamp(-1.0, 1.0) + 1.0) * (0.5 * (high - low))
 
 
+def continuous_outer_action_spec(input_spec: Composite, action_key: NestedKey, dim: int, who: str) -> Composite:
+    """Swap the one-prompt ``Categorical(1)`` a VLATransform exposes for SAC's ``Bounded(-1, 1, dim)``."""
+    input_spec = input_spec.clone()
+    key = ("full_action_spec", *((action_key,) if isinstance(action_key, str) else action_key))
+    old = input_spec[key]
+    if getattr(old, "n", None) != 1:
+        raise TypeError(f"{who} goes after a VLATransform with exactly one prompt (the task instruction)")
+    input_spec[key] = Bounded(-1.0, 1.0, shape=(*old.shape, dim), device=old.device)
+    return input_spec
+
+
 class DSRLNoise(Transform):
     """Continuous outer action -> the VLA's initial noise; the prompt index is fixed to 0.
 
@@ -81,13 +92,7 @@ class DSRLNoise(Transform):
         return tensordict
 
     def transform_input_spec(self, input_spec: Composite) -> Composite:
-        input_spec = input_spec.clone()
-        key = ("full_action_spec", *((self.action_key,) if isinstance(self.action_key, str) else self.action_key))
-        old = input_spec[key]
-        if getattr(old, "n", None) != 1:
-            raise TypeError("DSRLNoise goes after a VLATransform with exactly one prompt (the task instruction)")
-        input_spec[key] = Bounded(-1.0, 1.0, shape=(*old.shape, self.action_dim), device=old.device)
-        return input_spec
+        return continuous_outer_action_spec(input_spec, self.action_key, self.action_dim, type(self).__name__)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(noise_shape={self.noise_shape}, mode={self.mode!r}, dim={self.action_dim})"

@@ -16,12 +16,12 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
-from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
 from ..envs.maniskill import OBJECTS_KEY
 from ..vla.base import CHUNK_KEY, VLA
-from .noise import scale_to_range
+from .noise import continuous_outer_action_spec, scale_to_range
 from .vla import PLANNED_CHUNK_KEY, STATE_KEY
 
 
@@ -88,13 +88,7 @@ class ResidualAction(Transform):
         return observation_spec
 
     def transform_input_spec(self, input_spec: Composite) -> Composite:
-        input_spec = input_spec.clone()
-        key = ("full_action_spec", *((self.action_key,) if isinstance(self.action_key, str) else self.action_key))
-        old = input_spec[key]
-        if getattr(old, "n", None) != 1:
-            raise TypeError("ResidualAction goes after a VLATransform with exactly one prompt (the task instruction)")
-        input_spec[key] = Bounded(-1.0, 1.0, shape=(*old.shape, self.action_dim), device=old.device)
-        return input_spec
+        return continuous_outer_action_spec(input_spec, self.action_key, self.action_dim, type(self).__name__)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(steps={self.steps}, dim={self.action_dim}, range=[{self.low}, {self.high}])"

@@ -1,0 +1,70 @@
+"""modules/sac.py: the baselines' actor and critic, with TorchRL's SACLoss, learn a tiny problem."""
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives import SACLoss, SoftUpdate
+
+from sarl_torchrl.modules.sac import make_sac_modules
+from sarl_torchrl.vla.base import CHUNK_KEY
+
+
+def _obs(b, extra=False):
+    state = torch.zeros(b, 8)
+    state[:, :3] = torch.rand(b, 3) * 0.2
+    objects = torch.zeros(b, 2, 12)
+    objects[:, :, :3] = torch.rand(b, 2, 3) * 0.2
+    d = {("observation", "state"): state, ("observation", "objects"): objects}
+    if extra:
+        d[CHUNK_KEY] = torch.randn(b, 10, 7)
+    return d
+
+
+def test_shapes_and_extra_inputs():
+    actor, q = make_sac_modules(70, num_objects=2, extra_keys={CHUNK_KEY: 70})
+    td = TensorDict(_obs(5, extra=True), [5])
+    actor(td)
+    assert td["action"].shape == (5, 70) and float(td["action"].abs().max()) <= 1.0
+    q(td)
+    assert td["state_action_value"].shape == (5, 1)
+    assert actor.module[0].module[0].module.out_dim == 4 + 6 * 2 + 70  # geometry + the proposal
+
+
+def test_sac_learns_a_contextual_bandit():
+    """One-step problem: reward = -|a - a*(s)|^2 with a*(s) = the object's x offset from the TCP (x10)."""
+    torch.manual_seed(0)
+    actor, q = make_sac_modules(1, num_objects=2, hidden_dims=(64, 64))
+    loss = SACLoss(actor, q, num_qvalue_nets=2, loss_function="l2", target_entropy=-1.0, alpha_init=0.1,
+                   action_spec=Bounded(-1.0, 1.0, shape=(1,)))
+    loss.make_value_estimator(gamma=0.9)
+    opt = torch.optim.Adam(loss.parameters(), lr=3e-3)
+    up = SoftUpdate(loss, tau=0.05)
+
+    def best(td):
+        o, s = td["observation", "objects"], td["observation", "state"]
+        return (5.0 * (o[:, 0, 0] - s[:, 0])).clamp(-1, 1).unsqueeze(-1)
+
+    def batch(n=128):
+        td = TensorDict(_obs(n), [n])
+        td["action"] = torch.rand(n, 1) * 2 - 1
+        r = -((td["action"] - best(td)) ** 2)
+        td["next"] = TensorDict({**_obs(n), "reward": r, "done": torch.ones(n, 1, dtype=torch.bool),
+                                 "terminated": torch.ones(n, 1, dtype=torch.bool)}, [n])
+        return td
+
+    def regret():
+        td = TensorDict(_obs(256), [256])
+        with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+            a = actor(td)["action"]
+        return float(((a - best(td)) ** 2).mean())
+
+    before = regret()
+    for _ in range(400):
+        out = loss(batch())
+        opt.zero_grad()
+        (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
+        opt.step()
+        up.step()
+    after = regret()
+    assert after < 0.02 and after < before / 5, (before, after)

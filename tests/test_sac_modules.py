@@ -24,7 +24,8 @@ def _obs(b, extra=False):
 def test_shapes_and_extra_inputs():
     actor, q = make_sac_modules(70, num_objects=2, extra_keys={CHUNK_KEY: 70})
     td = TensorDict(_obs(5, extra=True), [5])
-    actor(td)
+    with torch.no_grad():
+        actor(td)
     assert td["action"].shape == (5, 70) and float(td["action"].abs().max()) <= 1.0
     q(td)
     assert td["state_action_value"].shape == (5, 1)

@@ -204,7 +204,8 @@ def table_rows(found: dict, checkpoints: list[int]) -> list[dict]:
                         vals.append(hit[0])
                 row[f"ep{c}"] = vals
             row["wall_time_min"] = float(np.mean([r.get("wall_time_s", 0) for r in runs])) / 60
-            row["env_steps"] = float(np.mean([r.get("env_steps", 0) or 0 for r in runs]))
+            steps = [r.get("env_steps") for r in runs]
+            row["env_steps"] = float(np.mean(steps)) if all(v is not None for v in steps) else None  # older runs lack it
             rows.append(row)
     return rows
 
@@ -233,13 +234,17 @@ def _fmt(vals: list[float]) -> str:
     return f"{100 * np.mean(vals):.0f}% ({per})"
 
 
-def write_table(path: Path, rows: list[dict], checkpoints: list[int], marg: dict, command: str) -> None:
+def _steps(v: float | None) -> str:
+    return "–" if v is None else f"{v:.0f}"
+
+
+def write_table(path: Path, rows: list[dict], checkpoints: list[int], marg: dict, command: str, settings: str = "") -> None:
     head = "| task | kind | method | seeds | " + " | ".join(f"ep {c}" for c in checkpoints) + " | env steps / run | wall time / run |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         cells = [_fmt(r[f"ep{c}"]) if r["learns"] else (_fmt(r[f"ep{c}"]) + " *") for c in checkpoints]
         lines.append(f"| `{r['task']}` | {r['kind']} | {LABELS.get(r['method'], r['method'])} | {r['seeds']} | " + " | ".join(cells)
-                     + f" | {r['env_steps']:.0f} | {r['wall_time_min']:.1f} min |")
+                     + f" | {_steps(r['env_steps'])} | {r['wall_time_min']:.1f} min |")
     lines += ["", "Eval success rate after that many training episodes, mean over seeds (per seed in brackets).",
               "\\* does not learn: one evaluation on the same layouts, shown in every column.", ""]
     if marg:
@@ -248,6 +253,8 @@ def write_table(path: Path, rows: list[dict], checkpoints: list[int], marg: dict
             lines.append(f"| `{task}` | {100 * m['sarl']:.0f}% | {LABELS[m['best_other']]} {100 * m['best_other_success']:.0f}%"
                          f"{'' if m['complete'] else ' (not all baselines run yet)'} | {100 * m['margin']:+.0f} |")
         lines.append("")
+    if settings:
+        lines += [settings, ""]
     lines += [f"Made by: `{command}`", ""]
     path.write_text("\n".join(lines))
 
@@ -317,7 +324,10 @@ def run(cfg: DictConfig) -> dict:
         plot(out / "curves.png", found, list(cfg.methods), "episode", int(cfg.num_episodes))
         plot(out / "curves_env_steps.png", found, list(cfg.methods), "env_steps", int(cfg.num_episodes))
     argv = sys.argv[1:] if sys.argv[1:2] == ["compare"] else ["compare"]
-    write_table(out / "compare.md", rows, checkpoints, marg, shlex.join(["sarl", *argv]))
+    per = {m: list(v) for m, v in (cfg.overrides or {}).items() if v and m in cfg.methods}
+    settings = (f"Every run: `{' '.join(cfg.common)}`" + "".join(f"; {m}: `{' '.join(v)}`" for m, v in per.items())
+                + ". Training episodes use seeds `seed * 100003 + episode`, evaluations the layouts `7000000 + i`.")
+    write_table(out / "compare.md", rows, checkpoints, marg, shlex.join(["sarl", *argv]), settings)
     final = {f"{r['task']}/{r['method']}": (float(np.mean(r[f'ep{checkpoints[-1]}'])) if r[f"ep{checkpoints[-1]}"] else None)
              for r in rows}
     summary = {"command": "compare", "task": cfg.task, "method": "compare", "seed": [int(s) for s in cfg.seeds],

@@ -55,6 +55,18 @@ def test_unknown_method_and_bad_keys_are_errors(tmp_path, capsys):
         main(["train", *TINY, "outer_policy.action_dim=5", f"out={tmp_path}"])
 
 
+def test_greedy_evaluations_leave_training_unchanged(tmp_path):
+    args = ["train", *TINY, "train.num_episodes=4", "eval.eval_every=2", "eval.num_evaluations=2", "video.enabled=false"]
+    assert main([*args, f"out={tmp_path / 'plain'}"]) == 0
+    assert main([*args, "eval.greedy_also=true", f"out={tmp_path / 'greedy'}"]) == 0
+    a, b = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("plain", "greedy"))
+    assert [e["success_rate"] for e in a["evals"]] == [e["success_rate"] for e in b["evals"]]
+    assert all("greedy_success_rate" in e for e in b["evals"]) and not any("greedy_success_rate" in e for e in a["evals"])
+    assert a["transitions"] == b["transitions"] and a["prompt_cache"] == b["prompt_cache"]
+    assert [r["prompts"] for r in _csv(tmp_path / "plain" / "episodes.csv")] == [r["prompts"] for r in _csv(tmp_path / "greedy" / "episodes.csv")]
+    assert b["vlm_calls"]["total"] > a["vlm_calls"]["total"]  # the greedy pass's calls are counted
+
+
 @pytest.mark.slow
 def test_killed_run_resumes_to_the_same_buffer_and_cache(tmp_path):
     args = [*TINY, "train.num_episodes=6", "train.checkpoint_every=2", "eval.eval_every=3", "eval.num_evaluations=1",

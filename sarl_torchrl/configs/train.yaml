@@ -67,6 +67,7 @@ eval:
   num_evaluations: 64
   at_start: false           # also evaluate before training
   deterministic: false      # greedy over the mask instead of softmax(Q/T)
+  greedy_also: false        # with deterministic=false: also evaluate greedily on the same layouts (isolated: training is unchanged)
 env:
   sim_backend: cpu
   reward_mode: sparse       # sparse (success) | stage_progress (+ stage_bonus per stage a decision completes) | dense | normalized_dense

@@ -62,7 +62,7 @@ def _check_kept(summary: dict, overrides: list[str], where: Path) -> None:
     for o in overrides:
         key, _, want = o.partition("=")
         key = key.lstrip("+")
-        if key in ("resume", "threads", "video.enabled"):
+        if key in ("resume", "threads", "video.enabled", "eval.greedy_also"):  # they change no result
             continue
         node = conf
         for part in key.split("."):
@@ -203,6 +203,9 @@ def table_rows(found: dict, checkpoints: list[int]) -> list[dict]:
                     if hit:
                         vals.append(hit[0])
                 row[f"ep{c}"] = vals
+            last = checkpoints[-1] if checkpoints else None
+            greedy = [e["greedy_success_rate"] for r in runs for e in r["evals"] if e["episode"] == last and "greedy_success_rate" in e]
+            row["greedy_last"] = greedy
             row["wall_time_min"] = float(np.mean([r.get("wall_time_s", 0) for r in runs])) / 60
             steps = [r.get("env_steps") for r in runs]
             row["env_steps"] = float(np.mean(steps)) if all(v is not None for v in steps) else None  # older runs lack it
@@ -239,14 +242,17 @@ def _steps(v: float | None) -> str:
 
 
 def write_table(path: Path, rows: list[dict], checkpoints: list[int], marg: dict, command: str, settings: str = "") -> None:
-    head = "| task | kind | method | seeds | " + " | ".join(f"ep {c}" for c in checkpoints) + " | env steps / run | wall time / run |"
+    head = ("| task | kind | method | seeds | " + " | ".join(f"ep {c}" for c in checkpoints)
+            + f" | ep {checkpoints[-1]}, greedy | env steps / run | wall time / run |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         cells = [_fmt(r[f"ep{c}"]) if r["learns"] else (_fmt(r[f"ep{c}"]) + " *") for c in checkpoints]
         lines.append(f"| `{r['task']}` | {r['kind']} | {LABELS.get(r['method'], r['method'])} | {r['seeds']} | " + " | ".join(cells)
-                     + f" | {_steps(r['env_steps'])} | {r['wall_time_min']:.1f} min |")
+                     + f" | {_fmt(r['greedy_last'])} | {_steps(r['env_steps'])} | {r['wall_time_min']:.1f} min |")
     lines += ["", "Eval success rate after that many training episodes, mean over seeds (per seed in brackets).",
-              "\\* does not learn: one evaluation on the same layouts, shown in every column.", ""]
+              "\\* does not learn: one evaluation on the same layouts, shown in every column. "
+              "Greedy: SARL's extra evaluation acting greedily over the mask (`eval.greedy_also`; DSRL and Residual RL "
+              "always evaluate the SAC policy's mode).", ""]
     if marg:
         lines += ["| task | SARL at the last episode | best of DSRL / Residual / ICL-VLM | margin (points) |", "|---|---|---|---|"]
         for task, m in marg.items():

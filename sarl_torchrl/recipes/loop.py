@@ -21,6 +21,7 @@ and wandb's offline run.
 
 from __future__ import annotations
 
+import copy
 import os
 import random
 import shutil
@@ -144,13 +145,25 @@ class OuterLoopRun:
             self.vlm_calls_in_updates += self.vlm.num_calls - calls
         return {} if stats is None else {k: float(v.detach()) for k, v in stats.items() if v.numel() == 1}
 
-    def run_episode(self, seed: int, mode: str, learn: bool, label: str = "") -> dict:
+    def snapshot(self) -> dict:
+        """Every random stream acting consumes (and, in subclasses, any state acting changes)."""
+        return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
+                "vla": self.vla.get_rng_state()}
+
+    def restore(self, snap: dict) -> None:
+        torch.set_rng_state(snap["torch"])
+        np.random.set_state(snap["numpy"])
+        random.setstate(snap["python"])
+        self.vla.set_rng_state(snap["vla"])
+
+    def run_episode(self, seed: int, mode: str, learn: bool, label: str = "", greedy: bool | None = None) -> dict:
         """One episode; ``mode`` random | policy | eval. Training transitions go to the buffer."""
         self.env.set_seed(seed)
         td = self.env.reset()
         self.episode_start(mode)
         t, prompts, stats, steps = 0, [], {}, 0
-        exploration = ExplorationType.DETERMINISTIC if mode == "eval" and bool(self.cfg.eval.deterministic) else ExplorationType.RANDOM
+        greedy = bool(self.cfg.eval.deterministic) if greedy is None else greedy
+        exploration = ExplorationType.DETERMINISTIC if mode == "eval" and greedy else ExplorationType.RANDOM
         self.recording["label"] = label
         while True:
             self.decision_start(t, mode)
@@ -182,12 +195,28 @@ class OuterLoopRun:
             r = self.run_episode(EVAL_SEED_BASE + i, "eval", learn=False, label=f"eval ep {i}")
             successes.append(r["success"])
             self.eval_rows.append({"after_episode": self.episode, "eval_episode": i, "success": r["success"],
-                                   "decisions": r["decisions"], "prompts": r["prompts"]})
+                                   "decisions": r["decisions"], "prompts": r["prompts"],
+                                   "greedy": bool(self.cfg.eval.deterministic)})
         self.recording["on"] = False
         entry = {"episode": self.episode, "env_steps": self.env_steps, "success_rate": float(np.mean(successes)),
                  "num_evaluations": n}
+        if bool(self.cfg.eval.get("greedy_also", False)) and not bool(self.cfg.eval.deterministic):
+            entry["greedy_success_rate"] = self._evaluate_greedy(n)
         self.evals.append(entry)
         return entry
+
+    def _evaluate_greedy(self, n: int) -> float:
+        """The same layouts acted greedily, in isolation: every random stream and acting state is
+        put back afterwards, so a run with ``eval.greedy_also`` trains exactly as one without."""
+        snap = copy.deepcopy(self.snapshot())
+        successes = []
+        for i in range(n):
+            r = self.run_episode(EVAL_SEED_BASE + i, "eval", learn=False, greedy=True)
+            successes.append(r["success"])
+            self.eval_rows.append({"after_episode": self.episode, "eval_episode": i, "success": r["success"],
+                                   "decisions": r["decisions"], "prompts": r["prompts"], "greedy": True})
+        self.restore(snap)
+        return float(np.mean(successes))
 
     # ------------------------------------------------------------------ checkpoint
     @property

@@ -83,6 +83,15 @@ class SARLRun(OuterLoopRun):
     def act(self, td, mode):
         return (self.random_actor if mode == "random" else self.actor)(td)
 
+    def snapshot(self):
+        return {**super().snapshot(), "space": self.space.get_extra_state()}
+
+    def restore(self, snap):
+        super().restore(snap)
+        calls = self.vlm.num_calls  # calls made meanwhile stay counted
+        self.space.set_extra_state(snap["space"])
+        self.vlm.num_calls = calls
+
     def learn(self, batch):
         out = self.loss(batch)
         self.optim.zero_grad(set_to_none=True)

@@ -77,10 +77,9 @@ sarl-results: setup
 # episodes, one process per core. Resumable: re-run until docs/results/compare/summary.json lists
 # no missing run. DSRL / Residual RL run 4 gradient steps per transition instead of the paper's 20
 # (CPU budget: 24 decisions per episode make UTD 20 ~30 min per run here; 4 gives them ~1.5x SARL's
-# gradient steps). The SARL runs of RightPlate, Hammer and Leftmost are the docs/results/sarl/state ones
-# (same settings, copied in).
+# gradient steps). SARL also evaluates greedily (eval.greedy_also; it leaves training unchanged).
 COMPARE := docs/results/compare
-COMPARE_ARGS := 'overrides.dsrl=["train.multi_grad_step=4"]' 'overrides.residual=["train.multi_grad_step=4"]'
+COMPARE_ARGS := 'overrides.sarl=["eval.greedy_also=true"]' 'overrides.dsrl=["train.multi_grad_step=4"]' 'overrides.residual=["train.multi_grad_step=4"]'
 compare-results: setup
 	$(BIN)/sarl compare task=all 'methods=[sarl,dsrl,residual,icl_vlm,zero_shot]' seeds=[0,1,2] jobs=2 $(COMPARE_ARGS) out=$(COMPARE)
 	rm -rf $(COMPARE)/*/*/*/checkpoint $(COMPARE)/*/*/*/logs

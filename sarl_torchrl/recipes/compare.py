@@ -114,6 +114,9 @@ def _launch(cmd: list[str], d: Path) -> int | None:
     lock = d / "run.lock"
     if not _take(lock):
         return None
+    if (d / "summary.json").exists():  # another compare finished it after this one listed it
+        lock.unlink(missing_ok=True)
+        return None
     try:
         with (d / "run.log").open("a") as f:
             return subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT).returncode

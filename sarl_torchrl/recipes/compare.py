@@ -244,7 +244,8 @@ def _steps(v: float | None) -> str:
     return "–" if v is None else f"{v:.0f}"
 
 
-def write_table(path: Path, rows: list[dict], checkpoints: list[int], marg: dict, command: str, settings: str = "") -> None:
+def write_table(path: Path, rows: list[dict], checkpoints: list[int], marg: dict, command: str, settings: str = "",
+                made_by: str = "Made by") -> None:
     head = ("| task | kind | method | seeds | " + " | ".join(f"ep {c}" for c in checkpoints)
             + f" | ep {checkpoints[-1]}, greedy | env steps / run | wall time / run |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
@@ -264,7 +265,7 @@ def write_table(path: Path, rows: list[dict], checkpoints: list[int], marg: dict
         lines.append("")
     if settings:
         lines += [settings, ""]
-    lines += [f"Made by: `{command}`", ""]
+    lines += [f"{made_by}: `{command}`", ""]
     path.write_text("\n".join(lines))
 
 
@@ -336,7 +337,8 @@ def run(cfg: DictConfig) -> dict:
     per = {m: list(v) for m, v in (cfg.overrides or {}).items() if v and m in cfg.methods}
     settings = (f"Every run: `{' '.join(cfg.common)}`" + "".join(f"; {m}: `{' '.join(v)}`" for m, v in per.items())
                 + ". Training episodes use seeds `seed * 100003 + episode`, evaluations the layouts `7000000 + i`.")
-    write_table(out / "compare.md", rows, checkpoints, marg, shlex.join(["sarl", *argv]), settings)
+    made_by = "Table rebuilt from the runs on disk by (the runs: `make compare-results`)" if bool(cfg.aggregate_only) else "Made by"
+    write_table(out / "compare.md", rows, checkpoints, marg, shlex.join(["sarl", *argv]), settings, made_by)
     final = {f"{r['task']}/{r['method']}": (float(np.mean(r[f'ep{checkpoints[-1]}'])) if r[f"ep{checkpoints[-1]}"] else None)
              for r in rows}
     summary = {"command": "compare", "task": cfg.task, "method": "compare", "seed": [int(s) for s in cfg.seeds],

@@ -170,21 +170,26 @@ def collect(out: Path, tasks: list[str], methods: list[str], seeds: list[int]) -
 
 
 def curve(runs: list[dict], x: str = "episode") -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """x, mean and standard error of eval success over the seeds that share each x."""
-    points: dict[float, list[float]] = {}
-    for r in runs:
-        for e in r["evals"]:
-            points.setdefault(float(e.get(x, 0) or 0) if x == "env_steps" else float(e["episode"]), []).append(e["success_rate"])
-    if x == "env_steps":  # seeds differ in env steps: average each eval index instead
-        by_i: dict[int, list[tuple[float, float]]] = {}
+    """x, mean and standard error of eval success over the seeds, and how many seeds.
+
+    ``x="episode"``: the seeds that share each evaluation episode. ``x="env_steps"``: seeds reach
+    an evaluation after different numbers of environment steps, so each evaluation index is
+    averaged (x = mean steps); runs that did not log environment steps are left out.
+    """
+    if x == "env_steps":
+        runs = [r for r in runs if all(e.get("env_steps") is not None for e in r["evals"])]
+        by: dict[float, list[tuple[float, float]]] = {}
         for r in runs:
             for i, e in enumerate(r["evals"]):
-                by_i.setdefault(i, []).append((float(e.get("env_steps", 0) or 0), e["success_rate"]))
-        xs = np.array([np.mean([a for a, _ in v]) for v in by_i.values()])
-        vals = [[b for _, b in v] for v in by_i.values()]
+                by.setdefault(i, []).append((float(e["env_steps"]), e["success_rate"]))
     else:
-        xs = np.array(sorted(points))
-        vals = [points[k] for k in sorted(points)]
+        by = {}
+        for r in runs:
+            for e in r["evals"]:
+                by.setdefault(float(e["episode"]), []).append((float(e["episode"]), e["success_rate"]))
+        by = dict(sorted(by.items()))
+    xs = np.array([np.mean([a for a, _ in v]) for v in by.values()])
+    vals = [[b for _, b in v] for v in by.values()]
     mean = np.array([np.mean(v) for v in vals])
     se = np.array([np.std(v, ddof=1) / np.sqrt(len(v)) if len(v) > 1 else 0.0 for v in vals])
     return xs, mean, se, len(runs)

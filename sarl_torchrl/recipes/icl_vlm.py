@@ -71,7 +71,8 @@ class PromptingRun:
     def choose(self, td, history: list[Turn]) -> str:
         if self.vlm is None:
             return self.base.instruction
-        scene = Scene(td.get(OBJECTS_KEY).reshape(-1, td.get(OBJECTS_KEY).shape[-1]), td.get(STATE_KEY).reshape(-1))
+        objects = td.get(OBJECTS_KEY)
+        scene = Scene(objects.reshape(-1, objects.shape[-1]), td.get(STATE_KEY).reshape(-1))
         image = td.get(IMAGE_KEY, None)
         prompt = self.vlm.next_prompt(image, self.base.instruction, history, scene=scene)
         history.append(Turn(prompt, image, scene))

@@ -91,6 +91,15 @@ class OuterLoopRun:
         self.evals: list[dict] = []
         self.wall_before = 0.0
 
+    def network_kwargs(self) -> dict:
+        """The encoder/MLP settings every learner's networks take (paper keys ``sac.*``, ``outer_policy.*``)."""
+        op, sac = self.cfg.outer_policy, self.cfg.sac
+        n_obj = None if self.pixels else self.base.observation_spec["observation", "objects"].shape[-2]
+        return dict(obs=op.obs, num_objects=n_obj, image_size=int(op.image_resolution[0]), hidden_dims=list(sac.hidden_dims),
+                    cnn_features=list(sac.cnn_features), cnn_strides=list(sac.cnn_strides), cnn_padding=str(sac.cnn_padding),
+                    cnn_latent_dim=int(sac.cnn_latent_dim), state_dim=int(op.state_dim), layer_norm=bool(sac.layer_norm),
+                    dropout=float(sac.dropout_rate), state_features=str(op.state_features))
+
     # ------------------------------------------------------------------ hooks
     def act(self, td: TensorDictBase, mode: str) -> TensorDictBase:
         """Write the outer action for ``mode`` random | policy | eval."""
@@ -189,33 +198,27 @@ class OuterLoopRun:
 
     def evaluate(self, record: bool) -> dict:
         n = int(self.cfg.eval.num_evaluations)
-        successes = []
-        for i in range(n):
-            self.recording["on"] = record and i < int(self.cfg.video.episodes)
-            r = self.run_episode(EVAL_SEED_BASE + i, "eval", learn=False, label=f"eval ep {i}")
-            successes.append(r["success"])
-            self.eval_rows.append({"after_episode": self.episode, "eval_episode": i, "success": r["success"],
-                                   "decisions": r["decisions"], "prompts": r["prompts"],
-                                   "greedy": bool(self.cfg.eval.deterministic)})
-        self.recording["on"] = False
-        entry = {"episode": self.episode, "env_steps": self.env_steps, "success_rate": float(np.mean(successes)),
-                 "num_evaluations": n}
+        entry = {"episode": self.episode, "env_steps": self.env_steps,
+                 "success_rate": self._eval_pass(n, bool(self.cfg.eval.deterministic), record), "num_evaluations": n}
         if bool(self.cfg.eval.get("greedy_also", False)) and not bool(self.cfg.eval.deterministic):
-            entry["greedy_success_rate"] = self._evaluate_greedy(n)
+            # The same layouts acted greedily, in isolation: every random stream and acting state is
+            # put back afterwards, so a run with eval.greedy_also trains exactly as one without.
+            snap = copy.deepcopy(self.snapshot())
+            entry["greedy_success_rate"] = self._eval_pass(n, True, record=False)
+            self.restore(snap)
         self.evals.append(entry)
         return entry
 
-    def _evaluate_greedy(self, n: int) -> float:
-        """The same layouts acted greedily, in isolation: every random stream and acting state is
-        put back afterwards, so a run with ``eval.greedy_also`` trains exactly as one without."""
-        snap = copy.deepcopy(self.snapshot())
+    def _eval_pass(self, n: int, greedy: bool, record: bool) -> float:
+        """``n`` episodes on the fixed evaluation layouts; their rows go to ``evals.csv``."""
         successes = []
         for i in range(n):
-            r = self.run_episode(EVAL_SEED_BASE + i, "eval", learn=False, greedy=True)
+            self.recording["on"] = record and i < int(self.cfg.video.episodes)
+            r = self.run_episode(EVAL_SEED_BASE + i, "eval", learn=False, label=f"eval ep {i}", greedy=greedy)
             successes.append(r["success"])
             self.eval_rows.append({"after_episode": self.episode, "eval_episode": i, "success": r["success"],
-                                   "decisions": r["decisions"], "prompts": r["prompts"], "greedy": True})
-        self.restore(snap)
+                                   "decisions": r["decisions"], "prompts": r["prompts"], "greedy": greedy})
+        self.recording["on"] = False
         return float(np.mean(successes))
 
     # ------------------------------------------------------------------ checkpoint
@@ -229,9 +232,7 @@ class OuterLoopRun:
         tmp.mkdir(parents=True)
         self.rb.dumps(tmp / "buffer")
         torch.save({
-            "learner": self.learner_state(),
-            "vla_rng": self.vla.get_rng_state(), "torch_rng": torch.get_rng_state(),
-            "numpy_rng": np.random.get_state(), "python_rng": random.getstate(),
+            "learner": self.learner_state(), "rng": OuterLoopRun.snapshot(self),
             "progress": {"episode": self.episode, "demos_done": self.demos_done, "offline_done": self.offline_done,
                          "grad_steps": self.grad_steps, "env_steps": self.env_steps,
                          "vlm_calls_in_updates": self.vlm_calls_in_updates,
@@ -256,10 +257,7 @@ class OuterLoopRun:
     def load(self, ckpt: Path) -> None:
         state = torch.load(ckpt / "state.pt", weights_only=False)
         self.load_learner_state(state["learner"])
-        self.vla.set_rng_state(state["vla_rng"])
-        torch.set_rng_state(state["torch_rng"])
-        np.random.set_state(state["numpy_rng"])
-        random.setstate(state["python_rng"])
+        OuterLoopRun.restore(self, state["rng"])
         if state["buffer_len"]:
             self.rb.loads(ckpt / "buffer")
         if len(self.rb) != state["buffer_len"]:

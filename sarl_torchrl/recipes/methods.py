@@ -28,9 +28,7 @@ def make_run(cfg: DictConfig):
     raise ValueError(f"unknown method {cfg.method!r}; choose one of {METHODS}")
 
 
-def run_method(cfg: DictConfig) -> dict:
-    run = make_run(cfg)
-    return run.train() if hasattr(run, "train") else run.run()
-
-
-run = run_method
+def run(cfg: DictConfig) -> dict:
+    """What the CLI calls for ``sarl train``."""
+    job = make_run(cfg)
+    return job.train() if hasattr(job, "train") else job.run()

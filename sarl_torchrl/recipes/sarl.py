@@ -29,7 +29,7 @@ from ..transforms.stage_reward import StageProgressReward
 from ..transforms.vla import VLATransform
 from .loop import DEMO_SEED_BASE, EVAL_SEED_BASE, TRAIN_SEED_STRIDE, OuterLoopRun
 
-__all__ = ["SARLRun", "make_vlm", "run", "EVAL_SEED_BASE", "TRAIN_SEED_STRIDE", "DEMO_SEED_BASE"]
+__all__ = ["SARLRun", "make_vlm", "EVAL_SEED_BASE", "TRAIN_SEED_STRIDE", "DEMO_SEED_BASE"]
 
 
 def make_vlm(cfg: DictConfig, seed: int):
@@ -60,13 +60,7 @@ class SARLRun(OuterLoopRun):
                                          t_vlm=int(op.t_vlm))
         extra = [StageProgressReward(self.base.stage_names, float(cfg.env.stage_bonus))] if self.progress_reward else []
         self.env = TransformedEnv(self.base, Compose(self.vt, *extra, self.space, ActionMask(), StepCounter(), RewardSum()))
-        n_obj = self.base.observation_spec["observation", "objects"].shape[-2] if not self.pixels else None
-        encoder, head = make_semantic_q(int(op.action_dim), obs=op.obs, num_objects=n_obj, image_size=int(op.image_resolution[0]),
-                                        hidden_dims=list(sac.hidden_dims), cnn_features=list(sac.cnn_features),
-                                        cnn_strides=list(sac.cnn_strides), cnn_padding=str(sac.cnn_padding),
-                                        cnn_latent_dim=int(sac.cnn_latent_dim), state_dim=int(op.state_dim),
-                                        layer_norm=bool(sac.layer_norm), dropout=float(sac.dropout_rate),
-                                        state_features=str(op.state_features))
+        encoder, head = make_semantic_q(int(op.action_dim), **self.network_kwargs())
         self.loss = SemanticSoftQLoss(encoder, head, num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp),
                                       gamma=self.gamma, critic_reduction=str(sac.critic_reduction))
         self.updater = SoftUpdate(self.loss, tau=float(sac.tau))
@@ -163,9 +157,3 @@ class SARLRun(OuterLoopRun):
         if getattr(self, "demo_successes", None) is not None:
             out["demo_successes"] = self.demo_successes
         return out
-
-
-def run(cfg: DictConfig) -> dict:
-    from .methods import run_method
-
-    return run_method(cfg)

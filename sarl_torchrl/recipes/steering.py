@@ -69,13 +69,7 @@ class SteeringRun(OuterLoopRun):
         self.action_dim = dim
         rewards = [StageProgressReward(self.base.stage_names, float(cfg.env.stage_bonus))] if self.progress_reward else []
         self.env = TransformedEnv(self.base, Compose(self.vt, self.outer, *rewards, StepCounter(), RewardSum()))
-        n_obj = self.base.observation_spec["observation", "objects"].shape[-2]
-        self.actor, qvalue = make_sac_modules(dim, obs=op.obs, num_objects=n_obj, image_size=int(op.image_resolution[0]),
-                                              hidden_dims=list(sac.hidden_dims), cnn_features=list(sac.cnn_features),
-                                              cnn_strides=list(sac.cnn_strides), cnn_padding=str(sac.cnn_padding),
-                                              cnn_latent_dim=int(sac.cnn_latent_dim), state_dim=int(op.state_dim),
-                                              layer_norm=bool(sac.layer_norm), dropout=float(sac.dropout_rate),
-                                              state_features=str(op.state_features), extra_keys=extra)
+        self.actor, qvalue = make_sac_modules(dim, extra_keys=extra, **self.network_kwargs())
         self.target_entropy = float(sac.target_entropy) if sac.target_entropy is not None else -dim / 2.0
         self.loss = SACLoss(self.actor, qvalue, num_qvalue_nets=int(sac.num_qs), loss_function="l2",
                             alpha_init=float(sac.init_temperature), target_entropy=self.target_entropy,

@@ -116,3 +116,21 @@ def test_flow_matching_learns_a_tiny_problem(tmp_path):
 def test_missing_checkpoint_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="pretrain-vla"):
         FlowVLA.load(tmp_path / "nope.safetensors")
+
+
+def test_rel_scale_scales_only_the_tcp_offsets_and_travels_in_the_checkpoint(tmp_path):
+    state, objects = obs(3, seed=2)
+    p1, f1 = featurize(state, objects)
+    p20, f20 = featurize(state, objects, rel_scale=20.0)
+    assert torch.equal(p1, p20)
+    assert torch.allclose(f20[..., 3:6], 20 * f1[..., 3:6], atol=1e-6)
+    assert torch.equal(f20[..., :3], f1[..., :3]) and torch.equal(f20[..., 6:], f1[..., 6:])
+    net = FlowNet(chunk_size=4, d_model=32, layers=1, heads=2, head_hidden=64, rel_scale=20.0)
+    save_flow_net(net.eval(), tmp_path / "r.safetensors", seed=0)
+    loaded = FlowVLA.load(tmp_path / "r.safetensors")
+    assert loaded.net.rel_scale == 20.0
+    # a checkpoint saved before rel_scale existed (no key in its config) reads offsets in metres
+    old = FlowNet(chunk_size=4, d_model=32, layers=1, heads=2, head_hidden=64)
+    old.config.pop("rel_scale")
+    save_flow_net(old.eval(), tmp_path / "old.safetensors", seed=0)
+    assert FlowVLA.load(tmp_path / "old.safetensors").net.rel_scale == 1.0

@@ -86,3 +86,69 @@ def test_pretrain_cli_smoke(tmp_path):
     assert summary["demo_steps"] >= 400 and (out / "flow_vla.safetensors").exists()
     assert set(summary["family_success"]) <= set(D.FAMILIES) and len(summary["family_success"]) >= 5
     assert (out / "train_loss.csv").read_text().startswith("step,loss")
+
+
+def _scene_rows():
+    from sarl_torchrl.envs.tasks import objects as O
+
+    objects = torch.zeros(4, 12)
+    objects[:, 7:10] = torch.tensor([[0.02] * 3, [0.02] * 3, [0.06, 0.06, 0.004], [0.1, 0.1, 0.04]])
+    objects[:, 11] = torch.tensor([0, 0, 3, O.SHAPES.index("bin")], dtype=torch.float32)
+    objects[:, 10] = torch.tensor([O.COLOUR_NAMES.index(c) for c in ("red", "blue", "green", "brown")], dtype=torch.float32)
+    objects[:, :3] = torch.tensor([[0.0, -0.1, 0.02], [0.05, 0.1, 0.02], [-0.1, 0.2, 0.004], [0.1, -0.2, 0.04]])
+    return objects
+
+
+def test_pick_place_segments_name_both_objects_and_parse_as_pick_place():
+    from sarl_torchrl.vla import grammar as G
+
+    objects, state = _scene_rows(), _state([0, 0, 0.17])
+    rng = random.Random(1)
+    segs = [D.sample_segment(rng, state, objects) for _ in range(400)]
+    pp = [s for s in segs if s is not None and s.family == "pick_place"]
+    share = len(pp) / len(segs)
+    assert 0.5 * D.PICK_PLACE_SHARE < share < 2 * D.PICK_PLACE_SHARE
+    for s in pp:
+        p = G.parse(s.prompt)
+        assert p.mode == "pick_place", s.prompt
+        obj = G.ground(p.obj, state, objects, "object")
+        assert obj == s.obj and G.ground(p.target, state, objects, "target", exclude=obj) == s.target, s.prompt
+        assert D.segment_budget(s) == D.PICK_PLACE_BUDGET
+    # held: only atomic place prompts ("it"), never a second pick_place
+    held_state = _state([0.0, -0.1, 0.03], 0.04)
+    assert all(s is None or s.family != "pick_place" for s in (D.sample_segment(rng, held_state, objects) for _ in range(100)))
+
+
+def test_pick_place_check_is_the_place_check():
+    objects, s0 = _scene_rows(), _state([0, 0, 0.17])
+    seg = D.Segment("put the red cube on the green plate", "pick_place", obj=0, target=2)
+    placed = objects.clone()
+    placed[0, :3] = torch.tensor([-0.09, 0.19, 0.004 + 0.004 + 0.02])
+    assert D.check(seg, s0, objects, _state([-0.1, 0.2, 0.2]), placed)
+    assert not D.check(seg, s0, objects, _state([-0.1, 0.2, 0.2]), objects)
+    assert not D.check(seg, s0, objects, _state([-0.09, 0.19, 0.028], 0.04), placed)  # still holding it
+
+
+@pytest.mark.slow
+def test_push_demos_end_with_the_push():
+    """No retreat and no hold after a push: the push's end is not observable (see hold_steps)."""
+    from sarl_torchrl.envs.maniskill import ManiSkillEnv
+    from sarl_torchrl.envs.tasks import objects as O
+    from sarl_torchrl.vla.skill import SkillVLA
+
+    env = ManiSkillEnv("SARL-Pretrain-A-v1")
+    try:
+        env.set_seed(3)
+        td = env.reset()
+        objects = td["observation", "objects"]
+        cube = next(i for i in range(objects.shape[0]) if O.SHAPES[int(objects[i, O.SHAPE])] == "cube")
+        text = D.describe(random.Random(0), objects, cube, td["observation", "state"], "object")
+        seg = D.Segment(f"push the {text} to the left", "push", obj=cube, direction="left")
+        rec: list = []
+        td, ok, steps = D.run_segment(env, td, seg, SkillVLA(confusions=False), rec, hold=D.hold_steps(seg))
+        assert ok and D.hold_steps(seg) == 0 and len(rec) == steps
+        last_z = float(rec[-1][0][2])
+        assert last_z < float(objects[cube, 2]) + 0.03  # still at pushing height, not rising away
+        assert float(td["observation", "objects"][cube, 1] - objects[cube, 1]) < -0.05
+    finally:
+        env.close()

@@ -6,7 +6,7 @@ seed: 0
 out: outputs/pretrain_vla
 data:
   scenes: []               # empty = every SARL-Pretrain-*-v1 scene
-  steps: 250000            # base steps of successful demo segments to record
+  steps: 240000           # base steps of successful demo segments to record
   workers: 2               # demo processes
   random_start_prob: 0.5   # chains that start from a random arm pose / gripper state
   min_segments: 3
@@ -19,6 +19,7 @@ model:
   layers: 2
   heads: 4
   head_hidden: 512
+  rel_scale: 20.0         # object-TCP offsets in units of 5 cm (1.0 = metres)
   prompt_tokens: false     # true: objects also cross-attend to the prompt's word embeddings (was not better here)
   integration_steps: 10    # Euler steps noise -> chunk
 train:
@@ -29,5 +30,5 @@ train:
   weight_decay: 0.0001
   threads: 2
 eval:
-  per_family: 30           # held-out segments per skill family
+  per_family: 40           # held-out segments per skill family
   policy_chunk_size: 5     # base steps executed per chunk before re-querying

@@ -510,6 +510,11 @@ class Push(Skill):
         self.dir = torch.tensor(DIRECTIONS[direction][:2])
         self.phases = (self._rise, self._behind, self._lower, self._push, self._retreat)
 
+    @property
+    def pushed(self) -> torch.Tensor:
+        """``[B]``: the push itself is over (what is left is the retreat)."""
+        return self.phase >= self.phases.index(self._retreat)
+
     def _on_start(self, state, objects, mask):
         b = state.shape[0]
         self.idx = _index(self.obj, b, state.device)

@@ -9,7 +9,10 @@ its family check passes (filtered behaviour cloning). The same checks score a le
 (:func:`evaluate_families`).
 
 Families: ``pick``, ``place``, ``push``, ``move`` (left/right/forward/backward/down),
-``lift``, ``move_down_grasp``, ``gripper`` (open/close).
+``lift``, ``move_down_grasp``, ``gripper`` (open/close), and ``pick_place`` ("put the red cube
+on the green plate": one object onto one receptacle, the single motion that robot datasets such
+as LIBERO-90 or Bridge count as one task). ``pick_place`` is a minority of the chains
+(``PICK_PLACE_SHARE``): a generalist that has seen that motion less often than its parts.
 """
 
 from __future__ import annotations
@@ -24,15 +27,20 @@ from ..envs.tasks import objects as O
 from . import grammar as G
 from .skill import SkillVLA
 
-FAMILIES = ("pick", "place", "push", "move", "lift", "move_down_grasp", "gripper")
+FAMILIES = ("pick", "place", "push", "move", "lift", "move_down_grasp", "gripper", "pick_place")
 MAX_OBJECTS = 6
 #: Base steps a segment may take (scripted or learned), and hold steps recorded after it ends.
 SEGMENT_BUDGET = 100
+PICK_PLACE_BUDGET = 180  # a pick and a place
 HOLD_STEPS = 8
+#: Share of the segments that start with the gripper empty that are ``pick_place``.
+PICK_PLACE_SHARE = 0.12
 
 PICK = ("pick up the {o}", "grasp the {o}", "grab the {o}", "pick the {o} up", "lift the {o}", "take the {o}")
 PLACE = ("place it on the {t}", "put it on the {t}", "set it down on the {t}", "drop it on the {t}")
 PLACE_BIN = ("put it in the {t}", "place it in the {t}", "drop it into the {t}")
+PICK_PLACE = ("put the {o} on the {t}", "place the {o} on the {t}", "set the {o} on the {t}")
+PICK_PLACE_BIN = ("put the {o} in the {t}", "place the {o} in the {t}", "drop the {o} into the {t}")
 PUSH = ("push the {o} {d}", "push the {o} to the {d}", "slide the {o} {d}")
 MOVE = ("move {d}", "move the arm {d}", "go {d}")
 LIFT = ("lift up", "lift it up", "raise it up")
@@ -49,8 +57,10 @@ class Segment:
     direction: str | None = None
 
 
-def describe(rng: random.Random, objects: torch.Tensor, i: int, state: torch.Tensor, role: str) -> str | None:
-    """A referring expression for row ``i`` that the grammar grounds back to ``i`` (or None)."""
+def describe(rng: random.Random, objects: torch.Tensor, i: int, state: torch.Tensor, role: str,
+             exclude: int | None = None) -> str | None:
+    """A referring expression for row ``i`` that the grammar grounds back to ``i`` (or None).
+    A target is grounded excluding ``exclude`` (default: the held object)."""
     shape = O.SHAPES[int(objects[i, O.SHAPE])]
     colour = O.COLOUR_NAMES[int(objects[i, O.COLOUR])]
     noun = rng.choice(NOUN_SYNONYMS[shape])
@@ -67,7 +77,9 @@ def describe(rng: random.Random, objects: torch.Tensor, i: int, state: torch.Ten
     for text in options:
         p = G.parse(f"pick up the {text}") if role == "object" else G.parse(f"place it on the {text}")
         phrase = p.obj if role == "object" else p.target
-        if phrase is not None and G.ground(phrase, state, objects, role, exclude=None if role == "object" else G.held_object(state, objects)) == i:
+        if role == "target" and exclude is None:
+            exclude = G.held_object(state, objects)
+        if phrase is not None and G.ground(phrase, state, objects, role, exclude=None if role == "object" else exclude) == i:
             return text
     return None
 
@@ -92,6 +104,19 @@ def sample_segment(rng: random.Random, state: torch.Tensor, objects: torch.Tenso
             return Segment(rng.choice(("open the gripper", "release")), "gripper", direction="open")
         d = rng.choice(("left", "right", "forward", "backward", "up"))
         return Segment(rng.choice(MOVE).format(d=d), "move" if d != "up" else "lift", direction=d)
+    if r < PICK_PLACE_SHARE:
+        o = rng.choice(movable)
+        targets = [j for j in range(n) if j != o and shapes[j] in ("plate", "bin", "cube")]
+        if not targets:
+            return None
+        t = rng.choice(targets)
+        obj_text = describe(rng, objects, o, state, "object")
+        tgt_text = describe(rng, objects, t, state, "target", exclude=o)
+        if obj_text is None or tgt_text is None:
+            return None
+        tpl = PICK_PLACE_BIN if shapes[t] == "bin" else PICK_PLACE
+        return Segment(rng.choice(tpl).format(o=obj_text, t=tgt_text), "pick_place", obj=o, target=t)
+    r = (r - PICK_PLACE_SHARE) / (1 - PICK_PLACE_SHARE)  # the rest keeps its proportions
     if r < 0.4:
         o = rng.choice(movable)
         text = describe(rng, objects, o, state, "object")
@@ -121,7 +146,7 @@ def check(seg: Segment, s0: torch.Tensor, o0: torch.Tensor, s1: torch.Tensor, o1
         o = o1[seg.obj]
         rest = float(o0[seg.obj, O.HALF][2])
         return bool(o[2] > rest + 0.03) and bool((o[:3] - s1[:3]).norm() < 0.05) and bool(s1[7] > 0.004)
-    if f == "place":
+    if f in ("place", "pick_place"):
         o, t = o1[seg.obj], o1[seg.target]
         released = G.held_object(s1, o1) != seg.obj
         shape = O.SHAPES[int(t[O.SHAPE])]
@@ -178,9 +203,15 @@ def random_start(env, rng: random.Random, td):
     return td
 
 
-def run_segment(env, td, seg: Segment, policy, record: list | None, budget: int = SEGMENT_BUDGET,
+def segment_budget(seg: Segment) -> int:
+    return PICK_PLACE_BUDGET if seg.family == "pick_place" else SEGMENT_BUDGET
+
+
+def run_segment(env, td, seg: Segment, policy, record: list | None, budget: int | None = None,
                 chunk: int = 1, hold: int = HOLD_STEPS):
-    """Run one prompt with ``policy`` (a VLA) for up to ``budget`` steps; return (td, ok, steps)."""
+    """Run one prompt with ``policy`` (a VLA) for up to ``budget`` steps (default: the family's
+    :func:`segment_budget`); return (td, ok, steps)."""
+    budget = segment_budget(seg) if budget is None else int(budget)
     s0, o0 = td["observation", "state"].clone(), td["observation", "objects"].clone()
     policy.reset()
     scripted = isinstance(policy, SkillVLA)
@@ -198,6 +229,10 @@ def run_segment(env, td, seg: Segment, policy, record: list | None, budget: int 
         steps += 1
         if bool(td["done"]):
             break
+        if scripted and seg.family == "push" and record is not None:
+            sk = policy.active_skill(0)
+            if sk is None or (isinstance(sk, S.Push) and bool(sk.pushed[0])):
+                break  # demos end with the push: see hold_steps
         if scripted and policy.program_done()[0]:
             extra += 1
             if extra > hold:
@@ -209,5 +244,8 @@ def run_segment(env, td, seg: Segment, policy, record: list | None, budget: int 
 def hold_steps(seg: Segment) -> int:
     """Hold steps recorded after a segment. None after relative motions: "move left" has no
     observable end (a stateless VLA cannot tell "about to move" from "just moved"), so its demos
-    teach the motion, not a stop."""
-    return 0 if seg.family in ("move", "lift") else HOLD_STEPS
+    teach the motion, not a stop. A push is the same: its 10 cm are counted from where the
+    object *started*, which a later observation does not show, so push demos stop when the
+    push does (no retreat, no hold); the scripted retreat taught "rise" and "keep pushing" from
+    the same observation, and the learned policy bobbed up and down behind the object."""
+    return 0 if seg.family in ("move", "lift", "push") else HOLD_STEPS

@@ -89,11 +89,13 @@ def _yaw(q: torch.Tensor) -> torch.Tensor:
     return torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-def featurize(state: torch.Tensor, objects: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def featurize(state: torch.Tensor, objects: torch.Tensor, rel_scale: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Proprio ``[B, 10]`` and object ``[B, N, OBJ_FEATURES]`` features (positions in metres).
 
     Yaw enters as sin/cos of 4x and 2x the angle: a cube looks the same every quarter turn and
-    a bar every half turn, so the grasp yaw is a function of these."""
+    a bar every half turn, so the grasp yaw is a function of these. ``rel_scale`` multiplies
+    each object's offset from the TCP: placing on a cube needs ~1 cm precision, and offsets of
+    0.01 fed as metres sit far below the scale a freshly initialised layer resolves."""
     tcp = state[:, :3]
     tyaw = _yaw(state[:, 3:7])
     proprio = torch.cat([tcp, state[:, 3:7], torch.sin(tyaw)[:, None], torch.cos(tyaw)[:, None], state[:, 7:8] * 10], -1)
@@ -101,7 +103,7 @@ def featurize(state: torch.Tensor, objects: torch.Tensor) -> tuple[torch.Tensor,
     colour = nn.functional.one_hot(objects[..., O.COLOUR].long().clamp(0, len(O.COLOUR_NAMES) - 1), len(O.COLOUR_NAMES))
     shape = nn.functional.one_hot(objects[..., O.SHAPE].long().clamp(0, len(O.SHAPES) - 1), len(O.SHAPES))
     feats = torch.cat([
-        objects[..., :3], objects[..., :3] - tcp[:, None], torch.sin(4 * yaw)[..., None], torch.cos(4 * yaw)[..., None],
+        objects[..., :3], (objects[..., :3] - tcp[:, None]) * rel_scale, torch.sin(4 * yaw)[..., None], torch.cos(4 * yaw)[..., None],
         torch.sin(2 * yaw)[..., None], torch.cos(2 * yaw)[..., None], objects[..., O.HALF] * 10,
         colour.float(), shape.float(),
     ], -1)
@@ -112,10 +114,11 @@ class FlowNet(nn.Module):
     """Context transformer + velocity MLP. ``forward(ctx_inputs, x_t, t) -> v``."""
 
     def __init__(self, chunk_size: int = 10, action_dim: int = 7, d_model: int = 128, layers: int = 2, heads: int = 4,
-                 head_hidden: int = 512, prompt_tokens: bool = False):
+                 head_hidden: int = 512, prompt_tokens: bool = False, rel_scale: float = 1.0):
         super().__init__()
         self.config = dict(chunk_size=chunk_size, action_dim=action_dim, d_model=d_model, layers=layers, heads=heads,
-                           head_hidden=head_hidden, prompt_tokens=prompt_tokens)
+                           head_hidden=head_hidden, prompt_tokens=prompt_tokens, rel_scale=rel_scale)
+        self.rel_scale = float(rel_scale)
         self.prompt_tokens = bool(prompt_tokens)
         if self.prompt_tokens:  # objects read the prompt's words (grounding) before the encoder
             self.tok_in = nn.Linear(EMBED_DIM, d_model)
@@ -197,7 +200,7 @@ class FlowVLA(VLA):
         return vla
 
     def sample_chunk(self, state, objects, prompts: list[str], noise, obj_mask=None) -> torch.Tensor:
-        proprio, feats = featurize(state.float(), objects.float())
+        proprio, feats = featurize(state.float(), objects.float(), self.net.rel_scale)
         if obj_mask is None:
             obj_mask = torch.ones(feats.shape[:2], dtype=torch.bool)
         words = word_mask = None

@@ -174,13 +174,14 @@ def train(cfg, dataset: dict, seed: int, out: Path):
     torch.set_num_threads(int(cfg.train.threads))
     m = cfg.model
     net = FlowNet(chunk_size=int(m.chunk_size), d_model=int(m.d_model), layers=int(m.layers), heads=int(m.heads),
-                  head_hidden=int(m.head_hidden), prompt_tokens=bool(m.prompt_tokens))
+                  head_hidden=int(m.head_hidden), prompt_tokens=bool(m.prompt_tokens),
+                  rel_scale=float(m.get("rel_scale", 1.0)))
     data = dataset["data"]
     targets = chunk_targets(data["action"], data["segment"], int(m.chunk_size))
     encoder = PromptEncoder()
     emb = encoder(dataset["prompts"])
     words, word_mask = encoder.tokens(dataset["prompts"]) if net.prompt_tokens else (None, None)
-    proprio, feats = featurize(data["state"], data["objects"])
+    proprio, feats = featurize(data["state"], data["objects"], net.rel_scale)
     n = proprio.shape[0]
     steps, bs, k_t = int(cfg.train.steps), int(cfg.train.batch_size), int(cfg.train.time_samples)
     opt = torch.optim.AdamW(net.parameters(), lr=float(cfg.train.lr), weight_decay=float(cfg.train.weight_decay))
@@ -218,8 +219,9 @@ def train(cfg, dataset: dict, seed: int, out: Path):
 
 # ----------------------------------------------------------------------------- 3. evaluation
 def evaluate_families(vla, per_family: int, seed: int, policy_chunk_size: int, scenes: list[str] | None = None,
-                      families=D.FAMILIES, budget: int = D.SEGMENT_BUDGET, progress: bool = True) -> list[dict]:
-    """Score ``vla`` on held-out segments: ``per_family`` per family, one row per segment."""
+                      families=D.FAMILIES, budget: int | None = None, progress: bool = True) -> list[dict]:
+    """Score ``vla`` on held-out segments: ``per_family`` per family, one row per segment
+    (``budget`` base steps each; default: the family's :func:`~.demos.segment_budget`)."""
     from ..envs.maniskill import ManiSkillEnv
     from ..envs.tasks.pretrain_scenes import PRETRAIN_SCENES
     from .skill import SkillVLA

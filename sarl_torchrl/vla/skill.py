@@ -90,5 +90,10 @@ class SkillVLA(VLA):
             out[..., :6] = (out[..., :6] + eps.to(out.device)).clamp(-1, 1)
         return out
 
+    def active_skill(self, i: int = 0) -> S.Skill | None:
+        """The skill env ``i`` is running now (None before the first query or once done)."""
+        p = self._programs[i] if i < len(self._programs) else None
+        return None if p is None or p.done else p.skills[p.k]
+
     def program_done(self) -> list[bool]:
         return [p is not None and p.done for p in self._programs]

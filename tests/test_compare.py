@@ -74,6 +74,21 @@ def test_a_kept_run_must_match_the_settings_asked_for(grid):
         C._check_kept(s, C.run_overrides(cfg, TASK, "sarl", 0), d)
 
 
+def test_a_kept_flow_run_must_come_from_the_current_checkpoint(grid):
+    from sarl_torchrl.vla.flow import checkpoint_digest
+
+    cfg = load_config("compare", [f"task={TASK}", f"out={grid}"])
+    d = C.run_dir(grid, TASK, "sarl", 0)
+    s = json.loads((d / "summary.json").read_text())
+    s["config"]["vla"] = {"name": "flow", "checkpoint": None}
+    s["vla_checkpoint"] = checkpoint_digest()
+    C._check_kept(s, C.run_overrides(cfg, TASK, "sarl", 0), d)
+    for stale in ("0123456789abcdef", None):  # another FlowVLA, or a run from before digests were kept
+        s["vla_checkpoint"] = stale
+        with pytest.raises(RuntimeError, match="FlowVLA checkpoint"):
+            C._check_kept(s, C.run_overrides(cfg, TASK, "sarl", 0), d)
+
+
 def test_a_live_lock_keeps_a_run_for_its_owner(tmp_path):
     lock = tmp_path / "r" / "run.lock"
     assert C._take(lock) and not C._take(lock)  # held by this (live) process

@@ -152,3 +152,21 @@ def test_push_demos_end_with_the_push():
         assert float(td["observation", "objects"][cube, 1] - objects[cube, 1]) < -0.05
     finally:
         env.close()
+
+
+def test_keep_family_share_thins_whole_segments_of_one_family():
+    from sarl_torchrl.vla.pretrain import keep_family_share
+
+    pp, pick = D.FAMILIES.index("pick_place"), D.FAMILIES.index("pick")
+    segment = torch.arange(10).repeat_interleave(3)  # 10 segments of 3 steps
+    family = torch.where(segment % 2 == 0, pp, pick)  # 5 pick_place, 5 pick
+    ds = {"data": {"segment": segment, "family": family, "action": torch.randn(30, 7)}, "prompts": ["a"]}
+    out = keep_family_share(ds, "pick_place", 0.4, seed=0)["data"]
+    kept_pp = out["segment"][out["family"] == pp].unique()
+    assert len(kept_pp) == 2 and all(int((out["segment"] == s).sum()) == 3 for s in kept_pp)  # whole segments
+    assert torch.equal(out["segment"][out["family"] == pick], segment[family == pick])  # others untouched
+    assert torch.equal(keep_family_share(ds, "pick_place", 0.4, seed=0)["data"]["segment"], out["segment"])  # seeded
+    assert keep_family_share(ds, "pick_place", 1.0, seed=0) is ds
+    assert not (keep_family_share(ds, "pick_place", 0.0, seed=0)["data"]["family"] == pp).any()
+    with pytest.raises(ValueError, match="keep"):
+        keep_family_share(ds, "pick_place", 1.5, seed=0)

@@ -74,6 +74,13 @@ def _check_kept(summary: dict, overrides: list[str], where: Path) -> None:
         got = json.dumps(node) if isinstance(node, (list, dict)) else str(node)
         if got.replace(" ", "").lower() != want.replace(" ", "").lower().strip("'\""):
             bad.append(f"{key}: run has {got}, asked {want}")
+    vla = conf.get("vla") or {}
+    if vla.get("name") == "flow":
+        from ..vla.flow import checkpoint_digest
+
+        want = checkpoint_digest(vla.get("checkpoint"))
+        if summary.get("vla_checkpoint") != want:
+            bad.append(f"FlowVLA checkpoint: run has {summary.get('vla_checkpoint')}, current is {want}")
     if bad:
         raise RuntimeError(f"{where} was made with other settings ({'; '.join(bad)}); move it away or change the overrides")
 

@@ -120,7 +120,7 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
         "command": "eval", "task": task, "method": method, "seed": seed, "episodes": n,
         "evals": [{"episode": 0, "success_rate": rate, "num_evaluations": n}],
         "final_success_rate": rate,
-        "vla": cfg.vla.name,
+        "vla": cfg.vla.name, "vla_checkpoint": vla.checkpoint_digest,
         "high_level_step": hls, "policy_chunk_size": vt.policy_chunk_size, "horizon": base.max_episode_steps,
         "stage_rates_at_decision_ends": {k: float(np.mean([r[f"stage_{k}"] for r in rows])) for k in base.stage_names},
         "mean_decisions": float(np.mean([r["decisions"] for r in rows])),

@@ -111,7 +111,7 @@ class PromptingRun:
             "command": "train", "task": self.task, "method": self.method, "seed": self.seed, "episodes": 0,
             "evals": [{"episode": 0, "env_steps": 0, "success_rate": rate, "num_evaluations": n}],
             "final_success_rate": rate, "learns": False,
-            "vla": self.cfg.vla.name, "vlm": self.cfg.vlm.name if self.vlm is not None else None,
+            "vla": self.cfg.vla.name, "vla_checkpoint": self.vla.checkpoint_digest, "vlm": self.cfg.vlm.name if self.vlm is not None else None,
             "vlm_calls": {"total": self.vlm.num_calls if self.vlm is not None else 0, "in_td_updates": 0},
             "high_level_step": self.hls, "horizon": int(self.base.max_episode_steps),
             "mean_decisions": float(np.mean([r["decisions"] for r in rows])), "eval_base_steps": steps_total,

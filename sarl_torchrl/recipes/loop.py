@@ -336,7 +336,7 @@ class OuterLoopRun:
             "command": "train", "task": self.task, "method": self.method, "seed": self.seed,
             "episodes": self.episode, "evals": self.evals,
             "final_success_rate": self.evals[-1]["success_rate"] if self.evals else None,
-            "vla": self.cfg.vla.name, "obs": self.cfg.outer_policy.obs,
+            "vla": self.cfg.vla.name, "vla_checkpoint": self.vla.checkpoint_digest, "obs": self.cfg.outer_policy.obs,
             "train_success_rate_last_25": float(np.mean([r["success"] for r in self.episode_rows[-25:]])) if self.episode_rows else None,
             **self.summary_extras(),
             "transitions": len(self.rb), "grad_steps": self.grad_steps, "env_steps": self.env_steps,

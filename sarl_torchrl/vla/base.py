@@ -77,6 +77,9 @@ class VLA(VLAWrapperBase):
         objects: NestedKey = OBJECTS_KEY
         noise: NestedKey = NOISE_KEY
 
+    #: Identifies learned weights in result summaries (FlowVLA: its checkpoint's sha256 prefix).
+    checkpoint_digest: str | None = None
+
     def __init__(self, *, action_dim: int = 7, chunk_size: int, noise_shape: Sequence[int] | None = None,
                  use_image: bool = False, **kwargs):
         self.use_image = bool(use_image)

@@ -34,6 +34,13 @@ PROPRIO_FEATURES = 3 + 4 + 2 + 1
 MAX_PROMPT_TOKENS = 16
 
 
+def checkpoint_digest(path: str | Path | None = None) -> str:
+    """First 16 hex digits of the checkpoint file's sha256: which FlowVLA made a result."""
+    import hashlib
+
+    return hashlib.sha256(Path(path or DEFAULT_CHECKPOINT).read_bytes()).hexdigest()[:16]
+
+
 class PromptEncoder:
     """Frozen all-MiniLM-L6-v2 embeddings with a per-string cache (prompts repeat a lot)."""
 
@@ -197,6 +204,7 @@ class FlowVLA(VLA):
         net.load_state_dict(load_file(str(path)))
         vla = cls(net, **kwargs)
         vla.checkpoint_meta = meta
+        vla.checkpoint_digest = checkpoint_digest(path)
         return vla
 
     def sample_chunk(self, state, objects, prompts: list[str], noise, obj_mask=None) -> torch.Tensor:

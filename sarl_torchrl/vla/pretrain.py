@@ -166,6 +166,26 @@ def chunk_targets(action: torch.Tensor, segment: torch.Tensor, chunk: int) -> to
     return torch.where(same[..., None], out, hold)
 
 
+def keep_family_share(dataset: dict, family: str, keep: float, seed: int) -> dict:
+    """Drop all but a seeded ``keep`` fraction of one family's segments (whole segments).
+
+    Why: how often a generalist has seen a motion decides how reliably it does it. With every
+    generated ``pick_place`` segment FlowVLA solves the single-stage SARL-Bench task zero-shot
+    (96% of 50), leaving no method room to improve; ``data.pick_place_keep`` thins that family
+    at training time, so the demos on disk stay the same for any value."""
+    if not 0.0 <= keep <= 1.0:
+        raise ValueError(f"keep must be in [0, 1], got {keep}")
+    data = dataset["data"]
+    fam = data["family"] == D.FAMILIES.index(family)
+    segs = data["segment"][fam].unique()
+    if keep >= 1.0 or len(segs) == 0:
+        return dataset
+    gen = torch.Generator().manual_seed(seed)
+    kept = segs[torch.randperm(len(segs), generator=gen)[: int(round(keep * len(segs)))]]
+    rows = ~fam | torch.isin(data["segment"], kept)
+    return {**dataset, "data": {k: v[rows] for k, v in data.items()}}
+
+
 # ----------------------------------------------------------------------------- 2. training
 def train(cfg, dataset: dict, seed: int, out: Path):
     from .flow import FlowNet, PromptEncoder, featurize
@@ -282,6 +302,7 @@ def run(cfg: DictConfig) -> dict:
         if cfg.data.save:
             torch.save(dataset, out / "demos.pt")
     t_data = time.perf_counter() - t0
+    dataset = keep_family_share(dataset, "pick_place", float(cfg.data.pick_place_keep), seed)
     n_steps = int(dataset["data"]["state"].shape[0])
     n_segments = int(dataset["data"]["segment"].unique().numel())
     print(f"demos: {n_steps} steps, {n_segments} segments, {len(dataset['prompts'])} prompts in {t_data:.0f} s")

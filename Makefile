@@ -45,7 +45,7 @@ premise: setup
 	done; done
 	$(BIN)/python scripts/premise_table.py $(PREMISE)
 
-# Re-make the shipped FlowVLA checkpoint (28 min on 2 CPU cores, measured).
+# Re-make the shipped FlowVLA checkpoint (about 33 min on 2 CPU cores, measured).
 pretrain-vla: setup
 	$(BIN)/sarl pretrain-vla seed=0 out=outputs/pretrain_vla
 	cp outputs/pretrain_vla/flow_vla.safetensors sarl_torchrl/vla/checkpoints/flow_vla.safetensors

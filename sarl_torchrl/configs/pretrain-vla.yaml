@@ -11,7 +11,7 @@ data:
   random_start_prob: 0.5   # chains that start from a random arm pose / gripper state
   min_segments: 3
   max_segments: 5
-  pick_place_keep: 0.15    # share of the generated pick_place segments trained on (see pretrain.keep_family_share)
+  pick_place_keep: 0.05    # share of the generated pick_place segments trained on (see pretrain.keep_family_share)
   save: true               # keep DIR/demos.pt (about 100 MB) to retrain without re-generating
   load: null               # path of a demos.pt to train on instead of generating
 model:

@@ -74,12 +74,14 @@ def describe(rng: random.Random, objects: torch.Tensor, i: int, state: torch.Ten
             options += ["small " + noun, "large " + noun, "big " + noun]
         options += [f"left {noun}", f"right {noun}", f"{noun} on the left", f"{noun} on the right"]
     rng.shuffle(options)
+    if role == "object":
+        exclude = None
+    elif exclude is None:
+        exclude = G.held_object(state, objects)
     for text in options:
         p = G.parse(f"pick up the {text}") if role == "object" else G.parse(f"place it on the {text}")
         phrase = p.obj if role == "object" else p.target
-        if role == "target" and exclude is None:
-            exclude = G.held_object(state, objects)
-        if phrase is not None and G.ground(phrase, state, objects, role, exclude=None if role == "object" else exclude) == i:
+        if phrase is not None and G.ground(phrase, state, objects, role, exclude=exclude) == i:
             return text
     return None
 
@@ -231,7 +233,7 @@ def run_segment(env, td, seg: Segment, policy, record: list | None, budget: int 
             break
         if scripted and seg.family == "push" and record is not None:
             sk = policy.active_skill(0)
-            if sk is None or (isinstance(sk, S.Push) and bool(sk.pushed[0])):
+            if isinstance(sk, S.Push) and bool(sk.pushed[0]):
                 break  # demos end with the push: see hold_steps
         if scripted and policy.program_done()[0]:
             extra += 1

@@ -195,7 +195,7 @@ def train(cfg, dataset: dict, seed: int, out: Path):
     m = cfg.model
     net = FlowNet(chunk_size=int(m.chunk_size), d_model=int(m.d_model), layers=int(m.layers), heads=int(m.heads),
                   head_hidden=int(m.head_hidden), prompt_tokens=bool(m.prompt_tokens),
-                  rel_scale=float(m.get("rel_scale", 1.0)))
+                  rel_scale=float(m.rel_scale))
     data = dataset["data"]
     targets = chunk_targets(data["action"], data["segment"], int(m.chunk_size))
     encoder = PromptEncoder()

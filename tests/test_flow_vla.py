@@ -54,6 +54,25 @@ def test_same_noise_same_chunk_and_noise_matters(vla):
     assert a.shape == (2, 10, 7) and a.abs().max() <= 1.0
 
 
+def test_noise_temperature_scales_only_the_noise_the_vla_draws_itself():
+    state, objects = obs(2)
+    prompts = ["pick up the red cube", "move left"]
+    cold = FlowVLA.load(noise_temperature=0.0)
+    zero = torch.zeros(2, *cold.noise_shape)
+    assert torch.equal(cold.act(state, objects, prompts), cold.act(state, objects, prompts, noise=zero))
+    assert torch.equal(cold.act(state, objects, prompts), cold.act(state, objects, prompts))  # deterministic
+    # noise given from outside (DSRL's) is used as given, whatever the temperature
+    given = torch.randn(2, *cold.noise_shape, generator=torch.Generator().manual_seed(3))
+    warm = FlowVLA.load(noise_temperature=1.0)
+    assert torch.equal(cold.act(state, objects, prompts, noise=given), warm.act(state, objects, prompts, noise=given))
+    # temperature t draws t * N(0, 1) from the same seeded generator
+    half, unit = FlowVLA.load(noise_temperature=0.5, seed=7), FlowVLA.load(seed=7)
+    ref = torch.randn(2, *unit.noise_shape, generator=torch.Generator().manual_seed(7))
+    assert torch.allclose(half.act(state, objects, prompts), unit.act(state, objects, prompts, noise=0.5 * ref))
+    with pytest.raises(ValueError, match="noise_temperature"):
+        FlowVLA.load(noise_temperature=-0.1)
+
+
 def test_prompt_changes_the_chunk(vla):
     from sarl_torchrl.envs.maniskill import ManiSkillEnv
 

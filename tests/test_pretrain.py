@@ -5,6 +5,7 @@ import random
 
 import pytest
 import torch
+from tensordict import TensorDict
 
 from sarl_torchrl.envs import skills as S
 from sarl_torchrl.vla import demos as D
@@ -72,6 +73,66 @@ def test_describe_round_trips_through_the_grammar():
     # objects are named by colour (and shape), receptacles also by side or size
     texts = {D.describe(rng, objects, 3, state, "target") for _ in range(40)}
     assert any("right" in t for t in texts) and any(w in t for t in texts for w in ("large", "big"))
+
+
+def test_describe_names_a_size_nameable_target_by_size_half_the_time():
+    from sarl_torchrl.envs.tasks import objects as O
+
+    objects = torch.zeros(3, 12)
+    objects[:, 7:10] = torch.tensor([[0.045, 0.045, 0.004], [0.06, 0.06, 0.004], [0.075, 0.075, 0.004]])
+    objects[:, 11] = 3  # three white plates, sizes small < medium < large
+    objects[:, 10] = O.COLOUR_NAMES.index("white")
+    objects[:, 1] = torch.tensor([-0.15, 0.0, 0.15])
+    rng = random.Random(1)
+    texts = [D.describe(rng, objects, 2, _state([0, 0, 0.17]), "target") for _ in range(400)]
+    share = sum(t.split()[0] in ("large", "big") for t in texts) / len(texts)
+    assert abs(share - D.SIZE_WORD_SHARE) < 0.08, share
+    # the medium plate has no size word that grounds to it, so it is never called small or large
+    mids = {D.describe(rng, objects, 1, _state([0, 0, 0.17]), "target") for _ in range(100)}
+    assert not any(t.split()[0] in ("small", "large", "big") for t in mids)
+
+
+class _RecordingEnv:
+    """A stand-in env that records the executed actions and never ends."""
+
+    def __init__(self, state, objects):
+        self.executed = []
+        self.td = TensorDict({"observation": {"state": state, "objects": objects}, "done": torch.tensor(False)})
+
+    def step(self, td):
+        self.executed.append(td["action"].clone())
+        return TensorDict({"next": self.td.clone()})
+
+
+class _ConstantPolicy:
+    def __init__(self, action):
+        self.action = action
+
+    def reset(self):
+        pass
+
+    def act(self, state, objects, prompts, noise=None, image=None):
+        return self.action.expand(state.shape[0], 10, 7).clone()
+
+
+def test_run_segment_exec_noise_perturbs_execution_but_records_clean_labels():
+    o0 = torch.zeros(1, 12)
+    o0[:, 7:10] = 0.02
+    s0 = _state([0, 0, 0.17])
+    clean = torch.tensor([0.5, -0.2, 0.0, 0.0, 0.0, 0.0, 1.0])
+    seg = D.Segment("move left", "move", direction="left")
+    for noise in (0.0, 0.1):
+        env, rec = _RecordingEnv(s0, o0), []
+        D.run_segment(env, env.td.clone(), seg, _ConstantPolicy(clean), rec, budget=200, exec_noise=noise,
+                      gen=torch.Generator().manual_seed(0))
+        labels, executed = torch.stack([r[2] for r in rec]), torch.stack(env.executed)
+        assert torch.equal(labels, clean.expand(200, 7))  # labels never carry the noise
+        dev = executed - labels
+        assert torch.equal(dev[:, 6], torch.zeros(200))  # the gripper command is never perturbed
+        if noise == 0:
+            assert torch.equal(dev, torch.zeros(200, 7))
+        else:
+            assert abs(dev[:, :6].std().item() - noise) < 0.02 and executed.abs().max() <= 1
 
 
 @pytest.mark.slow

@@ -9,6 +9,8 @@ data:
   steps: 240000           # base steps of successful demo segments to record
   workers: 2               # demo processes
   random_start_prob: 0.5   # chains that start from a random arm pose / gripper state
+  exec_noise: 0.1          # std of noise on executed pose actions (labels stay clean: DART-style), see demos.run_segment
+  exec_noise_prob: 0.5     # share of chains recorded with that noise
   min_segments: 3
   max_segments: 5
   pick_place_keep: 0.05    # share of the generated pick_place segments trained on (see pretrain.keep_family_share)
@@ -31,5 +33,5 @@ train:
   weight_decay: 0.0001
   threads: 2
 eval:
-  per_family: 40           # held-out segments per skill family
+  per_family: 30           # held-out segments per skill family
   policy_chunk_size: 5     # base steps executed per chunk before re-querying

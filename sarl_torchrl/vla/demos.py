@@ -45,6 +45,8 @@ PUSH = ("push the {o} {d}", "push the {o} to the {d}", "slide the {o} {d}")
 MOVE = ("move {d}", "move the arm {d}", "go {d}")
 LIFT = ("lift up", "lift it up", "raise it up")
 MDG = ("move down and grasp", "go down and grasp")
+#: Of the targets that a size word can name, the share described by one (when it grounds).
+SIZE_WORD_SHARE = 0.5
 NOUN_SYNONYMS = {"cube": ("cube", "block"), "ball": ("ball", "sphere"), "bar": ("bar", "stick"), "plate": ("plate",), "bin": ("bin", "basket")}
 
 
@@ -68,12 +70,18 @@ def describe(rng: random.Random, objects: torch.Tensor, i: int, state: torch.Ten
     options = [f"{colour} {noun}"]
     if len(same) == 1:
         options.append(noun)
+    sizes: list[str] = []
     if len(same) > 1 and role == "target":  # size and side words are taught for receptacles
         size = objects[same][:, O.HALF].prod(-1)
         if size.max() > size.min() * 1.2:
-            options += ["small " + noun, "large " + noun, "big " + noun]
+            sizes = ["small " + noun, "large " + noun, "big " + noun]
         options += [f"left {noun}", f"right {noun}", f"{noun} on the left", f"{noun} on the right"]
     rng.shuffle(options)
+    if sizes:
+        # A size word is the only cue that binds the words to the object's size; among the other
+        # phrasings it came up for ~1 place in 300 and FlowVLA went to the nearest plate instead.
+        rng.shuffle(sizes)
+        options = sizes + options if rng.random() < SIZE_WORD_SHARE else options + sizes
     if role == "object":
         exclude = None
     elif exclude is None:
@@ -210,9 +218,16 @@ def segment_budget(seg: Segment) -> int:
 
 
 def run_segment(env, td, seg: Segment, policy, record: list | None, budget: int | None = None,
-                chunk: int = 1, hold: int = HOLD_STEPS):
+                chunk: int = 1, hold: int = HOLD_STEPS, exec_noise: float = 0.0,
+                gen: torch.Generator | None = None):
     """Run one prompt with ``policy`` (a VLA) for up to ``budget`` steps (default: the family's
-    :func:`segment_budget`); return (td, ok, steps)."""
+    :func:`segment_budget`); return (td, ok, steps).
+
+    ``exec_noise`` > 0 executes each action with Gaussian noise of that std on its 6 pose dims
+    while ``record`` keeps the clean action (DART-style noise injection): the closed-loop
+    scripted skills then label states off their own path with the correction back to it, which
+    a cloned policy needs once its own errors have moved it there (a place that drifts 2 cm off
+    a cube in descent)."""
     budget = segment_budget(seg) if budget is None else int(budget)
     s0, o0 = td["observation", "state"].clone(), td["observation", "objects"].clone()
     policy.reset()
@@ -226,6 +241,9 @@ def run_segment(env, td, seg: Segment, policy, record: list | None, budget: int 
         plan_k += 1
         if record is not None:
             record.append((td["observation", "state"].clone(), td["observation", "objects"].clone(), a.clone()))
+        if exec_noise > 0:
+            a = a.clone()
+            a[:6] = (a[:6] + exec_noise * torch.randn(6, generator=gen).to(a)).clamp(-1, 1)
         td["action"] = a
         td = env.step(td)["next"]
         steps += 1

@@ -179,14 +179,20 @@ class FlowVLA(VLA):
         integration_steps: Euler steps from noise to chunk (fixed, so DSRL's noise -> chunk map
             is deterministic).
         seed: seed of the generator used when no noise is given.
+        noise_temperature: std of the initial noise drawn when none is given (1 = the training
+            prior; 0 = the prior's mean, a near-deterministic "mode" chunk). Noise passed in
+            (DSRL's) is used as given.
     """
 
-    def __init__(self, net: FlowNet, *, integration_steps: int = 10, seed: int = 0):
+    def __init__(self, net: FlowNet, *, integration_steps: int = 10, seed: int = 0, noise_temperature: float = 1.0):
+        if noise_temperature < 0:
+            raise ValueError(f"noise_temperature must be >= 0, got {noise_temperature}")
         super().__init__(action_dim=net.action_dim, chunk_size=net.chunk_size, noise_shape=(net.chunk_size, net.action_dim))
         self.net = net.eval()
         self.integration_steps = int(integration_steps)
         self.encoder = PromptEncoder()
         self._gen = torch.Generator().manual_seed(int(seed))
+        self.noise_temperature = float(noise_temperature)
 
     @classmethod
     def load(cls, path: str | Path | None = None, **kwargs) -> "FlowVLA":
@@ -226,7 +232,7 @@ class FlowVLA(VLA):
     def act(self, state, objects, prompts, noise=None, image=None):
         b = state.shape[0]
         if noise is None:
-            noise = torch.randn(b, *self.noise_shape, generator=self._gen)
+            noise = torch.randn(b, *self.noise_shape, generator=self._gen) * self.noise_temperature
         dev = state.device
         chunk = self.sample_chunk(state.cpu(), objects.cpu(), prompts, noise.cpu())
         return chunk.clamp(-1, 1).to(dev)

@@ -51,6 +51,7 @@ def generate_worker(scenes: list[str], seed: int, quota: int, cfg: dict, queue) 
 
     torch.set_num_threads(1)
     rng = random.Random(seed)
+    gen = torch.Generator().manual_seed(seed)
     envs = {s: ManiSkillEnv(s) for s in scenes}
     vla = SkillVLA(confusions=False)
     out = collections.defaultdict(list)
@@ -64,12 +65,13 @@ def generate_worker(scenes: list[str], seed: int, quota: int, cfg: dict, queue) 
             td = env.reset()
             if rng.random() < cfg["random_start_prob"]:
                 td = D.random_start(env, rng, td)
+            noise = float(cfg["exec_noise"]) if rng.random() < cfg["exec_noise_prob"] else 0.0
             for _ in range(rng.randint(cfg["min_segments"], cfg["max_segments"])):
                 seg = D.sample_segment(rng, td["observation", "state"], td["observation", "objects"])
                 if seg is None:
                     continue
                 rec: list = []
-                td, ok, _ = D.run_segment(env, td, seg, vla, rec, hold=D.hold_steps(seg))
+                td, ok, _ = D.run_segment(env, td, seg, vla, rec, hold=D.hold_steps(seg), exec_noise=noise, gen=gen)
                 stats[seg.family][0] += int(ok)
                 stats[seg.family][1] += 1
                 if ok and rec:
@@ -103,7 +105,7 @@ def _worker_entry(args):
 
 def generate(cfg, scenes: list[str], seed: int) -> dict:
     workers, total = int(cfg.data.workers), int(cfg.data.steps)
-    dcfg = {k: cfg.data[k] for k in ("random_start_prob", "min_segments", "max_segments")}
+    dcfg = {k: cfg.data[k] for k in ("random_start_prob", "min_segments", "max_segments", "exec_noise", "exec_noise_prob")}
     quotas = [total // workers + (1 if i < total % workers else 0) for i in range(workers)]
     if workers == 1:
         with tqdm(total=total, desc="demos", unit="step") as bar:
@@ -248,6 +250,7 @@ def evaluate_families(vla, per_family: int, seed: int, policy_chunk_size: int, s
 
     scenes = scenes or sorted(PRETRAIN_SCENES)
     rng = random.Random(seed)
+    gen = torch.Generator().manual_seed(seed)
     envs = {s: ManiSkillEnv(s) for s in scenes}
     script = SkillVLA(confusions=False)
     need = {f: per_family for f in families}

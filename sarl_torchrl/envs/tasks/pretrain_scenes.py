@@ -30,6 +30,11 @@ SCENE_OBJECTS: dict[str, tuple[O.ObjectSpec, ...]] = {
           O.plate("white", name="plate_b"), O.bin_("brown")),
     "H": (O.cube("yellow"), O.cube("orange"), O.cube("blue"), O.plate("white", radius=0.045, name="small_plate"),
           O.plate("white", radius=0.06, name="medium_plate"), O.plate("white", radius=0.075, name="large_plate")),
+    # plates told apart by size only (or by size and colour): size words need scenes to be learned in
+    "I": (O.cube("green"), O.ball("red"), O.cube("purple"), O.plate("yellow", radius=0.045, name="small_plate"),
+          O.plate("yellow", radius=0.08, name="large_plate")),
+    "J": (O.cube("blue"), O.cube("orange"), O.bar("red"), O.plate("white", radius=0.05, name="small_plate"),
+          O.plate("green", radius=0.065, name="medium_plate"), O.plate("white", radius=0.08, name="large_plate")),
 }
 PRETRAIN_SCENES: dict[str, type[SARLBenchEnv]] = {}
 

@@ -45,10 +45,11 @@ premise: setup
 	done; done
 	$(BIN)/python scripts/premise_table.py $(PREMISE)
 
-# Re-make the shipped FlowVLA checkpoint (about 33 min on 2 CPU cores, measured).
+# Re-make the shipped FlowVLA checkpoint and its card (time on 2 CPU cores: see flow_vla.json).
 pretrain-vla: setup
 	$(BIN)/sarl pretrain-vla seed=0 out=outputs/pretrain_vla
 	cp outputs/pretrain_vla/flow_vla.safetensors sarl_torchrl/vla/checkpoints/flow_vla.safetensors
+	$(BIN)/python scripts/checkpoint_card.py outputs/pretrain_vla
 
 # The SARL results under docs/results/sarl, run two at a time with exactly these commands
 # (5-10 min per state-Q run on 2 cores): state/ = state-Q with the stage-progress reward, three

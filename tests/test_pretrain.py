@@ -147,6 +147,15 @@ def test_pretrain_cli_smoke(tmp_path):
     assert summary["demo_steps"] >= 400 and (out / "flow_vla.safetensors").exists()
     assert set(summary["family_success"]) <= set(D.FAMILIES) and len(summary["family_success"]) >= 5
     assert (out / "train_loss.csv").read_text().startswith("step,loss")
+    assert summary["config"]["data"]["exec_noise"] > 0  # the chains are recorded with execution noise
+    # eval.checkpoint: score that checkpoint only (no demos, no training)
+    scored = tmp_path / "score"
+    rc = main(["pretrain-vla", f"out={scored}", f"eval.checkpoint={out / 'flow_vla.safetensors'}", "eval.per_family=1",
+               "eval.noise_temperature=0", "data.scenes=[SARL-Pretrain-A-v1]"])
+    assert rc == 0
+    s2 = json.loads((scored / "summary.json").read_text())
+    assert s2["method"] == "flow_vla_score" and not (scored / "demos.pt").exists() and not (scored / "train_loss.csv").exists()
+    assert s2["vla_checkpoint"] and set(s2["family_success"]) <= set(D.FAMILIES)
 
 
 def _scene_rows():

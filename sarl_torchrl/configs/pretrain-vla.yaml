@@ -6,7 +6,7 @@ seed: 0
 out: outputs/pretrain_vla
 data:
   scenes: []               # empty = every SARL-Pretrain-*-v1 scene
-  steps: 240000           # base steps of successful demo segments to record
+  steps: 230000           # base steps of successful demo segments to record
   workers: 2               # demo processes
   random_start_prob: 0.5   # chains that start from a random arm pose / gripper state
   exec_noise: 0.1          # std of noise on executed pose actions (labels stay clean: DART-style), see demos.run_segment
@@ -35,3 +35,5 @@ train:
 eval:
   per_family: 30           # held-out segments per skill family
   policy_chunk_size: 5     # base steps executed per chunk before re-querying
+  noise_temperature: 0.0   # FlowVLA's own initial-noise std when scoring (keep equal to configs/vla/flow.yaml)
+  checkpoint: null         # a path: only score that checkpoint (no demos, no training)

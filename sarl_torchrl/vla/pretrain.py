@@ -290,6 +290,30 @@ def family_rates(rows: list[dict]) -> dict[str, float]:
 
 
 # ----------------------------------------------------------------------------- entry point
+def score(cfg: DictConfig, ckpt: Path, out: Path, scenes: list[str], seed: int) -> dict:
+    """``eval.checkpoint=PATH``: score an existing checkpoint (no demos, no training), e.g. at
+    another ``eval.noise_temperature``; the same held-out segments as a full run of this seed."""
+    from .flow import FlowVLA
+
+    t0 = time.perf_counter()
+    vla = FlowVLA.load(ckpt, integration_steps=int(cfg.model.integration_steps), seed=seed,
+                       noise_temperature=float(cfg.eval.noise_temperature))
+    rows = evaluate_families(vla, int(cfg.eval.per_family), seed + 1, int(cfg.eval.policy_chunk_size), scenes)
+    write_csv(out / "families.csv", rows)
+    rate = float(np.mean([r["success"] for r in rows]))
+    summary = {
+        "command": "pretrain-vla", "task": "pretraining-scenes", "method": "flow_vla_score", "seed": seed,
+        "episodes": len(rows), "evals": [{"episode": len(rows), "success_rate": rate, "num_evaluations": len(rows)}],
+        "final_success_rate": rate, "family_success": family_rates(rows), "checkpoint": str(ckpt),
+        "vla_checkpoint": vla.checkpoint_digest, "eval_time_s": time.perf_counter() - t0,
+        "config": OmegaConf.to_container(cfg, resolve=True),
+    }
+    write_summary(out, summary)
+    for f, r in summary["family_success"].items():
+        print(f"  {f:16s} {r:.0%}")
+    return summary
+
+
 def run(cfg: DictConfig) -> dict:
     from .flow import FlowVLA, save_flow_net
 
@@ -298,6 +322,8 @@ def run(cfg: DictConfig) -> dict:
     seed = int(cfg.seed)
     scenes = _scenes(cfg)
     t0 = time.perf_counter()
+    if cfg.eval.checkpoint:
+        return score(cfg, Path(cfg.eval.checkpoint), out, scenes, seed)
     if cfg.data.load:
         dataset = torch.load(cfg.data.load, weights_only=True)
     else:
@@ -323,7 +349,8 @@ def run(cfg: DictConfig) -> dict:
     meta = {"command": "sarl pretrain-vla " + " ".join(f"{k}={v}" for k, v in _flat(cfg)), "seed": seed,
             "demo_steps": n_steps, "final_loss": loss_rows[-1]["loss_ema"]}
     save_flow_net(net, ckpt, **meta)
-    vla = FlowVLA.load(ckpt, integration_steps=int(cfg.model.integration_steps), seed=seed)
+    vla = FlowVLA.load(ckpt, integration_steps=int(cfg.model.integration_steps), seed=seed,
+                       noise_temperature=float(cfg.eval.noise_temperature))
     rows = evaluate_families(vla, int(cfg.eval.per_family), seed + 1, int(cfg.eval.policy_chunk_size), scenes)
     write_csv(out / "families.csv", rows)
     rates = family_rates(rows)

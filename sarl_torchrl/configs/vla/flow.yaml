@@ -2,4 +2,4 @@
 name: flow
 checkpoint: null          # null = the checkpoint shipped in sarl_torchrl/vla/checkpoints/
 integration_steps: 10
-noise_temperature: 1.0    # std of the initial noise FlowVLA draws itself (0 = the prior's mean); DSRL's noise is used as given
+noise_temperature: 0.0    # std of the initial noise FlowVLA draws itself: 0 = the prior's mean (precise places; see README), 1 = the training prior; DSRL's noise is used as given

@@ -140,7 +140,7 @@ def test_pretrain_cli_smoke(tmp_path):
     from sarl_torchrl.cli import main
 
     out = tmp_path / "pv"
-    rc = main(["pretrain-vla", f"out={out}", "data.steps=400", "data.workers=1", "train.steps=20",
+    rc = main(["pretrain-vla", f"out={out}", "data.steps=400", "data.workers=1", "train.steps=20", "data.pick_place_keep=1.0",
                "eval.per_family=1", "data.scenes=[SARL-Pretrain-A-v1]"])
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())

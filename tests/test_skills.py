@@ -40,29 +40,6 @@ def test_pose_action_is_bounded_and_points_at_the_target():
     assert a.abs().max() <= 1.0
 
 
-def test_bin_spots_follow_a_fixed_order():
-    """An empty bin takes the centre; the next object goes to the first clear corner, always the
-    same one, whatever the first object's exact position (a unimodal target to clone)."""
-    objects = torch.zeros(1, 3, 12)
-    objects[0, :, O.SHAPE] = torch.tensor([O.SHAPES.index(s) for s in ("bin", "cube", "cube")], dtype=torch.float32)
-    objects[0, 0, 7:10] = torch.tensor([0.08, 0.08, 0.03])
-    objects[0, 1, :2] = torch.tensor([0.3, 0.3])  # the held cube, outside
-    place = S.PlaceOn(target=0, held=1)
-    place._on_start(torch.zeros(1, 8), objects, torch.ones(1, dtype=torch.bool))
-    inner = 0.08 - O.BIN_WALL
-    objects[0, 2, :2] = torch.tensor([0.4, -0.3])  # nothing inside yet
-    assert torch.allclose(place._free_spot_in_bin(objects, objects[:, 0]), torch.zeros(1, 2))
-    corner = torch.tensor([[1.0, 1.0]]) * 0.45 * inner
-    for xy in ([0.0, 0.0], [0.008, -0.006], [-0.01, 0.01], [0.0, -0.02]):
-        objects[0, 2, :2] = torch.tensor(xy)
-        assert torch.allclose(place._free_spot_in_bin(objects, objects[:, 0]), corner), xy
-    objects[0, 2, :2] = corner[0]  # that corner taken: the next one in the order
-    assert torch.allclose(place._free_spot_in_bin(objects, objects[:, 0]), torch.zeros(1, 2))
-    objects = torch.cat([objects, objects[:, 2:]], 1)
-    objects[0, 2, :2], objects[0, 3, :2] = torch.zeros(2), corner[0]
-    assert torch.allclose(place._free_spot_in_bin(objects, objects[:, 0]), torch.tensor([[1.0, -1.0]]) * 0.45 * inner)
-
-
 def test_unknown_directions_are_rejected():
     with pytest.raises(ValueError):
         S.Move("sideways")

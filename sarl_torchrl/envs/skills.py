@@ -395,10 +395,6 @@ class Pick(Skill):
         return Cmd(state[:, :3], tcp_yaw(state[:, 3:7]), grip, torch.ones_like(holding), jump)
 
 
-#: A bin spot is clear when no object inside lies within this of it (objects are 4 cm cubes and balls).
-BIN_SPOT_CLEARANCE = 0.03
-
-
 class PlaceOn(Skill):
     """Carry the held object over a target (plate, cube, bin) and set it down there, then back off.
 
@@ -440,10 +436,8 @@ class PlaceOn(Skill):
         return torch.cat([xy, z[:, None]], -1)
 
     def _free_spot_in_bin(self, objects, tgt):
-        """The first clear spot of five in the bin, in a fixed order (centre, then four corners),
-        so a second object is not dropped onto the first. A fixed order keeps the choice
-        unimodal: "farthest from what is inside" flipped between corners with a centimetre of
-        the first object's position, and a cloned policy averaged the corners into the centre."""
+        """Of five spots in the bin (centre and four off-centre), the one farthest from objects
+        already inside, so a second object is not dropped onto the first."""
         b, dev = objects.shape[0], objects.device
         inner = (tgt[:, O.HALF][:, 0] - O.BIN_WALL)[:, None]
         off = torch.tensor([[0, 0], [1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=objects.dtype, device=dev) * 0.45
@@ -453,10 +447,8 @@ class PlaceOn(Skill):
         inside[torch.arange(b, device=dev), self.h_idx] = False
         d = (spots[:, :, None] - objects[:, None, :, :2]).norm(dim=-1)  # [B, 5, N]
         d = torch.where(inside[:, None], d, torch.full_like(d, 1.0)).amin(-1)
-        clear = d >= BIN_SPOT_CLEARANCE
-        order = torch.arange(5, 0, -1, device=dev, dtype=objects.dtype)  # earlier spots first
-        pick = torch.where(clear.any(-1), (clear * order).argmax(-1), d.argmax(-1))
-        return spots[torch.arange(b, device=dev), pick]
+        d[:, 0] += 0.02  # prefer the centre when it is free
+        return spots[torch.arange(b, device=dev), d.argmax(-1)]
 
     def _above(self, state, objects, sk):
         goal = self._goal_obj_pos(objects)

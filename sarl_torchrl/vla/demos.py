@@ -46,7 +46,7 @@ MOVE = ("move {d}", "move the arm {d}", "go {d}")
 LIFT = ("lift up", "lift it up", "raise it up")
 MDG = ("move down and grasp", "go down and grasp")
 #: Of the targets that a size word can name, the share described by one (when it grounds).
-SIZE_WORD_SHARE = 0.75
+SIZE_WORD_SHARE = 0.5
 NOUN_SYNONYMS = {"cube": ("cube", "block"), "ball": ("ball", "sphere"), "bar": ("bar", "stick"), "plate": ("plate",), "bin": ("bin", "basket")}
 
 

@@ -250,7 +250,6 @@ def evaluate_families(vla, per_family: int, seed: int, policy_chunk_size: int, s
 
     scenes = scenes or sorted(PRETRAIN_SCENES)
     rng = random.Random(seed)
-    gen = torch.Generator().manual_seed(seed)
     envs = {s: ManiSkillEnv(s) for s in scenes}
     script = SkillVLA(confusions=False)
     need = {f: per_family for f in families}
@@ -290,16 +289,22 @@ def family_rates(rows: list[dict]) -> dict[str, float]:
 
 
 # ----------------------------------------------------------------------------- entry point
-def score(cfg: DictConfig, ckpt: Path, out: Path, scenes: list[str], seed: int) -> dict:
-    """``eval.checkpoint=PATH``: score an existing checkpoint (no demos, no training), e.g. at
-    another ``eval.noise_temperature``; the same held-out segments as a full run of this seed."""
+def _score_checkpoint(cfg: DictConfig, ckpt: Path, out: Path, scenes: list[str], seed: int):
+    """Load ``ckpt`` at ``eval.noise_temperature``, score it on held-out segments, write families.csv."""
     from .flow import FlowVLA
 
-    t0 = time.perf_counter()
     vla = FlowVLA.load(ckpt, integration_steps=int(cfg.model.integration_steps), seed=seed,
                        noise_temperature=float(cfg.eval.noise_temperature))
     rows = evaluate_families(vla, int(cfg.eval.per_family), seed + 1, int(cfg.eval.policy_chunk_size), scenes)
     write_csv(out / "families.csv", rows)
+    return vla, rows
+
+
+def score(cfg: DictConfig, ckpt: Path, out: Path, scenes: list[str], seed: int) -> dict:
+    """``eval.checkpoint=PATH``: score an existing checkpoint (no demos, no training), e.g. at
+    another ``eval.noise_temperature``; the same held-out segments as a full run of this seed."""
+    t0 = time.perf_counter()
+    vla, rows = _score_checkpoint(cfg, ckpt, out, scenes, seed)
     rate = float(np.mean([r["success"] for r in rows]))
     summary = {
         "command": "pretrain-vla", "task": "pretraining-scenes", "method": "flow_vla_score", "seed": seed,
@@ -315,7 +320,7 @@ def score(cfg: DictConfig, ckpt: Path, out: Path, scenes: list[str], seed: int) 
 
 
 def run(cfg: DictConfig) -> dict:
-    from .flow import FlowVLA, save_flow_net
+    from .flow import save_flow_net
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -349,10 +354,7 @@ def run(cfg: DictConfig) -> dict:
     meta = {"command": "sarl pretrain-vla " + " ".join(f"{k}={v}" for k, v in _flat(cfg)), "seed": seed,
             "demo_steps": n_steps, "final_loss": loss_rows[-1]["loss_ema"]}
     save_flow_net(net, ckpt, **meta)
-    vla = FlowVLA.load(ckpt, integration_steps=int(cfg.model.integration_steps), seed=seed,
-                       noise_temperature=float(cfg.eval.noise_temperature))
-    rows = evaluate_families(vla, int(cfg.eval.per_family), seed + 1, int(cfg.eval.policy_chunk_size), scenes)
-    write_csv(out / "families.csv", rows)
+    _, rows = _score_checkpoint(cfg, ckpt, out, scenes, seed)
     rates = family_rates(rows)
     wall = time.perf_counter() - t0
     summary = {

@@ -43,7 +43,7 @@ def make_vla(cfg: DictConfig, seed: int):
         from sarl_torchrl.vla.flow import FlowVLA
 
         return FlowVLA.load(cfg.vla.checkpoint, integration_steps=int(cfg.vla.integration_steps), seed=seed,
-                            noise_temperature=float(cfg.vla.get("noise_temperature", 1.0)))
+                            noise_temperature=float(cfg.vla.noise_temperature))
     raise ValueError(f"unknown vla {name!r}; choose flow or skill")
 
 

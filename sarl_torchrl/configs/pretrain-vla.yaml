@@ -6,7 +6,7 @@ seed: 0
 out: outputs/pretrain_vla
 data:
   scenes: []               # empty = every SARL-Pretrain-*-v1 scene
-  steps: 240000           # base steps of successful demo segments to record
+  steps: 230000           # base steps of successful demo segments to record
   workers: 2               # demo processes
   random_start_prob: 0.5   # chains that start from a random arm pose / gripper state
   exec_noise: 0.1          # std of noise on executed pose actions (labels stay clean: DART-style), see demos.run_segment

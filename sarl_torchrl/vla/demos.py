@@ -47,6 +47,10 @@ LIFT = ("lift up", "lift it up", "raise it up")
 MDG = ("move down and grasp", "go down and grasp")
 #: Of the targets that a size word can name, the share described by one (when it grounds).
 SIZE_WORD_SHARE = 0.5
+#: Share of the places, while a bin already holds another object, that go into that bin: the
+#: second "put it in the bin" must find a free spot (SARL-Bench's BothCubes), and a uniform
+#: target choice showed it in none of 85 places (a 15k-step sample of the v3 data).
+OCCUPIED_BIN_SHARE = 0.7
 NOUN_SYNONYMS = {"cube": ("cube", "block"), "ball": ("ball", "sphere"), "bar": ("bar", "stick"), "plate": ("plate",), "bin": ("bin", "basket")}
 
 
@@ -94,6 +98,23 @@ def describe(rng: random.Random, objects: torch.Tensor, i: int, state: torch.Ten
     return None
 
 
+def occupied_bins(objects: torch.Tensor, held: int | None) -> list[int]:
+    """Rows of the bins that hold an object other than ``held`` (inside the walls, below the rim)."""
+    out = []
+    for b in range(objects.shape[0]):
+        if O.SHAPES[int(objects[b, O.SHAPE])] != "bin":
+            continue
+        inner = float(objects[b, O.HALF][0]) - O.BIN_WALL
+        top = float(objects[b, 2] + objects[b, O.HALF][2])
+        for j in range(objects.shape[0]):
+            if j in (b, held) or O.SHAPES[int(objects[j, O.SHAPE])] not in O.MOVABLE_SHAPES:
+                continue
+            if bool(((objects[j, :2] - objects[b, :2]).abs() <= inner).all()) and float(objects[j, 2]) <= top:
+                out.append(b)
+                break
+    return out
+
+
 def sample_segment(rng: random.Random, state: torch.Tensor, objects: torch.Tensor) -> Segment | None:
     """Choose the next atomic prompt for one env given its current observation."""
     n = objects.shape[0]
@@ -104,7 +125,8 @@ def sample_segment(rng: random.Random, state: torch.Tensor, objects: torch.Tenso
     if held is not None:
         if r < 0.8:
             targets = [j for j in range(n) if j != held and (shapes[j] in ("plate", "bin") or shapes[j] == "cube")]
-            t = rng.choice(targets)
+            full = occupied_bins(objects, held)
+            t = rng.choice(full) if full and rng.random() < OCCUPIED_BIN_SHARE else rng.choice(targets)
             text = describe(rng, objects, t, state, "target")
             if text is None:
                 return None

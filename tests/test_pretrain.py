@@ -240,3 +240,76 @@ def test_keep_family_share_thins_whole_segments_of_one_family():
     assert not (keep_family_share(ds, "pick_place", 0.0, seed=0)["data"]["family"] == pp).any()
     with pytest.raises(ValueError, match="keep"):
         keep_family_share(ds, "pick_place", 1.5, seed=0)
+
+
+def _bin_scene_objects():
+    """A held red cube at the TCP, a yellow cube inside a bin, a green plate."""
+    from sarl_torchrl.envs.tasks import objects as O
+
+    objects = torch.zeros(4, 12)
+    objects[:, 3] = 1  # identity quaternions
+    rows = [("cube", "red", (0.0, 0.0, 0.12), (0.02, 0.02, 0.02)),
+            ("cube", "yellow", (0.11, 0.12, 0.025), (0.02, 0.02, 0.02)),
+            ("bin", "brown", (0.1, 0.1, 0.0175), (0.08, 0.08, 0.0175)),
+            ("plate", "green", (-0.1, -0.1, 0.004), (0.06, 0.06, 0.004))]
+    for i, (shape, colour, pos, half) in enumerate(rows):
+        objects[i, :3] = torch.tensor(pos)
+        objects[i, 7:10] = torch.tensor(half)
+        objects[i, O.COLOUR] = O.COLOUR_NAMES.index(colour)
+        objects[i, O.SHAPE] = O.SHAPES.index(shape)
+    return objects, _state([0.0, 0.0, 0.12], 0.04)
+
+
+def test_occupied_bins_sees_an_object_inside_the_walls_only():
+    objects, state = _bin_scene_objects()
+    assert D.occupied_bins(objects, held=0) == [2]
+    assert D.occupied_bins(objects, held=1) == []  # the only object inside is the held one
+    outside = objects.clone()
+    outside[1, :2] = torch.tensor([0.3, 0.12])
+    assert D.occupied_bins(outside, held=0) == []
+    above = objects.clone()
+    above[1, 2] = 0.08  # over the bin, above its rim
+    assert D.occupied_bins(above, held=0) == []
+
+
+def test_places_go_into_an_occupied_bin_at_the_set_share():
+    objects, state = _bin_scene_objects()
+    rng = random.Random(0)
+    segs = [D.sample_segment(rng, state, objects) for _ in range(3000)]
+    places = [s for s in segs if s is not None and s.family == "place"]
+    assert all(s.obj == 0 for s in places)
+    share = sum(s.target == 2 for s in places) / len(places)
+    # the bias, plus a uniform draw over the 3 targets (two cubes' worth: yellow cube, bin, plate)
+    expected = D.OCCUPIED_BIN_SHARE + (1 - D.OCCUPIED_BIN_SHARE) / 3
+    assert abs(share - expected) < 0.04, share
+    empty = objects.clone()
+    empty[1, :2] = torch.tensor([0.3, -0.2])
+    places = [s for s in (D.sample_segment(rng, state, empty) for _ in range(3000)) if s is not None and s.family == "place"]
+    assert abs(sum(s.target == 2 for s in places) / len(places) - 1 / 3) < 0.04
+
+
+def test_bin_scenes_sometimes_start_with_an_object_resting_in_the_bin():
+    import gymnasium as gym
+
+    from sarl_torchrl.envs.tasks import pretrain_scenes as PS
+
+    u = gym.make("SARL-Pretrain-C-v1", obs_mode="none", sim_backend="cpu").unwrapped
+    try:
+        movable = [s.name for s in u.OBJECTS if s.shape in ("cube", "ball")]
+        filled, layouts = 0, {}
+        for seed in range(20):
+            u.reset(seed=seed)
+            inside = [n for n in movable if bool(u.is_in_bin(n, "brown_bin")[0])]
+            assert len(inside) <= 1
+            layouts[seed] = u.object_features().clone()
+            if inside:
+                filled += 1
+                for _ in range(20):  # it rests there: no fall through the floor, no pop out
+                    u.step(torch.zeros(1, 7))
+                assert bool(u.is_in_bin(inside[0], "brown_bin")[0])
+                assert float(u.pos(inside[0])[0, 2]) > 0
+        assert abs(filled / 20 - PS.PREFILL_BIN_PROB) <= 0.25, filled
+        u.reset(seed=3)
+        assert torch.allclose(u.object_features(), layouts[3])  # drawn from the episode RNG
+    finally:
+        u.close()

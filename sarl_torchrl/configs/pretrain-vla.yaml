@@ -6,7 +6,7 @@ seed: 0
 out: outputs/pretrain_vla
 data:
   scenes: []               # empty = every SARL-Pretrain-*-v1 scene
-  steps: 230000           # base steps of successful demo segments to record
+  steps: 200000           # base steps of successful demo segments to record
   workers: 2               # demo processes
   random_start_prob: 0.5   # chains that start from a random arm pose / gripper state
   exec_noise: 0.1          # std of noise on executed pose actions (labels stay clean: DART-style), see demos.run_segment
@@ -26,7 +26,7 @@ model:
   prompt_tokens: false     # true: objects also cross-attend to the prompt's word embeddings (was not better here)
   integration_steps: 10    # Euler steps noise -> chunk
 train:
-  steps: 13000
+  steps: 11000
   batch_size: 256
   time_samples: 4          # flow times per observation per step
   lr: 0.0006

@@ -395,11 +395,19 @@ class Pick(Skill):
         return Cmd(state[:, :3], tcp_yaw(state[:, 3:7]), grip, torch.ones_like(holding), jump)
 
 
+#: Spots in a bin, in units of its inner half-width, in the order they are filled: two opposite
+#: corners first, then the other two, then the centre (see ``PlaceOn._free_spot_in_bin``).
+BIN_SPOTS = ((-0.45, -0.45), (0.45, 0.45), (0.45, -0.45), (-0.45, 0.45), (0.0, 0.0))
+#: A spot is clear when nothing inside lies within this of it (4 cm cubes and balls).
+BIN_SPOT_CLEARANCE = 0.045
+
+
 class PlaceOn(Skill):
     """Carry the held object over a target (plate, cube, bin) and set it down there, then back off.
 
     The descent servoes the *held object's* position (closed loop), so a grasp that is off-centre
-    still lands the object on the target. In a bin the object is released just below the rim.
+    still lands the object on the target. In a bin the object is released just below the rim, on
+    the first clear spot of ``BIN_SPOTS``.
     """
 
     max_steps = 200
@@ -436,19 +444,26 @@ class PlaceOn(Skill):
         return torch.cat([xy, z[:, None]], -1)
 
     def _free_spot_in_bin(self, objects, tgt):
-        """Of five spots in the bin (centre and four off-centre), the one farthest from objects
-        already inside, so a second object is not dropped onto the first."""
+        """The first clear spot of :data:`BIN_SPOTS`, in their fixed order, so that a second
+        object is not dropped onto the first; none clear: the farthest from what is inside.
+
+        Why a fixed order starting at a corner: "the spot farthest from what is inside" with
+        the first object at the centre flipped between corners with a centimetre of its
+        position, and FlowVLA at noise 0 averaged the corners back onto the first cube. With the
+        first object in corner A the second goes to the opposite corner, 9.6 cm away, for any
+        position near A."""
         b, dev = objects.shape[0], objects.device
         inner = (tgt[:, O.HALF][:, 0] - O.BIN_WALL)[:, None]
-        off = torch.tensor([[0, 0], [1, 1], [1, -1], [-1, 1], [-1, -1]], dtype=objects.dtype, device=dev) * 0.45
-        spots = tgt[:, None, :2] + off[None] * inner[..., None]  # [B, 5, 2]
+        spots = tgt[:, None, :2] + torch.tensor(BIN_SPOTS, dtype=objects.dtype, device=dev)[None] * inner[..., None]
         inside = ((objects[..., :2] - tgt[:, None, :2]).abs() <= inner[..., None]).all(-1)
         inside &= objects[..., O.SHAPE].long() != O.SHAPES.index("bin")
         inside[torch.arange(b, device=dev), self.h_idx] = False
-        d = (spots[:, :, None] - objects[:, None, :, :2]).norm(dim=-1)  # [B, 5, N]
+        d = (spots[:, :, None] - objects[:, None, :, :2]).norm(dim=-1)  # [B, spots, N]
         d = torch.where(inside[:, None], d, torch.full_like(d, 1.0)).amin(-1)
-        d[:, 0] += 0.02  # prefer the centre when it is free
-        return spots[torch.arange(b, device=dev), d.argmax(-1)]
+        clear = d >= BIN_SPOT_CLEARANCE
+        order = torch.arange(len(BIN_SPOTS), 0, -1, device=dev, dtype=objects.dtype)  # earlier spots first
+        pick = torch.where(clear.any(-1), (clear * order).argmax(-1), d.argmax(-1))
+        return spots[torch.arange(b, device=dev), pick]
 
     def _above(self, state, objects, sk):
         goal = self._goal_obj_pos(objects)

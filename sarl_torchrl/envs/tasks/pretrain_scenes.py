@@ -7,7 +7,7 @@ is always false and there are no stages; the demo generator decides what to ask 
 
 **Randomizations:** xy of every object (collision-free), yaw of movable objects, robot initial
 joint noise 0.02; in a scene with a bin, with probability ``PREFILL_BIN_PROB`` one cube or ball
-starts inside the bin (at its centre or anywhere on its floor), so that "put it in the bin"
+starts inside the bin (where a first place into it leaves an object), so that "put it in the bin"
 is also shown into a bin that already holds something (chains alone almost never get there, and
 FlowVLA dropped a second cube onto the first). **Success conditions:** none (a scene, not a
 task). **Horizon:** 400 steps (chains of several prompts).
@@ -19,6 +19,7 @@ import torch
 from mani_skill.utils.registration import register_env
 from mani_skill.utils.structs.pose import Pose
 
+from .. import skills as S
 from . import objects as O
 from .base import SARLBenchEnv
 
@@ -43,9 +44,11 @@ SCENE_OBJECTS: dict[str, tuple[O.ObjectSpec, ...]] = {
     "K": (O.cube("green"), O.cube("orange"), O.ball("blue"), O.bin_("brown"), O.plate("white", radius=0.06)),
 }
 PRETRAIN_SCENES: dict[str, type[SARLBenchEnv]] = {}
-#: Chance that a scene with a bin starts with one cube or ball already in it (half of those at
-#: the bin's centre, where a first "put it in the bin" leaves it).
+#: Chance that a scene with a bin starts with one cube or ball already in it, in one of the two
+#: spots a place fills first (``skills.BIN_SPOTS``), give or take ``PREFILL_JITTER`` per axis:
+#: where a first "put it in the bin" leaves it, so the next place has one clear answer.
 PREFILL_BIN_PROB = 0.8
+PREFILL_JITTER = 0.01
 
 
 def prefill_bin(env: SARLBenchEnv, env_idx: torch.Tensor, bin_spec: O.ObjectSpec,
@@ -55,15 +58,14 @@ def prefill_bin(env: SARLBenchEnv, env_idx: torch.Tensor, bin_spec: O.ObjectSpec
     u = env._uniform(env_idx, 5)
     fill = u[:, 0] < PREFILL_BIN_PROB
     which = (u[:, 1] * len(candidates)).long().clamp(max=len(candidates) - 1)
-    centre = u[:, 2] < 0.5
+    spot = torch.tensor(S.BIN_SPOTS[:2])[(u[:, 2] < 0.5).long()] * O.bin_inner_half(bin_spec)
+    off = spot + (u[:, 3:5] * 2 - 1) * PREFILL_JITTER
     bin_p = env.actors[bin_spec.name].pose.p[env_idx].cpu()
     floor = bin_p[:, 2] - bin_spec.half_size[2] + O.BIN_WALL
     for k, spec in enumerate(candidates):
         sel = fill & (which == k)
         if not sel.any():
             continue
-        reach = O.bin_inner_half(bin_spec) - max(spec.half_size[:2]) * 1.5
-        off = torch.where(centre[:, None], torch.zeros(len(env_idx), 2), (u[:, 3:5] * 2 - 1) * reach)
         actor = env.actors[spec.name]
         pose = actor.pose.raw_pose[env_idx].cpu().clone()
         pose[sel, :2] = bin_p[sel, :2] + off[sel]

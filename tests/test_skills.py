@@ -124,3 +124,36 @@ def test_move_down_and_grasp_takes_what_is_below(env):
     td = run(env, td, S.Lift(0.08))
     assert td["stages", "red_cube_grasped"].item()
     assert td["observation", "objects"][red, 2] > 0.06
+
+
+def test_bin_places_fill_opposite_corners_first_then_the_rest_in_order():
+    bin_row = torch.zeros(12)
+    bin_row[:2] = torch.tensor([0.1, -0.1])
+    bin_row[3] = 1
+    bin_row[7:10] = torch.tensor([0.08, 0.08, 0.0175])
+    bin_row[O.SHAPE] = O.SHAPES.index("bin")
+    cube = torch.zeros(12)
+    cube[3], cube[7:10], cube[O.SHAPE] = 1, 0.02, O.SHAPES.index("cube")
+    inner = 0.08 - O.BIN_WALL
+    corner = lambda k: bin_row[:2] + torch.tensor(S.BIN_SPOTS[k]) * inner  # noqa: E731
+
+    def spot(*inside_xy):
+        held = cube.clone()
+        held[:3] = torch.tensor([0.3, 0.2, 0.1])  # in the gripper, outside the bin
+        rows = [held, bin_row]
+        for xy in inside_xy:
+            c = cube.clone()
+            c[:2] = xy
+            rows.append(c)
+        sk = S.PlaceOn(target=1, held=0)
+        objects = torch.stack(rows)[None]
+        sk._on_start(torch.zeros(1, 8), objects, torch.ones(1, dtype=torch.bool))
+        return sk._free_spot_in_bin(objects, objects[:, 1])[0]
+
+    assert torch.allclose(spot(), corner(0))  # empty bin: corner A, not the centre
+    # one object anywhere near A (a place that landed 1.5 cm off): always the opposite corner
+    for dx, dy in ((0.0, 0.0), (0.015, 0.015), (-0.015, 0.01), (0.01, -0.015)):
+        assert torch.allclose(spot(corner(0) + torch.tensor([dx, dy])), corner(1))
+    assert torch.allclose(spot(corner(1)), corner(0))
+    assert torch.allclose(spot(corner(0), corner(1)), corner(2))
+    assert (corner(1) - corner(0)).norm() > 0.09

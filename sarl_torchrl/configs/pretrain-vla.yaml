@@ -13,7 +13,7 @@ data:
   exec_noise_prob: 0.5     # share of chains recorded with that noise
   min_segments: 3
   max_segments: 5
-  pick_place_keep: 0.05    # share of the generated pick_place segments trained on (see pretrain.keep_family_share)
+  pick_place_keep: 0.02    # share of the generated pick_place segments trained on (see pretrain.keep_family_share)
   save: true               # keep DIR/demos.pt (about 100 MB) to retrain without re-generating
   load: null               # path of a demos.pt to train on instead of generating
 model:

@@ -313,3 +313,18 @@ def test_bin_scenes_sometimes_start_with_an_object_resting_in_the_bin():
         assert torch.allclose(u.object_features(), layouts[3])  # drawn from the episode RNG
     finally:
         u.close()
+
+
+def test_scoring_never_asks_to_push_an_object_lying_in_a_bin():
+    objects, _ = _bin_scene_objects()  # row 1 rests in the bin (row 2)
+    objects[0, :3] = torch.tensor([0.0, 0.0, 0.02])  # the red cube on the table, not held
+    empty = _state([-0.2, 0.2, 0.2], 0.04)
+    assert D.bin_holding(objects, 1) == 2 and D.bin_holding(objects, 0) is None
+    rng = random.Random(0)
+
+    def pushed(**kw):
+        segs = [D.sample_segment(rng, empty, objects, **kw) for _ in range(2000)]
+        return {s.obj for s in segs if s is not None and s.family == "push"}
+
+    assert 1 in pushed()  # demos keep them (filtered by the check)
+    assert pushed(push_in_bin=False) == {0}

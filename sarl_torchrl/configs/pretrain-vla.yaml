@@ -34,6 +34,7 @@ train:
   threads: 2
 eval:
   per_family: 30           # held-out segments per skill family
+  push_in_bin: false       # true: also ask to push objects lying in a bin (walls stop them; the v4 card's first scores did)
   policy_chunk_size: 5     # base steps executed per chunk before re-querying
   noise_temperature: 0.0   # FlowVLA's own initial-noise std when scoring (keep equal to configs/vla/flow.yaml)
   checkpoint: null         # a path: only score that checkpoint (no demos, no training)

@@ -98,25 +98,33 @@ def describe(rng: random.Random, objects: torch.Tensor, i: int, state: torch.Ten
     return None
 
 
-def occupied_bins(objects: torch.Tensor, held: int | None) -> list[int]:
-    """Rows of the bins that hold an object other than ``held`` (inside the walls, below the rim)."""
-    out = []
+def bin_holding(objects: torch.Tensor, j: int) -> int | None:
+    """Row of the bin that holds object ``j`` (inside its walls, below its rim), or None."""
     for b in range(objects.shape[0]):
-        if O.SHAPES[int(objects[b, O.SHAPE])] != "bin":
+        if b == j or O.SHAPES[int(objects[b, O.SHAPE])] != "bin":
             continue
         inner = float(objects[b, O.HALF][0]) - O.BIN_WALL
         top = float(objects[b, 2] + objects[b, O.HALF][2])
-        for j in range(objects.shape[0]):
-            if j in (b, held) or O.SHAPES[int(objects[j, O.SHAPE])] not in O.MOVABLE_SHAPES:
-                continue
-            if bool(((objects[j, :2] - objects[b, :2]).abs() <= inner).all()) and float(objects[j, 2]) <= top:
-                out.append(b)
-                break
-    return out
+        if bool(((objects[j, :2] - objects[b, :2]).abs() <= inner).all()) and float(objects[j, 2]) <= top:
+            return b
+    return None
 
 
-def sample_segment(rng: random.Random, state: torch.Tensor, objects: torch.Tensor) -> Segment | None:
-    """Choose the next atomic prompt for one env given its current observation."""
+def occupied_bins(objects: torch.Tensor, held: int | None) -> list[int]:
+    """Rows of the bins that hold an object other than ``held`` (inside the walls, below the rim)."""
+    inside = {bin_holding(objects, j) for j in range(objects.shape[0])
+              if j != held and O.SHAPES[int(objects[j, O.SHAPE])] in O.MOVABLE_SHAPES}
+    return sorted(b for b in inside if b is not None)
+
+
+def sample_segment(rng: random.Random, state: torch.Tensor, objects: torch.Tensor,
+                   push_in_bin: bool = True) -> Segment | None:
+    """Choose the next atomic prompt for one env given its current observation.
+
+    ``push_in_bin=False`` never asks to push an object that lies in a bin: the walls stop it
+    (the scripted push moved one 5 cm in 7 of 12 tries). Demos keep such requests (a segment
+    is kept only if its check passes, so the failures cost time, not data; the shipped
+    checkpoint was made that way); scoring leaves them out (:func:`~.pretrain.evaluate_families`)."""
     n = objects.shape[0]
     shapes = [O.SHAPES[int(objects[j, O.SHAPE])] for j in range(n)]
     movable = [j for j in range(n) if shapes[j] in O.MOVABLE_SHAPES]
@@ -154,7 +162,10 @@ def sample_segment(rng: random.Random, state: torch.Tensor, objects: torch.Tenso
         text = describe(rng, objects, o, state, "object")
         return None if text is None else Segment(rng.choice(PICK).format(o=text), "pick", obj=o)
     if r < 0.62:
-        o = rng.choice(movable)
+        free = movable if push_in_bin else [j for j in movable if bin_holding(objects, j) is None]
+        if not free:
+            return None
+        o = rng.choice(free)
         text = describe(rng, objects, o, state, "object")
         d = rng.choice(("left", "right", "forward", "backward"))
         tpl = PUSH if d in ("left", "right") else PUSH[::2]  # "to the left", not "to the forward"

@@ -241,9 +241,11 @@ def train(cfg, dataset: dict, seed: int, out: Path):
 
 # ----------------------------------------------------------------------------- 3. evaluation
 def evaluate_families(vla, per_family: int, seed: int, policy_chunk_size: int, scenes: list[str] | None = None,
-                      families=D.FAMILIES, budget: int | None = None, progress: bool = True) -> list[dict]:
+                      families=D.FAMILIES, budget: int | None = None, progress: bool = True,
+                      push_in_bin: bool = False) -> list[dict]:
     """Score ``vla`` on held-out segments: ``per_family`` per family, one row per segment
-    (``budget`` base steps each; default: the family's :func:`~.demos.segment_budget`)."""
+    (``budget`` base steps each; default: the family's :func:`~.demos.segment_budget`).
+    ``push_in_bin``: see :func:`~.demos.sample_segment` (off: no pushes of an object in a bin)."""
     from ..envs.maniskill import ManiSkillEnv
     from ..envs.tasks.pretrain_scenes import PRETRAIN_SCENES
     from .skill import SkillVLA
@@ -264,7 +266,8 @@ def evaluate_families(vla, per_family: int, seed: int, policy_chunk_size: int, s
             if rng.random() < 0.5:
                 td = D.random_start(env, rng, td)
             for _ in range(6):
-                seg = D.sample_segment(rng, td["observation", "state"], td["observation", "objects"])
+                seg = D.sample_segment(rng, td["observation", "state"], td["observation", "objects"],
+                                       push_in_bin=push_in_bin)
                 if seg is None:
                     continue
                 if need.get(seg.family, 0) > 0:
@@ -295,7 +298,8 @@ def _score_checkpoint(cfg: DictConfig, ckpt: Path, out: Path, scenes: list[str],
 
     vla = FlowVLA.load(ckpt, integration_steps=int(cfg.model.integration_steps), seed=seed,
                        noise_temperature=float(cfg.eval.noise_temperature))
-    rows = evaluate_families(vla, int(cfg.eval.per_family), seed + 1, int(cfg.eval.policy_chunk_size), scenes)
+    rows = evaluate_families(vla, int(cfg.eval.per_family), seed + 1, int(cfg.eval.policy_chunk_size), scenes,
+                             push_in_bin=bool(cfg.eval.push_in_bin))
     write_csv(out / "families.csv", rows)
     return vla, rows
 

@@ -1,35 +1,65 @@
 """Write the shipped FlowVLA checkpoint's card (flow_vla.json) from a `sarl pretrain-vla` run.
 
-    python scripts/checkpoint_card.py RUN_DIR [SCORE_DIR] [--card CARD]
+    python scripts/checkpoint_card.py RUN_DIR [SCORE_DIR ...] [--card CARD] [--checkpoint CKPT]
 
 The card says which command and seed made the checkpoint, its held-out family scores, how long
 each step took, and its sha256 prefix (what run summaries record as ``vla_checkpoint``).
-SCORE_DIR is an ``eval.checkpoint=`` re-score of the same checkpoint (e.g. at the deployed
-noise temperature when the run scored at another); its family scores then head the card.
+Each SCORE_DIR is an ``eval.checkpoint=`` re-score of the same checkpoint (another seed, more
+segments, another noise temperature); their segments are pooled (``families.csv`` rows) and
+head the card. CKPT defaults to RUN_DIR/flow_vla.safetensors.
 """
 
 from __future__ import annotations
 
+import csv
 import json
 import sys
+from collections import defaultdict
 from pathlib import Path
 
+from sarl_torchrl.vla.demos import FAMILIES
 from sarl_torchrl.vla.flow import checkpoint_digest
 
 
-def main(run_dir: str, score_dir: str | None = None, card: str = "sarl_torchrl/vla/checkpoints/flow_vla.json") -> None:
+def pooled(score_dirs: list[str], digest: str) -> tuple[dict, dict, list[dict], float]:
+    """Family success over every re-score's segments, segments per family, what each re-score was."""
+    ok, n, how, temps = defaultdict(int), defaultdict(int), [], set()
+    for d in score_dirs:
+        scored = json.loads((Path(d) / "summary.json").read_text())
+        if scored.get("vla_checkpoint") != digest:
+            raise ValueError(f"{d} scored checkpoint {scored.get('vla_checkpoint')}, not this run's {digest}")
+        ev = scored["config"]["eval"]
+        temps.add(ev.get("noise_temperature", 1.0))
+        how.append({"dir": str(d), "seed": scored["seed"], "per_family": ev["per_family"],
+                    "push_in_bin": ev.get("push_in_bin", True)})
+        with open(Path(d) / "families.csv") as f:
+            for row in csv.DictReader(f):
+                ok[row["family"]] += row["success"] == "True"
+                n[row["family"]] += 1
+    if len(temps) != 1:
+        raise ValueError(f"re-scores at different noise temperatures {sorted(temps)}: pool one at a time")
+    order = sorted(n, key=lambda f: FAMILIES.index(f) if f in FAMILIES else len(FAMILIES))
+    return {f: ok[f] / n[f] for f in order}, {f: n[f] for f in order}, how, temps.pop()
+
+
+def main(run_dir: str, *score_dirs: str, card: str = "sarl_torchrl/vla/checkpoints/flow_vla.json",
+         checkpoint: str | None = None) -> None:
     run = Path(run_dir)
     s = json.loads((run / "summary.json").read_text())
     cfg = s["config"]
-    scored = json.loads((Path(score_dir) / "summary.json").read_text()) if score_dir else s
-    digest = checkpoint_digest(run / "flow_vla.safetensors")
-    if score_dir and scored.get("vla_checkpoint") != digest:
-        raise ValueError(f"{score_dir} scored checkpoint {scored.get('vla_checkpoint')}, not this run's {digest}")
+    digest = checkpoint_digest(Path(checkpoint) if checkpoint else run / "flow_vla.safetensors")
+    if score_dirs:
+        family, segments, scorings, temperature = pooled(list(score_dirs), digest)
+    else:
+        family, segments = s["family_success"], {f: cfg["eval"]["per_family"] for f in s["family_success"]}
+        scorings, temperature = [], cfg["eval"].get("noise_temperature", 1.0)
     out = {
         "command": f"sarl pretrain-vla seed={s['seed']} out=DIR (configs/pretrain-vla.yaml defaults)",
         "seed": s["seed"],
-        "family_success": scored["family_success"],
-        "family_noise_temperature": scored["config"]["eval"].get("noise_temperature", 1.0),
+        "family_success": family,
+        "family_segments": segments,
+        "family_scorings": scorings,
+        "family_noise_temperature": temperature,
         "family_success_in_run": s["family_success"],
         "run_noise_temperature": cfg["eval"].get("noise_temperature", 1.0),
         "scripted_family_success": s["scripted_family_success"],
@@ -44,6 +74,7 @@ def main(run_dir: str, score_dir: str | None = None, card: str = "sarl_torchrl/v
         "eval_time_s": s["eval_time_s"],
         "wall_time_s": s["wall_time_s"],
         "eval_per_family": cfg["eval"]["per_family"],
+        "run_push_in_bin": cfg["eval"].get("push_in_bin", True),
         "sha256_prefix": digest,
     }
     Path(card).write_text(json.dumps(out, indent=2) + "\n")
@@ -53,8 +84,9 @@ def main(run_dir: str, score_dir: str | None = None, card: str = "sarl_torchrl/v
 if __name__ == "__main__":
     args = sys.argv[1:]
     kw = {}
-    if "--card" in args:
-        i = args.index("--card")
-        kw["card"] = args[i + 1]
-        del args[i : i + 2]
+    for flag in ("--card", "--checkpoint"):
+        if flag in args:
+            i = args.index(flag)
+            kw[flag[2:]] = args[i + 1]
+            del args[i : i + 2]
     main(*args, **kw)

@@ -14,16 +14,15 @@ from __future__ import annotations
 import csv
 import json
 import sys
-from collections import defaultdict
 from pathlib import Path
 
-from sarl_torchrl.vla.demos import FAMILIES
 from sarl_torchrl.vla.flow import checkpoint_digest
+from sarl_torchrl.vla.pretrain import family_rates
 
 
 def pooled(score_dirs: list[str], digest: str) -> tuple[dict, dict, list[dict], float]:
     """Family success over every re-score's segments, segments per family, what each re-score was."""
-    ok, n, how, temps = defaultdict(int), defaultdict(int), [], set()
+    rows, how, temps = [], [], set()
     for d in score_dirs:
         scored = json.loads((Path(d) / "summary.json").read_text())
         if scored.get("vla_checkpoint") != digest:
@@ -33,13 +32,11 @@ def pooled(score_dirs: list[str], digest: str) -> tuple[dict, dict, list[dict], 
         how.append({"dir": str(d), "seed": scored["seed"], "per_family": ev["per_family"],
                     "push_in_bin": ev.get("push_in_bin", True)})
         with open(Path(d) / "families.csv") as f:
-            for row in csv.DictReader(f):
-                ok[row["family"]] += row["success"] == "True"
-                n[row["family"]] += 1
+            rows += [{"family": r["family"], "success": r["success"] == "True"} for r in csv.DictReader(f)]
     if len(temps) != 1:
         raise ValueError(f"re-scores at different noise temperatures {sorted(temps)}: pool one at a time")
-    order = sorted(n, key=lambda f: FAMILIES.index(f) if f in FAMILIES else len(FAMILIES))
-    return {f: ok[f] / n[f] for f in order}, {f: n[f] for f in order}, how, temps.pop()
+    rates = family_rates(rows)
+    return rates, {f: sum(r["family"] == f for r in rows) for f in rates}, how, temps.pop()
 
 
 def main(run_dir: str, *score_dirs: str, card: str = "sarl_torchrl/vla/checkpoints/flow_vla.json",

@@ -1,0 +1,112 @@
+"""Does a trained DSRL / Residual RL critic rank actions by what they actually earned?
+
+A learning curve that falls (the steering baselines on PlaceCube) says nothing about why. This
+reads a finished run's checkpoint (learner and replay buffer), and compares the critics' soft
+Q-values on the stored transitions with the discounted returns those transitions really got.
+It also estimates how much of Q is the entropy bonus SAC backs up (``alpha * H / (1 - gamma)``):
+when that dwarfs the task's returns, the critics' errors on it can swamp the reward signal.
+
+    python scripts/critic_check.py RUN_DIR     # writes RUN_DIR/critic_check.json
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDictBase
+
+
+def returns_to_go(reward: torch.Tensor, done: torch.Tensor, gamma: float) -> torch.Tensor:
+    """Discounted return from each transition to its episode's end (transitions in time order)."""
+    reward, done = reward.reshape(-1).double(), done.reshape(-1).bool()
+    out = torch.zeros_like(reward)
+    acc = 0.0
+    for i in range(reward.numel() - 1, -1, -1):
+        if done[i]:
+            acc = 0.0
+        acc = float(reward[i]) + gamma * acc
+        out[i] = acc
+    return out.float()
+
+
+def episode_starts(done: torch.Tensor) -> torch.Tensor:
+    """Mask of each episode's first transition (the one after a done, and the very first)."""
+    done = done.reshape(-1).bool()
+    first = torch.ones_like(done)
+    first[1:] = done[:-1]
+    return first
+
+
+def _corr(a: torch.Tensor, b: torch.Tensor) -> float | None:
+    if a.numel() < 3 or float(a.std()) == 0.0 or float(b.std()) == 0.0:
+        return None
+    return float(torch.corrcoef(torch.stack([a.float(), b.float()]))[0, 1])
+
+
+def ensemble_q(loss, td: TensorDictBase) -> torch.Tensor:
+    """Every critic's Q on ``td``'s (observation, action): (num_qs, n)."""
+    qs = []
+    with torch.no_grad():
+        for params in loss.qvalue_network_params.unbind(0):
+            with params.to_module(loss.qvalue_network):
+                qs.append(loss.qvalue_network(td.clone())["state_action_value"].reshape(-1))
+    return torch.stack(qs)
+
+
+def check(loss, actor, data: TensorDictBase, gamma: float, samples: int = 16) -> dict:
+    """The report for one run: ``data`` is the replay buffer's transitions in insertion order."""
+    n = data.shape[0]
+    done = data["next", "done"].reshape(n)
+    rtg = returns_to_go(data["next", "reward"], done, gamma)
+    first = episode_starts(done)
+    q = ensemble_q(loss, data)
+    qmin = q.min(0).values
+    with torch.no_grad():
+        dist = actor.get_dist(data.clone())
+        a = dist.rsample((samples,))
+        neg_logp = -dist.log_prob(a)  # (samples, n)
+    alpha = float(loss.log_alpha.detach().exp())
+    entropy = float(neg_logp.mean())
+    ep_return = torch.stack([r.sum() for r in torch.tensor_split(data["next", "reward"].reshape(n),
+                                                                 first.nonzero().flatten()[1:].tolist())])
+    return {
+        "transitions": n, "episodes": int(first.sum()), "gamma": gamma, "alpha": alpha,
+        "q_min_mean": float(qmin.mean()), "q_ensemble_std_mean": float(q.std(0).mean()),
+        "return_to_go_mean": float(rtg.mean()), "return_to_go_max": float(rtg.max()),
+        "episode_return_mean": float(ep_return.mean()),
+        "policy_entropy_estimate": entropy,
+        # what the backed-up entropy alone adds to Q if alpha and the entropy stayed where they are now
+        "entropy_bonus_in_q_estimate": alpha * entropy / (1.0 - gamma),
+        "corr_q_vs_return_to_go": _corr(qmin, rtg),
+        "corr_q_vs_return_to_go_first_decisions": _corr(qmin[first], rtg[first]),
+    }
+
+
+def check_run(run_dir: Path) -> dict:
+    """Rebuild a finished steering run from its summary, load its checkpoint, write critic_check.json."""
+    from .steering import SteeringRun
+
+    run_dir = Path(run_dir)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    if summary.get("method") not in ("dsrl", "residual"):
+        raise ValueError(f"{run_dir} is a {summary.get('method')!r} run; the critic check reads dsrl / residual runs")
+    ckpt = run_dir / "checkpoint"
+    if not (ckpt / "state.pt").exists():
+        raise FileNotFoundError(f"{ckpt}/state.pt is missing: the check needs the run's last checkpoint (kept out of git)")
+    cfg = OmegaConf.create(summary["config"])
+    with tempfile.TemporaryDirectory() as scratch:  # the rebuilt run's own outputs are not wanted
+        cfg.out, cfg.resume, cfg.video.enabled = scratch, False, False
+        run = SteeringRun(cfg)
+        try:
+            run.load(ckpt)
+            report = {"run": str(run_dir), "task": summary["task"], "method": summary["method"], "seed": summary["seed"],
+                      "final_success_rate": summary["final_success_rate"],
+                      **check(run.loss, run.actor, run.rb[:], float(run.gamma))}
+        finally:
+            run.env.close()
+    (run_dir / "critic_check.json").write_text(json.dumps(report, indent=2) + "\n")
+    return report

@@ -1,0 +1,78 @@
+"""recipes/critic_check.py: returns-to-go by hand, and a critic trained on a bandit ranks by return."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded
+from torchrl.objectives import SACLoss, SoftUpdate
+
+from sarl_torchrl.modules.sac import make_sac_modules
+from sarl_torchrl.recipes.critic_check import check, check_run, episode_starts, returns_to_go
+
+
+def test_returns_to_go_restart_at_each_episode_end():
+    reward = torch.tensor([0.0, 1.0, 2.0, 5.0, 0.0])
+    done = torch.tensor([False, False, True, False, True])
+    rtg = returns_to_go(reward, done, gamma=0.5)
+    # episode 1: 0 + .5 * (1 + .5 * 2) = 1.0, 1 + .5 * 2 = 2, 2; episode 2: 5 + .5 * 0 = 5, 0
+    assert torch.allclose(rtg, torch.tensor([1.0, 2.0, 2.0, 5.0, 0.0]))
+    assert episode_starts(done).tolist() == [True, False, False, True, False]
+
+
+def _obs(b):
+    state = torch.zeros(b, 8)
+    state[:, :3] = torch.rand(b, 3) * 0.2
+    objects = torch.zeros(b, 2, 12)
+    objects[:, :, :3] = torch.rand(b, 2, 3) * 0.2
+    return {("observation", "state"): state, ("observation", "objects"): objects}
+
+
+def _bandit(n):
+    """One-step episodes; reward = action (1-d): a critic that learned it ranks by return."""
+    td = TensorDict(_obs(n), [n])
+    td["action"] = torch.rand(n, 1) * 2 - 1
+    td["next"] = TensorDict({**_obs(n), "reward": td["action"].clone(), "done": torch.ones(n, 1, dtype=torch.bool),
+                             "terminated": torch.ones(n, 1, dtype=torch.bool)}, [n])
+    return td
+
+
+def _loss(alpha):
+    actor, q = make_sac_modules(1, num_objects=2, hidden_dims=(32, 32))
+    loss = SACLoss(actor, q, num_qvalue_nets=2, loss_function="l2", target_entropy=-0.5, alpha_init=alpha,
+                   action_spec=Bounded(-1.0, 1.0, shape=(1,)))
+    loss.make_value_estimator(gamma=0.5)
+    return actor, loss
+
+
+def test_a_trained_critic_correlates_with_return_and_an_untrained_one_need_not():
+    torch.manual_seed(0)
+    actor, loss = _loss(alpha=0.01)
+    data = _bandit(200)
+    before = check(loss, actor, data, gamma=0.5)
+    opt = torch.optim.Adam(loss.qvalue_network_params.values(True, True), lr=3e-3)
+    up = SoftUpdate(loss, tau=0.1)
+    for _ in range(300):
+        out = loss(data[torch.randint(0, 200, (64,))])
+        opt.zero_grad()
+        out["loss_qvalue"].backward()
+        opt.step()
+        up.step()
+    after = check(loss, actor, data, gamma=0.5)
+    assert after["transitions"] == 200 and after["episodes"] == 200
+    assert after["corr_q_vs_return_to_go"] > 0.9
+    assert abs(before["corr_q_vs_return_to_go"]) < after["corr_q_vs_return_to_go"]
+    assert after["return_to_go_mean"] == pytest.approx(float(data["next", "reward"].mean()), abs=1e-5)
+    # the backed-up entropy estimate scales with alpha and 1 / (1 - gamma)
+    assert after["entropy_bonus_in_q_estimate"] == pytest.approx(
+        after["alpha"] * after["policy_entropy_estimate"] / 0.5, rel=1e-5)
+
+
+def test_check_run_refuses_other_methods_and_missing_checkpoints(tmp_path):
+    import json
+
+    (tmp_path / "summary.json").write_text(json.dumps({"method": "sarl"}))
+    with pytest.raises(ValueError, match="dsrl / residual"):
+        check_run(tmp_path)
+    (tmp_path / "summary.json").write_text(json.dumps({"method": "dsrl"}))
+    with pytest.raises(FileNotFoundError, match="state.pt"):
+        check_run(tmp_path)

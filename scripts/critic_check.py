@@ -15,6 +15,10 @@ import torch
 from sarl_torchrl.recipes.critic_check import check_run
 
 
+def _signed(x: float | None) -> str:
+    return "n/a (no return varies)" if x is None else f"{x:+.2f}"
+
+
 def main(argv: list[str]) -> int:
     if not argv:
         print(__doc__, file=sys.stderr)
@@ -25,8 +29,8 @@ def main(argv: list[str]) -> int:
         print(f"{r['task']} {r['method']} seed {r['seed']}: success {r['final_success_rate']:.2f}, "
               f"Q {r['q_min_mean']:.2f} vs return-to-go {r['return_to_go_mean']:.2f} "
               f"(entropy bonus ~{r['entropy_bonus_in_q_estimate']:.1f}), "
-              f"corr(Q, return) {r['corr_q_vs_return_to_go']:+.2f}, first decisions "
-              f"{r['corr_q_vs_return_to_go_first_decisions']:+.2f}")
+              f"corr(Q, return) {_signed(r['corr_q_vs_return_to_go'])}, first decisions "
+              f"{_signed(r['corr_q_vs_return_to_go_first_decisions'])}")
     return 0
 
 

@@ -18,19 +18,12 @@ from pathlib import Path
 import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDictBase
+from torchrl.objectives.value.functional import reward2go
 
 
 def returns_to_go(reward: torch.Tensor, done: torch.Tensor, gamma: float) -> torch.Tensor:
     """Discounted return from each transition to its episode's end (transitions in time order)."""
-    reward, done = reward.reshape(-1).double(), done.reshape(-1).bool()
-    out = torch.zeros_like(reward)
-    acc = 0.0
-    for i in range(reward.numel() - 1, -1, -1):
-        if done[i]:
-            acc = 0.0
-        acc = float(reward[i]) + gamma * acc
-        out[i] = acc
-    return out.float()
+    return reward2go(reward.reshape(-1, 1).float(), done.reshape(-1, 1).bool(), gamma).reshape(-1)
 
 
 def episode_starts(done: torch.Tensor) -> torch.Tensor:
@@ -71,8 +64,7 @@ def check(loss, actor, data: TensorDictBase, gamma: float, samples: int = 16) ->
         neg_logp = -dist.log_prob(a)  # (samples, n)
     alpha = float(loss.log_alpha.detach().exp())
     entropy = float(neg_logp.mean())
-    ep_return = torch.stack([r.sum() for r in torch.tensor_split(data["next", "reward"].reshape(n),
-                                                                 first.nonzero().flatten()[1:].tolist())])
+    ep_return = returns_to_go(data["next", "reward"], done, 1.0)[first]
     return {
         "transitions": n, "episodes": int(first.sum()), "gamma": gamma, "alpha": alpha,
         "q_min_mean": float(qmin.mean()), "q_ensemble_std_mean": float(q.std(0).mean()),

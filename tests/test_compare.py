@@ -96,6 +96,15 @@ def test_a_live_lock_keeps_a_run_for_its_owner(tmp_path):
     assert C._take(lock) and lock.read_text() == str(os.getpid())
 
 
+def test_runs_outside_the_asked_grid_are_reported_not_dropped_silently(grid, capsys):
+    assert C.left_out(grid, [TASK], ["sarl", "dsrl", "icl_vlm"], [0, 1]) == []
+    assert C.left_out(grid, [TASK], ["sarl"], [0]) == [f"{TASK}/dsrl/seed0", f"{TASK}/icl_vlm/seed0", f"{TASK}/sarl/seed1"]
+    assert main(["compare", f"task={TASK}", "methods=[sarl]", "seeds=[0,1]", "aggregate_only=true", f"out={grid}"]) == 0
+    s = json.loads((grid / "summary.json").read_text())
+    assert s["left_out"] == [f"{TASK}/dsrl/seed0", f"{TASK}/icl_vlm/seed0"]
+    assert "2 finished run(s)" in capsys.readouterr().err
+
+
 def test_compare_runs_the_missing_runs_then_aggregates(tmp_path):
     args = ["compare", f"task={TASK}", "methods=[zero_shot,icl_vlm]", "seeds=[0]", "video_seed=-1", "jobs=2",
             'common=["vla=skill","eval.num_evaluations=1"]', f"out={tmp_path}"]

@@ -176,6 +176,17 @@ def collect(out: Path, tasks: list[str], methods: list[str], seeds: list[int]) -
     return found
 
 
+def left_out(out: Path, tasks: list[str], methods: list[str], seeds: list[int]) -> list[str]:
+    """Finished runs under `out` that this table does not cover (another method, task or seed).
+
+    `sarl compare` rewrites `compare.md` for the grid it was asked for, so a partial call (say one
+    method) would otherwise drop the rest of a grid from the table without a word.
+    """
+    asked = {(t, m, f"seed{int(s)}") for t in tasks for m in methods for s in seeds}
+    return sorted("/".join(p.parent.relative_to(out).parts) for p in out.glob("*/*/seed*/summary.json")
+                  if tuple(p.parent.relative_to(out).parts) not in asked)
+
+
 def curve(runs: list[dict], x: str = "episode") -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """x, mean and standard error of eval success over the seeds, and how many seeds.
 
@@ -358,8 +369,14 @@ def run(cfg: DictConfig) -> dict:
                "rows": rows, "sarl_margin_at_last_episode": marg, "failures": failures,
                "missing": [f"{t}/{m}/seed{s}" for t in tasks for m in cfg.methods for s in cfg.seeds
                            if not (run_dir(out, t, m, int(s)) / "summary.json").exists()],
+               "left_out": left_out(out, tasks, list(cfg.methods), [int(s) for s in cfg.seeds]),
                "config": OmegaConf.to_container(cfg, resolve=True)}
     write_summary(out, summary)
+    if summary["left_out"]:
+        print(f"sarl compare: {len(summary['left_out'])} finished run(s) in {out} are not in this table "
+              f"(not among task={cfg.task} methods={list(cfg.methods)} seeds={list(cfg.seeds)}), e.g. "
+              f"{summary['left_out'][0]}; name them and pass aggregate_only=true to rebuild the whole table",
+              file=sys.stderr)
     if failures:
         print("sarl compare: failed runs:\n  " + "\n  ".join(failures), file=sys.stderr)
     return summary

@@ -7,7 +7,7 @@ from torchrl.data import Bounded
 from torchrl.objectives import SACLoss, SoftUpdate
 
 from sarl_torchrl.modules.sac import make_sac_modules
-from sarl_torchrl.recipes.critic_check import check, check_run, episode_starts, returns_to_go
+from sarl_torchrl.recipes.critic_check import check, check_run, episode_starts, neutral_action, returns_to_go
 
 
 def test_returns_to_go_restart_at_each_episode_end():
@@ -65,6 +65,35 @@ def test_a_trained_critic_correlates_with_return_and_an_untrained_one_need_not()
     # the backed-up entropy estimate scales with alpha and 1 / (1 - gamma)
     assert after["entropy_bonus_in_q_estimate"] == pytest.approx(
         after["alpha"] * after["policy_entropy_estimate"] / 0.5, rel=1e-5)
+
+
+def test_the_neutral_action_is_the_one_scaled_to_zero():
+    assert neutral_action([-1.0, 1.0]) == 0.0 and neutral_action([-0.1, 0.1]) == 0.0
+    assert neutral_action([0.0, 2.0]) == -1.0 and neutral_action([-3.0, 1.0]) == pytest.approx(0.5)
+    assert neutral_action([1.0, 2.0]) is None  # no action leaves the VLA alone
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_critics_prefer_the_actor_mode_only_where_it_earns_more_than_the_neutral_action(sign):
+    """Bandit, reward = sign * action: a trained actor heads for sign, and the critics rank it above 0."""
+    torch.manual_seed(0)
+    actor, loss = _loss(alpha=0.01)
+    data = _bandit(200)
+    data["next", "reward"] = sign * data["action"]
+    opt = torch.optim.Adam(loss.parameters(), lr=3e-3)
+    up = SoftUpdate(loss, tau=0.1)
+    for _ in range(300):
+        out = loss(data[torch.randint(0, 200, (64,))])
+        opt.zero_grad()
+        (out["loss_qvalue"] + out["loss_actor"]).backward()
+        opt.step()
+        up.step()
+    r = check(loss, actor, data, gamma=0.5, neutral=0.0)
+    assert r["actor_mode_abs_mean"] > 0.5
+    assert r["q_min_at_actor_mode_mean"] > r["q_min_at_neutral_action_mean"] + 0.3
+    assert r["fraction_of_states_preferring_actor_mode"] > 0.9
+    assert abs(r["q_min_at_neutral_action_mean"]) < 0.2  # the neutral action earns 0 here
+    assert "q_min_at_neutral_action_mean" not in check(loss, actor, data, gamma=0.5, neutral=None)
 
 
 def test_check_run_refuses_other_methods_and_missing_checkpoints(tmp_path):

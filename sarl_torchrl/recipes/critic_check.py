@@ -5,6 +5,10 @@ reads a finished run's checkpoint (learner and replay buffer), and compares the 
 Q-values on the stored transitions with the discounted returns those transitions really got.
 It also estimates how much of Q is the entropy bonus SAC backs up (``alpha * H / (1 - gamma)``):
 when that dwarfs the task's returns, the critics' errors on it can swamp the reward signal.
+And it asks the critics which they prefer in each stored state: the actor's mode (what
+evaluation sends) or the neutral action that leaves the VLA alone (zero noise for DSRL, which
+is FlowVLA's temperature-0 output; zero correction for Residual RL). If they prefer the actor's
+mode while it evaluates worse than the VLA alone, the critics overrate the actor's actions.
 
     python scripts/critic_check.py RUN_DIR     # writes RUN_DIR/critic_check.json
 """
@@ -50,8 +54,17 @@ def ensemble_q(loss, td: TensorDictBase) -> torch.Tensor:
     return torch.stack(qs)
 
 
-def check(loss, actor, data: TensorDictBase, gamma: float, samples: int = 16) -> dict:
-    """The report for one run: ``data`` is the replay buffer's transitions in insertion order."""
+def neutral_action(action_range) -> float | None:
+    """The SAC action in ``[-1, 1]`` that ``scale_to_range`` maps to 0 (no steering), if 0 is in range."""
+    low, high = (float(x) for x in action_range)
+    return None if not low <= 0.0 <= high else -(low + high) / (high - low)
+
+
+def check(loss, actor, data: TensorDictBase, gamma: float, samples: int = 16, neutral: float | None = 0.0) -> dict:
+    """The report for one run: ``data`` is the replay buffer's transitions in insertion order.
+
+    ``neutral``: the SAC action that leaves the VLA's own output unchanged (None: skip that part).
+    """
     n = data.shape[0]
     done = data["next", "done"].reshape(n)
     rtg = returns_to_go(data["next", "reward"], done, gamma)
@@ -62,6 +75,7 @@ def check(loss, actor, data: TensorDictBase, gamma: float, samples: int = 16) ->
         dist = actor.get_dist(data.clone())
         a = dist.rsample((samples,))
         neg_logp = -dist.log_prob(a)  # (samples, n)
+        mode = dist.deterministic_sample
     alpha = float(loss.log_alpha.detach().exp())
     entropy = float(neg_logp.mean())
     ep_return = returns_to_go(data["next", "reward"], done, 1.0)[first]
@@ -75,7 +89,18 @@ def check(loss, actor, data: TensorDictBase, gamma: float, samples: int = 16) ->
         "entropy_bonus_in_q_estimate": alpha * entropy / (1.0 - gamma),
         "corr_q_vs_return_to_go": _corr(qmin, rtg),
         "corr_q_vs_return_to_go_first_decisions": _corr(qmin[first], rtg[first]),
+        "actor_mode_abs_mean": float(mode.abs().mean()),
+        **(_mode_vs_neutral(loss, data, mode, neutral) if neutral is not None else {}),
     }
+
+
+def _mode_vs_neutral(loss, data: TensorDictBase, mode: torch.Tensor, neutral: float) -> dict:
+    key = loss.tensor_keys.action
+    q_mode = ensemble_q(loss, data.clone().set(key, mode)).min(0).values
+    q_neutral = ensemble_q(loss, data.clone().set(key, torch.full_like(mode, neutral))).min(0).values
+    return {"neutral_action": neutral, "q_min_at_actor_mode_mean": float(q_mode.mean()),
+            "q_min_at_neutral_action_mean": float(q_neutral.mean()),
+            "fraction_of_states_preferring_actor_mode": float((q_mode > q_neutral).float().mean())}
 
 
 def check_run(run_dir: Path) -> dict:
@@ -97,7 +122,8 @@ def check_run(run_dir: Path) -> dict:
             run.load(ckpt)
             report = {"run": str(run_dir), "task": summary["task"], "method": summary["method"], "seed": summary["seed"],
                       "final_success_rate": summary["final_success_rate"],
-                      **check(run.loss, run.actor, run.rb[:], float(run.gamma))}
+                      **check(run.loss, run.actor, run.rb[:], float(run.gamma),
+                              neutral=neutral_action(cfg.sac.action_range))}
         finally:
             run.env.close()
     (run_dir / "critic_check.json").write_text(json.dumps(report, indent=2) + "\n")

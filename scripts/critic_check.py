@@ -30,7 +30,10 @@ def main(argv: list[str]) -> int:
               f"Q {r['q_min_mean']:.2f} vs return-to-go {r['return_to_go_mean']:.2f} "
               f"(entropy bonus ~{r['entropy_bonus_in_q_estimate']:.1f}), "
               f"corr(Q, return) {_signed(r['corr_q_vs_return_to_go'])}, first decisions "
-              f"{_signed(r['corr_q_vs_return_to_go_first_decisions'])}")
+              f"{_signed(r['corr_q_vs_return_to_go_first_decisions'])}"
+              + (f", prefers the actor's mode to the neutral action in "
+                 f"{100 * r['fraction_of_states_preferring_actor_mode']:.0f}% of states"
+                 if "fraction_of_states_preferring_actor_mode" in r else ""))
     return 0
 
 

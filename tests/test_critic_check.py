@@ -93,6 +93,10 @@ def test_critics_prefer_the_actor_mode_only_where_it_earns_more_than_the_neutral
     assert r["q_min_at_actor_mode_mean"] > r["q_min_at_neutral_action_mean"] + 0.3
     assert r["fraction_of_states_preferring_actor_mode"] > 0.9
     assert abs(r["q_min_at_neutral_action_mean"]) < 0.2  # the neutral action earns 0 here
+    dist = (data["action"] - 0.0).norm(dim=-1)
+    assert r["stored_action_distance_to_neutral_min"] == pytest.approx(float(dist.min()))
+    assert r["stored_action_distance_to_neutral_mean"] == pytest.approx(float(dist.mean()))
+    assert r["actor_mode_distance_to_neutral_mean"] == pytest.approx(r["actor_mode_abs_mean"], rel=1e-5)  # 1-d
     assert "q_min_at_neutral_action_mean" not in check(loss, actor, data, gamma=0.5, neutral=None)
 
 

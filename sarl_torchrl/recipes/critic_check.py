@@ -8,7 +8,8 @@ when that dwarfs the task's returns, the critics' errors on it can swamp the rew
 And it asks the critics which they prefer in each stored state: the actor's mode (what
 evaluation sends) or the neutral action that leaves the VLA alone (zero noise for DSRL, which
 is FlowVLA's temperature-0 output; zero correction for Residual RL). If they prefer the actor's
-mode while it evaluates worse than the VLA alone, the critics overrate the actor's actions.
+mode while it evaluates worse than the VLA alone, the critics overrate the actor's actions;
+the L2 distance from the stored actions to the neutral one says whether they ever saw it.
 
     python scripts/critic_check.py RUN_DIR     # writes RUN_DIR/critic_check.json
 """
@@ -98,7 +99,12 @@ def _mode_vs_neutral(loss, data: TensorDictBase, mode: torch.Tensor, neutral: fl
     key = loss.tensor_keys.action
     q_mode = ensemble_q(loss, data.clone().set(key, mode)).min(0).values
     q_neutral = ensemble_q(loss, data.clone().set(key, torch.full_like(mode, neutral))).min(0).values
+    # how close the data came to the neutral action: critics only know what they were shown
+    stored = (data[key] - neutral).norm(dim=-1)
     return {"neutral_action": neutral, "q_min_at_actor_mode_mean": float(q_mode.mean()),
+            "stored_action_distance_to_neutral_min": float(stored.min()),
+            "stored_action_distance_to_neutral_mean": float(stored.mean()),
+            "actor_mode_distance_to_neutral_mean": float((mode - neutral).norm(dim=-1).mean()),
             "q_min_at_neutral_action_mean": float(q_neutral.mean()),
             "fraction_of_states_preferring_actor_mode": float((q_mode > q_neutral).float().mean())}
 

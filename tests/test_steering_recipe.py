@@ -3,6 +3,7 @@
 import json
 
 import pytest
+import torch
 from torchrl.objectives import SACLoss
 
 from sarl_torchrl.cli import load_config, main
@@ -28,6 +29,37 @@ def test_recipe_runs_a_few_episodes_with_torchrls_sac(tmp_path, method, dim):
     assert type(run.loss) is SACLoss  # the stock loss, not a copy
     assert run.loss.num_qvalue_nets == 2
     run.env.close()
+
+
+@pytest.mark.parametrize("method", ["dsrl", "residual"])
+def test_the_recipes_learner_finds_a_bandits_best_action(tmp_path, method):
+    """The run's own SACLoss, optimizers and ``learn`` step, on one real observation and one-step episodes
+    whose reward peaks at a = 0.5: the policy's mode must head there (the wiring learns, not just runs).
+    A low ``sac.init_temperature``: these rewards are small, and at 1.0 the entropy bonus outweighs them."""
+    cfg = load_config("train", [f"method={method}", *TINY, "sac.batch_size=64", "sac.init_temperature=0.01", f"out={tmp_path}"])
+    run = make_run(cfg)
+    try:
+        torch.manual_seed(0)
+        obs_keys = [k for k in run.keys if k != "action" and not (isinstance(k, tuple) and k[0] == "next")]
+        obs = run.env.reset().select(*obs_keys)
+        n, target = 512, torch.full((run.action_dim,), 0.5)
+        data = obs.unsqueeze(0).expand(n).clone()
+        data["action"] = torch.rand(n, run.action_dim) * 2 - 1
+        data["next"] = obs.unsqueeze(0).expand(n).clone()
+        data["next", "reward"] = -((data["action"] - target) ** 2).mean(-1, keepdim=True)
+        data["next", "done"] = data["next", "terminated"] = torch.ones(n, 1, dtype=torch.bool)
+        data["next", "truncated"] = torch.zeros(n, 1, dtype=torch.bool)
+
+        def miss():
+            with torch.no_grad():
+                return float((run.actor.get_dist(obs.clone()).deterministic_sample - target).norm())
+
+        before = miss()
+        for _ in range(300):
+            run.learn(data[torch.randint(0, n, (64,))])
+        assert miss() < 0.5 * before
+    finally:
+        run.env.close()
 
 
 def test_full_noise_dsrl_and_resume_continue_the_same_run(tmp_path):

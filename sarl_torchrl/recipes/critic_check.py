@@ -102,11 +102,11 @@ def _mode_vs_neutral(loss, data: TensorDictBase, mode: torch.Tensor, neutral: fl
     # how close the data came to the neutral action: critics only know what they were shown
     stored = (data[key] - neutral).norm(dim=-1)
     return {"neutral_action": neutral, "q_min_at_actor_mode_mean": float(q_mode.mean()),
+            "q_min_at_neutral_action_mean": float(q_neutral.mean()),
+            "fraction_of_states_preferring_actor_mode": float((q_mode > q_neutral).float().mean()),
             "stored_action_distance_to_neutral_min": float(stored.min()),
             "stored_action_distance_to_neutral_mean": float(stored.mean()),
-            "actor_mode_distance_to_neutral_mean": float((mode - neutral).norm(dim=-1).mean()),
-            "q_min_at_neutral_action_mean": float(q_neutral.mean()),
-            "fraction_of_states_preferring_actor_mode": float((q_mode > q_neutral).float().mean())}
+            "actor_mode_distance_to_neutral_mean": float((mode - neutral).norm(dim=-1).mean())}
 
 
 def check_run(run_dir: Path) -> dict:

@@ -7,7 +7,8 @@ from torchrl.data import Bounded
 from torchrl.objectives import SACLoss, SoftUpdate
 
 from sarl_torchrl.modules.sac import make_sac_modules
-from sarl_torchrl.recipes.critic_check import check, check_run, episode_starts, neutral_action, returns_to_go
+from sarl_torchrl.recipes.critic_check import check, check_run, episode_starts, returns_to_go
+from sarl_torchrl.transforms.noise import neutral_action
 
 
 def test_returns_to_go_restart_at_each_episode_end():
@@ -44,19 +45,24 @@ def _loss(alpha):
     return actor, loss
 
 
+def _train(loss, data, params, losses, steps=300):
+    """``steps`` Adam steps (lr 3e-3) of the summed ``losses`` on batches of 64, with a soft target update."""
+    opt = torch.optim.Adam(params, lr=3e-3)
+    up = SoftUpdate(loss, tau=0.1)
+    for _ in range(steps):
+        out = loss(data[torch.randint(0, data.shape[0], (64,))])
+        opt.zero_grad()
+        sum(out[k] for k in losses).backward()
+        opt.step()
+        up.step()
+
+
 def test_a_trained_critic_correlates_with_return_and_an_untrained_one_need_not():
     torch.manual_seed(0)
     actor, loss = _loss(alpha=0.01)
     data = _bandit(200)
     before = check(loss, actor, data, gamma=0.5)
-    opt = torch.optim.Adam(loss.qvalue_network_params.values(True, True), lr=3e-3)
-    up = SoftUpdate(loss, tau=0.1)
-    for _ in range(300):
-        out = loss(data[torch.randint(0, 200, (64,))])
-        opt.zero_grad()
-        out["loss_qvalue"].backward()
-        opt.step()
-        up.step()
+    _train(loss, data, loss.qvalue_network_params.values(True, True), ["loss_qvalue"])
     after = check(loss, actor, data, gamma=0.5)
     assert after["transitions"] == 200 and after["episodes"] == 200
     assert after["corr_q_vs_return_to_go"] > 0.9
@@ -80,14 +86,7 @@ def test_critics_prefer_the_actor_mode_only_where_it_earns_more_than_the_neutral
     actor, loss = _loss(alpha=0.01)
     data = _bandit(200)
     data["next", "reward"] = sign * data["action"]
-    opt = torch.optim.Adam(loss.parameters(), lr=3e-3)
-    up = SoftUpdate(loss, tau=0.1)
-    for _ in range(300):
-        out = loss(data[torch.randint(0, 200, (64,))])
-        opt.zero_grad()
-        (out["loss_qvalue"] + out["loss_actor"]).backward()
-        opt.step()
-        up.step()
+    _train(loss, data, loss.parameters(), ["loss_qvalue", "loss_actor"])
     r = check(loss, actor, data, gamma=0.5, neutral=0.0)
     assert r["actor_mode_abs_mean"] > 0.5
     assert r["q_min_at_actor_mode_mean"] > r["q_min_at_neutral_action_mean"] + 0.3

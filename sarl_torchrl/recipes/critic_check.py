@@ -25,6 +25,8 @@ from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 from torchrl.objectives.value.functional import reward2go
 
+from ..transforms.noise import neutral_action
+
 
 def returns_to_go(reward: torch.Tensor, done: torch.Tensor, gamma: float) -> torch.Tensor:
     """Discounted return from each transition to its episode's end (transitions in time order)."""
@@ -53,12 +55,6 @@ def ensemble_q(loss, td: TensorDictBase) -> torch.Tensor:
             with params.to_module(loss.qvalue_network):
                 qs.append(loss.qvalue_network(td.clone())["state_action_value"].reshape(-1))
     return torch.stack(qs)
-
-
-def neutral_action(action_range) -> float | None:
-    """The SAC action in ``[-1, 1]`` that ``scale_to_range`` maps to 0 (no steering), if 0 is in range."""
-    low, high = (float(x) for x in action_range)
-    return None if not low <= 0.0 <= high else -(low + high) / (high - low)
 
 
 def check(loss, actor, data: TensorDictBase, gamma: float, samples: int = 16, neutral: float | None = 0.0) -> dict:
@@ -97,8 +93,9 @@ def check(loss, actor, data: TensorDictBase, gamma: float, samples: int = 16, ne
 
 def _mode_vs_neutral(loss, data: TensorDictBase, mode: torch.Tensor, neutral: float) -> dict:
     key = loss.tensor_keys.action
-    q_mode = ensemble_q(loss, data.clone().set(key, mode)).min(0).values
-    q_neutral = ensemble_q(loss, data.clone().set(key, torch.full_like(mode, neutral))).min(0).values
+    # shallow copies with the action swapped: ensemble_q makes its own deep copy per critic
+    q_mode = ensemble_q(loss, data.clone(False).set(key, mode)).min(0).values
+    q_neutral = ensemble_q(loss, data.clone(False).set(key, torch.full_like(mode, neutral))).min(0).values
     # how close the data came to the neutral action: critics only know what they were shown
     stored = (data[key] - neutral).norm(dim=-1)
     return {"neutral_action": neutral, "q_min_at_actor_mode_mean": float(q_mode.mean()),
@@ -111,11 +108,11 @@ def _mode_vs_neutral(loss, data: TensorDictBase, mode: torch.Tensor, neutral: fl
 
 def check_run(run_dir: Path) -> dict:
     """Rebuild a finished steering run from its summary, load its checkpoint, write critic_check.json."""
-    from .steering import SteeringRun
+    from .steering import METHODS, SteeringRun
 
     run_dir = Path(run_dir)
     summary = json.loads((run_dir / "summary.json").read_text())
-    if summary.get("method") not in ("dsrl", "residual"):
+    if summary.get("method") not in METHODS:
         raise ValueError(f"{run_dir} is a {summary.get('method')!r} run; the critic check reads dsrl / residual runs")
     ckpt = run_dir / "checkpoint"
     if not (ckpt / "state.pt").exists():

@@ -36,6 +36,12 @@ def scale_to_range(a: torch.Tensor, low: float, high: float) -> torch.Tensor:
     return low + (a.clamp(-1.0, 1.0) + 1.0) * (0.5 * (high - low))
 
 
+def neutral_action(action_range: Sequence[float]) -> float | None:
+    """The SAC action in ``[-1, 1]`` that ``scale_to_range`` maps to 0 (no steering), if 0 is in range."""
+    low, high = (float(x) for x in action_range)
+    return None if not low <= 0.0 <= high else -(low + high) / (high - low)
+
+
 def continuous_outer_action_spec(input_spec: Composite, action_key: NestedKey, dim: int, who: str) -> Composite:
     """Swap the one-prompt ``Categorical(1)`` a VLATransform exposes for SAC's ``Bounded(-1, 1, dim)``."""
     input_spec = input_spec.clone()

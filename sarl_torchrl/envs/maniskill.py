@@ -76,6 +76,10 @@ class ManiSkillEnv(EnvBase):
         instruction: overrides the task's language instruction (required for envs without one:
             the env id is used then, with a warning).
         env_kwargs: extra keyword arguments for ``gym.make``.
+        fresh_scene: rebuild the scene at every reset (ManiSkill's ``reconfiguration_freq=1``), so
+            that an episode depends on its seed and actions only, not on the episodes before it
+            (PhysX keeps contact caches otherwise). Resumed runs then equal uninterrupted ones.
+            Costs ~0.2 s per reset on CPU; batched envs (``num_envs > 1``) are not rebuilt.
     """
 
     def __init__(
@@ -93,6 +97,7 @@ class ManiSkillEnv(EnvBase):
         instruction: str | None = None,
         env_kwargs: dict | None = None,
         device=None,
+        fresh_scene: bool = True,
     ):
         if image not in ("none", "step", "on_demand"):
             raise ValueError(f"image must be 'none', 'step' or 'on_demand', got {image!r}")
@@ -106,6 +111,11 @@ class ManiSkillEnv(EnvBase):
         _import_tasks()
         kwargs = dict(env_kwargs or {})
         kwargs.update(num_envs=num_envs, sim_backend=sim_backend, obs_mode="none", reward_mode=reward_mode, render_mode="rgb_array")
+        if fresh_scene and num_envs == 1:
+            # PhysX keeps contact caches across resets: without a rebuilt scene an episode after a
+            # grasp differs (by millimetres) from the same seed's episode in a new process, so a
+            # resumed run would drift from an uninterrupted one. ~0.2 s per reset (measured).
+            kwargs.setdefault("reconfiguration_freq", 1)
         if control_mode is not None:
             kwargs["control_mode"] = control_mode
         from sarl_torchrl.envs.tasks import TASKS

@@ -1,8 +1,10 @@
 """The `sarl` command: `sarl <command> key=value ...` (Hydra overrides, DESIGN.md section 6).
 
 Each command has a config in ``sarl_torchrl/configs/<command>.yaml``; overrides use Hydra's
-syntax and its checks (an unknown key is an error, ``+key=value`` adds one). Every command
-writes ``<out>/summary.json``. ``python -m sarl_torchrl.cli`` is the same entry point.
+syntax and its checks (an unknown key is an error, ``+key=value`` adds one); then every value
+is checked (:mod:`sarl_torchrl.configs.checks`). A bad value or a run directory that cannot be
+used as asked (:class:`~sarl_torchrl.utils.run_dir.RunDirError`) exits 2 with the reason, never
+a traceback. Every command writes ``<out>/summary.json``. ``python -m sarl_torchrl.cli`` is the same entry point.
 """
 
 from __future__ import annotations
@@ -50,7 +52,18 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     import importlib
 
-    summary = importlib.import_module(COMMANDS[command]).run(cfg)
+    from .configs.checks import ConfigError, validate
+    from .utils.run_dir import RunDirError
+
+    try:
+        validate(cfg, command)
+        summary = importlib.import_module(COMMANDS[command]).run(cfg)
+    except ConfigError as err:
+        print(f"sarl {command}: {err}", file=sys.stderr)
+        return 2
+    except RunDirError as err:
+        print(f"sarl {command}: {err}", file=sys.stderr)
+        return 2
     print(json.dumps({k: summary[k] for k in ("command", "task", "method", "seed", "final_success_rate")}))
     print(f"wrote {cfg.out}/summary.json")
     return 0

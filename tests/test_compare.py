@@ -1,13 +1,13 @@
-"""`sarl compare`: the grid runner (resume, locks, kept runs) and the aggregation (curves, table)."""
+"""`sarl compare`: the grid runner (resume, kept and unfinished runs checked) and the aggregation (curves, table)."""
 
 import json
-import os
 
 import numpy as np
 import pytest
 
 from sarl_torchrl.cli import load_config, main
 from sarl_torchrl.recipes import compare as C
+from sarl_torchrl.utils.run_dir import RunDirError
 
 TASK = "SARL-RightPlateAndBin-v1"
 
@@ -70,7 +70,7 @@ def test_a_kept_run_must_match_the_settings_asked_for(grid):
     s = json.loads((d / "summary.json").read_text())
     C._check_kept(s, C.run_overrides(cfg, TASK, "sarl", 0), d)  # same settings: fine
     cfg = load_config("compare", [f"task={TASK}", f"out={grid}", 'overrides.sarl=["train.multi_grad_step=4"]'])
-    with pytest.raises(RuntimeError, match="multi_grad_step"):
+    with pytest.raises(RunDirError, match="multi_grad_step"):
         C._check_kept(s, C.run_overrides(cfg, TASK, "sarl", 0), d)
 
 
@@ -85,15 +85,22 @@ def test_a_kept_flow_run_must_come_from_the_current_checkpoint(grid):
     C._check_kept(s, C.run_overrides(cfg, TASK, "sarl", 0), d)
     for stale in ("0123456789abcdef", None):  # another FlowVLA, or a run from before digests were kept
         s["vla_checkpoint"] = stale
-        with pytest.raises(RuntimeError, match="FlowVLA checkpoint"):
+        with pytest.raises(RunDirError, match="FlowVLA checkpoint"):
             C._check_kept(s, C.run_overrides(cfg, TASK, "sarl", 0), d)
 
 
-def test_a_live_lock_keeps_a_run_for_its_owner(tmp_path):
-    lock = tmp_path / "r" / "run.lock"
-    assert C._take(lock) and not C._take(lock)  # held by this (live) process
-    lock.write_text("999999999")  # a dead owner: taken over
-    assert C._take(lock) and lock.read_text() == str(os.getpid())
+def test_an_unfinished_run_with_other_settings_is_refused_before_anything_runs(tmp_path):
+    from sarl_torchrl.utils.run_dir import make_manifest, atomic_write_json
+
+    cfg = load_config("compare", [f"task={TASK}", "methods=[zero_shot]", "seeds=[0]", f"out={tmp_path}"])
+    d = C.run_dir(tmp_path, TASK, "zero_shot", 0)
+    ov = C.run_overrides(cfg, TASK, "zero_shot", 0)
+    atomic_write_json(d / "run.json", make_manifest(load_config("train", [*ov, "eval.num_evaluations=3", f"out={d}"]), "train"))
+    with pytest.raises(RunDirError, match=r"eval.num_evaluations: run has 3, now 20"):
+        C.run_grid(cfg, tmp_path, [TASK])
+    assert not (d / "run.log").exists()  # nothing was launched
+    atomic_write_json(d / "run.json", make_manifest(load_config("train", [*ov, f"out={d}"]), "train"))
+    C._check_manifest(d, ov)  # the same settings: it would be resumed
 
 
 def test_runs_outside_the_asked_grid_are_reported_not_dropped_silently(grid, capsys):

@@ -51,8 +51,8 @@ def test_demos_seed_the_buffer_and_the_cache(tmp_path):
 def test_unknown_method_and_bad_keys_are_errors(tmp_path, capsys):
     assert main(["train", *TINY, "method=ppo", f"out={tmp_path}"]) == 2  # configs/method/ has no ppo.yaml
     assert "method" in capsys.readouterr().err
-    with pytest.raises(ValueError, match="action_dim"):
-        main(["train", *TINY, "outer_policy.action_dim=5", f"out={tmp_path}"])
+    assert main(["train", *TINY, "outer_policy.action_dim=5", f"out={tmp_path}"]) == 2
+    assert "outer_policy.action_dim" in capsys.readouterr().err
 
 
 def test_greedy_evaluations_leave_training_unchanged(tmp_path):

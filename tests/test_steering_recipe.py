@@ -62,23 +62,24 @@ def test_the_recipes_learner_finds_a_bandits_best_action(tmp_path, method):
         run.env.close()
 
 
-def test_full_noise_dsrl_and_resume_continue_the_same_run(tmp_path):
+def test_full_noise_dsrl_and_a_resume_of_the_finished_run(tmp_path):
     out = tmp_path / "full"
     args = ["train", "method=dsrl", "outer_policy.noise_mode=full", *TINY, "train.checkpoint_every=1"]
     assert main([*args, "train.num_episodes=2", f"out={out}"]) == 0
     first = json.loads((out / "summary.json").read_text())
     assert first["action_dim"] == 70
-    assert main([*args, "train.num_episodes=3", "resume=true", f"out={out}"]) == 0
+    assert main([*args, "train.num_episodes=3", "resume=true", f"out={out}"]) == 2  # another length: another run
+    assert main([*args, "train.num_episodes=2", "resume=true", f"out={out}"]) == 0
     s = json.loads((out / "summary.json").read_text())
-    assert s["resumed"] and s["episodes"] == 3 and s["transitions"] > first["transitions"]
+    assert s["resumed"] and s["episodes"] == 2 and s["transitions"] == first["transitions"] and s["evals"] == first["evals"]
 
 
-def test_bad_settings_are_errors(tmp_path):
-    with pytest.raises(ValueError, match="demos"):
-        main(["train", "method=dsrl", *TINY, "train.human_demos=1", f"out={tmp_path}"])
-    with pytest.raises(ValueError, match="noise"):
-        main(["train", "method=dsrl", "vla=skill", *TINY, f"out={tmp_path}"])
+def test_bad_settings_are_errors(tmp_path, capsys):
+    assert main(["train", "method=dsrl", *TINY, "train.human_demos=1", f"out={tmp_path}"]) == 2
+    assert "train.human_demos" in capsys.readouterr().err
+    assert main(["train", "method=dsrl", "vla=skill", *TINY, f"out={tmp_path}"]) == 2
+    assert "noise" in capsys.readouterr().err
     with pytest.raises(ValueError, match="action_dim"):
         main(["train", "method=residual", *TINY, "outer_policy.action_dim=7", f"out={tmp_path}"])
-    with pytest.raises(ValueError, match="min"):
-        main(["train", "method=residual", *TINY, "sac.critic_reduction=mean", f"out={tmp_path}"])
+    assert main(["train", "method=residual", *TINY, "sac.critic_reduction=mean", f"out={tmp_path}"]) == 2
+    assert "sac.critic_reduction" in capsys.readouterr().err

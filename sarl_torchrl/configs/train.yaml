@@ -68,6 +68,8 @@ eval:
   at_start: false           # also evaluate before training
   deterministic: false      # greedy over the mask instead of softmax(Q/T)
   greedy_also: false        # with deterministic=false: also evaluate greedily on the same layouts (isolated: training is unchanged)
+  grow_cache: false         # sarl: may the (sampled) evaluation's new VLM prompts join the training cache? false: evaluation
+                            # works on a copy of the cache that it discards, so evaluation never changes training
 env:
   sim_backend: cpu
   reward_mode: sparse       # sparse (success) | stage_progress (+ stage_bonus per stage a decision completes) | dense | normalized_dense

@@ -2,11 +2,12 @@
 
 Each (task, method, seed) is one ``sarl train`` run in its own process (``jobs`` at a time,
 seed-major order), written to ``out/<task>/<method>/seed<s>/`` with ``resume=true``: a finished
-run (its ``summary.json`` exists) is kept, an interrupted one continues from its checkpoint, so
-``sarl compare`` can be re-run until the grid is complete; a run another live ``sarl compare``
-holds (``run.lock`` with its pid) is left to it, so several can share a grid.
-A kept run must have been made with the settings asked for now (else it is an error, never a
-silent mix). Every run gets ``common`` plus ``overrides[<method>]``.
+run (its ``summary.json``, written atomically, exists) is kept, an interrupted one continues from
+its checkpoint, so ``sarl compare`` can be re-run until the grid is complete; a run whose training
+process is alive (it holds ``run.lock``) is left to it, so several compares can share a grid.
+A kept or continued run must have been made with the settings and artefacts asked for now (its
+``run.json`` manifest is compared before anything is launched; else it is an error naming each
+differing key, never a silent mix). Every run gets ``common`` plus ``overrides[<method>]``.
 
 Then, from all summaries found: ``curves.png`` (eval success vs training episodes, mean +- standard
 error over seeds, one panel per task; methods that do not learn are flat lines),
@@ -17,7 +18,6 @@ error over seeds, one panel per task; methods that do not learn are flat lines),
 from __future__ import annotations
 
 import json
-import os
 import shlex
 import subprocess
 import sys
@@ -29,6 +29,7 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from ..utils.outputs import write_summary
+from ..utils.run_dir import RunDirError, read_json
 from .methods import METHODS
 
 LABELS = {"sarl": "SARL", "dsrl": "DSRL", "residual": "Residual RL", "icl_vlm": "ICL-VLM", "zero_shot": "zero-shot"}
@@ -56,7 +57,8 @@ def run_overrides(cfg: DictConfig, task: str, method: str, seed: int) -> list[st
 
 
 def _check_kept(summary: dict, overrides: list[str], where: Path) -> None:
-    """A finished run is reused only if it was made with the values asked for now."""
+    """A finished run from before run manifests (no ``run.json``) is reused only if its summary's
+    config has the values asked for now."""
     conf = summary.get("config", {})
     bad = []
     for o in overrides:
@@ -82,53 +84,34 @@ def _check_kept(summary: dict, overrides: list[str], where: Path) -> None:
         if summary.get("vla_checkpoint") != want:
             bad.append(f"FlowVLA checkpoint: run has {summary.get('vla_checkpoint')}, current is {want}")
     if bad:
-        raise RuntimeError(f"{where} was made with other settings ({'; '.join(bad)}); move it away or change the overrides")
+        raise RunDirError(f"{where} was made with other settings ({'; '.join(bad)}); move it away or change the overrides")
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+def _check_manifest(d: Path, overrides: list[str]) -> None:
+    """A run on disk (finished or not) is kept only if its manifest matches what is asked now."""
+    from ..cli import load_config
+    from ..utils.run_dir import MANIFEST, RunDirError, make_manifest, manifest_diff, read_json
 
-
-def _take(lock: Path) -> bool:
-    """Claim a run for this process (``run.lock`` holds the owner's pid); stale locks are taken over."""
-    lock.parent.mkdir(parents=True, exist_ok=True)
-    for _ in range(2):
-        try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        except FileExistsError:
-            try:
-                pid = int(lock.read_text() or 0)
-            except (OSError, ValueError):
-                pid = 0
-            if pid and _alive(pid):
-                return False
-            lock.unlink(missing_ok=True)
-            continue
-        with os.fdopen(fd, "w") as f:
-            f.write(str(os.getpid()))
-        return True
-    return False
+    cfg = load_config("train", [*overrides, f"out={d}"])
+    diff = manifest_diff(read_json(d / MANIFEST), make_manifest(cfg, "train"))
+    if diff:
+        raise RunDirError(f"{d} was made with other settings ({len(diff)} differ):\n" + "\n".join(diff)
+                          + "\nmove it away or change the overrides")
 
 
 def _launch(cmd: list[str], d: Path) -> int | None:
-    """Run one training process unless another compare owns it; None = skipped."""
-    lock = d / "run.lock"
-    if not _take(lock):
+    """Run one training process unless a live process writes that run; None = skipped.
+
+    The training process itself holds ``run.lock`` (an flock: it goes when that process dies), so
+    a compare killed meanwhile leaves no lock that looks stale while its child still writes.
+    """
+    from ..utils.run_dir import RunLock
+
+    if RunLock.held(d) or (d / "summary.json").exists():  # another compare runs or finished it
         return None
-    if (d / "summary.json").exists():  # another compare finished it after this one listed it
-        lock.unlink(missing_ok=True)
-        return None
-    try:
-        with (d / "run.log").open("a") as f:
-            return subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT).returncode
-    finally:
-        lock.unlink(missing_ok=True)
+    d.mkdir(parents=True, exist_ok=True)
+    with (d / "run.log").open("a") as f:
+        return subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT).returncode
 
 
 def run_grid(cfg: DictConfig, out: Path, tasks: list[str]) -> list[str]:
@@ -140,8 +123,11 @@ def run_grid(cfg: DictConfig, out: Path, tasks: list[str]) -> list[str]:
             for method in cfg.methods:
                 d = run_dir(out, task, method, int(seed))
                 ov = run_overrides(cfg, task, method, int(seed))
+                if (d / "run.json").exists():
+                    _check_manifest(d, ov)  # finished or not: the same settings, or an error
+                elif (d / "summary.json").exists():
+                    _check_kept(read_json(d / "summary.json"), ov, d)  # made before run manifests existed
                 if (d / "summary.json").exists():
-                    _check_kept(json.loads((d / "summary.json").read_text()), ov, d)
                     continue
                 todo.append((d, [sys.executable, "-m", "sarl_torchrl.cli", "train", *ov, f"out={d}"]))
     if bool(cfg.dry_run):
@@ -170,7 +156,7 @@ def collect(out: Path, tasks: list[str], methods: list[str], seeds: list[int]) -
             for seed in seeds:
                 p = run_dir(out, task, method, int(seed)) / "summary.json"
                 if p.exists():
-                    runs.append(json.loads(p.read_text()))
+                    runs.append(read_json(p))
             if runs:
                 found.setdefault(task, {})[method] = runs
     return found

@@ -26,6 +26,7 @@ from tensordict import TensorDictBase
 from torchrl.objectives.value.functional import reward2go
 
 from ..transforms.noise import neutral_action
+from ..utils.run_dir import atomic_write_json
 
 
 def returns_to_go(reward: torch.Tensor, done: torch.Tensor, gamma: float) -> torch.Tensor:
@@ -114,20 +115,20 @@ def check_run(run_dir: Path) -> dict:
     summary = json.loads((run_dir / "summary.json").read_text())
     if summary.get("method") not in METHODS:
         raise ValueError(f"{run_dir} is a {summary.get('method')!r} run; the critic check reads dsrl / residual runs")
-    ckpt = run_dir / "checkpoint"
-    if not (ckpt / "state.pt").exists():
-        raise FileNotFoundError(f"{ckpt}/state.pt is missing: the check needs the run's last checkpoint (kept out of git)")
+    ckpt = run_dir / "checkpoint" / "state.pt"
+    if not ckpt.exists():
+        raise FileNotFoundError(f"{ckpt} is missing: the check needs the run's last checkpoint (kept out of git)")
     cfg = OmegaConf.create(summary["config"])
     with tempfile.TemporaryDirectory() as scratch:  # the rebuilt run's own outputs are not wanted
         cfg.out, cfg.resume, cfg.video.enabled = scratch, False, False
         run = SteeringRun(cfg)
         try:
-            run.load(ckpt)
+            run.load(ckpt)  # weights_only: nothing in run_dir can execute code
             report = {"run": str(run_dir), "task": summary["task"], "method": summary["method"], "seed": summary["seed"],
                       "final_success_rate": summary["final_success_rate"],
                       **check(run.loss, run.actor, run.rb[:], float(run.gamma),
                               neutral=neutral_action(cfg.sac.action_range))}
         finally:
             run.env.close()
-    (run_dir / "critic_check.json").write_text(json.dumps(report, indent=2) + "\n")
+    atomic_write_json(run_dir / "critic_check.json", report)
     return report

@@ -11,8 +11,18 @@ hyperparameters"), which lives here once:
   from then on ``train.multi_grad_step`` gradient steps after every new transition;
 - every ``eval.eval_every`` training episodes, ``eval.num_evaluations`` episodes on a fixed set of
   layouts (seeds ``EVAL_SEED_BASE + i``, the same for every method, so curves compare);
+  evaluation never changes training (see "Evaluation in isolation" below);
 - every ``train.checkpoint_every`` episodes a crash-safe checkpoint (learner, optimizers, buffer,
   method state, RNGs, progress); ``resume=true`` continues from it.
+
+Evaluation in isolation: evaluation episodes run in their own env stack (their own ManiSkill
+sim, transforms and, for SARL, a copy of the prompt cache with a fork of the VLM and fresh refresh
+clocks), and under their own random streams (torch, numpy, Python and the VLA's generator are
+seeded from ``(seed, episode)`` for the evaluation and put back afterwards). So ``eval.eval_every``,
+``eval.num_evaluations`` and ``eval.greedy_also`` leave every training row, the replay buffer and
+the learner bit-for-bit as they are (``tests/test_eval_isolation.py``). The one deliberate
+exception is ``eval.grow_cache=true``: the sampled evaluation's new prompts then join the
+training cache (as in the paper's code, where one cache serves both).
 
 Outputs under ``out``: ``summary.json`` (DESIGN.md section 6 + wall time, environment steps),
 ``episodes.csv``, ``evals.csv``, ``curve.png``, ``video.mp4`` (final evaluation), TorchRL CSV logs
@@ -21,11 +31,10 @@ and wandb's offline run.
 
 from __future__ import annotations
 
-import copy
 import os
 import random
-import shutil
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +45,9 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 from tqdm import tqdm
 
 from ..envs.maniskill import ManiSkillEnv
+from ..utils.failpoints import failpoint
 from ..utils.outputs import caption, write_csv, write_summary, write_video
+from ..utils.run_dir import RunDirError, atomic_write_text, load_state, save_state
 from .eval import high_level_step, make_vla
 
 TRAIN_SEED_STRIDE = 100_003
@@ -66,9 +77,8 @@ class OuterLoopRun:
             raise ValueError("outer_policy.image_resolution must be square")
         self.pixels = op.obs == "pixels"
         self.progress_reward = cfg.env.reward_mode == "stage_progress"
-        self.base = ManiSkillEnv(self.task, sim_backend=cfg.env.sim_backend,
-                                 reward_mode="sparse" if self.progress_reward else cfg.env.reward_mode,
-                                 image_size=int(op.image_resolution[0]))
+        self.base = self.make_base_env()
+        self._eval_env = None  # built at the first evaluation (see make_env)
         self.horizon = int(self.base.max_episode_steps)
         self.hls = high_level_step(cfg, self.task)
         # H in the high-level MDP's own steps (decisions): paper Table "MDP Definition".
@@ -100,7 +110,27 @@ class OuterLoopRun:
                     cnn_latent_dim=int(sac.cnn_latent_dim), state_dim=int(op.state_dim), layer_norm=bool(sac.layer_norm),
                     dropout=float(sac.dropout_rate), state_features=str(op.state_features))
 
+    def make_base_env(self) -> ManiSkillEnv:
+        cfg = self.cfg
+        return ManiSkillEnv(self.task, sim_backend=cfg.env.sim_backend,
+                            reward_mode="sparse" if self.progress_reward else cfg.env.reward_mode,
+                            image_size=int(cfg.outer_policy.image_resolution[0]))
+
     # ------------------------------------------------------------------ hooks
+    def make_env(self, base: ManiSkillEnv, evaluation: bool):
+        """The method's env stack over ``base``: training's (``self.env``) and evaluation's own.
+
+        Each call builds new transforms, so the two stacks share no per-env state; the learner's
+        modules (actor, Q-function) are shared, read-only in evaluation.
+        """
+        raise NotImplementedError
+
+    def begin_evaluation(self) -> None:
+        """Called before each evaluation pass: give the evaluation stack its copies of acting state."""
+
+    def end_evaluation(self, primary: bool) -> None:
+        """Called after each evaluation pass (``primary``: the pass ``success_rate`` reports)."""
+
     def act(self, td: TensorDictBase, mode: str) -> TensorDictBase:
         """Write the outer action for ``mode`` random | policy | eval."""
         raise NotImplementedError
@@ -135,10 +165,13 @@ class OuterLoopRun:
         raise ValueError(f"method={self.method} cannot ingest train.human_demos")
 
     # ------------------------------------------------------------------ helpers
-    def _grab(self, prompts, _next):
-        if self.recording["on"]:
-            frame = self.base.render_frame().cpu().numpy()
-            self.frames.append(caption(frame, f"{self.recording['label']}  {self.frame_label(prompts)}"))
+    def grabber(self, base: ManiSkillEnv):
+        """The ``on_base_step`` callback that records ``base``'s frames while a video is on."""
+        def grab(prompts, _next):
+            if self.recording["on"]:
+                frame = base.render_frame().cpu().numpy()
+                self.frames.append(caption(frame, f"{self.recording['label']}  {self.frame_label(prompts)}"))
+        return grab
 
     def frame_label(self, prompts) -> str:
         return f"prompt: {prompts[0]}"
@@ -148,37 +181,67 @@ class OuterLoopRun:
         calls = self.vlm.num_calls if self.vlm is not None else 0
         stats = None
         for _ in range(n):
+            failpoint("grad_step")
             stats = self.learn(self.rb.sample())
             self.grad_steps += 1
         if self.vlm is not None:
             self.vlm_calls_in_updates += self.vlm.num_calls - calls
         return {} if stats is None else {k: float(v.detach()) for k, v in stats.items() if v.numel() == 1}
 
-    def snapshot(self) -> dict:
-        """Every random stream acting consumes (and, in subclasses, any state acting changes)."""
-        return {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate(),
-                "vla": self.vla.get_rng_state()}
+    def rng_state(self) -> dict:
+        """Every random stream acting consumes, as tensors and plain values (a safe checkpoint)."""
+        name, keys, pos, has_gauss, gauss = np.random.get_state()
+        version, internal, gauss_next = random.getstate()
+        return {"torch": torch.get_rng_state(), "vla": self.vla.get_rng_state(),
+                "numpy": {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                          "has_gauss": int(has_gauss), "gauss": float(gauss)},
+                "python": {"version": version, "internal": list(internal), "gauss_next": gauss_next}}
 
-    def restore(self, snap: dict) -> None:
+    def set_rng_state(self, snap: dict) -> None:
         torch.set_rng_state(snap["torch"])
-        np.random.set_state(snap["numpy"])
-        random.setstate(snap["python"])
+        n = snap["numpy"]
+        np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["gauss"]))
+        p = snap["python"]
+        random.setstate((p["version"], tuple(p["internal"]), p["gauss_next"]))
         self.vla.set_rng_state(snap["vla"])
 
-    def run_episode(self, seed: int, mode: str, learn: bool, label: str = "", greedy: bool | None = None) -> dict:
+    @contextmanager
+    def isolated_evaluation(self, primary: bool):
+        """Evaluation's own env stack and random streams; training's are put back afterwards."""
+        if self._eval_env is None:
+            self._eval_base = self.make_base_env()
+            self._eval_env = self.make_env(self._eval_base, evaluation=True)
+        saved = self.rng_state()
+        seed = int(np.random.SeedSequence([EVAL_SEED_BASE, self.seed, self.episode]).generate_state(1)[0])
+        torch.manual_seed(seed)
+        np.random.seed(seed)
+        random.seed(seed)
+        if saved["vla"] is not None:
+            self.vla.set_rng_state(torch.Generator().manual_seed(seed).get_state())
+        self.begin_evaluation()
+        try:
+            yield self._eval_env
+        finally:
+            self.end_evaluation(primary)
+            self.set_rng_state(saved)
+
+    def run_episode(self, seed: int, mode: str, learn: bool, label: str = "", greedy: bool | None = None,
+                    env=None) -> dict:
         """One episode; ``mode`` random | policy | eval. Training transitions go to the buffer."""
-        self.env.set_seed(seed)
-        td = self.env.reset()
+        env = self.env if env is None else env
+        env.set_seed(seed)
+        td = env.reset()
         self.episode_start(mode)
         t, prompts, stats, steps = 0, [], {}, 0
         greedy = bool(self.cfg.eval.deterministic) if greedy is None else greedy
         exploration = ExplorationType.DETERMINISTIC if mode == "eval" and greedy else ExplorationType.RANDOM
         self.recording["label"] = label
         while True:
+            failpoint("evaluation" if mode == "eval" else "episode")
             self.decision_start(t, mode)
             with set_exploration_type(exploration), torch.no_grad():
                 td = self.act(td, mode)
-            td = self.env.step(td)
+            td = env.step(td)
             prompts.append(td["next", "prompt"])
             steps += int(td["next", "base_steps"].sum())
             t += 1
@@ -198,23 +261,23 @@ class OuterLoopRun:
 
     def evaluate(self, record: bool) -> dict:
         n = int(self.cfg.eval.num_evaluations)
-        entry = {"episode": self.episode, "env_steps": self.env_steps,
-                 "success_rate": self._eval_pass(n, bool(self.cfg.eval.deterministic), record), "num_evaluations": n}
-        if bool(self.cfg.eval.get("greedy_also", False)) and not bool(self.cfg.eval.deterministic):
-            # The same layouts acted greedily, in isolation: every random stream and acting state is
-            # put back afterwards, so a run with eval.greedy_also trains exactly as one without.
-            snap = copy.deepcopy(self.snapshot())
-            entry["greedy_success_rate"] = self._eval_pass(n, True, record=False)
-            self.restore(snap)
+        deterministic = bool(self.cfg.eval.deterministic)
+        with self.isolated_evaluation(primary=True) as env:
+            rate = self._eval_pass(env, n, deterministic, record)
+        entry = {"episode": self.episode, "env_steps": self.env_steps, "success_rate": rate, "num_evaluations": n}
+        if bool(self.cfg.eval.get("greedy_also", False)) and not deterministic:
+            # The same layouts acted greedily, from the same starting state as the sampled pass.
+            with self.isolated_evaluation(primary=False) as env:
+                entry["greedy_success_rate"] = self._eval_pass(env, n, True, record=False)
         self.evals.append(entry)
         return entry
 
-    def _eval_pass(self, n: int, greedy: bool, record: bool) -> float:
+    def _eval_pass(self, env, n: int, greedy: bool, record: bool) -> float:
         """``n`` episodes on the fixed evaluation layouts; their rows go to ``evals.csv``."""
         successes = []
         for i in range(n):
             self.recording["on"] = record and i < int(self.cfg.video.episodes)
-            r = self.run_episode(EVAL_SEED_BASE + i, "eval", learn=False, label=f"eval ep {i}", greedy=greedy)
+            r = self.run_episode(EVAL_SEED_BASE + i, "eval", learn=False, label=f"eval ep {i}", greedy=greedy, env=env)
             successes.append(r["success"])
             self.eval_rows.append({"after_episode": self.episode, "eval_episode": i, "success": r["success"],
                                    "decisions": r["decisions"], "prompts": r["prompts"], "greedy": greedy})
@@ -227,41 +290,27 @@ class OuterLoopRun:
         return self.out / "checkpoint"
 
     def save(self) -> None:
-        tmp = self.out / "checkpoint.tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir(parents=True)
-        self.rb.dumps(tmp / "buffer")
-        torch.save({
-            "learner": self.learner_state(), "rng": OuterLoopRun.snapshot(self),
+        """One file, written atomically: learner, optimizers, buffer, acting state, RNGs, progress."""
+        state = {
+            "learner": self.learner_state(), "rng": self.rng_state(), "buffer": self.rb.state_dict(),
             "progress": {"episode": self.episode, "demos_done": self.demos_done, "offline_done": self.offline_done,
                          "grad_steps": self.grad_steps, "env_steps": self.env_steps,
                          "vlm_calls_in_updates": self.vlm_calls_in_updates,
                          "episode_rows": self.episode_rows, "eval_rows": self.eval_rows, "evals": self.evals,
                          "wall": self.wall_before + (time.perf_counter() - self._t0)},
             "buffer_len": len(self.rb),
-        }, tmp / "state.pt")
-        # Never a moment without a whole checkpoint on disk: old -> .old, new -> in place, drop .old.
-        old = self.out / "checkpoint.old"
-        shutil.rmtree(old, ignore_errors=True)
-        if self.ckpt_dir.exists():
-            os.replace(self.ckpt_dir, old)
-        os.replace(tmp, self.ckpt_dir)
-        shutil.rmtree(old, ignore_errors=True)
+        }
+        save_state(self.ckpt_dir / "state.pt", state)  # failpoint "checkpoint_write" is inside
 
-    def _existing_checkpoint(self) -> Path | None:
-        for d in (self.ckpt_dir, self.out / "checkpoint.old"):  # .old: killed between the two renames
-            if (d / "state.pt").exists():
-                return d
-        return None
-
-    def load(self, ckpt: Path) -> None:
-        state = torch.load(ckpt / "state.pt", weights_only=False)
+    def load(self, path: Path) -> None:
+        """Continue from a checkpoint of :meth:`save` (read with ``weights_only=True``)."""
+        state = load_state(path)
         self.load_learner_state(state["learner"])
-        OuterLoopRun.restore(self, state["rng"])
+        self.set_rng_state(state["rng"])
         if state["buffer_len"]:
-            self.rb.loads(ckpt / "buffer")
+            self.rb.load_state_dict(state["buffer"])
         if len(self.rb) != state["buffer_len"]:
-            raise RuntimeError(f"checkpoint buffer has {len(self.rb)} transitions, expected {state['buffer_len']}")
+            raise RunDirError(f"checkpoint {path}: buffer has {len(self.rb)} transitions, expected {state['buffer_len']}")
         p = state["progress"]
         self.episode, self.demos_done, self.offline_done = p["episode"], p["demos_done"], p["offline_done"]
         self.grad_steps, self.env_steps, self.vlm_calls_in_updates = p["grad_steps"], p["env_steps"], p["vlm_calls_in_updates"]
@@ -269,16 +318,19 @@ class OuterLoopRun:
         self.wall_before = p["wall"]
 
     # ------------------------------------------------------------------ the loop
-    def train(self) -> dict:
+    def train(self, manifest: dict) -> dict:
+        """The schedule; ``manifest``: the run directory's, from :func:`~sarl_torchrl.utils.run_dir.open_run`
+        (the caller holds the run's lock and has checked a resume)."""
         cfg, tr = self.cfg, self.cfg.train
         self._t0 = time.perf_counter()
         resumed = False
-        ckpt = self._existing_checkpoint() if bool(cfg.resume) else None
-        if ckpt is not None:
+        ckpt = self.ckpt_dir / "state.pt"
+        if bool(cfg.resume) and ckpt.exists():
             self.load(ckpt)
             resumed = True
         logger = _Logger(self.out, bool(cfg.logger.wandb), str(cfg.logger.project), f"{self.method}-{self.task}-s{self.seed}",
-                         OmegaConf.to_container(cfg, resolve=True))
+                         OmegaConf.to_container(cfg, resolve=True), run_id=manifest["wandb_id"],
+                         last_step=self.episode if resumed else None)
         n_eps, starts = int(tr.num_episodes), int(tr.learning_starts)
         if not self.demos_done and int(tr.human_demos) > 0:
             self.ingest_demos(int(tr.human_demos))
@@ -314,6 +366,8 @@ class OuterLoopRun:
             bar.close()
             logger.close()
             self.env.close()
+            if self._eval_env is not None:
+                self._eval_env.close()
         return self._finish(resumed)
 
     def row_extras(self) -> dict:
@@ -350,19 +404,27 @@ class OuterLoopRun:
 
 
 class _Logger:
-    """TorchRL's CSV logger, plus wandb (offline) when asked."""
+    """TorchRL's CSV logger, plus wandb (offline) when asked; a resumed run continues both.
 
-    def __init__(self, out: Path, use_wandb: bool, project: str, name: str, config: dict):
+    On resume the CSV files drop the rows logged after the checkpoint (the resumed run logs those
+    episodes again), and wandb reopens the run id kept in ``run.json``.
+    """
+
+    def __init__(self, out: Path, use_wandb: bool, project: str, name: str, config: dict, run_id: str,
+                 last_step: int | None = None):
         from torchrl.record.loggers.csv import CSVLogger
 
-        self.loggers = [CSVLogger(exp_name=name, log_dir=str(out / "logs"))]
+        log_dir = out / "logs"
+        if last_step is not None:
+            _trim_csv_logs(log_dir, last_step)
+        self.loggers = [CSVLogger(exp_name=name, log_dir=str(log_dir))]
         if use_wandb:
             os.environ.setdefault("WANDB_MODE", "offline")
             os.environ.setdefault("WANDB_SILENT", "true")
             from torchrl.record.loggers.wandb import WandbLogger
 
             (out / "wandb").mkdir(parents=True, exist_ok=True)
-            wl = WandbLogger(exp_name=name, offline=True, save_dir=str(out), project=project)
+            wl = WandbLogger(exp_name=name, offline=True, save_dir=str(out), project=project, id=run_id, resume="allow")
             wl.log_hparams(config)
             self.loggers.append(wl)
 
@@ -376,6 +438,15 @@ class _Logger:
             exp = getattr(logger, "experiment", None)
             if hasattr(exp, "finish"):
                 exp.finish()
+            for f in getattr(exp, "files", {}).values():
+                f.close()
+
+
+def _trim_csv_logs(log_dir: Path, last_step: int) -> None:
+    """Keep only the rows of TorchRL's ``step,value`` scalar CSVs with step <= ``last_step``."""
+    for path in log_dir.glob("*/scalars/**/*.csv"):
+        rows = [line for line in path.read_text().splitlines() if line and int(float(line.split(",")[0])) <= last_step]
+        atomic_write_text(path, "".join(r + "\n" for r in rows))
 
 
 def plot_curve(path: Path, evals: list[dict], rows: list[dict], title: str, starts: int) -> None:

@@ -86,6 +86,15 @@ def run_oracle_task(task: str, cfg: DictConfig, out: Path) -> dict:
 
 
 def run(cfg: DictConfig) -> dict:
+    """What the CLI calls: one writer per output directory, which must not hold a run already."""
+    from sarl_torchrl.utils.run_dir import RunLock, open_run
+
+    with RunLock(cfg.out):
+        open_run(cfg.out, cfg, "oracle", resume=False)
+        return _run(cfg)
+
+
+def _run(cfg: DictConfig) -> dict:
     from sarl_torchrl.envs.tasks import TASKS
 
     out = Path(cfg.out)

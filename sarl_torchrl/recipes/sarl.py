@@ -54,12 +54,9 @@ class SARLRun(OuterLoopRun):
         super().__init__(cfg)
         self.vlm = make_vlm(cfg, self.seed)
         self.cache: list[str] = [""] * int(op.cache_size)
-        self.vt = VLATransform(self.vla, self.cache, high_level_step=self.hls, policy_chunk_size=int(op.policy_chunk_size),
-                               render_image=self.pixels, on_base_step=self._grab)
-        self.space = SemanticActionSpace(self.vlm, self.cache, self.base.instruction, max_candidates=int(op.max_candidates),
-                                         t_vlm=int(op.t_vlm))
-        extra = [StageProgressReward(self.base.stage_names, float(cfg.env.stage_bonus))] if self.progress_reward else []
-        self.env = TransformedEnv(self.base, Compose(self.vt, *extra, self.space, ActionMask(), StepCounter(), RewardSum()))
+        self.env = self.make_env(self.base, evaluation=False)
+        self.space = _find(self.env, SemanticActionSpace)
+        self.eval_vlm_calls = 0  # calls of the evaluation passes' VLM forks
         encoder, head = make_semantic_q(int(op.action_dim), **self.network_kwargs())
         self.loss = SemanticSoftQLoss(encoder, head, num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp),
                                       gamma=self.gamma, critic_reduction=str(sac.critic_reduction))
@@ -74,17 +71,36 @@ class SARLRun(OuterLoopRun):
         self._sequence, self._hits = None, []
 
     # ------------------------------------------------------------------ hooks
+    def make_env(self, base, evaluation):
+        # Evaluation gets its own cache list and VLM (begin_evaluation fills them from training's).
+        cache, vlm = (list(self.cache), self.vlm.fork()) if evaluation else (self.cache, self.vlm)
+        op = self.cfg.outer_policy
+        vt = VLATransform(self.vla, cache, high_level_step=self.hls, policy_chunk_size=int(op.policy_chunk_size),
+                          render_image=self.pixels, on_base_step=self.grabber(base))
+        space = SemanticActionSpace(vlm, cache, base.instruction, max_candidates=int(op.max_candidates), t_vlm=int(op.t_vlm))
+        extra = [StageProgressReward(base.stage_names, float(self.cfg.env.stage_bonus))] if self.progress_reward else []
+        return TransformedEnv(base, Compose(vt, *extra, space, ActionMask(), StepCounter(), RewardSum()))
+
+    @property
+    def eval_space(self) -> SemanticActionSpace:
+        return _find(self._eval_env, SemanticActionSpace)
+
+    def begin_evaluation(self):
+        # A copy of the cache as it is now and a fork of the VLM (its randomness as it is now);
+        # the refresh clocks start afresh at each evaluation episode's reset.
+        space = self.eval_space
+        space.cache[:] = self.cache
+        space.vlm = self.vlm.fork()
+        self._eval_calls_before = space.vlm.num_calls
+
+    def end_evaluation(self, primary):
+        space = self.eval_space
+        self.eval_vlm_calls += space.vlm.num_calls - self._eval_calls_before
+        if primary and bool(self.cfg.eval.grow_cache):
+            self.cache[:] = space.cache  # eval.grow_cache: its new prompts join the training cache
+
     def act(self, td, mode):
         return (self.random_actor if mode == "random" else self.actor)(td)
-
-    def snapshot(self):
-        return {**super().snapshot(), "space": self.space.get_extra_state()}
-
-    def restore(self, snap):
-        super().restore(snap)
-        calls = self.vlm.num_calls  # calls made meanwhile stay counted
-        self.space.set_extra_state(snap["space"])
-        self.vlm.num_calls = calls
 
     def learn(self, batch):
         out = self.loss(batch)
@@ -125,13 +141,14 @@ class SARLRun(OuterLoopRun):
 
     def learner_state(self):
         return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict(), "space": self.space.state_dict(),
-                "diag": self.diag}
+                "diag": self.diag, "eval_vlm_calls": self.eval_vlm_calls}
 
     def load_learner_state(self, state):
         self.loss.load_state_dict(state["loss"])
         self.optim.load_state_dict(state["optim"])
         self.space.load_state_dict(state["space"])
         self.diag = state["diag"]
+        self.eval_vlm_calls = int(state["eval_vlm_calls"])
 
     def ingest_demos(self, n):
         if self.oracle is None:
@@ -146,7 +163,9 @@ class SARLRun(OuterLoopRun):
         total_c = sum(self.diag["counts"])
         out = {
             "vlm": self.cfg.vlm.name,
-            "vlm_calls": {"total": self.vlm.num_calls, "in_td_updates": self.vlm_calls_in_updates},
+            "vlm_calls": {"total": self.vlm.num_calls + self.eval_vlm_calls, "training": self.vlm.num_calls,
+                          "evaluation": self.eval_vlm_calls, "in_td_updates": self.vlm_calls_in_updates},
+            "eval_grow_cache": bool(self.cfg.eval.grow_cache),
             "candidate_diagnostic": {
                 "oracle_prompt_in_candidates": sum(self.diag["hits"]) / total_c if total_c else None,
                 "by_decision": by_t, "decisions": self.diag["counts"],
@@ -157,3 +176,8 @@ class SARLRun(OuterLoopRun):
         if getattr(self, "demo_successes", None) is not None:
             out["demo_successes"] = self.demo_successes
         return out
+
+
+def _find(env, kind):
+    """The transform of type ``kind`` in ``env``'s stack."""
+    return next(t for t in env.transform if isinstance(t, kind))

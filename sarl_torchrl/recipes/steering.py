@@ -51,24 +51,14 @@ class SteeringRun(OuterLoopRun):
             raise ValueError("DSRL learns over the VLA's noise and cannot ingest action demos (paper Section 5): train.human_demos=0")
         if str(sac.critic_reduction) != "min":
             raise ValueError("the stock SACLoss reduces its critics by min; sac.critic_reduction must be min")
-        instruction = self.base.instruction
-        self.vt = VLATransform(self.vla, [instruction], high_level_step=self.hls, policy_chunk_size=int(op.policy_chunk_size),
-                               render_image=self.pixels, on_base_step=self._grab)
-        lo, hi = (float(x) for x in sac.action_range)
-        if self.method == "dsrl":
-            self.outer = DSRLNoise(self.vla.noise_shape, mode=str(op.noise_mode), action_range=(lo, hi),
-                                   action_magnitude=float(op.action_magnitude))
-            extra = {}
-        else:
-            self.outer = ResidualAction(self.vla, instruction, self.hls, action_range=(lo, hi))
-            extra = {CHUNK_KEY: self.outer.action_dim}
+        self.env = self.make_env(self.base, evaluation=False)
+        self.outer = next(t for t in self.env.transform if isinstance(t, (DSRLNoise, ResidualAction)))
+        extra = {CHUNK_KEY: self.outer.action_dim} if self.method == "residual" else {}
         dim = self.outer.action_dim
         if op.action_dim is not None and int(op.action_dim) != dim:
             raise ValueError(f"outer_policy.action_dim={op.action_dim} but {self.method} here acts in {dim} dims; "
                              "set it to null (derived) or to that value")
         self.action_dim = dim
-        rewards = [StageProgressReward(self.base.stage_names, float(cfg.env.stage_bonus))] if self.progress_reward else []
-        self.env = TransformedEnv(self.base, Compose(self.vt, self.outer, *rewards, StepCounter(), RewardSum()))
         self.actor, qvalue = make_sac_modules(dim, extra_keys=extra, **self.network_kwargs())
         self.target_entropy = float(sac.target_entropy) if sac.target_entropy is not None else -dim / 2.0
         self.loss = SACLoss(self.actor, qvalue, num_qvalue_nets=int(sac.num_qs), loss_function="l2",
@@ -88,6 +78,20 @@ class SteeringRun(OuterLoopRun):
                      ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated")]
 
     # ------------------------------------------------------------------ hooks
+    def make_env(self, base, evaluation):
+        op, sac = self.cfg.outer_policy, self.cfg.sac
+        instruction = base.instruction
+        vt = VLATransform(self.vla, [instruction], high_level_step=self.hls, policy_chunk_size=int(op.policy_chunk_size),
+                          render_image=self.pixels, on_base_step=self.grabber(base))
+        lo, hi = (float(x) for x in sac.action_range)
+        if self.method == "dsrl":
+            outer = DSRLNoise(self.vla.noise_shape, mode=str(op.noise_mode), action_range=(lo, hi),
+                              action_magnitude=float(op.action_magnitude))
+        else:
+            outer = ResidualAction(self.vla, instruction, self.hls, action_range=(lo, hi))
+        rewards = [StageProgressReward(base.stage_names, float(self.cfg.env.stage_bonus))] if self.progress_reward else []
+        return TransformedEnv(base, Compose(vt, outer, *rewards, StepCounter(), RewardSum()))
+
     def act(self, td, mode):
         if mode == "random":
             td.set("action", self.env.action_spec.rand())

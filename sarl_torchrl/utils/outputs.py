@@ -1,13 +1,21 @@
-"""Run outputs every command leaves: summary.json (DESIGN.md section 6), CSV rows, videos."""
+"""Run outputs every command leaves: summary.json (DESIGN.md section 6), CSV rows, videos.
+
+Summaries and CSVs are written atomically (:mod:`~sarl_torchrl.utils.run_dir`): a crash leaves the
+previous file or the new one, so "summary.json exists" always means "the run finished".
+"""
 
 from __future__ import annotations
 
 import csv
+import io
 import json
+import os
 from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
+
+from .run_dir import atomic_write_text
 
 
 def write_summary(out: Path, summary: dict) -> Path:
@@ -15,22 +23,18 @@ def write_summary(out: Path, summary: dict) -> Path:
     missing = required - set(summary)
     if missing:
         raise ValueError(f"summary lacks {sorted(missing)}")
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / "summary.json"
-    path.write_text(json.dumps(summary, indent=2, sort_keys=False) + "\n")
-    return path
+    return atomic_write_text(Path(out) / "summary.json", json.dumps(summary, indent=2, sort_keys=False) + "\n")
 
 
 def write_csv(path: Path, rows: Sequence[dict]) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
     fields: list[str] = []
     for r in rows:
         fields += [k for k in r if k not in fields]
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
-        w.writeheader()
-        w.writerows(rows)
-    return path
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=fields)
+    w.writeheader()
+    w.writerows(rows)
+    return atomic_write_text(Path(path), buf.getvalue())
 
 
 def write_video(path: Path, frames: Iterable[np.ndarray], fps: int = 20) -> Path:
@@ -44,7 +48,8 @@ def write_video(path: Path, frames: Iterable[np.ndarray], fps: int = 20) -> Path
         if writer is None:
             h, w = frame.shape[:2]
             path.parent.mkdir(parents=True, exist_ok=True)
-            writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+            tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")  # renamed into place when whole
+            writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
             if not writer.isOpened():
                 raise RuntimeError(f"OpenCV cannot write {path}")
         writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
@@ -52,6 +57,7 @@ def write_video(path: Path, frames: Iterable[np.ndarray], fps: int = 20) -> Path
     if writer is None:
         raise ValueError("no frames to write")
     writer.release()
+    os.replace(tmp, path)
     return path
 
 

@@ -17,6 +17,7 @@ may read success predicates or oracle plans.
 
 from __future__ import annotations
 
+import copy
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Sequence
@@ -91,6 +92,12 @@ class VLM(ABC):
 
     @abstractmethod
     def _select(self, image, instruction: str, cache: list[str], n: int, scene: Scene | None) -> list[str]: ...
+
+    def fork(self) -> "VLM":
+        """An independent copy in the same state (randomness included), for evaluation passes:
+        what the fork draws or counts leaves this VLM untouched. A VLM holding a connection
+        overrides it to share the client and copy only its state."""
+        return copy.deepcopy(self)
 
     # Resumable runs save and restore the proposer's randomness with the rest of the state.
     def state_dict(self) -> dict:

@@ -1,0 +1,213 @@
+"""Every config value checked once, when the config is composed, before anything runs.
+
+Hydra already refuses unknown keys and groups. These rules refuse values a run would otherwise
+divide by, silently ignore or fail on hours later (``eval.eval_every=0``, an unknown task id, a
+task without a decision length). Each bad input is one :class:`ConfigError` whose message names
+the key and what it allows; the CLI prints it as one line and exits 2. ``RULES`` is also the
+README's table (``tests/test_config_checks.py`` keeps the two equal and tries every rule's
+``bad`` example).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
+
+class ConfigError(ValueError):
+    """A config value that is not allowed; the message is one line naming the key."""
+
+
+@dataclass(frozen=True)
+class Rule:
+    key: str
+    allowed: str              # what the README and the error say is allowed
+    ok: Callable[[Any], bool]
+    bad: str                  # an example override value the rule refuses (tested)
+    commands: tuple[str, ...] = ("train", "eval", "oracle", "compare")
+
+
+def _int(lo: int | None = None) -> Callable[[Any], bool]:
+    return lambda v: isinstance(v, int) and not isinstance(v, bool) and (lo is None or v >= lo)
+
+
+def _opt_int(lo: int) -> Callable[[Any], bool]:
+    return lambda v: v is None or _int(lo)(v)
+
+
+def _pos_float(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0
+
+
+def _nonneg_float(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0
+
+
+def _one_of(*values) -> Callable[[Any], bool]:
+    return lambda v: v in values
+
+
+def _bool(v) -> bool:
+    return isinstance(v, bool)
+
+
+def _range(v) -> bool:
+    return isinstance(v, (list, ListConfig)) and len(v) == 2 and all(_nonneg_float(abs(x)) for x in v) and v[0] < v[1]
+
+
+def _square(v) -> bool:
+    return isinstance(v, (list, ListConfig)) and len(v) == 2 and all(_int(8)(x) for x in v) and v[0] == v[1]
+
+
+TRAIN = ("train",)
+RUNS = ("train", "eval", "oracle")
+RULES: tuple[Rule, ...] = (
+    Rule("seed", "an integer >= 0", _int(0), "-1", RUNS),
+    Rule("threads", "an integer >= 1", _int(1), "0"),
+    Rule("resume", "true or false", _bool, "maybe", TRAIN),
+    Rule("env.sim_backend", "cpu, gpu or auto", _one_of("cpu", "gpu", "auto"), "cuda", RUNS),
+    Rule("env.reward_mode", "sparse, stage_progress, dense or normalized_dense",
+         _one_of("sparse", "stage_progress", "dense", "normalized_dense"), "shaped", RUNS),
+    Rule("env.stage_bonus", "a number >= 0", _nonneg_float, "-1", RUNS),
+    Rule("train.num_episodes", "an integer >= 0", _int(0), "-5", TRAIN),
+    Rule("train.learning_starts", "an integer >= 0", _int(0), "-1", TRAIN),
+    Rule("train.multi_grad_step", "an integer >= 0", _int(0), "-1", TRAIN),
+    Rule("train.offline_multi_grad_step", "an integer >= 0", _int(0), "1.5", TRAIN),
+    Rule("train.human_demos", "an integer >= 0", _int(0), "-1", TRAIN),
+    Rule("train.buffer_size", "an integer >= 1", _int(1), "0", TRAIN),
+    Rule("train.buffer_storage", "memory or memmap", _one_of("memory", "memmap"), "disk", TRAIN),
+    Rule("train.checkpoint_every", "an integer >= 1", _int(1), "0", TRAIN),
+    Rule("eval.eval_every", "an integer >= 1", _int(1), "0", TRAIN),
+    Rule("eval.num_evaluations", "an integer >= 1", _int(1), "0", RUNS),
+    Rule("eval.deterministic", "true or false", _bool, "2", TRAIN),
+    Rule("eval.greedy_also", "true or false", _bool, "yes please", TRAIN),
+    Rule("eval.grow_cache", "true or false", _bool, "sometimes", TRAIN),
+    Rule("outer_policy.max_candidates", "an integer >= 1", _int(1), "0", TRAIN),
+    Rule("outer_policy.cache_size", "an integer >= 1", _int(1), "0", TRAIN),
+    Rule("outer_policy.t_vlm", "an integer >= 1", _int(1), "0", TRAIN),
+    Rule("outer_policy.high_level_step", "null (the task's own) or an integer >= 1", _opt_int(1), "0", ("train", "eval")),
+    Rule("outer_policy.policy_chunk_size", "an integer >= 1", _int(1), "0", ("train", "eval")),
+    Rule("outer_policy.obs", "state or pixels", _one_of("state", "pixels"), "rgb", TRAIN),
+    Rule("outer_policy.state_features", "geometry or raw", _one_of("geometry", "raw"), "all", TRAIN),
+    Rule("outer_policy.noise_mode", "repeated or full", _one_of("repeated", "full"), "half", TRAIN),
+    Rule("outer_policy.action_magnitude", "a number > 0", _pos_float, "0", TRAIN),
+    Rule("outer_policy.image_resolution", "two equal integers >= 8, e.g. [64,64]", _square, "[64,32]", TRAIN),
+    Rule("outer_policy.camera_names", "[global] (SARL-Bench's one scene camera)", lambda v: list(v) == ["global"], "[wrist]", TRAIN),
+    Rule("sac.batch_size", "an integer >= 1", _int(1), "0", TRAIN),
+    Rule("sac.num_qs", "an integer >= 1", _int(1), "0", TRAIN),
+    Rule("sac.critic_lr", "a number > 0", _pos_float, "0", TRAIN),
+    Rule("sac.actor_lr", "a number > 0", _pos_float, "-1e-4", TRAIN),
+    Rule("sac.temp_lr", "a number > 0", _pos_float, "0", TRAIN),
+    Rule("sac.init_temperature", "a number > 0", _pos_float, "0", TRAIN),
+    Rule("sac.tau", "a number in (0, 1]", lambda v: _pos_float(v) and v <= 1, "1.5", TRAIN),
+    Rule("sac.softmax_temp", "a number > 0", _pos_float, "0", TRAIN),
+    Rule("sac.discount", "null (1 - 1/H) or a number in (0, 1]", lambda v: v is None or (_pos_float(v) and v <= 1), "1.2", TRAIN),
+    Rule("sac.critic_reduction", "min or mean", _one_of("min", "mean"), "max", TRAIN),
+    Rule("sac.dropout_rate", "a number in [0, 1)", lambda v: _nonneg_float(v) and v < 1, "1", TRAIN),
+    Rule("sac.action_range", "[low, high] with low < high", _range, "[1,-1]", TRAIN),
+    Rule("vlm.noise", "a number > 0", _pos_float, "0", TRAIN),
+    Rule("video.episodes", "an integer >= 0", _int(0), "-1", RUNS),
+    Rule("video.fps", "an integer >= 1", _int(1), "0", RUNS),
+    Rule("jobs", "an integer >= 1", _int(1), "0", ("compare",)),
+    Rule("num_episodes", "an integer >= 1", _int(1), "0", ("compare",)),
+)
+#: Checks that read more than one key or the task registry (README table rows too).
+CROSS_CHECKS = (
+    ("task", "a registered env id (train); an id, a list of ids or all (eval, oracle, compare)", "SARL-NoSuchTask-v1"),
+    ("outer_policy.high_level_step", "set when the task has no decision length of its own (configs/tasks.yaml)", None),
+    ("outer_policy.action_dim", "equal to outer_policy.cache_size for method=sarl (one-hot over the cache)", "5"),
+    ("sac.critic_reduction", "min for method=dsrl or residual (TorchRL's SACLoss)", "mean"),
+    ("train.human_demos", "0 for method=dsrl (it cannot ingest action demos)", "1"),
+    ("vla", "a VLA with an initial noise (flow) for method=dsrl", "skill"),
+)
+
+
+def _get(cfg: DictConfig, key: str):
+    return OmegaConf.select(cfg, key, throw_on_missing=False, default=_MISSING)
+
+
+_MISSING = object()
+
+
+def _show(v) -> str:
+    if isinstance(v, (DictConfig, ListConfig)):
+        v = OmegaConf.to_container(v)
+    return str(v).replace(" ", "") if isinstance(v, list) else repr(v) if isinstance(v, str) else str(v).lower() if isinstance(v, bool) else str(v)
+
+
+def registered_tasks() -> set[str]:
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    from ..envs.maniskill import _import_tasks
+
+    _import_tasks()
+    return set(REGISTERED_ENVS)
+
+
+def validate(cfg: DictConfig, command: str) -> None:
+    """Raise :class:`ConfigError` for the first value that is not allowed."""
+    for rule in RULES:
+        if command not in rule.commands:
+            continue
+        v = _get(cfg, rule.key)
+        if v is _MISSING:
+            continue
+        if isinstance(v, (DictConfig, ListConfig)) and not isinstance(v, ListConfig):
+            raise ConfigError(f"{rule.key} is a group here; it must be {rule.allowed}")
+        if not rule.ok(v):
+            raise ConfigError(f"{rule.key}={_show(v)} is not allowed: it must be {rule.allowed}")
+    if command in ("train", "eval", "oracle", "compare") and "task" in cfg:
+        _check_task(cfg, command)
+    method = cfg.get("method") if command == "train" else None
+    if method in ("dsrl", "residual") and cfg.sac.critic_reduction != "min":
+        raise ConfigError(f"sac.critic_reduction={cfg.sac.critic_reduction} is not allowed for method={method}: "
+                          "TorchRL's SACLoss reduces its critics by min")
+    if method == "dsrl" and int(cfg.train.human_demos) > 0:
+        raise ConfigError("train.human_demos must be 0 for method=dsrl: DSRL learns over the VLA's noise and cannot "
+                          "ingest action demos (paper Section 5)")
+    if method == "dsrl" and cfg.vla.get("name") == "skill":
+        raise ConfigError("vla=skill is not allowed for method=dsrl: SkillVLA has no initial noise to steer (use vla=flow)")
+    if method == "sarl":
+        if int(cfg.outer_policy.action_dim) != int(cfg.outer_policy.cache_size):
+            raise ConfigError(f"outer_policy.action_dim={cfg.outer_policy.action_dim} is not allowed: for method=sarl it must "
+                              f"equal outer_policy.cache_size={cfg.outer_policy.cache_size} (one-hot over the cache)")
+
+
+def _check_task(cfg: DictConfig, command: str) -> None:
+    task = cfg.task
+    tasks = [task] if isinstance(task, str) else list(task)
+    known = registered_tasks()
+    for t in tasks:
+        if t == "all" and command != "train" and isinstance(task, str):
+            continue
+        if t not in known:
+            from ..envs.tasks import TASKS
+
+            raise ConfigError(f"task={t} is not allowed: it must be a registered env id (SARL-Bench: {', '.join(TASKS)}"
+                              + ("" if command == "train" else "; or all") + ")")
+    if command in ("train", "eval") and "outer_policy" in cfg and cfg.outer_policy.get("high_level_step") is None:
+        from ..envs.tasks import TASKS
+        from ..recipes.eval import task_settings
+
+        for t in (list(TASKS) if tasks == ["all"] else tasks):
+            if task_settings(t).get("high_level_step") is None:
+                raise ConfigError(f"outer_policy.high_level_step=null is not allowed for task={t}: it has no decision length "
+                                  "of its own, so set outer_policy.high_level_step=<base steps per decision>")
+
+
+def markdown_table() -> str:
+    """The README's table of checks (one row per rule, then the cross-key checks)."""
+    from ..cli import load_config
+
+    defaults = {c: load_config(c, []) for c in ("train", "eval", "oracle", "compare")}
+    lines = ["| key | commands | allowed | e.g. refused |", "|---|---|---|---|"]
+    for r in RULES:
+        where = [c for c in r.commands if _get(defaults[c], r.key) is not _MISSING]
+        lines.append(f"| `{r.key}` | {', '.join(where)} | {r.allowed} | `{r.key}={r.bad}` |")
+    for key, allowed, bad in CROSS_CHECKS:
+        both = key in ("task", "outer_policy.high_level_step")
+        lines.append(f"| `{key}` | train{', eval' if both else ''} | {allowed} | "
+                     + (f"`{key}={bad}`" if bad else "`task=PickCube-v1` (no decision length of its own)") + " |")
+    return "\n".join(lines)

@@ -1,0 +1,54 @@
+"""Every bad config value of the README's table exits 2 with one line naming the key."""
+
+from pathlib import Path
+
+import pytest
+
+from sarl_torchrl.cli import main
+from sarl_torchrl.configs.checks import RULES, markdown_table
+
+
+@pytest.mark.parametrize("rule", RULES, ids=lambda r: r.key)
+def test_each_rule_refuses_its_bad_example(rule, tmp_path, capsys):
+    from sarl_torchrl.cli import load_config
+    from sarl_torchrl.configs.checks import _MISSING, _get
+
+    command = next(c for c in rule.commands if _get(load_config(c, []), rule.key) is not _MISSING)
+    rc = main([command, f"{rule.key}={rule.bad}", f"out={tmp_path}"])
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    assert err.count("\n") == 1 and rule.key in err and rule.allowed in err, err
+    assert not any(tmp_path.iterdir())  # refused before anything was written
+
+
+@pytest.mark.parametrize("command", ["train", "eval", "oracle", "compare"])
+def test_an_unknown_task_is_one_line(command, tmp_path, capsys):
+    assert main([command, "task=SARL-NoSuchTask-v1", f"out={tmp_path}"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "task=SARL-NoSuchTask-v1" in err and "SARL-PlaceCubeOnPlate-v1" in err
+
+
+def test_train_needs_one_task_not_all(tmp_path, capsys):
+    assert main(["train", "task=all", f"out={tmp_path}"]) == 2
+    assert "task=all is not allowed" in capsys.readouterr().err
+
+
+def test_a_task_without_a_decision_length_needs_one(tmp_path, capsys):
+    assert main(["train", "task=PickCube-v1", f"out={tmp_path}"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "outer_policy.high_level_step" in err and "PickCube-v1" in err
+
+
+def test_good_values_pass(tmp_path):
+    from sarl_torchrl.cli import load_config
+    from sarl_torchrl.configs.checks import validate
+
+    for command in ("train", "eval", "oracle", "compare"):
+        validate(load_config(command, [f"out={tmp_path}"]), command)
+    for method in ("dsrl", "residual", "icl_vlm", "zero_shot"):
+        validate(load_config("train", [f"method={method}"]), "train")
+
+
+def test_the_readme_lists_every_check():
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    assert markdown_table() in readme, "README's table of config checks is stale: paste configs.checks.markdown_table()"

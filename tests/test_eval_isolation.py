@@ -1,0 +1,91 @@
+"""Evaluation never changes training: any `eval_every`, `num_evaluations` or `greedy_also`.
+
+The same seed is trained three times with different evaluation schedules, for long enough to pass
+the first learning update while the prompt cache is still filling (the phase in which evaluation
+episodes used to add prompts and draw from the VLM's and torch's random streams). The training
+rows of `episodes.csv`, the replay buffer and the final Q parameters must be identical.
+"""
+
+import csv
+import json
+
+import pytest
+import torch
+
+from sarl_torchrl.cli import main
+
+TINY = ["vla=skill", "task=SARL-PlaceCubeOnPlate-v1", "train.learning_starts=2", "train.multi_grad_step=2",
+        "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=8", "logger.wandb=false", "threads=1",
+        "video.enabled=false", "train.num_episodes=5"]
+SCHEDULES = {
+    "rare": ["eval.eval_every=5", "eval.num_evaluations=1"],
+    "often": ["eval.eval_every=1", "eval.num_evaluations=2"],
+    "often_greedy": ["eval.eval_every=2", "eval.num_evaluations=2", "eval.greedy_also=true", "eval.at_start=true"],
+}
+
+
+def _rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def _state(run):
+    return torch.load(run / "checkpoint" / "state.pt", weights_only=True)  # a run's checkpoint needs no pickle
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("isolation")
+    for name, schedule in SCHEDULES.items():
+        assert main(["train", *TINY, *schedule, f"out={root / name}"]) == 0
+    return {name: root / name for name in SCHEDULES}
+
+
+def test_training_rows_are_identical_whatever_the_evaluation_schedule(runs):
+    rows = {name: _rows(d / "episodes.csv") for name, d in runs.items()}
+    assert [r["mode"] for r in rows["rare"]] == ["random", "random", "policy", "policy", "policy"]
+    for name in ("often", "often_greedy"):
+        assert rows[name] == rows["rare"], name
+    summaries = {name: json.loads((d / "summary.json").read_text()) for name, d in runs.items()}
+    # The cache was still filling: evaluation's proposals would have joined it.
+    assert not all(summaries["rare"]["prompt_cache"])
+    for name in ("often", "often_greedy"):
+        s = summaries[name]
+        assert s["prompt_cache"] == summaries["rare"]["prompt_cache"], name
+        assert s["grad_steps"] == summaries["rare"]["grad_steps"] and s["transitions"] == summaries["rare"]["transitions"]
+        assert s["vlm_calls"]["training"] == summaries["rare"]["vlm_calls"]["training"]
+        assert s["vlm_calls"]["evaluation"] > summaries["rare"]["vlm_calls"]["evaluation"]
+    assert [e["episode"] for e in summaries["often_greedy"]["evals"]] == [0, 2, 4, 5]
+    assert all("greedy_success_rate" in e for e in summaries["often_greedy"]["evals"])
+
+
+def test_replay_buffer_and_learner_are_identical(runs):
+    states = {name: _state(d) for name, d in runs.items()}
+    ref = states["rare"]
+    for name in ("often", "often_greedy"):
+        loss, ref_loss = states[name]["learner"]["loss"], ref["learner"]["loss"]
+        assert loss.keys() == ref_loss.keys()
+        for k in ref_loss:
+            assert torch.equal(loss[k], ref_loss[k]), (name, k)
+        assert states[name]["learner"]["space"] == ref["learner"]["space"], name
+        assert states[name]["rng"]["torch"].equal(ref["rng"]["torch"]), name
+    from sarl_torchrl.data import make_replay_buffer
+
+    buffers = {}
+    for name, state in states.items():
+        rb = make_replay_buffer(100, 8)
+        rb.load_state_dict(state["buffer"])
+        buffers[name] = rb[: len(rb)]
+    assert len(buffers["rare"]) == int(json.loads((runs["rare"] / "summary.json").read_text())["transitions"])
+    for name in ("often", "often_greedy"):
+        assert sorted(buffers[name].keys(True, True), key=str) == sorted(buffers["rare"].keys(True, True), key=str)
+        assert (buffers[name] == buffers["rare"]).all(), name
+
+
+def test_grow_cache_lets_evaluation_prompts_join_the_cache(tmp_path):
+    args = ["train", *TINY, "train.num_episodes=1", "train.learning_starts=1", "eval.eval_every=1", "eval.num_evaluations=2"]
+    assert main([*args, f"out={tmp_path / 'kept'}"]) == 0
+    assert main([*args, "eval.grow_cache=true", f"out={tmp_path / 'grown'}"]) == 0
+    kept, grown = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("kept", "grown"))
+    a, b = ({p for p in s["prompt_cache"] if p} for s in (kept, grown))
+    assert a <= b and kept["eval_grow_cache"] is False and grown["eval_grow_cache"] is True

@@ -15,18 +15,16 @@ would send there (envs/oracle.py, used for this log only) among the offered cand
 
 from __future__ import annotations
 
-import torch
 from omegaconf import DictConfig
 from torchrl.envs import ActionMask, Compose, RewardSum, StepCounter, TransformedEnv
-from torchrl.objectives import SoftUpdate
 
 from ..data import collect_demos, make_replay_buffer, transition
 from ..envs.oracle import PROMPT_ORACLES
 from ..modules import BoltzmannActor, make_semantic_q
-from ..objectives import SemanticSoftQLoss
 from ..transforms.prompt_space import SemanticActionSpace
 from ..transforms.stage_reward import StageProgressReward
 from ..transforms.vla import VLATransform
+from .learners import SoftQLearner
 from .loop import DEMO_SEED_BASE, EVAL_SEED_BASE, TRAIN_SEED_STRIDE, OuterLoopRun
 
 __all__ = ["SARLRun", "make_vlm", "EVAL_SEED_BASE", "TRAIN_SEED_STRIDE", "DEMO_SEED_BASE"]
@@ -61,10 +59,9 @@ class SARLRun(OuterLoopRun):
         extra = [StageProgressReward(self.base.stage_names, float(cfg.env.stage_bonus))] if self.progress_reward else []
         self.env = TransformedEnv(self.base, Compose(self.vt, *extra, self.space, ActionMask(), StepCounter(), RewardSum()))
         encoder, head = make_semantic_q(int(op.action_dim), **self.network_kwargs())
-        self.loss = SemanticSoftQLoss(encoder, head, num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp),
-                                      gamma=self.gamma, critic_reduction=str(sac.critic_reduction))
-        self.updater = SoftUpdate(self.loss, tau=float(sac.tau))
-        self.optim = torch.optim.Adam(self.loss.parameters(), lr=float(sac.critic_lr))
+        self.learner = SoftQLearner(encoder, head, num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp), gamma=self.gamma,
+                                    critic_reduction=str(sac.critic_reduction), tau=float(sac.tau), lr=float(sac.critic_lr))
+        self.loss, self.updater, self.optim = self.learner.loss, self.learner.updater, self.learner.optim
         self.actor = BoltzmannActor(self.loss.policy_values, float(sac.softmax_temp))
         self.random_actor = BoltzmannActor(self.loss.policy_values, float(sac.softmax_temp), uniform=True)
         self.rb = make_replay_buffer(int(tr.buffer_size), int(sac.batch_size), storage=str(tr.buffer_storage),
@@ -87,12 +84,7 @@ class SARLRun(OuterLoopRun):
         self.vlm.num_calls = calls
 
     def learn(self, batch):
-        out = self.loss(batch)
-        self.optim.zero_grad(set_to_none=True)
-        out["loss_qvalue"].backward()
-        self.optim.step()
-        self.updater.step()
-        return out
+        return self.learner.learn(batch)
 
     def store(self, td, mode):
         self.rb.extend(transition(td, mode).unsqueeze(0))

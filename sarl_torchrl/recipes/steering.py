@@ -12,7 +12,8 @@ Pipeline: ``ManiSkillEnv -> VLATransform([instruction]) -> DSRLNoise | ResidualA
 [StageProgressReward] -> StepCounter -> RewardSum``; :func:`~sarl_torchrl.modules.sac.make_sac_modules`
 (same encoder family as SARL); ``SACLoss`` with ``sac.num_qs`` critics (it reduces them by min,
 as the paper's tables say), target entropy ``-action_dim / 2`` unless ``sac.target_entropy`` is set,
-separate Adam optimizers at ``sac.actor_lr`` / ``sac.critic_lr`` / ``sac.temp_lr``; ``SoftUpdate``.
+separate Adam optimizers at ``sac.actor_lr`` / ``sac.critic_lr`` / ``sac.temp_lr``; ``SoftUpdate``
+(all in :class:`~sarl_torchrl.recipes.learners.SACLearner`).
 Schedule, evaluation, checkpoints and outputs are :class:`~sarl_torchrl.recipes.loop.OuterLoopRun`'s.
 Warm-up episodes sample actions uniformly in ``[-1, 1]`` (i.e. uniformly over ``sac.action_range``);
 evaluation acts with the policy's mode when ``eval.deterministic`` (the default here).
@@ -20,10 +21,8 @@ evaluation acts with the policy's mode when ``eval.deterministic`` (the default 
 
 from __future__ import annotations
 
-import torch
 from omegaconf import DictConfig
 from torchrl.envs import Compose, RewardSum, StepCounter, TransformedEnv
-from torchrl.objectives import SACLoss, SoftUpdate
 
 from ..data import make_replay_buffer
 from ..envs.maniskill import OBJECTS_KEY
@@ -33,6 +32,7 @@ from ..transforms.residual import ResidualAction
 from ..transforms.stage_reward import StageProgressReward
 from ..transforms.vla import IMAGE_KEY, STATE_KEY, VLATransform
 from ..vla.base import CHUNK_KEY
+from .learners import SACLearner
 from .loop import OuterLoopRun
 
 METHODS = ("dsrl", "residual")
@@ -71,16 +71,10 @@ class SteeringRun(OuterLoopRun):
         self.env = TransformedEnv(self.base, Compose(self.vt, self.outer, *rewards, StepCounter(), RewardSum()))
         self.actor, qvalue = make_sac_modules(dim, extra_keys=extra, **self.network_kwargs())
         self.target_entropy = float(sac.target_entropy) if sac.target_entropy is not None else -dim / 2.0
-        self.loss = SACLoss(self.actor, qvalue, num_qvalue_nets=int(sac.num_qs), loss_function="l2",
-                            alpha_init=float(sac.init_temperature), target_entropy=self.target_entropy,
-                            action_spec=self.env.action_spec)
-        self.loss.make_value_estimator(gamma=self.gamma)
-        self.updater = SoftUpdate(self.loss, tau=float(sac.tau))
-        self.optims = {
-            "actor": torch.optim.Adam(list(self.loss.actor_network_params.flatten_keys().values()), lr=float(sac.actor_lr)),
-            "critic": torch.optim.Adam(list(self.loss.qvalue_network_params.flatten_keys().values()), lr=float(sac.critic_lr)),
-            "alpha": torch.optim.Adam([self.loss.log_alpha], lr=float(sac.temp_lr)),
-        }
+        self.learner = SACLearner(self.actor, qvalue, action_spec=self.env.action_spec, num_qs=int(sac.num_qs), gamma=self.gamma,
+                                  tau=float(sac.tau), alpha_init=float(sac.init_temperature), target_entropy=self.target_entropy,
+                                  actor_lr=float(sac.actor_lr), critic_lr=float(sac.critic_lr), temp_lr=float(sac.temp_lr))
+        self.loss, self.optims, self.updater = self.learner.loss, self.learner.optims, self.learner.updater
         self.rb = make_replay_buffer(int(tr.buffer_size), int(sac.batch_size), storage=str(tr.buffer_storage),
                                      scratch_dir=self.out / "buffer_memmap")
         obs = [STATE_KEY, OBJECTS_KEY] + ([IMAGE_KEY] if self.pixels else []) + ([CHUNK_KEY] if extra else [])
@@ -95,14 +89,7 @@ class SteeringRun(OuterLoopRun):
         return self.actor(td)
 
     def learn(self, batch):
-        out = self.loss(batch)
-        for opt in self.optims.values():
-            opt.zero_grad(set_to_none=True)
-        (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
-        for opt in self.optims.values():
-            opt.step()
-        self.updater.step()
-        return out
+        return self.learner.learn(batch)
 
     def store(self, td, mode):
         self.rb.extend(td.select(*self.keys).clone().unsqueeze(0))
@@ -111,12 +98,10 @@ class SteeringRun(OuterLoopRun):
         return f"{self.method} on prompt: {prompts[0]}"
 
     def learner_state(self):
-        return {"loss": self.loss.state_dict(), "optims": {k: o.state_dict() for k, o in self.optims.items()}}
+        return self.learner.state_dict()
 
     def load_learner_state(self, state):
-        self.loss.load_state_dict(state["loss"])
-        for k, o in self.optims.items():
-            o.load_state_dict(state["optims"][k])
+        self.learner.load_state_dict(state)
 
     def summary_extras(self):
         op = self.cfg.outer_policy

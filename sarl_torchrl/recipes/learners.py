@@ -1,0 +1,105 @@
+"""The learners' gradient steps, apart from the runs that own them (so ``benchmarks/learner.py`` times the real thing).
+
+- :class:`SACLearner`: DSRL / Residual RL's TorchRL ``SACLoss`` (``num_qvalue_nets`` critics, min
+  reduction, TD(0) target), one Adam per loss part (``sac.actor_lr`` / ``critic_lr`` / ``temp_lr``)
+  and ``SoftUpdate`` at ``sac.tau``;
+- :class:`SoftQLearner`: SARL's :class:`~sarl_torchrl.objectives.SemanticSoftQLoss`, one Adam at
+  ``sac.critic_lr``, ``SoftUpdate``.
+
+``learn(batch)`` is one gradient step and returns the loss tensordict (nothing is read back to
+the host there: the loop converts the last step's scalars once per transition).
+
+Speed, without changing a step's result (``tests/test_learners.py`` checks bitwise equality with
+the plain set-up; ``benchmarks/learner.py`` times both against hand-written PyTorch):
+
+- the Adams run ``foreach=True`` (the default on CPU is the per-tensor loop; same arithmetic);
+- :class:`ForeachSoftUpdate` is ``SoftUpdate`` with its parameter lists flattened once, so a step
+  is one ``torch._foreach_lerp_`` per network, as ``TensorDict.lerp_`` does, minus the lookups.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.data import TensorSpec
+from torchrl.objectives import SACLoss, SoftUpdate
+
+from ..objectives import SemanticSoftQLoss
+
+
+class ForeachSoftUpdate(SoftUpdate):
+    """TorchRL's ``SoftUpdate``, its source/target leaves listed once at construction.
+
+    ``step()`` is ``target.lerp_(source, 1 - eps)`` for every pair, exactly as ``SoftUpdate.step``
+    (which goes through ``TensorDict.lerp_`` -> ``torch._foreach_lerp_``), without re-walking the
+    tensordicts each step. The lists hold the loss module's own tensors, so ``load_state_dict``
+    (an in-place copy) keeps them valid; build a new updater after replacing them (e.g. ``.to()``).
+    """
+
+    def __init__(self, loss_module, *, eps: float | None = None, tau: float | None = None):
+        super().__init__(loss_module, eps=eps, tau=tau)
+        names = list(self._sources.keys())
+        self._pairs = [(self._targets.get(f"target_{n}")._values_list(True, True), self._sources.get(n)._values_list(True, True))
+                       for n in names]
+
+    @torch.no_grad()
+    def step(self) -> None:
+        for targets, sources in self._pairs:
+            torch._foreach_lerp_(targets, sources, 1 - self.eps)
+
+
+class SACLearner:
+    """TorchRL's stock ``SACLoss`` + three Adams + ``SoftUpdate`` (see the module docstring).
+
+    ``fast=False``: the plain set-up (per-tensor Adam, stock ``SoftUpdate``), for comparisons."""
+
+    def __init__(self, actor, qvalue, *, action_spec: TensorSpec, num_qs: int, gamma: float, tau: float,
+                 alpha_init: float, target_entropy: float, actor_lr: float, critic_lr: float, temp_lr: float,
+                 fast: bool = True):
+        self.loss = SACLoss(actor, qvalue, num_qvalue_nets=int(num_qs), loss_function="l2", alpha_init=float(alpha_init),
+                            target_entropy=float(target_entropy), action_spec=action_spec)
+        self.loss.make_value_estimator(gamma=float(gamma))
+        self.updater = (ForeachSoftUpdate if fast else SoftUpdate)(self.loss, tau=float(tau))
+        kw = {"foreach": True} if fast else {}
+        self.optims = {
+            "actor": torch.optim.Adam(list(self.loss.actor_network_params.flatten_keys().values()), lr=float(actor_lr), **kw),
+            "critic": torch.optim.Adam(list(self.loss.qvalue_network_params.flatten_keys().values()), lr=float(critic_lr), **kw),
+            "alpha": torch.optim.Adam([self.loss.log_alpha], lr=float(temp_lr), **kw),
+        }
+
+    def learn(self, batch: TensorDictBase) -> TensorDictBase:
+        out = self.loss(batch)
+        for opt in self.optims.values():
+            opt.zero_grad(set_to_none=True)
+        (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
+        for opt in self.optims.values():
+            opt.step()
+        self.updater.step()
+        return out
+
+    def state_dict(self) -> dict:
+        return {"loss": self.loss.state_dict(), "optims": {k: o.state_dict() for k, o in self.optims.items()}}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.loss.load_state_dict(state["loss"])
+        for k, o in self.optims.items():
+            o.load_state_dict(state["optims"][k])
+
+
+class SoftQLearner:
+    """SARL's ``SemanticSoftQLoss`` + one Adam + ``SoftUpdate`` (see the module docstring; ``fast`` as for :class:`SACLearner`)."""
+
+    def __init__(self, encoder, head, *, num_qs: int, softmax_temp: float, gamma: float, critic_reduction: str,
+                 tau: float, lr: float, fast: bool = True):
+        self.loss = SemanticSoftQLoss(encoder, head, num_qs=int(num_qs), softmax_temp=float(softmax_temp), gamma=float(gamma),
+                                      critic_reduction=str(critic_reduction))
+        self.updater = (ForeachSoftUpdate if fast else SoftUpdate)(self.loss, tau=float(tau))
+        self.optim = torch.optim.Adam(self.loss.parameters(), lr=float(lr), **({"foreach": True} if fast else {}))
+
+    def learn(self, batch: TensorDictBase) -> TensorDictBase:
+        out = self.loss(batch)
+        self.optim.zero_grad(set_to_none=True)
+        out["loss_qvalue"].backward()
+        self.optim.step()
+        self.updater.step()
+        return out

@@ -1,0 +1,86 @@
+"""recipes/learners.py: the fast set-up (foreach Adam, ForeachSoftUpdate) takes exactly the plain set-up's steps."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded
+from torchrl.objectives import SACLoss, SoftUpdate
+
+from sarl_torchrl.modules.q_network import make_semantic_q
+from sarl_torchrl.modules.sac import make_sac_modules
+from sarl_torchrl.recipes.learners import ForeachSoftUpdate, SACLearner, SoftQLearner
+from sarl_torchrl.vla.base import CHUNK_KEY
+
+B, N = 16, 3
+SAC = dict(num_qs=3, gamma=0.9, tau=0.05, alpha_init=0.5, target_entropy=-1.0, actor_lr=1e-3, critic_lr=3e-3, temp_lr=3e-3)
+
+
+def _obs(extra):
+    d = {"observation": {"state": torch.randn(B, 8), "objects": torch.randn(B, N, 12)}}
+    if extra:
+        d["vla_action"] = {"chunk": torch.randn(B, 10, 7)}
+    return d
+
+
+def _sac_batch(dim, extra):
+    return TensorDict({**_obs(extra), "action": torch.rand(B, dim) * 2 - 1,
+                       "next": {**_obs(extra), "reward": torch.randn(B, 1), "done": torch.rand(B, 1) < 0.3,
+                                "terminated": torch.rand(B, 1) < 0.2, "truncated": torch.zeros(B, 1, dtype=torch.bool)}}, [B])
+
+
+def _state(loss, optims):
+    return {**{f"loss.{k}": v for k, v in loss.state_dict().items()},
+            **{f"optim{i}.{k}.{n}": v for i, o in enumerate(optims) for k, s in o.state_dict()["state"].items()
+               for n, v in s.items() if torch.is_tensor(v)}}
+
+
+def _assert_same(a, b):
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+@pytest.mark.parametrize("extra", [False, True])
+def test_sac_learner_fast_steps_equal_the_plain_ones(extra):
+    dim = 5
+    runs = {}
+    for fast in (False, True):
+        torch.manual_seed(0)
+        actor, q = make_sac_modules(dim, num_objects=N, hidden_dims=(32, 32), extra_keys={CHUNK_KEY: 70} if extra else None)
+        learner = SACLearner(actor, q, action_spec=Bounded(-1.0, 1.0, (dim,)), fast=fast, **SAC)
+        assert type(learner.loss) is SACLoss and isinstance(learner.updater, SoftUpdate)
+        assert isinstance(learner.updater, ForeachSoftUpdate) == fast
+        torch.manual_seed(1)
+        batches = [_sac_batch(dim, extra) for _ in range(4)]
+        torch.manual_seed(2)
+        outs = [learner.learn(b.clone()) for b in batches]
+        runs[fast] = ([o.detach() for o in outs], _state(learner.loss, learner.optims.values()))
+    for o0, o1 in zip(runs[False][0], runs[True][0]):
+        _assert_same(dict(o0.items()), dict(o1.items()))
+    _assert_same(runs[False][1], runs[True][1])
+    # the targets moved (the updater ran) and differ from the online critics
+    state = runs[True][1]
+    online = [k for k in state if k.startswith("loss.qvalue_network_params")]
+    assert online and not all(torch.equal(state[k], state[k.replace("loss.", "loss.target_")]) for k in online)
+
+
+def test_soft_q_learner_fast_steps_equal_the_plain_ones():
+    k = 6
+    runs = {}
+    for fast in (False, True):
+        torch.manual_seed(0)
+        encoder, head = make_semantic_q(k, num_objects=N, hidden_dims=(32, 32))
+        learner = SoftQLearner(encoder, head, num_qs=3, softmax_temp=0.1, gamma=0.9, critic_reduction="min", tau=0.05, lr=3e-3,
+                               fast=fast)
+        torch.manual_seed(1)
+        batches = []
+        for _ in range(4):
+            td = TensorDict({**_obs(False), "action": torch.randint(0, k, (B,)), "action_mask": torch.ones(B, k, dtype=torch.bool),
+                             "next": {**_obs(False), "action_mask": torch.rand(B, k) < 0.6, "reward": torch.randn(B, 1),
+                                      "done": torch.zeros(B, 1, dtype=torch.bool), "terminated": torch.ones(B, 1, dtype=torch.bool)}}, [B])
+            td["next", "action_mask"][:, 0] = True
+            batches.append(td)
+        outs = [learner.learn(b.clone())["loss_qvalue"].detach() for b in batches]
+        runs[fast] = (outs, _state(learner.loss, [learner.optim]))
+    assert all(torch.equal(a, b) for a, b in zip(runs[False][0], runs[True][0]))
+    _assert_same(runs[False][1], runs[True][1])

@@ -37,7 +37,7 @@ def base():
 
 def make(base, vla, **kw):
     dsrl = DSRLNoise(vla.noise_shape, **kw)
-    return TransformedEnv(base, Compose(VLATransform(vla, [base.instruction], high_level_step=10, policy_chunk_size=10), dsrl,
+    return TransformedEnv(base, Compose(VLATransform(vla, base.instruction, high_level_step=10, policy_chunk_size=10), dsrl,
                                         StepCounter(), RewardSum())), dsrl
 
 
@@ -107,7 +107,7 @@ def test_bad_inputs_are_errors(base):
         DSRLNoise((10, 7), mode="half")
     with pytest.raises(ValueError, match="action_range"):
         DSRLNoise((10, 7), action_range=(1.0, -1.0))
-    with pytest.raises(TypeError, match="one prompt"):
-        TransformedEnv(base, Compose(VLATransform(NoiseEcho(), ["a", "b"], high_level_step=10), DSRLNoise((10, 7)))).action_spec
+    with pytest.raises(TypeError, match="one fixed prompt"):  # a prompt-choosing VLATransform
+        TransformedEnv(base, Compose(VLATransform(NoiseEcho(), high_level_step=10), DSRLNoise((10, 7)))).action_spec
     with pytest.raises(ValueError, match="dims"):
         DSRLNoise((10, 7)).noise(torch.zeros(5))

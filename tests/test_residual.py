@@ -44,7 +44,7 @@ def base():
 
 def make(base, vla, steps=10, rng=(-0.1, 0.1)):
     res = ResidualAction(vla, base.instruction, steps, action_range=rng)
-    return TransformedEnv(base, Compose(VLATransform(vla, [base.instruction], high_level_step=steps, policy_chunk_size=steps), res,
+    return TransformedEnv(base, Compose(VLATransform(vla, base.instruction, high_level_step=steps, policy_chunk_size=steps), res,
                                         StepCounter(), RewardSum())), res
 
 

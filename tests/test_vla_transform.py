@@ -39,15 +39,21 @@ def base():
     env.close()
 
 
-def make(base, vla, prompts, **kw):
-    return TransformedEnv(base, Compose(VLATransform(vla, prompts, **kw), StepCounter(), RewardSum()))
+def make(base, vla, **kw):
+    """The prompt-reading VLATransform: each step's prompt is the text at "vla_prompt"."""
+    return TransformedEnv(base, Compose(VLATransform(vla, **kw), StepCounter(), RewardSum()))
+
+
+def send(td, prompt):
+    td.set_non_tensor("vla_prompt", prompt)
+    return td
 
 
 def test_specs_and_stock_transforms(base):
-    env = make(base, SkillVLA(), ["pick up the red cube", "reset to home"], high_level_step=5, render_image=True)
+    env = make(base, SkillVLA(), high_level_step=5, render_image=True)
     check_env_specs(env)
-    assert env.action_spec.space.n == 2
-    td = env.rollout(3)
+    assert list(env.full_action_spec.keys()) == ["vla_prompt"]  # the outer action is the prompt text
+    td = env.rollout(3)  # rand_action sends the spec's example prompt
     assert td["next", "observation", "image"].shape == (3, 3, 64, 64)
     assert td["next", "step_count"].flatten().tolist() == [1, 2, 3]  # StepCounter counts decisions
     assert td["next", "base_steps"].flatten().tolist() == [5, 5, 5]
@@ -55,10 +61,9 @@ def test_specs_and_stock_transforms(base):
 
 def test_chunks_are_requeried_with_fresh_observations(base):
     vla = RecordingVLA(chunk_size=10)
-    env = make(base, vla, ["move forward"], high_level_step=20, policy_chunk_size=5)
+    env = make(base, vla, high_level_step=20, policy_chunk_size=5)
     td = env.reset()
-    td["action"] = torch.tensor(0)
-    nxt = env.step(td)["next"]
+    nxt = env.step(send(td, "move forward"))["next"]
     assert int(nxt["base_steps"]) == 20
     assert len(vla.queried) == 4  # every 5 base steps
     xs = [float(s[0, 0]) for s, _ in vla.queried]
@@ -70,10 +75,9 @@ def test_chunks_are_requeried_with_fresh_observations(base):
 
 def test_early_stop_on_done_and_reward_sum(base):
     vla = RecordingVLA(chunk_size=10)
-    env = make(base, vla, ["anything"], high_level_step=500)  # longer than the 120-step horizon
+    env = make(base, vla, high_level_step=500)  # longer than the 120-step horizon
     td = env.reset()
-    td["action"] = torch.tensor(0)
-    nxt = env.step(td)["next"]
+    nxt = env.step(send(td, "anything"))["next"]
     assert int(nxt["base_steps"]) == base.max_episode_steps
     assert bool(nxt["truncated"]) and bool(nxt["done"])
     assert int(base.unwrapped.elapsed_steps[0]) == base.max_episode_steps  # no step after done
@@ -82,50 +86,47 @@ def test_early_stop_on_done_and_reward_sum(base):
 def test_success_stops_the_decision_and_reward_is_summed():
     base = ManiSkillEnv(TASK, reward_mode="dense")
     try:
-        prompts = ["pick up the red cube", "place it on the green plate"]
-        env = make(base, SkillVLA(), prompts, high_level_step=60)
+        env = make(base, SkillVLA(), high_level_step=60)
         env.set_seed(3)
         td = env.reset()
-        td["action"] = torch.tensor(0)
-        first = env.step(td)["next"]
+        first = env.step(send(td, "pick up the red cube"))["next"]
         # dense reward = number of stages done at each step, summed over the decision's base steps
         assert float(first["reward"]) >= 1.0 and int(first["base_steps"]) == 60
-        first["action"] = torch.tensor(1)
-        second = env.step(first)["next"]
+        second = env.step(send(first, "place it on the green plate"))["next"]
         assert bool(second["success"]) and bool(second["done"]) and int(second["base_steps"]) < 60
         assert float(second["episode_reward"]) == pytest.approx(float(first["reward"]) + float(second["reward"]))
     finally:
         base.close()
 
 
-def test_prompt_list_is_read_live_and_bad_index_rejected(base):
-    prompts = ["move left", "move right"]
+def test_the_prompt_is_read_from_the_tensordict_and_a_missing_one_is_an_error(base):
     vla = RecordingVLA()
-    env = make(base, vla, prompts, high_level_step=3)
+    env = make(base, vla, high_level_step=3)
     td = env.reset()
-    prompts[1] = "move up"
-    td["action"] = torch.tensor(1)
-    nxt = env.step(td)["next"]
+    nxt = env.step(send(td, "move up"))["next"]
     assert nxt["prompt"] == "move up" and vla.queried[-1][1] == ["move up"]
-    nxt["action"] = torch.tensor(2)
-    with pytest.raises(IndexError):
-        env.step(nxt)
+    with pytest.raises(KeyError, match="vla_prompt"):
+        env.step(nxt.exclude("vla_prompt"))
+    with pytest.raises(ValueError, match="empty prompt"):
+        env.step(send(nxt, " "))
+    fixed = TransformedEnv(base, VLATransform(vla, "move left", high_level_step=3))
+    td = fixed.reset()
+    assert fixed.action_spec.n == 1  # "the prompt": DSRL / Residual put their own action on top
+    td["action"] = torch.tensor(0)
+    assert fixed.step(send(td, "ignored"))["next", "prompt"] == "move left" and vla.queried[-1][1] == ["move left"]
 
 
 def test_reset_home_is_routed_to_the_controller_and_gets_home(base):
     vla = RecordingVLA()
-    env = make(base, vla, ["move forward", "reset to home"], high_level_step=30)
+    env = make(base, vla, high_level_step=30)
     env.set_seed(1)
     td = env.reset()
     start = td["observation", "state"].clone()
-    td["action"] = torch.tensor(0)
-    away = env.step(td)["next"]
+    away = env.step(send(td, "move forward"))["next"]
     assert (away["observation", "state"][:3] - start[:3]).norm() > 0.05
     n_vla = len(vla.queried)
-    away["action"] = torch.tensor(1)
-    home = env.step(away)["next"]
-    home["action"] = torch.tensor(1)
-    home = env.step(home)["next"]
+    home = env.step(send(away, "reset to home"))["next"]
+    home = env.step(send(home, "reset to home"))["next"]
     assert len(vla.queried) == n_vla  # the VLA was never asked
     assert (home["observation", "state"][:3] - start[:3]).norm() < 0.015
     assert home["observation", "state"][7] > 0.07  # gripper open, as at the start
@@ -140,21 +141,19 @@ def test_reset_home_phrasings():
 
 def test_bad_arguments():
     with pytest.raises(ValueError):
-        VLATransform(SkillVLA(), [], high_level_step=5)
+        VLATransform(SkillVLA(), "", high_level_step=5)
     with pytest.raises(ValueError):
-        VLATransform(SkillVLA(), ["a"], high_level_step=0)
+        VLATransform(SkillVLA(), "a", high_level_step=0)
 
 
 def test_initial_noise_in_the_input_reaches_every_query_of_the_decision(base):
     vla = RecordingVLA(chunk_size=10)
-    env = make(base, vla, ["move forward"], high_level_step=10, policy_chunk_size=5)
+    env = make(base, vla, high_level_step=10, policy_chunk_size=5)
     td = env.reset()
-    td["action"] = torch.tensor(0)
     td["vla_noise"] = torch.full((10, 7), 0.25)
-    env.step(td)
+    env.step(send(td, "move forward"))
     assert len(vla.noises) == 2 and all(torch.equal(n, torch.full((1, 10, 7), 0.25)) for n in vla.noises)
     vla.noises.clear()
     td = env.reset()
-    td["action"] = torch.tensor(0)
-    env.step(td)
+    env.step(send(td, "move forward"))
     assert vla.noises == [None, None]  # no noise given: the VLA samples its own

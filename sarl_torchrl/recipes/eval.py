@@ -20,7 +20,7 @@ from tqdm import tqdm
 
 from sarl_torchrl.envs.maniskill import ManiSkillEnv
 from sarl_torchrl.envs.oracle import PROMPT_ORACLES
-from sarl_torchrl.transforms.vla import VLATransform
+from sarl_torchrl.transforms.vla import VLA_PROMPT_KEY, VLATransform
 from sarl_torchrl.utils.outputs import caption, write_run, write_summary
 
 METHODS = ("zero_shot", "prompt_oracle")
@@ -72,7 +72,6 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
     torch.set_num_threads(int(cfg.threads))
     base = ManiSkillEnv(task, sim_backend=cfg.env.sim_backend, reward_mode=cfg.env.reward_mode, image_size=cfg.env.image_size)
     vla = make_vla(cfg, seed)
-    prompts: list[str] = [base.instruction]
     hls = high_level_step(cfg, task)
     frames: list = []
     recording = {"on": False, "ep": 0}
@@ -81,7 +80,7 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
         if recording["on"]:
             frames.append(caption(base.render_frame().cpu().numpy(), f"ep {recording['ep']}  prompt: {sent[0]}"))
 
-    vt = VLATransform(vla, prompts, high_level_step=hls, policy_chunk_size=int(cfg.outer_policy.policy_chunk_size),
+    vt = VLATransform(vla, high_level_step=hls, policy_chunk_size=int(cfg.outer_policy.policy_chunk_size),
                       on_base_step=grab)
     env = TransformedEnv(base, Compose(vt, StepCounter(), RewardSum()))
     env.set_seed(seed)
@@ -97,9 +96,8 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
             recording.update(on=want_video and ep < int(cfg.video.episodes), ep=ep)
             while True:
                 prompt = sequence[min(decisions, len(sequence) - 1)]
-                prompts[0] = prompt
                 sent.append(prompt)
-                td["action"] = torch.zeros((), dtype=torch.long)
+                td.set_non_tensor(VLA_PROMPT_KEY, prompt)  # the prompt travels in the tensordict
                 td = env.step(td)
                 nxt = td["next"]
                 decisions += 1

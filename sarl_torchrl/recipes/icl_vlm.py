@@ -26,7 +26,7 @@ from torchrl.envs.utils import step_mdp
 from tqdm import tqdm
 
 from ..envs.maniskill import OBJECTS_KEY, ManiSkillEnv
-from ..transforms.vla import IMAGE_KEY, STATE_KEY, VLATransform
+from ..transforms.vla import IMAGE_KEY, STATE_KEY, VLA_PROMPT_KEY, VLATransform
 from ..utils.outputs import caption, write_run
 from ..vlm.base import Scene, Turn
 from .eval import high_level_step, make_vla
@@ -54,12 +54,11 @@ class PromptingRun:
             from .sarl import make_vlm
 
             self.vlm = make_vlm(cfg, self.seed)
-        self.prompts = [self.base.instruction]
         self.frames: list = []
         self.recording = {"on": False, "label": ""}
         # A real VLM reads the image; the scripted one perceives the scene rows instead.
         render = self.vlm is not None and cfg.vlm.name != "scene"
-        self.vt = VLATransform(self.vla, self.prompts, high_level_step=self.hls,
+        self.vt = VLATransform(self.vla, high_level_step=self.hls,
                                policy_chunk_size=int(cfg.outer_policy.policy_chunk_size), render_image=render,
                                on_base_step=self._grab)
         self.env = TransformedEnv(self.base, Compose(self.vt, StepCounter(), RewardSum()))
@@ -91,9 +90,8 @@ class PromptingRun:
                 history: list[Turn] = []
                 sent, steps = [], 0
                 while True:
-                    self.prompts[0] = self.choose(td, history)
-                    sent.append(self.prompts[0])
-                    td["action"] = torch.zeros((), dtype=torch.long)
+                    sent.append(self.choose(td, history))
+                    td.set_non_tensor(VLA_PROMPT_KEY, sent[-1])  # the prompt travels in the tensordict
                     td = self.env.step(td)
                     steps += int(td["next", "base_steps"])
                     if bool(td["next", "done"].all()):

@@ -1,7 +1,8 @@
 """`sarl train method=sarl`: the loop of the paper's Algorithm 2 over TorchRL parts.
 
-Pipeline: ``ManiSkillEnv -> VLATransform (prompt slot -> VLA -> base steps) ->
-SemanticActionSpace (cache, candidates, mask) -> ActionMask -> StepCounter -> RewardSum``; a
+Pipeline: ``ManiSkillEnv -> VLATransform (prompt text -> VLA -> base steps) ->
+SemanticActionSpace (cache, candidates, mask; slot -> prompt text) -> ActionMask -> StepCounter ->
+RewardSum``; a
 :class:`~sarl_torchrl.modules.BoltzmannActor` over :class:`~sarl_torchrl.objectives.SemanticSoftQLoss`'s
 online ensemble; a ``TensorDictReplayBuffer`` of decisions with next-state masks; ``SoftUpdate``.
 
@@ -72,7 +73,7 @@ class SARLRun(OuterLoopRun):
         # Evaluation gets its own cache list and VLM (begin_evaluation fills them from training's).
         cache, vlm = (list(self.cache), self.vlm.fork()) if evaluation else (self.cache, self.vlm)
         op = self.cfg.outer_policy
-        vt = VLATransform(self.vla, cache, high_level_step=self.hls, policy_chunk_size=int(op.policy_chunk_size),
+        vt = VLATransform(self.vla, high_level_step=self.hls, policy_chunk_size=int(op.policy_chunk_size),
                           render_image=self.pixels, on_base_step=self.grabber(base))
         space = SemanticActionSpace(vlm, cache, base.instruction, max_candidates=int(op.max_candidates), t_vlm=int(op.t_vlm))
         extra = [StageProgressReward(base.stage_names, float(self.cfg.env.stage_bonus))] if self.progress_reward else []

@@ -8,7 +8,7 @@ evaluation does, paper Section 5) and learn a continuous outer action with stock
 - **Residual RL** (``method=residual``): the action is a correction in ``sac.action_range`` added to
   the VLA's proposed actions, which the policy sees (:class:`~sarl_torchrl.transforms.residual.ResidualAction`).
 
-Pipeline: ``ManiSkillEnv -> VLATransform([instruction]) -> DSRLNoise | ResidualAction ->
+Pipeline: ``ManiSkillEnv -> VLATransform(prompt=instruction) -> DSRLNoise | ResidualAction ->
 [StageProgressReward] -> StepCounter -> RewardSum``; :func:`~sarl_torchrl.modules.sac.make_sac_modules`
 (same encoder family as SARL); ``SACLoss`` with ``sac.num_qs`` critics (it reduces them by min,
 as the paper's tables say), target entropy ``-action_dim / 2`` unless ``sac.target_entropy`` is set,
@@ -75,7 +75,7 @@ class SteeringRun(OuterLoopRun):
     def make_env(self, base, evaluation):
         op, sac = self.cfg.outer_policy, self.cfg.sac
         instruction = base.instruction
-        vt = VLATransform(self.vla, [instruction], high_level_step=self.hls, policy_chunk_size=int(op.policy_chunk_size),
+        vt = VLATransform(self.vla, instruction, high_level_step=self.hls, policy_chunk_size=int(op.policy_chunk_size),
                           render_image=self.pixels, on_base_step=self.grabber(base))
         lo, hi = (float(x) for x in sac.action_range)
         if self.method == "dsrl":

@@ -3,7 +3,7 @@
 from .noise import DSRLNoise
 from .reset_home import RESET_HOME_PROMPT, ResetHomeController, is_reset_home
 from .residual import ResidualAction
-from .vla import PLANNED_CHUNK_KEY, VLATransform
+from .vla import PLANNED_CHUNK_KEY, VLA_PROMPT_KEY, VLATransform
 
-__all__ = ["VLATransform", "DSRLNoise", "ResidualAction", "PLANNED_CHUNK_KEY", "ResetHomeController", "RESET_HOME_PROMPT",
+__all__ = ["VLATransform", "DSRLNoise", "ResidualAction", "PLANNED_CHUNK_KEY", "VLA_PROMPT_KEY", "ResetHomeController", "RESET_HOME_PROMPT",
            "is_reset_home"]

@@ -43,12 +43,12 @@ def neutral_action(action_range: Sequence[float]) -> float | None:
 
 
 def continuous_outer_action_spec(input_spec: Composite, action_key: NestedKey, dim: int, who: str) -> Composite:
-    """Swap the one-prompt ``Categorical(1)`` a VLATransform exposes for SAC's ``Bounded(-1, 1, dim)``."""
+    """Swap the fixed-prompt ``Categorical(1)`` a VLATransform exposes for SAC's ``Bounded(-1, 1, dim)``."""
     input_spec = input_spec.clone()
     key = ("full_action_spec", *((action_key,) if isinstance(action_key, str) else action_key))
-    old = input_spec[key]
+    old = input_spec[key] if key in input_spec.keys(True) else None
     if getattr(old, "n", None) != 1:
-        raise TypeError(f"{who} goes after a VLATransform with exactly one prompt (the task instruction)")
+        raise TypeError(f"{who} goes after a VLATransform with one fixed prompt (VLATransform(vla, prompt=instruction))")
     input_spec[key] = Bounded(-1.0, 1.0, shape=(*old.shape, dim), device=old.device)
     return input_spec
 

@@ -8,11 +8,15 @@ join C; once C is full, the VLM may only *select* from C. At most ``max_candidat
 offered per decision, refreshed at decisions 1, 1 + t_vlm, 1 + 2 t_vlm, ... of each episode and
 reused in between (``GetCandidates``).
 
-The cache list is shared with :class:`~sarl_torchrl.transforms.vla.VLATransform` (pass it as
-that transform's ``prompts``), which turns the chosen index into the prompt string; this
-transform sits after it, so the VLM sees the observation (and image) at each decision end and
-its candidates are in the *next* observation: the replay buffer then holds the next state's mask
-and TD backups never call the VLM. Put TorchRL's :class:`~torchrl.envs.transforms.ActionMask`
+The cache lives here, once: the inverse pass writes the chosen slot's prompt *text* at
+``"vla_prompt"`` beside the slot index, and :class:`~sarl_torchrl.transforms.vla.VLATransform`
+(before this transform in the stack) reads the text. So env workers (a ``ParallelEnv`` of
+``ManiSkillEnv -> VLATransform`` under this transform) never hold a cache of their own. This
+transform sits after the VLA transform, so the VLM sees the observation (and image) at each
+decision end and its candidates are in the *next* observation: the replay buffer then holds the
+next state's mask and TD backups never call the VLM. With several envs, their VLM requests at a
+decision go out together (:meth:`~sarl_torchrl.vlm.base.VLM.propose_batch` /
+:meth:`~sarl_torchrl.vlm.base.VLM.select_batch`: one batched call, or concurrent requests). Put TorchRL's :class:`~torchrl.envs.transforms.ActionMask`
 after it to keep the action spec's mask in step (``env.rand_action()`` then samples candidates).
 
 Reports its VLM's call count (:attr:`num_vlm_calls`), writes the candidate prompts (joined by " | ") at
@@ -28,11 +32,13 @@ from typing import Sequence
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
-from torchrl.data import Binary, Composite, NonTensor
+from torchrl.data import Binary, Categorical, Composite, NonTensor
 from torchrl.envs.transforms import Transform
 
 from ..envs.maniskill import OBJECTS_KEY
+from ..vla.base import set_strings
 from ..vlm.base import VLM, Scene
+from .vla import VLA_PROMPT_KEY
 
 STATE_KEY = ("observation", "state")
 IMAGE_KEY = ("observation", "image")
@@ -44,21 +50,24 @@ class SemanticActionSpace(Transform):
 
     Args:
         vlm: the candidate proposer.
-        cache: the prompt list shared with ``VLATransform`` (length k; ``""`` = free slot).
+        cache: the prompt cache (length k; ``""`` = free slot), owned by this transform.
         instruction: the task instruction the VLM is given.
         max_candidates: ``outer_policy.max_candidates``.
         t_vlm: refresh period in decisions (``t_vlm``; 1 = refresh every decision).
         mask_key, action_key, candidates_key: output / checked keys.
+        prompt_key: where the chosen prompt's text is written for the VLA transform.
     """
 
     def __init__(self, vlm: VLM, cache: list[str], instruction: str, *, max_candidates: int, t_vlm: int = 1,
                  mask_key: NestedKey = "action_mask", action_key: NestedKey = "action",
-                 candidates_key: NestedKey = "candidates"):
+                 candidates_key: NestedKey = "candidates", prompt_key: NestedKey = VLA_PROMPT_KEY):
         if len(cache) < 1:
             raise ValueError("the prompt cache needs at least one slot")
         if max_candidates < 1 or t_vlm < 1:
             raise ValueError(f"max_candidates and t_vlm must be >= 1, got {max_candidates}, {t_vlm}")
-        super().__init__(in_keys=[], out_keys=[mask_key, candidates_key], in_keys_inv=[action_key], out_keys_inv=[action_key])
+        super().__init__(in_keys=[], out_keys=[mask_key, candidates_key], in_keys_inv=[action_key],
+                         out_keys_inv=[action_key, prompt_key])
+        self.prompt_key = prompt_key
         self.vlm, self.cache, self.instruction = vlm, cache, instruction
         self.max_candidates, self.t_vlm = int(max_candidates), int(t_vlm)
         self.mask_key, self.action_key, self.candidates_key = mask_key, action_key, candidates_key
@@ -119,36 +128,53 @@ class SemanticActionSpace(Transform):
         img = None if image is None else image.reshape(b, *image.shape[-3:])[i]
         return img, scene
 
-    def _get_candidates(self, td: TensorDictBase, b: int, i: int) -> list[int]:
-        """GetCandidates of Algorithm 2 for env ``i`` at its decision ``self._t[i]``."""
-        if (self._t[i] - 1) % self.t_vlm != 0 and self._prev[i]:
-            return self._prev[i]
-        image, scene = self._scene(td, b, i)
-        if not self.full:
-            proposals = self.vlm.propose(image, self.instruction, self.max_candidates, scene=scene)
-            for p in proposals:
-                if self.index(p) is None and not self.full:
-                    self.cache[self.cache.index("")] = p
-            slots = [s for s in (self.index(p) for p in proposals) if s is not None]
-            if slots:
-                return slots
-            # every proposal was new and the cache filled up: select instead
-        chosen = self.vlm.select(image, self.instruction, [p for p in self.cache if p], self.max_candidates, scene=scene)
-        return [self.index(p) for p in chosen]
+    def _due(self, i: int) -> bool:
+        """Whether env ``i`` refreshes its candidates at its current decision (GetCandidates)."""
+        return (self._t[i] - 1) % self.t_vlm == 0 or not self._prev[i]
+
+    def _get_candidates(self, td: TensorDictBase, b: int, envs: Sequence[int]) -> dict[int, list[int]]:
+        """GetCandidates of Algorithm 2 for the envs ``envs`` at their decisions ``self._t[i]``.
+
+        The due envs' VLM requests go out together. While the cache has free slots they propose
+        and their new prompts join it in env order; an env whose proposals all found the cache
+        full meanwhile, or every env once it is full, selects from the cache.
+        """
+        out = {i: self._prev[i] for i in envs if not self._due(i)}
+        due = [i for i in envs if self._due(i)]
+        seen = {i: self._scene(td, b, i) for i in due}
+        select = list(due)
+        if due and not self.full:
+            proposals = self.vlm.propose_batch([seen[i][0] for i in due], self.instruction, self.max_candidates,
+                                               scenes=[seen[i][1] for i in due])
+            select = []
+            for i, props in zip(due, proposals):
+                for p in props:
+                    if self.index(p) is None and not self.full:
+                        self.cache[self.cache.index("")] = p
+                slots = [s for s in (self.index(p) for p in props) if s is not None]
+                if slots:
+                    out[i] = slots
+                else:
+                    select.append(i)  # every proposal was new and the cache filled up: select instead
+        if select:
+            cache = [p for p in self.cache if p]
+            chosen = self.vlm.select_batch([seen[i][0] for i in select], self.instruction, cache, self.max_candidates,
+                                           scenes=[seen[i][1] for i in select])
+            for i, c in zip(select, chosen):
+                out[i] = [self.index(p) for p in c]
+        return out
 
     def _write(self, td: TensorDictBase, b: int, envs: Sequence[int]) -> TensorDictBase:
         shape = td.batch_size
         old = td.get(self.mask_key, None)
         mask = old.reshape(b, -1).clone() if old is not None and old.shape[-1] == self.cache_size else \
             torch.zeros(b, self.cache_size, dtype=torch.bool, device=td.device)
-        for i in envs:
-            slots = self._get_candidates(td, b, i)
+        for i, slots in self._get_candidates(td, b, list(envs)).items():
             self._prev[i] = slots
             mask[i] = False
             mask[i, slots] = True
         td.set(self.mask_key, mask.reshape(*shape, self.cache_size))
-        texts = [CANDIDATE_SEPARATOR.join(self.cache[s] for s in self._prev[i]) for i in range(b)]
-        td.set_non_tensor(self.candidates_key, texts[0] if len(shape) == 0 else texts)
+        set_strings(td, self.candidates_key, [CANDIDATE_SEPARATOR.join(self.cache[s] for s in self._prev[i]) for i in range(b)])
         return td
 
     @property
@@ -182,13 +208,27 @@ class SemanticActionSpace(Transform):
         b = int(action.numel())
         if not self._prev or len(self._prev) != b:
             raise RuntimeError("SemanticActionSpace: step before reset")
-        for i, a in enumerate(action.reshape(-1).tolist()):
-            if self._operator and 0 <= a < self.cache_size and self.cache[a]:
+        slots = action.reshape(-1).tolist()
+        for i, a in enumerate(slots):
+            if not 0 <= a < self.cache_size:
+                raise IndexError(f"action {a} of env {i} is outside the cache [0, {self.cache_size})")
+            if self._operator and self.cache[a]:
                 continue
             if a not in self._prev[i]:
                 raise ValueError(f"action {a} ({self.cache[a]!r}) is not a candidate of env {i}: "
                                  f"{[(s, self.cache[s]) for s in self._prev[i]]}")
+        set_strings(tensordict, self.prompt_key, [self.cache[a] for a in slots])
         return tensordict
+
+    def transform_input_spec(self, input_spec: Composite) -> Composite:
+        """The outer action is a slot index ``Categorical(k)``; the prompt text below it is ours to write."""
+        input_spec = input_spec.clone()
+        actions = input_spec["full_action_spec"]
+        shape, dev = actions.shape, actions.device
+        if self.prompt_key in actions.keys(True):
+            del actions[self.prompt_key]
+        actions[self.action_key] = Categorical(self.cache_size, shape=shape, device=dev)
+        return input_spec
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         shape, dev = observation_spec.shape, observation_spec.device
@@ -204,7 +244,7 @@ class SemanticActionSpace(Transform):
     def set_extra_state(self, state: dict) -> None:
         if len(state["cache"]) != self.cache_size:
             raise ValueError(f"saved cache has {len(state['cache'])} slots, this one {self.cache_size}")
-        self.cache[:] = state["cache"]  # in place: VLATransform holds the same list
+        self.cache[:] = state["cache"]  # in place: a caller may hold the list
         self._t, self._prev = list(state["t"]), [list(p) for p in state["prev"]]
         self.vlm.load_state_dict(state["vlm"])
 

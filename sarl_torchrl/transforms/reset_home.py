@@ -43,26 +43,28 @@ class ResetHomeController(VLA):
         self._integral = self._prev = None
 
     def set_home(self, state: torch.Tensor, mask: torch.Tensor | None = None) -> None:
-        """Record the start pose from a reset observation's proprio ``[B, 8]``."""
+        """Record the start pose from a reset observation's proprio ``[B, 8]`` (``mask``: the envs reset)."""
         state = state.reshape(-1, state.shape[-1]).float()
         if self.home is None or self.home.shape[0] != state.shape[0] or mask is None:
             self.home = state[:, :7].clone()
-        else:
-            m = mask.reshape(-1).to(self.home.device)
-            self.home[m] = state[m, :7]
+            self._integral = self._prev = None
+            return
+        m = mask.reshape(-1).to(self.home.device)
+        self.home[m] = state[m, :7]
         self.reset(mask)
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
-        if self._integral is None or mask is None:
-            self._integral = self._prev = None
+        """Forget the PID terms of the masked envs (all when ``mask`` is None)."""
+        if self._integral is None:
             return
-        m = mask.reshape(-1)
+        m = slice(None) if mask is None else mask.reshape(-1).to(self._integral.device)
         self._integral[m] = 0
         self._prev[m] = float("nan")
 
-    def error(self, state: torch.Tensor) -> torch.Tensor:
-        """Pose error ``[B, 6]``: position (m) and rotation (rad, world axes) to the home pose."""
-        home = self.home.to(state.device)
+    def error(self, state: torch.Tensor, envs: torch.Tensor | None = None) -> torch.Tensor:
+        """Pose error ``[B, 6]``: position (m) and rotation (rad, world axes) to the home pose of
+        ``envs`` (the rows of ``state``; all envs when None)."""
+        home = (self.home if envs is None else self.home[envs.to(self.home.device)]).to(state.device)
         pos = home[:, :3].clone()
         low = state[:, 2] < self.safe_height - 0.02
         far = (state[:, :2] - home[:, :2]).norm(dim=-1) > 0.03
@@ -73,17 +75,27 @@ class ResetHomeController(VLA):
         q_err = torch.where(q_err[:, :1] < 0, -q_err, q_err)
         return torch.cat([pos - state[:, :3], quaternion_to_axis_angle(q_err)], -1)
 
-    def act(self, state, objects, prompts, noise=None, image=None):
+    def act(self, state, objects, prompts, noise=None, image=None, envs: torch.Tensor | None = None):
+        """One action per row of ``state``; ``envs``: which envs of the batch those rows are
+        (the transform sends only the envs that chose "reset to home")."""
         if self.home is None:
             raise RuntimeError("ResetHomeController.set_home must be called at episode start")
         state = state.float()
-        e = self.error(state) / 0.1
-        if self._integral is None or self._integral.shape != e.shape:
-            self._integral, self._prev = torch.zeros_like(e), torch.full_like(e, float("nan"))
-        self._integral = (self._integral + e).clamp(-5, 5)
-        de = torch.where(torch.isnan(self._prev), torch.zeros_like(e), e - self._prev)
-        self._prev = e.clone()
-        u = self.kp * e + self.ki * self._integral + self.kd * de
+        if envs is None:
+            if state.shape[0] != self.home.shape[0]:
+                raise ValueError(f"{state.shape[0]} rows for {self.home.shape[0]} envs: pass envs=<their indices>")
+            envs = torch.arange(state.shape[0])
+        envs = envs.reshape(-1).long()
+        e = self.error(state, envs) / 0.1
+        if self._integral is None:
+            n = self.home.shape[0]
+            self._integral = torch.zeros(n, 6, device=e.device)
+            self._prev = torch.full((n, 6), float("nan"), device=e.device)
+        integral = (self._integral[envs] + e).clamp(-5, 5)
+        prev = self._prev[envs]
+        de = torch.where(torch.isnan(prev), torch.zeros_like(e), e - prev)
+        self._integral[envs], self._prev[envs] = integral, e
+        u = self.kp * e + self.ki * integral + self.kd * de
         dpos = u[:, :3] / u[:, :3].norm(dim=-1, keepdim=True).clamp_min(1.0)
         drot = (-u[:, 3:]).clamp(-1, 1)  # the Panda turns by minus the command (see skills.py)
         grip = torch.full_like(state[:, :1], S.GRIP_OPEN)

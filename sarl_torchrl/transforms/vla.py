@@ -1,19 +1,27 @@
-"""VLATransform: the VLA as a TorchRL transform, turning one semantic action into base steps.
+"""VLATransform: the VLA as a TorchRL transform, turning one prompt into a decision's base steps.
 
-The outer action is an index into a prompt list (``prompts``: the semantic action space's cache,
-or ``[instruction]`` for zero-shot). One outer step (a *decision*) runs ``high_level_step`` base
-steps: the VLA is queried with the chosen prompt, its chunk is executed for
-``policy_chunk_size`` base steps, then it is queried again with fresh observations, and so on.
-Rewards are summed, each env stops at its first done (the remaining base steps are not taken),
-the number of base steps used is reported at ``"base_steps"``, and the scene image is rendered
-once, at the end of the decision (rendering is the CPU bottleneck), when ``render_image=True``.
+The prompt travels in the tensordict: the outer action (written by whoever chooses the prompt:
+:class:`~sarl_torchrl.transforms.prompt_space.SemanticActionSpace` for SARL, the ICL-VLM baseline,
+the prompt oracle) is the prompt *text* at ``"vla_prompt"`` (``NonTensor``, one string per env).
+Methods that keep the prompt fixed (zero-shot, DSRL, Residual RL) give it once,
+``VLATransform(vla, prompt=instruction)``. Nothing is shared by reference between the transform and
+the prompt cache, so the cache can live in the learner's process while any number of env workers
+run this transform.
 
-How it sits in TorchRL: the inverse pass maps the prompt index to the first base action; the
-base env takes that step; :meth:`_step` then runs the rest of the decision through the parent
-env, so transforms *after* this one (``StepCounter``, ``RewardSum``...) see one step per
-decision, and a decision is never empty (a decision only starts from a non-done state).
-Prompts that :func:`~sarl_torchrl.transforms.reset_home.is_reset_home` accepts are run by the
-auxiliary :class:`~sarl_torchrl.transforms.reset_home.ResetHomeController`, not the VLA.
+One outer step (a *decision*) runs ``high_level_step`` base steps: the VLA is queried with the
+prompt, its chunk is executed for ``policy_chunk_size`` base steps, then it is queried again with
+fresh observations, and so on. Rewards are summed, each env stops at its first done (the
+remaining base steps are not taken), the number of base steps used is reported at
+``"base_steps"``, the prompt sent at ``"prompt"``, and the scene image is rendered once, at the
+end of the decision (rendering is the CPU bottleneck), when ``render_image=True``.
+
+How it sits in TorchRL: the inverse pass turns the prompt into the first base action; the base
+env takes that step; :meth:`_step` then runs the rest of the decision through the parent env, so
+transforms *after* this one (``StepCounter``, ``RewardSum``...) see one step per decision, and a
+decision is never empty (a decision only starts from a non-done state). Prompts that
+:func:`~sarl_torchrl.transforms.reset_home.is_reset_home` accepts are run by the auxiliary
+:class:`~sarl_torchrl.transforms.reset_home.ResetHomeController`, not the VLA (in a batch, for
+the envs that sent it, the others' prompts go to the VLA).
 
 Batched (GPU-sim) envs step all sub-envs together; an env that is done keeps the outputs of the
 step where it finished, and is given zero pose actions (holding its gripper) until the others
@@ -22,7 +30,6 @@ are done.
 
 from __future__ import annotations
 
-from typing import Sequence
 
 import torch
 from tensordict import TensorDictBase
@@ -31,7 +38,7 @@ from torchrl.data import Categorical, Composite, NonTensor, Unbounded
 from torchrl.envs.transforms import Transform
 
 from ..envs.maniskill import OBJECTS_KEY
-from ..vla.base import NOISE_KEY, VLA
+from ..vla.base import NOISE_KEY, VLA, prompts_from, set_strings
 from .reset_home import ResetHomeController, is_reset_home
 
 STATE_KEY = ("observation", "state")
@@ -39,16 +46,19 @@ IMAGE_KEY = ("observation", "image")
 _DONE_KEYS = ("done", "terminated", "truncated")
 #: Base actions a caller wants executed at the start of the decision (see ``planned_chunk_key``).
 PLANNED_CHUNK_KEY: NestedKey = "planned_chunk"
+#: The prompt text the VLA is to follow this decision (the outer action of prompt-choosing methods).
+VLA_PROMPT_KEY: NestedKey = "vla_prompt"
 
 
 class VLATransform(Transform):
-    """Semantic action (prompt index) -> VLA -> ``high_level_step`` base env steps.
+    """Prompt text -> VLA -> ``high_level_step`` base env steps.
 
     Args:
         vla: the low-level policy (:class:`~sarl_torchrl.vla.base.VLA`).
-        prompts: the prompt list the action indexes. It is read at every decision, so a caller
-            may change its entries in place (the semantic action space does); its length fixes
-            the action spec ``Categorical(len(prompts))``.
+        prompt: a fixed prompt for every decision (zero-shot, DSRL, Residual RL). ``None``: the
+            prompt is read from the input at ``vla_prompt_key`` at each decision, and the outer
+            action spec is that ``NonTensor`` (a transform after this one, e.g. the semantic
+            action space, may turn it into an index).
         high_level_step: base steps per decision.
         policy_chunk_size: base steps executed from each VLA chunk before re-querying (capped by
             the VLA's ``chunk_size``). ``None`` = the VLA's chunk size.
@@ -56,36 +66,43 @@ class VLATransform(Transform):
             (needs a :class:`~sarl_torchrl.envs.maniskill.ManiSkillEnv` with ``image="on_demand"``).
         reset_home: the auxiliary controller for "reset to home" (``None`` disables routing;
             by default a :class:`ResetHomeController`).
-        action_key, prompt_key, base_steps_key: keys of the outer action, the chosen prompt
+        action_key, prompt_key, base_steps_key: keys of the base action, the prompt sent
             (written to the output for logging) and the base-step count.
+        vla_prompt_key: where the prompt text is read (without a fixed ``prompt``).
         noise_key: if the input holds this key, it is passed to the VLA as its initial noise for
             every query of the decision (DSRL); otherwise the VLA samples its own.
         planned_chunk_key: if the input holds this key (``[*B, T, A]``, T <= ``high_level_step``),
             those T base actions are executed first instead of the VLA's first query (Residual RL
             executes the VLA's proposal plus its correction); later queries are the VLA's.
         on_base_step: optional ``callback(prompts, next_td)`` after every base step (videos).
+
+    With a fixed ``prompt`` the outer action spec is ``Categorical(1)`` ("the prompt"; its value
+    is not read), so transforms that define their own continuous action (DSRL's noise, Residual
+    RL's correction) can sit on top.
     """
 
-    def __init__(self, vla: VLA, prompts: Sequence[str], *, high_level_step: int, policy_chunk_size: int | None = None,
+    def __init__(self, vla: VLA, prompt: str | None = None, *, high_level_step: int, policy_chunk_size: int | None = None,
                  render_image: bool = False, reset_home: ResetHomeController | None | bool = True,
                  action_key: NestedKey = "action", prompt_key: NestedKey = "prompt",
-                 base_steps_key: NestedKey = "base_steps", noise_key: NestedKey = NOISE_KEY,
-                 planned_chunk_key: NestedKey = PLANNED_CHUNK_KEY, on_base_step=None):
+                 base_steps_key: NestedKey = "base_steps", vla_prompt_key: NestedKey = VLA_PROMPT_KEY,
+                 noise_key: NestedKey = NOISE_KEY, planned_chunk_key: NestedKey = PLANNED_CHUNK_KEY, on_base_step=None):
         if high_level_step < 1:
             raise ValueError(f"high_level_step must be >= 1, got {high_level_step}")
-        if len(prompts) < 1:
-            raise ValueError("VLATransform needs at least one prompt")
+        if prompt is not None and (not isinstance(prompt, str) or not prompt.strip()):
+            raise ValueError(f"a fixed prompt must be a non-empty string, got {prompt!r}")
         chunk = vla.chunk_size if policy_chunk_size is None else int(policy_chunk_size)
         if chunk < 1:
             raise ValueError(f"policy_chunk_size must be >= 1, got {policy_chunk_size}")
-        super().__init__(in_keys=[], out_keys=[base_steps_key, prompt_key], in_keys_inv=[action_key], out_keys_inv=[action_key])
+        in_inv = [action_key] if prompt is not None else [vla_prompt_key]
+        super().__init__(in_keys=[], out_keys=[base_steps_key, prompt_key], in_keys_inv=in_inv, out_keys_inv=[action_key])
         self.vla = vla
-        self.prompts = prompts
+        self.prompt = prompt
         self.high_level_step = int(high_level_step)
         self.policy_chunk_size = min(chunk, vla.chunk_size)
         self.render_image = bool(render_image)
         self.reset_home = ResetHomeController() if reset_home is True else (reset_home or None)
         self.action_key, self.prompt_key, self.base_steps_key, self.noise_key = action_key, prompt_key, base_steps_key, noise_key
+        self.vla_prompt_key = vla_prompt_key
         self.planned_chunk_key = planned_chunk_key
         self._decision: dict | None = None
         self._bounds: tuple[torch.Tensor, torch.Tensor] | None = None
@@ -107,10 +124,12 @@ class VLATransform(Transform):
         return batch, b, state.reshape(b, -1), objects.reshape(b, *objects.shape[-2:])
 
     def _action_bounds(self, device) -> tuple[torch.Tensor, torch.Tensor]:
-        """The base env's action box, read once (walking the parent chain is not free)."""
+        """The base env's action box as ``[E, 1, A]`` (E = 1, or one box per env), read once
+        (walking the parent chain is not free); it broadcasts over a chunk ``[B, T, A]``."""
         if self._bounds is None:
             space = self.base.full_action_spec[self.action_key].space
-            self._bounds = (space.low.reshape(-1), space.high.reshape(-1))
+            a = space.low.shape[-1]
+            self._bounds = (space.low.reshape(-1, 1, a), space.high.reshape(-1, 1, a))
         return self._bounds[0].to(device), self._bounds[1].to(device)
 
     def _query(self, td: TensorDictBase) -> torch.Tensor:
@@ -120,8 +139,13 @@ class VLATransform(Transform):
         chunk = None
         for source, idx in d["routes"]:
             sub = torch.as_tensor(idx, dtype=torch.long)
-            noise = None if d["noise"] is None or source is not self.vla else d["noise"][sub]
-            c = source.act(state[sub], objects[sub], [d["prompts"][i] for i in idx], noise=noise)[:, : self._every]
+            prompts = [d["prompts"][i] for i in idx]
+            if source is self.reset_home:  # per-env state (home pose, PID terms): it needs to know which envs
+                c = source.act(state[sub], objects[sub], prompts, envs=sub)
+            else:
+                noise = None if d["noise"] is None else d["noise"][sub]
+                c = source.act(state[sub], objects[sub], prompts, noise=noise)
+            c = c[:, : self._every]
             if chunk is None:
                 chunk = torch.zeros(b, self._every, c.shape[-1], device=c.device)
             chunk[sub] = c
@@ -130,21 +154,30 @@ class VLATransform(Transform):
         return chunk.reshape(*batch, *chunk.shape[1:])
 
     # ---------------------------------------------------------------------- inverse pass
+    def prompts_of(self, tensordict: TensorDictBase) -> list[str]:
+        """The decision's prompt per env: the fixed one, or the text at ``vla_prompt_key``."""
+        b = int(tensordict.get(STATE_KEY).shape[:-1].numel())
+        if self.prompt is not None:
+            return [self.prompt] * b
+        text = tensordict.get(self.vla_prompt_key, None)
+        if text is None:
+            raise KeyError(f"VLATransform: no prompt at {self.vla_prompt_key!r}: write the prompt text there "
+                           "(a SemanticActionSpace after this transform does), or give VLATransform(prompt=...)")
+        prompts = prompts_from(text, b)
+        empty = [i for i, p in enumerate(prompts) if not p or not p.strip()]
+        if empty:
+            raise ValueError(f"VLATransform: empty prompt for env(s) {empty}")
+        return prompts
+
     def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(self.action_key)
-        idx = action.reshape(-1).long().tolist()
-        n = len(self.prompts)
-        if any(i < 0 or i >= n for i in idx):
-            raise IndexError(f"prompt index out of range [0, {n}): {idx}")
-        prompts = [self.prompts[i] for i in idx]
-        if any(p is None or p == "" for p in prompts):
-            raise ValueError(f"chosen prompt slot is empty: indices {idx} -> {prompts!r}")
+        prompts = self.prompts_of(tensordict)
         home = [i for i, p in enumerate(prompts) if self.reset_home is not None and is_reset_home(p)]
         rest = [i for i in range(len(prompts)) if i not in home]
         routes = ([(self.vla, rest)] if rest else []) + ([(self.reset_home, home)] if home else [])
         noise = tensordict.get(self.noise_key, None)
         if noise is not None:
-            noise = noise.reshape(len(prompts), *noise.shape[action.ndim:])
+            batch_ndim = tensordict.get(STATE_KEY).ndim - 1
+            noise = noise.reshape(len(prompts), *noise.shape[batch_ndim:])
         self._decision = {"prompts": prompts, "routes": routes, "noise": noise}
         self.vla.reset()
         if self.reset_home is not None:
@@ -158,7 +191,8 @@ class VLATransform(Transform):
             if planned.ndim < 2 or planned.shape[-2] > self.high_level_step or planned.shape[-2] < 1:
                 raise ValueError(f"planned chunk must be [*B, T, A] with 1 <= T <= high_level_step={self.high_level_step}, "
                                  f"got {tuple(planned.shape)}")
-            self._chunk = planned.clamp(*self._action_bounds(planned.device))
+            flat = planned.reshape(-1, *planned.shape[-2:])
+            self._chunk = flat.clamp(*self._action_bounds(planned.device)).reshape(planned.shape)
         tensordict.set(self.action_key, self._chunk[..., 0, :])
         return tensordict
 
@@ -201,7 +235,7 @@ class VLATransform(Transform):
         next_tensordict.update(final.exclude("reward"))
         next_tensordict.set("reward", reward)
         next_tensordict.set(self.base_steps_key, steps)
-        next_tensordict.set_non_tensor(self.prompt_key, self._decision["prompts"][0] if len(shape) == 0 else list(self._decision["prompts"]))
+        set_strings(next_tensordict, self.prompt_key, self._decision["prompts"])
         if self.render_image:
             next_tensordict.set(IMAGE_KEY, self.base.render_image())
         self._decision = None
@@ -214,7 +248,11 @@ class VLATransform(Transform):
         if self.reset_home is not None:
             self.reset_home.set_home(tensordict_reset.get(STATE_KEY), None if mask is None else mask.reshape(-1))
         tensordict_reset.set(self.base_steps_key, torch.zeros((*shape, 1), dtype=torch.long, device=tensordict_reset.device))
-        tensordict_reset.set_non_tensor(self.prompt_key, "")
+        set_strings(tensordict_reset, self.prompt_key, [""] * int(shape.numel()))
+        if self.prompt is None:
+            # "No prompt yet" (sending it is an error): batched envs (SerialEnv / ParallelEnv)
+            # expect every NonTensor key of the specs, actions included, in a reset's output.
+            set_strings(tensordict_reset, self.vla_prompt_key, [""] * int(shape.numel()))
         if self.render_image:
             tensordict_reset.set(IMAGE_KEY, self.base.render_image())
         return tensordict_reset
@@ -222,16 +260,21 @@ class VLATransform(Transform):
     # --------------------------------------------------------------------------- specs
     def transform_input_spec(self, input_spec: Composite) -> Composite:
         input_spec = input_spec.clone()
-        key = ("full_action_spec", *((self.action_key,) if isinstance(self.action_key, str) else self.action_key))
+        key = ("full_action_spec", *_tuple(self.action_key))
         old = input_spec[key]
         batch = old.shape[:-1]
-        input_spec[key] = Categorical(len(self.prompts), shape=batch, device=old.device)
+        if self.prompt is not None:
+            input_spec[key] = Categorical(1, shape=batch, device=old.device)
+        else:
+            del input_spec[key]
+            input_spec[("full_action_spec", *_tuple(self.vla_prompt_key))] = NonTensor(
+                shape=batch, example_data="a prompt", device=old.device)
         return input_spec
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         shape, dev = observation_spec.shape, observation_spec.device
         observation_spec[self.base_steps_key] = Unbounded((*shape, 1), dtype=torch.long, device=dev)
-        observation_spec[self.prompt_key] = NonTensor(shape=shape, example_data=self.prompts[0], device=dev)
+        observation_spec[self.prompt_key] = NonTensor(shape=shape, example_data=self.prompt or "a prompt", device=dev)
         if self.render_image:
             base = self.base
             if not hasattr(base, "image_spec"):
@@ -240,8 +283,12 @@ class VLATransform(Transform):
         return observation_spec
 
     def __repr__(self) -> str:
-        return (f"{type(self).__name__}(vla={type(self.vla).__name__}, prompts={len(self.prompts)}, "
+        return (f"{type(self).__name__}(vla={type(self.vla).__name__}, prompt={self.prompt!r}, "
                 f"high_level_step={self.high_level_step}, policy_chunk_size={self.policy_chunk_size})")
+
+
+def _tuple(key: NestedKey) -> tuple:
+    return (key,) if isinstance(key, str) else tuple(key)
 
 
 def _merge(final: TensorDictBase, out: TensorDictBase, active: torch.Tensor) -> TensorDictBase:

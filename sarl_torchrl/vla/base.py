@@ -62,6 +62,23 @@ def prompts_from(value, batch: int) -> list[str]:
     return flat
 
 
+def set_strings(td: TensorDictBase, key: NestedKey, strings: Sequence[str]) -> TensorDictBase:
+    """Write one string per env of ``td`` at ``key``: a ``NonTensorData`` for an unbatched td, else a
+    ``NonTensorStack`` of ``td``'s batch shape (so that indexing, ``ParallelEnv`` workers and
+    replay buffers see each env's own string)."""
+    strings = [str(x) for x in strings]
+    n = int(td.batch_size.numel())
+    if len(strings) != n:
+        raise ValueError(f"{len(strings)} strings for a batch of {n}")
+    if td.batch_dims == 0:
+        return td.set_non_tensor(key, strings[0])
+    import numpy as np
+    from tensordict import NonTensorStack
+
+    nested = np.array(strings, dtype=object).reshape(tuple(td.batch_size)).tolist()
+    return td.set(key, NonTensorStack.from_list(nested))
+
+
 class VLA(VLAWrapperBase):
     """Base class of every VLA in this project. Subclasses implement :meth:`act`.
 
@@ -135,4 +152,5 @@ class VLA(VLAWrapperBase):
         return chunk.reshape(*batch_shape, self.chunk_size, self.action_dim)
 
 
-__all__ = ["VLA", "NOISE_KEY", "CHUNK_KEY", "IMAGE_KEY", "STATE_KEY", "INSTRUCTION_KEY", "OBJECTS_KEY", "prompts_from"]
+__all__ = ["VLA", "NOISE_KEY", "CHUNK_KEY", "IMAGE_KEY", "STATE_KEY", "INSTRUCTION_KEY", "OBJECTS_KEY", "prompts_from",
+           "set_strings"]

@@ -4,7 +4,8 @@ A VLM is asked, from the current image and the task instruction, either for ``n`
 prompts in its own words (:meth:`VLM.propose`, the cache-filling phase) or for ``n`` prompts
 chosen from the prompt cache (:meth:`VLM.select`, once the cache is full). The ICL-VLM baseline
 instead asks it for the one command to send next, given the episode's earlier turns
-(:meth:`VLM.next_prompt`). Every public call is
+(:meth:`VLM.next_prompt`). Several envs' requests go out together through
+:meth:`VLM.propose_batch` / :meth:`VLM.select_batch`. Every public call is
 counted in :attr:`VLM.num_calls`, so a run can show where its VLM queries went (acting, never TD
 backups).
 
@@ -74,6 +75,22 @@ class VLM(ABC):
         if not out:
             raise RuntimeError(f"{type(self).__name__}.select returned no prompt")
         return out
+
+    def propose_batch(self, images: Sequence[torch.Tensor | None], instruction: str, n: int,
+                      scenes: Sequence[Scene | None] | None = None) -> list[list[str]]:
+        """:meth:`propose` for several envs at once (one request each, counted each).
+
+        The default asks one after another; a VLM behind an endpoint overrides it to send the
+        requests concurrently or as one batched call.
+        """
+        scenes = [None] * len(images) if scenes is None else list(scenes)
+        return [self.propose(img, instruction, n, scene=sc) for img, sc in zip(images, scenes)]
+
+    def select_batch(self, images: Sequence[torch.Tensor | None], instruction: str, cache: Sequence[str], n: int,
+                     scenes: Sequence[Scene | None] | None = None) -> list[list[str]]:
+        """:meth:`select` for several envs at once (see :meth:`propose_batch`)."""
+        scenes = [None] * len(images) if scenes is None else list(scenes)
+        return [self.select(img, instruction, cache, n, scene=sc) for img, sc in zip(images, scenes)]
 
     def next_prompt(self, image: torch.Tensor | None, instruction: str, history: Sequence["Turn"],
                     scene: Scene | None = None) -> str:

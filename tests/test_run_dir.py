@@ -171,3 +171,14 @@ def test_a_killed_run_resumes_the_same_wandb_run_and_csv_rows(tmp_path):
     for f in (tmp_path / "logs").glob("*/scalars/*.csv"):
         steps = [int(line.split(",")[0]) for line in f.read_text().splitlines()]
         assert steps == sorted(set(steps)), f  # each episode once, in order
+
+
+def test_eval_and_oracle_never_overwrite_a_result(tmp_path, capsys):
+    for command, extra in (("eval", ["vla=skill", "method=zero_shot"]), ("oracle", [])):
+        out = tmp_path / command
+        args = [command, *extra, "task=SARL-PlaceCubeOnPlate-v1", "eval.num_evaluations=1", f"out={out}"]
+        assert main(args) == 0
+        first = (out / "summary.json").read_bytes()
+        assert main(args) == 2
+        assert "already holds a run" in capsys.readouterr().err
+        assert (out / "summary.json").read_bytes() == first

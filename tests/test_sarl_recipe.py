@@ -1,11 +1,10 @@
-"""`sarl train`: a few episodes end to end, the outputs, VLM calls outside updates, kill + resume."""
+"""`sarl train`: a few episodes end to end, the outputs, VLM calls outside updates.
+
+Evaluation isolation (greedy_also, eval_every) is tests/test_eval_isolation.py; kill + resume is
+tests/test_chaos_resume.py (both stricter than the tests they replace here).
+"""
 
 import json
-import os
-import signal
-import subprocess
-import sys
-import time
 
 import pytest
 
@@ -53,45 +52,6 @@ def test_unknown_method_and_bad_keys_are_errors(tmp_path, capsys):
     assert "method" in capsys.readouterr().err
     assert main(["train", *TINY, "outer_policy.action_dim=5", f"out={tmp_path}"]) == 2
     assert "outer_policy.action_dim" in capsys.readouterr().err
-
-
-def test_greedy_evaluations_leave_training_unchanged(tmp_path):
-    args = ["train", *TINY, "train.num_episodes=4", "eval.eval_every=2", "eval.num_evaluations=2", "video.enabled=false"]
-    assert main([*args, f"out={tmp_path / 'plain'}"]) == 0
-    assert main([*args, "eval.greedy_also=true", f"out={tmp_path / 'greedy'}"]) == 0
-    a, b = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("plain", "greedy"))
-    assert [e["success_rate"] for e in a["evals"]] == [e["success_rate"] for e in b["evals"]]
-    assert all("greedy_success_rate" in e for e in b["evals"]) and not any("greedy_success_rate" in e for e in a["evals"])
-    assert a["transitions"] == b["transitions"] and a["prompt_cache"] == b["prompt_cache"]
-    assert [r["prompts"] for r in _csv(tmp_path / "plain" / "episodes.csv")] == [r["prompts"] for r in _csv(tmp_path / "greedy" / "episodes.csv")]
-    assert b["vlm_calls"]["total"] > a["vlm_calls"]["total"]  # the greedy pass's calls are counted
-
-
-@pytest.mark.slow
-def test_killed_run_resumes_to_the_same_buffer_and_cache(tmp_path):
-    args = [*TINY, "train.num_episodes=6", "train.checkpoint_every=2", "eval.eval_every=3", "eval.num_evaluations=1",
-            "video.enabled=false"]
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    cmd = [sys.executable, "-m", "sarl_torchrl.cli", "train", *args]
-    full = tmp_path / "full"
-    subprocess.run([*cmd, f"out={full}"], check=True, env=env, capture_output=True)
-    cut = tmp_path / "cut"
-    proc = subprocess.Popen([*cmd, f"out={cut}"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 300
-    while not (cut / "checkpoint" / "state.pt").exists():
-        assert proc.poll() is None, "run ended before its first checkpoint"
-        assert time.time() < deadline
-        time.sleep(0.2)
-    time.sleep(1.0)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert not (cut / "summary.json").exists(), "the run finished before it was killed"
-    subprocess.run([*cmd, f"out={cut}", "resume=true"], check=True, env=env, capture_output=True)
-    a, b = (json.loads((d / "summary.json").read_text()) for d in (full, cut))
-    assert b["resumed"] is True and a["resumed"] is False
-    assert a["transitions"] == b["transitions"] and a["prompt_cache"] == b["prompt_cache"]
-    assert a["grad_steps"] == b["grad_steps"] and a["evals"] == b["evals"]
-    assert [r["prompts"] for r in _csv(full / "episodes.csv")] == [r["prompts"] for r in _csv(cut / "episodes.csv")]
 
 
 def _csv(path):

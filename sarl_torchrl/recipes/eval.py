@@ -133,10 +133,9 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
 
 def run(cfg: DictConfig) -> dict:
     """What the CLI calls: one writer per output directory, which must not hold a run already."""
-    from sarl_torchrl.utils.run_dir import RunLock, open_run
+    from sarl_torchrl.utils.run_dir import claimed_run
 
-    with RunLock(cfg.out):
-        open_run(cfg.out, cfg, "eval", resume=False)
+    with claimed_run(cfg.out, cfg, "eval"):
         return _run(cfg)
 
 

@@ -44,6 +44,7 @@ from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 from tqdm import tqdm
 
+from ..configs.checks import validate
 from ..envs.maniskill import ManiSkillEnv
 from ..utils.failpoints import failpoint
 from ..utils.outputs import caption, write_csv, write_summary, write_video
@@ -68,14 +69,8 @@ class OuterLoopRun:
         random.seed(self.seed)
         np.random.seed(self.seed)
         torch.set_num_threads(int(cfg.threads))
-        op = cfg.outer_policy
-        if op.obs not in ("state", "pixels"):
-            raise ValueError(f"outer_policy.obs must be state or pixels, got {op.obs!r}")
-        if list(op.camera_names) != ["global"]:
-            raise ValueError("SARL-Bench tasks have one scene camera: outer_policy.camera_names=[global]")
-        if op.image_resolution[0] != op.image_resolution[1]:
-            raise ValueError("outer_policy.image_resolution must be square")
-        self.pixels = op.obs == "pixels"
+        validate(cfg, "train")  # the CLI's checks, also for runs built in Python (ConfigError is a ValueError)
+        self.pixels = cfg.outer_policy.obs == "pixels"
         self.progress_reward = cfg.env.reward_mode == "stage_progress"
         self.base = self.make_base_env()
         self._eval_env = None  # built at the first evaluation (see make_env)

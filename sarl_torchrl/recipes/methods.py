@@ -7,8 +7,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from omegaconf import DictConfig
 
 METHODS = ("sarl", "dsrl", "residual", "icl_vlm", "zero_shot")
@@ -32,16 +30,8 @@ def make_run(cfg: DictConfig):
 
 def run(cfg: DictConfig) -> dict:
     """What the CLI calls for ``sarl train``: one writer per run directory, never an overwrite."""
-    from ..utils.run_dir import MANIFEST, RunLock, holds_run, open_run
+    from ..utils.run_dir import claimed_run
 
-    out = Path(cfg.out)
-    with RunLock(out):
-        fresh = not holds_run(out)
-        manifest = open_run(out, cfg, "train", resume=bool(cfg.resume))
-        try:
-            job = make_run(cfg)
-        except BaseException:
-            if fresh and holds_run(out) == [MANIFEST]:
-                (out / MANIFEST).unlink()  # a run that could not even start leaves the directory free
-            raise
+    with claimed_run(cfg.out, cfg, "train", resume=bool(cfg.resume)) as manifest:
+        job = make_run(cfg)
         return job.train(manifest) if hasattr(job, "train") else job.run()

@@ -48,8 +48,6 @@ class SARLRun(OuterLoopRun):
         if cfg.method != "sarl":
             raise ValueError(f"SARLRun runs method=sarl, got {cfg.method!r}")
         op, sac, tr = cfg.outer_policy, cfg.sac, cfg.train
-        if int(op.action_dim) != int(op.cache_size):
-            raise ValueError("outer_policy.action_dim must equal outer_policy.cache_size (one-hot over the cache)")
         super().__init__(cfg)
         self.vlm = make_vlm(cfg, self.seed)
         self.cache: list[str] = [""] * int(op.cache_size)

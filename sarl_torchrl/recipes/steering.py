@@ -47,10 +47,6 @@ class SteeringRun(OuterLoopRun):
         self.method = str(cfg.method)
         super().__init__(cfg)
         op, sac, tr = cfg.outer_policy, cfg.sac, cfg.train
-        if int(tr.human_demos) > 0 and self.method == "dsrl":
-            raise ValueError("DSRL learns over the VLA's noise and cannot ingest action demos (paper Section 5): train.human_demos=0")
-        if str(sac.critic_reduction) != "min":
-            raise ValueError("the stock SACLoss reduces its critics by min; sac.critic_reduction must be min")
         self.env = self.make_env(self.base, evaluation=False)
         self.outer = next(t for t in self.env.transform if isinstance(t, (DSRLNoise, ResidualAction)))
         extra = {CHUNK_KEY: self.outer.action_dim} if self.method == "residual" else {}

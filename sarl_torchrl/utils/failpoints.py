@@ -14,14 +14,18 @@ import os
 import signal
 
 _counts: dict[str, int] = {}
+_UNSET = object()
+_target_cache = _UNSET
 
 
 def _target() -> tuple[str, int] | None:
-    spec = os.environ.get("SARL_KILL_AT")
-    if not spec:
-        return None
-    name, _, n = spec.partition(":")
-    return name, int(n or 1)
+    """``SARL_KILL_AT`` parsed once per process (failpoints sit in hot loops)."""
+    global _target_cache
+    if _target_cache is _UNSET:
+        spec = os.environ.get("SARL_KILL_AT")
+        name, _, n = (spec or "").partition(":")
+        _target_cache = (name, int(n or 1)) if spec else None
+    return _target_cache
 
 
 def failpoint(name: str) -> None:

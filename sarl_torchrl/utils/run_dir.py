@@ -27,6 +27,7 @@ import json
 import os
 import socket
 import uuid
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -225,6 +226,25 @@ def open_run(out: Path, cfg, command: str, resume: bool) -> dict:
     now.update(created_utc=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), wandb_id=uuid.uuid4().hex[:12])
     atomic_write_json(out / MANIFEST, now)
     return now
+
+
+@contextmanager
+def claimed_run(out: Path, cfg, command: str, resume: bool = False):
+    """Hold ``out``'s lock and its checked manifest (:func:`open_run`) for the body of a command.
+
+    A run that fails before it leaves anything but its new manifest removes it again, so the
+    directory stays free for a corrected retry.
+    """
+    out = Path(out)
+    with RunLock(out):
+        fresh = not holds_run(out)
+        manifest = open_run(out, cfg, command, resume=resume)
+        try:
+            yield manifest
+        except BaseException:
+            if fresh and holds_run(out) == [MANIFEST]:
+                (out / MANIFEST).unlink()
+            raise
 
 
 # --------------------------------------------------------------------------- the lock

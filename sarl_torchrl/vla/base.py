@@ -26,8 +26,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Sequence
 
+import numpy as np
 import torch
-from tensordict import TensorDictBase
+from tensordict import NonTensorStack, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data.vla.schema import IMAGE_KEY, INSTRUCTION_KEY, STATE_KEY
 from torchrl.modules.vla import VLAWrapperBase
@@ -72,9 +73,6 @@ def set_strings(td: TensorDictBase, key: NestedKey, strings: Sequence[str]) -> T
         raise ValueError(f"{len(strings)} strings for a batch of {n}")
     if td.batch_dims == 0:
         return td.set_non_tensor(key, strings[0])
-    import numpy as np
-    from tensordict import NonTensorStack
-
     nested = np.array(strings, dtype=object).reshape(tuple(td.batch_size)).tolist()
     return td.set(key, NonTensorStack.from_list(nested))
 

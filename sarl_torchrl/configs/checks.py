@@ -71,6 +71,7 @@ RULES: tuple[Rule, ...] = (
     Rule("env.reward_mode", "sparse, stage_progress, dense or normalized_dense",
          _one_of("sparse", "stage_progress", "dense", "normalized_dense"), "shaped", RUNS),
     Rule("env.stage_bonus", "a number >= 0", _nonneg_float, "-1", RUNS),
+    Rule("env.num_workers", "an integer >= 1", _int(1), "0", RUNS),
     Rule("train.num_episodes", "an integer >= 0", _int(0), "-5", TRAIN),
     Rule("train.learning_starts", "an integer >= 0", _int(0), "-1", TRAIN),
     Rule("train.multi_grad_step", "an integer >= 0", _int(0), "-1", TRAIN),
@@ -120,6 +121,7 @@ CROSS_CHECKS = (
     ("outer_policy.action_dim", "equal to outer_policy.cache_size for method=sarl (one-hot over the cache)", "5"),
     ("sac.critic_reduction", "min for method=dsrl or residual (TorchRL's SACLoss)", "mean"),
     ("train.human_demos", "0 for method=dsrl (it cannot ingest action demos)", "1"),
+    ("env.num_workers", "1 with train.human_demos > 0 (demos run in this process)", "2"),
     ("vla", "a VLA with an initial noise (flow) for method=dsrl", "skill"),
 )
 
@@ -167,6 +169,9 @@ def validate(cfg: DictConfig, command: str) -> None:
     if method == "dsrl" and int(cfg.train.human_demos) > 0:
         raise ConfigError("train.human_demos must be 0 for method=dsrl: DSRL learns over the VLA's noise and cannot "
                           "ingest action demos (paper Section 5)")
+    if method is not None and int(cfg.train.get("human_demos", 0)) > 0 and int(cfg.env.get("num_workers", 1)) > 1:
+        raise ConfigError(f"env.num_workers={cfg.env.num_workers} is not allowed with train.human_demos="
+                          f"{cfg.train.human_demos}: demo episodes run in the learner's process (use env.num_workers=1)")
     if method == "dsrl" and cfg.vla.get("name") == "skill":
         raise ConfigError("vla=skill is not allowed for method=dsrl: SkillVLA has no initial noise to steer (use vla=flow)")
     if method == "sarl":

@@ -72,6 +72,7 @@ eval:
                             # works on a copy of the cache that it discards, so evaluation never changes training
 env:
   sim_backend: cpu
+  num_workers: 1            # env worker processes (TorchRL ParallelEnv); the prompt cache, VLM and learner stay in this one
   reward_mode: sparse       # sparse (success) | stage_progress (+ stage_bonus per stage a decision completes) | dense | normalized_dense
   stage_bonus: 1.0
 logger:

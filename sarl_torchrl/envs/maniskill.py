@@ -20,6 +20,11 @@ Output keys use TorchRL's VLA vocabulary (:mod:`torchrl.data.vla.schema`):
   physics step.
 - ``"language_instruction"``: the task instruction (``NonTensorData``).
 - ``"success"`` ``[*B, 1]`` and ``("stages", <name>)`` ``[*B, 1]``: the task's evaluation flags.
+- ``"episode_index"`` / ``"episode_seed"`` int64 ``[*B, 1]``: which episode of a schedule
+  (:meth:`ManiSkillEnv.schedule_episodes`) is running and the seed it was reset with (-1 when no
+  schedule is set). Episodes then depend on the schedule only, not on which worker runs them or
+  in which order: a collector over N workers plays the same episodes as one env playing them
+  one after another.
 
 With ``num_envs == 1`` (the CPU sim's only option) the batch size is ``[]``, so that TorchRL's
 ``ParallelEnv`` can run several of them in processes; with ``num_envs > 1`` (GPU sim) it is
@@ -80,6 +85,9 @@ class ManiSkillEnv(EnvBase):
             that an episode depends on its seed and actions only, not on the episodes before it
             (PhysX keeps contact caches otherwise). Resumed runs then equal uninterrupted ones.
             Costs ~0.2 s per reset on CPU; batched envs (``num_envs > 1``) are not rebuilt.
+        slot_offset: this env's first slot among all envs of a run (worker ``w`` of a
+            ``ParallelEnv`` of ``num_envs``-env workers: ``w * num_envs``), to pick its share of
+            an episode schedule.
     """
 
     def __init__(
@@ -98,6 +106,7 @@ class ManiSkillEnv(EnvBase):
         env_kwargs: dict | None = None,
         device=None,
         fresh_scene: bool = True,
+        slot_offset: int = 0,
     ):
         if image not in ("none", "step", "on_demand"):
             raise ValueError(f"image must be 'none', 'step' or 'on_demand', got {image!r}")
@@ -157,6 +166,35 @@ class ManiSkillEnv(EnvBase):
         self.object_names = tuple(getattr(u, "object_names", ()))
         self._make_specs()
         self._next_seed: int | None = None
+        self.slot_offset = int(slot_offset)
+        self._schedule: tuple[int, list[int], int] | None = None
+        self._episode = torch.full((*batch, 1), -1, dtype=torch.long, device=self.device)
+        self._episode_seed = self._episode.clone()
+
+    def schedule_episodes(self, base_seed: int, next_index, stride: int) -> None:
+        """From the next reset on, slot ``g`` (``slot_offset + i``) plays episodes
+        ``next_index[g], next_index[g] + stride, ...``, episode ``e`` reset with seed ``base_seed + e``.
+
+        ``next_index`` lists every slot of the run (a ``ParallelEnv`` sends the same arguments to
+        all its workers; each takes its own slots), so a resumed run can restart each slot at the
+        episode it was playing.
+        """
+        mine = [int(next_index[self.slot_offset + i]) for i in range(self.num_envs)]
+        if int(stride) < 1:
+            raise ValueError(f"stride must be >= 1, got {stride}")
+        self._schedule = (int(base_seed), mine, int(stride))
+
+    def _scheduled_seeds(self, slots: list[int]):
+        """Advance the schedule for the slots being reset; the seed(s) to reset them with."""
+        base, nxt, stride = self._schedule
+        seeds = []
+        for i in slots:
+            e = nxt[i]
+            nxt[i] += stride
+            self._episode.view(-1)[i] = e
+            self._episode_seed.view(-1)[i] = base + e
+            seeds.append(base + e)
+        return seeds[0] if self.num_envs == 1 else seeds
 
     # ------------------------------------------------------------------ specs
     @property
@@ -177,6 +215,8 @@ class ManiSkillEnv(EnvBase):
             "observation": Composite(obs, shape=b, device=dev),
             INSTRUCTION_KEY: NonTensor(shape=b, example_data=self.instruction, device=dev),
             "success": Categorical(2, shape=(*b, 1), dtype=torch.bool, device=dev),
+            "episode_index": Unbounded((*b, 1), dtype=torch.long, device=dev),
+            "episode_seed": Unbounded((*b, 1), dtype=torch.long, device=dev),
         }
         if self.stage_names:
             spec["stages"] = Composite(
@@ -253,6 +293,8 @@ class ManiSkillEnv(EnvBase):
                 {k: self._unbatch(info[k].bool()).unsqueeze(-1) for k in self.stage_names}, batch_size=self.batch_size
             )
         out.set_non_tensor(INSTRUCTION_KEY, self.instruction)
+        out["episode_index"] = self._episode.clone()
+        out["episode_seed"] = self._episode_seed.clone()
         return out
 
     # ---------------------------------------------------------------- step/reset
@@ -266,6 +308,9 @@ class ManiSkillEnv(EnvBase):
                 idx = torch.arange(self.num_envs)
             options["env_idx"] = idx.to(self._sim_device)
         seed, self._next_seed = self._next_seed, None
+        if self._schedule is not None:
+            slots = options["env_idx"].tolist() if "env_idx" in options else list(range(self.num_envs))
+            seed = self._scheduled_seeds(slots)
         u.reset(seed=seed, options=options)
         out = self._observe()
         zeros = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
@@ -290,7 +335,11 @@ class ManiSkillEnv(EnvBase):
 
     def _set_seed(self, seed: int | None) -> None:
         # Applied on the next reset: ManiSkill then derives every later episode seed from it.
+        # An explicit seed ends an episode schedule.
         self._next_seed = None if seed is None else int(seed)
+        self._schedule = None
+        self._episode.fill_(-1)
+        self._episode_seed.fill_(-1)
 
     def close(self, *, raise_if_closed: bool = True):
         try:

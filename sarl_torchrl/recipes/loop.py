@@ -31,6 +31,7 @@ and wandb's offline run.
 
 from __future__ import annotations
 
+import functools
 import os
 import random
 import time
@@ -41,7 +42,8 @@ import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
-from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs.utils import ExplorationType
 from tqdm import tqdm
 
 from ..configs.checks import validate
@@ -49,11 +51,27 @@ from ..envs.maniskill import ManiSkillEnv
 from ..utils.failpoints import failpoint
 from ..utils.outputs import caption, write_csv, write_summary, write_video
 from ..utils.run_dir import RunDirError, atomic_write_text, load_state, save_state
+from .collect import EpisodeCollector, ModePolicy, make_workers
 from .eval import high_level_step, make_vla
 
 TRAIN_SEED_STRIDE = 100_003
 EVAL_SEED_BASE = 7_000_000
 DEMO_SEED_BASE = 9_000_000
+
+
+def make_base_env(cfg: DictConfig, slot_offset: int = 0) -> ManiSkillEnv:
+    """The run's ManiSkillEnv (a stage-progress reward is computed on top of the sparse one)."""
+    reward = "sparse" if cfg.env.reward_mode == "stage_progress" else cfg.env.reward_mode
+    return ManiSkillEnv(cfg.task, sim_backend=cfg.env.sim_backend, reward_mode=reward,
+                        image_size=int(cfg.outer_policy.image_resolution[0]), slot_offset=slot_offset)
+
+
+def build_worker(run_cls: type, cfg: DictConfig, evaluation: bool, worker: int):
+    """Env worker ``worker``'s stack, in its own process: its ManiSkillEnv, its VLA, ``run_cls``'s worker transforms."""
+    torch.set_num_threads(int(cfg.threads))
+    base = make_base_env(cfg, slot_offset=worker)
+    vla = make_vla(cfg, int(cfg.seed))
+    return TransformedEnv(base, Compose(*run_cls.worker_transforms(cfg, base, vla, evaluation)))
 
 
 class OuterLoopRun:
@@ -72,7 +90,10 @@ class OuterLoopRun:
         validate(cfg, "train")  # the CLI's checks, also for runs built in Python (ConfigError is a ValueError)
         self.pixels = cfg.outer_policy.obs == "pixels"
         self.progress_reward = cfg.env.reward_mode == "stage_progress"
-        self.base = self.make_base_env()
+        self.num_workers = int(cfg.env.get("num_workers", 1))
+        # With one worker, this is the env the run steps; with several, it only describes the
+        # task (specs, instruction, stages, horizon) and each worker process makes its own.
+        self.base = make_base_env(cfg)
         self._eval_env = None  # built at the first evaluation (see make_env)
         self.horizon = int(self.base.max_episode_steps)
         self.hls = high_level_step(cfg, self.task)
@@ -95,6 +116,7 @@ class OuterLoopRun:
         self.eval_rows: list[dict] = []
         self.evals: list[dict] = []
         self.wall_before = 0.0
+        self.next_index: list[int] | None = None  # per env slot, the episode it plays next
 
     def network_kwargs(self) -> dict:
         """The encoder/MLP settings every learner's networks take (paper keys ``sac.*``, ``outer_policy.*``)."""
@@ -105,19 +127,44 @@ class OuterLoopRun:
                     cnn_latent_dim=int(sac.cnn_latent_dim), state_dim=int(op.state_dim), layer_norm=bool(sac.layer_norm),
                     dropout=float(sac.dropout_rate), state_features=str(op.state_features))
 
-    def make_base_env(self) -> ManiSkillEnv:
-        cfg = self.cfg
-        return ManiSkillEnv(self.task, sim_backend=cfg.env.sim_backend,
-                            reward_mode="sparse" if self.progress_reward else cfg.env.reward_mode,
-                            image_size=int(cfg.outer_policy.image_resolution[0]))
+    def make_env(self, evaluation: bool):
+        """The method's env stack: training's (``self.env``) or evaluation's own.
+
+        ``env.num_workers`` stacks of :meth:`worker_transforms` over their own ManiSkillEnv (in
+        this process for one worker, else a ``ParallelEnv`` of processes), under
+        :meth:`outer_transforms` in this process. Each call builds new transforms, so training's
+        and evaluation's stacks share no per-env state; the learner's modules (actor, Q-function)
+        are shared, read-only in evaluation.
+        """
+        outer = self.outer_transforms(evaluation)
+        if self.num_workers == 1:
+            base = self.base if not evaluation else make_base_env(self.cfg)
+            if evaluation:
+                self._eval_base = base
+            inner = self.worker_transforms(self.cfg, base, self.vla, evaluation, self.grabber(base))
+            return TransformedEnv(base, Compose(*inner, *outer))
+        workers = make_workers(functools.partial(build_worker, type(self), self.cfg, evaluation), self.num_workers)
+        return TransformedEnv(workers, Compose(*outer)) if outer else workers
 
     # ------------------------------------------------------------------ hooks
-    def make_env(self, base: ManiSkillEnv, evaluation: bool):
-        """The method's env stack over ``base``: training's (``self.env``) and evaluation's own.
+    @staticmethod
+    def worker_transforms(cfg: DictConfig, base: ManiSkillEnv, vla, evaluation: bool, on_base_step=None) -> list:
+        """The transforms each env worker runs over its ManiSkillEnv (the VLA's, rewards, counters).
 
-        Each call builds new transforms, so the two stacks share no per-env state; the learner's
-        modules (actor, Q-function) are shared, read-only in evaluation.
+        A static method of plain arguments: worker processes build their stack from it.
         """
+        raise NotImplementedError
+
+    def outer_transforms(self, evaluation: bool) -> list:
+        """The transforms of this process, over all workers (SARL's prompt space)."""
+        return []
+
+    def acting_policy(self):
+        """The TensorDict module that acts on-policy (and, under greedy exploration, in evaluation)."""
+        raise NotImplementedError
+
+    def random_policy(self):
+        """The TensorDict module of the first ``learning_starts`` episodes."""
         raise NotImplementedError
 
     def begin_evaluation(self) -> None:
@@ -125,10 +172,6 @@ class OuterLoopRun:
 
     def end_evaluation(self, primary: bool) -> None:
         """Called after each evaluation pass (``primary``: the pass ``success_rate`` reports)."""
-
-    def act(self, td: TensorDictBase, mode: str) -> TensorDictBase:
-        """Write the outer action for ``mode`` random | policy | eval."""
-        raise NotImplementedError
 
     def learn(self, batch: TensorDictBase) -> dict:
         """One gradient step on ``batch``; returns its losses (tensors)."""
@@ -138,13 +181,8 @@ class OuterLoopRun:
         """Add the decision ``td`` (holding ``"next"``) to the replay buffer."""
         raise NotImplementedError
 
-    def episode_start(self, mode: str) -> None:
-        """Called after each reset (SARL starts its candidate diagnostic here)."""
-
-    def decision_start(self, t: int, mode: str) -> None:
-        """Called before each decision."""
-
-    def episode_extras(self) -> dict:
+    def episode_extras(self, finished: dict) -> dict:
+        """Extra columns of a finished training episode's row (``finished``: the collector's record)."""
         return {}
 
     def learner_state(self) -> dict:
@@ -161,7 +199,8 @@ class OuterLoopRun:
 
     # ------------------------------------------------------------------ helpers
     def grabber(self, base: ManiSkillEnv):
-        """The ``on_base_step`` callback that records ``base``'s frames while a video is on."""
+        """The ``on_base_step`` callback that records ``base``'s frames while a video is on
+        (one worker only: worker processes do not record)."""
         def grab(prompts, _next):
             if self.recording["on"]:
                 frame = base.render_frame().cpu().numpy()
@@ -204,8 +243,7 @@ class OuterLoopRun:
     def isolated_evaluation(self, primary: bool):
         """Evaluation's own env stack and random streams; training's are put back afterwards."""
         if self._eval_env is None:
-            self._eval_base = self.make_base_env()
-            self._eval_env = self.make_env(self._eval_base, evaluation=True)
+            self._eval_env = self.make_env(evaluation=True)
         saved = self.rng_state()
         seed = int(np.random.SeedSequence([EVAL_SEED_BASE, self.seed, self.episode]).generate_state(1)[0])
         torch.manual_seed(seed)
@@ -219,40 +257,6 @@ class OuterLoopRun:
         finally:
             self.end_evaluation(primary)
             self.set_rng_state(saved)
-
-    def run_episode(self, seed: int, mode: str, learn: bool, label: str = "", greedy: bool | None = None,
-                    env=None) -> dict:
-        """One episode; ``mode`` random | policy | eval. Training transitions go to the buffer."""
-        env = self.env if env is None else env
-        env.set_seed(seed)
-        td = env.reset()
-        self.episode_start(mode)
-        t, prompts, stats, steps = 0, [], {}, 0
-        greedy = bool(self.cfg.eval.deterministic) if greedy is None else greedy
-        exploration = ExplorationType.DETERMINISTIC if mode == "eval" and greedy else ExplorationType.RANDOM
-        self.recording["label"] = label
-        while True:
-            failpoint("evaluation" if mode == "eval" else "episode")
-            self.decision_start(t, mode)
-            with set_exploration_type(exploration), torch.no_grad():
-                td = self.act(td, mode)
-            td = env.step(td)
-            prompts.append(td["next", "prompt"])
-            steps += int(td["next", "base_steps"].sum())
-            t += 1
-            if mode != "eval":
-                self.store(td, mode)
-                if learn:
-                    stats = self.update(int(self.cfg.train.multi_grad_step))
-            if bool(td["next", "done"].all()):
-                break
-            td = step_mdp(td)
-        if mode != "eval":
-            self.env_steps += steps
-        nxt = td["next"]
-        shown = prompts if len(set(prompts)) > 1 else prompts[:1]
-        return {"success": bool(nxt["success"].all()), "return": float(nxt["episode_reward"].sum()), "decisions": t,
-                "base_steps": steps, "prompts": " | ".join(shown), **self.episode_extras(), **stats}
 
     def evaluate(self, record: bool) -> dict:
         n = int(self.cfg.eval.num_evaluations)
@@ -268,16 +272,31 @@ class OuterLoopRun:
         return entry
 
     def _eval_pass(self, env, n: int, greedy: bool, record: bool) -> float:
-        """``n`` episodes on the fixed evaluation layouts; their rows go to ``evals.csv``."""
-        successes = []
+        """Episodes ``0..n-1`` of the fixed evaluation layouts; their rows go to ``evals.csv``.
+
+        With several workers, a worker may start an episode past ``n`` before the last ones end;
+        those are dropped.
+        """
+        exploration = ExplorationType.DETERMINISTIC if greedy else ExplorationType.RANDOM
+        stream = EpisodeCollector(env, self.acting_policy(), base_seed=EVAL_SEED_BASE, exploration=exploration)
+        results: dict[int, dict] = {}
+        videos = int(self.cfg.video.episodes) if record and self.num_workers == 1 else 0
+        try:
+            while len(results) < n:
+                failpoint("evaluation")
+                i = stream.running[0].index
+                self.recording.update(on=i < videos, label=f"eval ep {i}")
+                with torch.no_grad():
+                    _, finished = stream.step()
+                results.update({f["episode_index"]: f for f in finished if f["episode_index"] < n})
+        finally:
+            stream.shutdown()
+            self.recording["on"] = False
         for i in range(n):
-            self.recording["on"] = record and i < int(self.cfg.video.episodes)
-            r = self.run_episode(EVAL_SEED_BASE + i, "eval", learn=False, label=f"eval ep {i}", greedy=greedy, env=env)
-            successes.append(r["success"])
+            r = results[i]
             self.eval_rows.append({"after_episode": self.episode, "eval_episode": i, "success": r["success"],
                                    "decisions": r["decisions"], "prompts": r["prompts"], "greedy": greedy})
-        self.recording["on"] = False
-        return float(np.mean(successes))
+        return float(np.mean([results[i]["success"] for i in range(n)]))
 
     # ------------------------------------------------------------------ checkpoint
     @property
@@ -290,7 +309,7 @@ class OuterLoopRun:
             "learner": self.learner_state(), "rng": self.rng_state(), "buffer": self.rb.state_dict(),
             "progress": {"episode": self.episode, "demos_done": self.demos_done, "offline_done": self.offline_done,
                          "grad_steps": self.grad_steps, "env_steps": self.env_steps,
-                         "vlm_calls_in_updates": self.vlm_calls_in_updates,
+                         "vlm_calls_in_updates": self.vlm_calls_in_updates, "next_index": self.next_index,
                          "episode_rows": self.episode_rows, "eval_rows": self.eval_rows, "evals": self.evals,
                          "wall": self.wall_before + (time.perf_counter() - self._t0)},
             "buffer_len": len(self.rb),
@@ -311,6 +330,9 @@ class OuterLoopRun:
         self.grad_steps, self.env_steps, self.vlm_calls_in_updates = p["grad_steps"], p["env_steps"], p["vlm_calls_in_updates"]
         self.episode_rows, self.eval_rows, self.evals = p["episode_rows"], p["eval_rows"], p["evals"]
         self.wall_before = p["wall"]
+        # Each env slot restarts the episode it was playing (with several workers, the decisions
+        # it had taken stay in the buffer; with one, checkpoints fall between episodes).
+        self.next_index = p["next_index"]
 
     # ------------------------------------------------------------------ the loop
     def train(self, manifest: dict) -> dict:
@@ -333,31 +355,52 @@ class OuterLoopRun:
         if cfg.eval.at_start and not self.evals:
             self.evaluate(record=False)
         bar = tqdm(total=n_eps, initial=self.episode, desc=f"{self.method} {self.task}", unit="ep")
+        policy = ModePolicy(self.acting_policy(), self.random_policy(), starts, self.env.action_spec)
+        stream = EpisodeCollector(self.env, policy, base_seed=self.seed * TRAIN_SEED_STRIDE, next_index=self.next_index)
+        multi, stats = int(tr.multi_grad_step), {}
         try:
             while self.episode < n_eps:
-                ep = self.episode
-                if ep >= starts and not self.offline_done:
+                if self.episode >= starts and not self.offline_done:
                     # Learning starts: offline_multi_grad_step updates per transition so far.
                     self.update(int(tr.offline_multi_grad_step) * len(self.rb))
                     self.offline_done = True
-                mode = "random" if ep < starts else "policy"
-                row = self.run_episode(self.seed * TRAIN_SEED_STRIDE + ep, mode, learn=mode == "policy")
-                self.episode += 1
-                row = {"episode": self.episode, "mode": mode, "buffer": len(self.rb), "grad_steps": self.grad_steps,
-                       "env_steps": self.env_steps, **self.row_extras(), **row}
-                self.episode_rows.append(row)
-                logger.log({k: v for k, v in row.items() if isinstance(v, (int, float, bool)) and v is not None}, step=self.episode)
-                if self.episode % int(cfg.eval.eval_every) == 0 or self.episode == n_eps:
-                    if not self.evals or self.evals[-1]["episode"] != self.episode:
-                        ev = self.evaluate(record=bool(cfg.video.enabled) and self.episode == n_eps)
-                        logger.log({"eval/success_rate": ev["success_rate"]}, step=self.episode)
-                bar.update(1)
-                bar.set_postfix(success=row["success"], eval=None if not self.evals else self.evals[-1]["success_rate"],
-                                **self.bar_extras())
-                if self.episode % int(tr.checkpoint_every) == 0 or self.episode == n_eps:
-                    self.save()
-                    write_csv(self.out / "episodes.csv", self.episode_rows)  # readable while it runs
+                failpoint("episode")
+                with torch.no_grad():
+                    batch, finished = stream.step()
+                on_policy = 0
+                for g in range(stream.slots):
+                    step = batch[g]
+                    mode = "random" if int(step.get("episode_index")) < starts else "policy"
+                    self.store(step, mode)
+                    self.env_steps += int(step.get(("next", "base_steps")))
+                    on_policy += mode == "policy"
+                if self.offline_done and on_policy:
+                    stats = self.update(multi * on_policy)
+                self.next_index = stream.next_index()
+                for f in finished:
+                    if self.episode >= n_eps:
+                        break  # another worker's episode, past the run's end
+                    self.episode += 1
+                    row = {"episode": self.episode, "mode": "random" if f["episode_index"] < starts else "policy",
+                           "buffer": len(self.rb), "grad_steps": self.grad_steps, "env_steps": self.env_steps,
+                           **self.row_extras(), "episode_index": f["episode_index"],
+                           **{k: f[k] for k in ("success", "return", "decisions", "base_steps", "prompts")},
+                           **self.episode_extras(f), **stats}
+                    self.episode_rows.append(row)
+                    logger.log({k: v for k, v in row.items() if isinstance(v, (int, float, bool)) and v is not None},
+                               step=self.episode)
+                    if self.episode % int(cfg.eval.eval_every) == 0 or self.episode == n_eps:
+                        if not self.evals or self.evals[-1]["episode"] != self.episode:
+                            ev = self.evaluate(record=bool(cfg.video.enabled) and self.episode == n_eps)
+                            logger.log({"eval/success_rate": ev["success_rate"]}, step=self.episode)
+                    bar.update(1)
+                    bar.set_postfix(success=row["success"], eval=None if not self.evals else self.evals[-1]["success_rate"],
+                                    **self.bar_extras())
+                    if self.episode % int(tr.checkpoint_every) == 0 or self.episode == n_eps:
+                        self.save()
+                        write_csv(self.out / "episodes.csv", self.episode_rows)  # readable while it runs
         finally:
+            stream.shutdown()
             bar.close()
             logger.close()
             self.env.close()

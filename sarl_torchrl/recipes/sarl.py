@@ -17,14 +17,16 @@ would send there (envs/oracle.py, used for this log only) among the offered cand
 from __future__ import annotations
 
 from omegaconf import DictConfig
-from torchrl.envs import ActionMask, Compose, RewardSum, StepCounter, TransformedEnv
+from torchrl.envs import ActionMask, RewardSum, StepCounter
 
 from ..data import collect_demos, make_replay_buffer, transition
 from ..envs.oracle import PROMPT_ORACLES
 from ..modules import BoltzmannActor, make_semantic_q
+from ..transforms.oracle_prompt import OraclePrompt
 from ..transforms.prompt_space import SemanticActionSpace
 from ..transforms.stage_reward import StageProgressReward
 from ..transforms.vla import VLATransform
+from .eval import high_level_step
 from .learners import SoftQLearner
 from .loop import DEMO_SEED_BASE, EVAL_SEED_BASE, TRAIN_SEED_STRIDE, OuterLoopRun
 
@@ -51,7 +53,7 @@ class SARLRun(OuterLoopRun):
         super().__init__(cfg)
         self.vlm = make_vlm(cfg, self.seed)
         self.cache: list[str] = [""] * int(op.cache_size)
-        self.env = self.make_env(self.base, evaluation=False)
+        self.env = self.make_env(evaluation=False)
         self.space = _find(self.env, SemanticActionSpace)
         self.eval_vlm_calls = 0  # calls of the evaluation passes' VLM forks
         encoder, head = make_semantic_q(int(op.action_dim), **self.network_kwargs())
@@ -64,18 +66,25 @@ class SARLRun(OuterLoopRun):
                                      scratch_dir=self.out / "buffer_memmap")
         self.oracle = PROMPT_ORACLES.get(self.task)
         self.diag = {"hits": [], "counts": []}  # per decision index (checkpointed with the learner)
-        self._sequence, self._hits = None, []
 
     # ------------------------------------------------------------------ hooks
-    def make_env(self, base, evaluation):
+    @staticmethod
+    def worker_transforms(cfg, base, vla, evaluation, on_base_step=None):
+        # The VLA reads the prompt text the semantic action space (in the learner's process) writes.
+        op = cfg.outer_policy
+        vt = VLATransform(vla, high_level_step=high_level_step(cfg, cfg.task), policy_chunk_size=int(op.policy_chunk_size),
+                          render_image=op.obs == "pixels", on_base_step=on_base_step, episode_seeded=int(cfg.seed))
+        extra = [StageProgressReward(base.stage_names, float(cfg.env.stage_bonus))] if cfg.env.reward_mode == "stage_progress" else []
+        # Training's candidate diagnostic: the prompt the oracle sequence would send (read in the worker).
+        oracle = [OraclePrompt(PROMPT_ORACLES[cfg.task])] if cfg.task in PROMPT_ORACLES and not evaluation else []
+        return [vt, *extra, *oracle, StepCounter(), RewardSum()]
+
+    def outer_transforms(self, evaluation):
         # Evaluation gets its own cache list and VLM (begin_evaluation fills them from training's).
         cache, vlm = (list(self.cache), self.vlm.fork()) if evaluation else (self.cache, self.vlm)
         op = self.cfg.outer_policy
-        vt = VLATransform(self.vla, high_level_step=self.hls, policy_chunk_size=int(op.policy_chunk_size),
-                          render_image=self.pixels, on_base_step=self.grabber(base))
-        space = SemanticActionSpace(vlm, cache, base.instruction, max_candidates=int(op.max_candidates), t_vlm=int(op.t_vlm))
-        extra = [StageProgressReward(base.stage_names, float(self.cfg.env.stage_bonus))] if self.progress_reward else []
-        return TransformedEnv(base, Compose(vt, *extra, space, ActionMask(), StepCounter(), RewardSum()))
+        space = SemanticActionSpace(vlm, cache, self.base.instruction, max_candidates=int(op.max_candidates), t_vlm=int(op.t_vlm))
+        return [space, ActionMask()]
 
     @property
     def eval_space(self) -> SemanticActionSpace:
@@ -95,8 +104,11 @@ class SARLRun(OuterLoopRun):
         if primary and bool(self.cfg.eval.grow_cache):
             self.cache[:] = space.cache  # eval.grow_cache: its new prompts join the training cache
 
-    def act(self, td, mode):
-        return (self.random_actor if mode == "random" else self.actor)(td)
+    def acting_policy(self):
+        return self.actor
+
+    def random_policy(self):
+        return self.random_actor
 
     def learn(self, batch):
         return self.learner.learn(batch)
@@ -104,25 +116,15 @@ class SARLRun(OuterLoopRun):
     def store(self, td, mode):
         self.rb.extend(transition(td, mode).unsqueeze(0))
 
-    def episode_start(self, mode):
-        # The oracle sequence only feeds the training-time candidate diagnostic.
-        self._sequence = self.oracle(self.base.unwrapped) if self.oracle is not None and mode != "eval" else None
-        self._hits = []
-
-    def decision_start(self, t, mode):
-        if mode == "eval" or self._sequence is None:
-            return
-        want = self._sequence[min(t, len(self._sequence) - 1)]
-        hit = int(want in self.space.candidates())
-        self._hits.append(hit)
-        while len(self.diag["hits"]) <= t:
-            self.diag["hits"].append(0)
-            self.diag["counts"].append(0)
-        self.diag["hits"][t] += hit
-        self.diag["counts"][t] += 1
-
-    def episode_extras(self):
-        return {"oracle_in_candidates": (sum(self._hits) / len(self._hits)) if self._hits else None}
+    def episode_extras(self, finished):
+        hits = finished["oracle_hits"]  # per decision: was the oracle's prompt a candidate?
+        for t, hit in enumerate(hits):
+            while len(self.diag["hits"]) <= t:
+                self.diag["hits"].append(0)
+                self.diag["counts"].append(0)
+            self.diag["hits"][t] += hit
+            self.diag["counts"][t] += 1
+        return {"oracle_in_candidates": (sum(hits) / len(hits)) if hits else None}
 
     def row_extras(self):
         return {"cache_filled": self.space.filled, "vlm_calls": self.vlm.num_calls}
@@ -131,13 +133,16 @@ class SARLRun(OuterLoopRun):
         return {"cache": f"{self.space.filled}/{self.space.cache_size}"}
 
     def learner_state(self):
-        return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict(), "space": self.space.state_dict(),
+        # The space as it was before the reset that started the episode after this checkpoint:
+        # a resumed run's collector resets that episode again (see SemanticActionSpace._reset).
+        space = self.space.state_before_reset or self.space.get_extra_state()
+        return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict(), "space": space,
                 "diag": self.diag, "eval_vlm_calls": self.eval_vlm_calls}
 
     def load_learner_state(self, state):
         self.loss.load_state_dict(state["loss"])
         self.optim.load_state_dict(state["optim"])
-        self.space.load_state_dict(state["space"])
+        self.space.set_extra_state(state["space"])
         self.diag = state["diag"]
         self.eval_vlm_calls = int(state["eval_vlm_calls"])
 

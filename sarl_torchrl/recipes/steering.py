@@ -22,7 +22,8 @@ evaluation acts with the policy's mode when ``eval.deterministic`` (the default 
 from __future__ import annotations
 
 from omegaconf import DictConfig
-from torchrl.envs import Compose, RewardSum, StepCounter, TransformedEnv
+from torchrl.collectors import RandomPolicy
+from torchrl.envs import RewardSum, StepCounter
 
 from ..data import make_replay_buffer
 from ..envs.maniskill import OBJECTS_KEY
@@ -32,6 +33,7 @@ from ..transforms.residual import ResidualAction
 from ..transforms.stage_reward import StageProgressReward
 from ..transforms.vla import IMAGE_KEY, STATE_KEY, VLATransform
 from ..vla.base import CHUNK_KEY
+from .eval import high_level_step
 from .learners import SACLearner
 from .loop import OuterLoopRun
 
@@ -47,10 +49,9 @@ class SteeringRun(OuterLoopRun):
         self.method = str(cfg.method)
         super().__init__(cfg)
         op, sac, tr = cfg.outer_policy, cfg.sac, cfg.train
-        self.env = self.make_env(self.base, evaluation=False)
-        self.outer = next(t for t in self.env.transform if isinstance(t, (DSRLNoise, ResidualAction)))
-        extra = {CHUNK_KEY: self.outer.action_dim} if self.method == "residual" else {}
-        dim = self.outer.action_dim
+        self.env = self.make_env(evaluation=False)
+        dim = int(self.env.action_spec.shape[-1])  # the outer action DSRLNoise / ResidualAction define (in each worker)
+        extra = {CHUNK_KEY: dim} if self.method == "residual" else {}
         if op.action_dim is not None and int(op.action_dim) != dim:
             raise ValueError(f"outer_policy.action_dim={op.action_dim} but {self.method} here acts in {dim} dims; "
                              "set it to null (derived) or to that value")
@@ -68,25 +69,27 @@ class SteeringRun(OuterLoopRun):
                      ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated")]
 
     # ------------------------------------------------------------------ hooks
-    def make_env(self, base, evaluation):
-        op, sac = self.cfg.outer_policy, self.cfg.sac
-        instruction = base.instruction
-        vt = VLATransform(self.vla, instruction, high_level_step=self.hls, policy_chunk_size=int(op.policy_chunk_size),
-                          render_image=self.pixels, on_base_step=self.grabber(base))
+    @staticmethod
+    def worker_transforms(cfg, base, vla, evaluation, on_base_step=None):
+        op, sac = cfg.outer_policy, cfg.sac
+        instruction, hls = base.instruction, high_level_step(cfg, cfg.task)
+        vt = VLATransform(vla, instruction, high_level_step=hls, policy_chunk_size=int(op.policy_chunk_size),
+                          render_image=op.obs == "pixels", on_base_step=on_base_step, episode_seeded=int(cfg.seed))
         lo, hi = (float(x) for x in sac.action_range)
-        if self.method == "dsrl":
-            outer = DSRLNoise(self.vla.noise_shape, mode=str(op.noise_mode), action_range=(lo, hi),
+        if cfg.method == "dsrl":
+            outer = DSRLNoise(vla.noise_shape, mode=str(op.noise_mode), action_range=(lo, hi),
                               action_magnitude=float(op.action_magnitude))
         else:
-            outer = ResidualAction(self.vla, instruction, self.hls, action_range=(lo, hi))
-        rewards = [StageProgressReward(base.stage_names, float(self.cfg.env.stage_bonus))] if self.progress_reward else []
-        return TransformedEnv(base, Compose(vt, outer, *rewards, StepCounter(), RewardSum()))
+            outer = ResidualAction(vla, instruction, hls, action_range=(lo, hi))
+        rewards = [StageProgressReward(base.stage_names, float(cfg.env.stage_bonus))] if cfg.env.reward_mode == "stage_progress" else []
+        return [vt, outer, *rewards, StepCounter(), RewardSum()]
 
-    def act(self, td, mode):
-        if mode == "random":
-            td.set("action", self.env.action_spec.rand())
-            return td
-        return self.actor(td)
+    def acting_policy(self):
+        return self.actor
+
+    def random_policy(self):
+        # Warm-up: uniform over the outer action's box.
+        return RandomPolicy(self.env.action_spec)
 
     def learn(self, batch):
         return self.learner.learn(batch)

@@ -26,6 +26,7 @@ cache, the refresh clocks and the VLM's randomness with the module's ``state_dic
 
 from __future__ import annotations
 
+import copy
 from contextlib import contextmanager
 from typing import Sequence
 
@@ -74,6 +75,7 @@ class SemanticActionSpace(Transform):
         self._t: list[int] = []          # per env: 1-based index of the decision about to be taken
         self._prev: list[list[int]] = []  # per env: the current candidate slots
         self._operator = False
+        self.state_before_reset: dict | None = None
 
     @contextmanager
     def operator(self):
@@ -189,6 +191,9 @@ class SemanticActionSpace(Transform):
     # -------------------------------------------------------------------- TorchRL hooks
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         b = int(tensordict_reset.batch_size.numel())
+        # A collector resets an env in the same call as its episode's last step; a checkpoint
+        # written at that episode boundary must hold the state *before* this reset's proposals.
+        self.state_before_reset = copy.deepcopy(self.get_extra_state())
         if len(self._t) != b:
             self._t, self._prev = [1] * b, [[] for _ in range(b)]
         mask = None if tensordict is None else tensordict.get("_reset", None)

@@ -31,6 +31,7 @@ are done.
 from __future__ import annotations
 
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
@@ -75,6 +76,9 @@ class VLATransform(Transform):
             those T base actions are executed first instead of the VLA's first query (Residual RL
             executes the VLA's proposal plus its correction); later queries are the VLA's.
         on_base_step: optional ``callback(prompts, next_td)`` after every base step (videos).
+        episode_seeded: a run seed; if set, each reset that carries an ``"episode_seed"`` (from an
+            episode schedule) restarts the VLA's sampling generator from (this seed, the episode's
+            seed), so an episode is the same whichever env worker plays it.
 
     With a fixed ``prompt`` the outer action spec is ``Categorical(1)`` ("the prompt"; its value
     is not read), so transforms that define their own continuous action (DSRL's noise, Residual
@@ -85,7 +89,8 @@ class VLATransform(Transform):
                  render_image: bool = False, reset_home: ResetHomeController | None | bool = True,
                  action_key: NestedKey = "action", prompt_key: NestedKey = "prompt",
                  base_steps_key: NestedKey = "base_steps", vla_prompt_key: NestedKey = VLA_PROMPT_KEY,
-                 noise_key: NestedKey = NOISE_KEY, planned_chunk_key: NestedKey = PLANNED_CHUNK_KEY, on_base_step=None):
+                 noise_key: NestedKey = NOISE_KEY, planned_chunk_key: NestedKey = PLANNED_CHUNK_KEY, on_base_step=None,
+                 episode_seeded: int | None = None):
         if high_level_step < 1:
             raise ValueError(f"high_level_step must be >= 1, got {high_level_step}")
         if prompt is not None and (not isinstance(prompt, str) or not prompt.strip()):
@@ -108,6 +113,7 @@ class VLATransform(Transform):
         self._bounds: tuple[torch.Tensor, torch.Tensor] | None = None
         self.num_vla_queries = 0
         self.on_base_step = on_base_step
+        self.episode_seeded = None if episode_seeded is None else int(episode_seeded)
 
     # ------------------------------------------------------------------------- helpers
     @property
@@ -245,6 +251,13 @@ class VLATransform(Transform):
         shape = tensordict_reset.batch_size
         mask = None if tensordict is None else tensordict.get("_reset", None)
         self.vla.reset(None if mask is None else mask.reshape(-1))
+        if self.episode_seeded is not None and shape.numel() == 1 and "episode_seed" in tensordict_reset.keys():
+            # The VLA's sampling stream restarts from (run seed, episode seed): an episode is the
+            # same whichever worker plays it and whatever that worker played before.
+            ep_seed = int(tensordict_reset.get("episode_seed").reshape(-1)[0])
+            if ep_seed >= 0 and self.vla.get_rng_state() is not None:
+                s = int(np.random.SeedSequence([self.episode_seeded, ep_seed]).generate_state(1)[0])
+                self.vla.set_rng_state(torch.Generator().manual_seed(s).get_state())
         if self.reset_home is not None:
             self.reset_home.set_home(tensordict_reset.get(STATE_KEY), None if mask is None else mask.reshape(-1))
         tensordict_reset.set(self.base_steps_key, torch.zeros((*shape, 1), dtype=torch.long, device=tensordict_reset.device))

@@ -1,0 +1,178 @@
+"""Episodes from a TorchRL collector: one decision per env per batch, over 1 or N env workers.
+
+Every learning method's training and evaluation runs through :class:`EpisodeCollector`: a TorchRL
+:class:`~torchrl.collectors.Collector` over the method's env stack, ``frames_per_batch`` = the
+number of envs, so each batch is one decision of every env; an env whose episode ends is reset in
+the same round trip (``step_and_maybe_reset``) while the others go on. The env is either one
+in-process stack (``env.num_workers=1``) or a ``ParallelEnv`` of worker processes, each running
+``ManiSkillEnv -> VLATransform -> ...`` (:func:`make_workers`), under transforms that live in
+the learner's process (SARL's prompt cache and VLM: one cache whatever the number of workers).
+
+Which episode an env plays is data, not history: the envs follow an episode schedule
+(:meth:`~sarl_torchrl.envs.maniskill.ManiSkillEnv.schedule_episodes`; slot ``g`` of ``S`` plays
+episodes ``g, g + S, g + 2S, ...``, each reset from its own seed) and write ``"episode_index"``
+into every tensordict, and the VLA's sampling restarts from each episode's seed. So N workers
+play exactly the episodes one env would play one after another.
+
+What a collector does not express, and the loop (:mod:`.loop`) does around it, in the paper's
+episode terms: the schedule counts *finished episodes* (``learning_starts`` random episodes,
+evaluation every ``eval_every``, checkpoints); a decision is random or on-policy by its
+episode's index (:class:`ModePolicy`); gradient steps follow each batch
+(``multi_grad_step`` per new on-policy transition). The batch size of 1 decision per env keeps
+the paper's update-after-every-transition order exactly for one worker.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from typing import Callable, Iterator
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector
+from torchrl.data import Composite
+from torchrl.envs import EnvBase, ParallelEnv
+from torchrl.envs.utils import ExplorationType
+
+from ..transforms.oracle_prompt import ORACLE_PROMPT_KEY
+
+
+def make_workers(make_worker: Callable[[int], EnvBase], num_workers: int) -> EnvBase:
+    """``num_workers`` env stacks: the one stack in this process, or a ``ParallelEnv`` of them.
+
+    ``make_worker(w)`` builds worker ``w``'s stack; for several workers it must be picklable
+    (a module-level function with plain arguments, e.g. a ``functools.partial``).
+    """
+    if num_workers < 1:
+        raise ValueError(f"num_workers must be >= 1, got {num_workers}")
+    if num_workers == 1:
+        return make_worker(0)
+    # use_buffers=False: the parent then blocks on the workers' pipes; with shared buffers it
+    # spin-polls and takes one of a 2-core machine's cores from the workers (benchmarks/parallel.py).
+    return ParallelEnv(num_workers, [functools.partial(make_worker, w) for w in range(num_workers)], use_buffers=False)
+
+
+class ModePolicy(TensorDictModuleBase):
+    """Acts with ``random`` for decisions of episodes whose index is below ``random_below``, else with ``policy``.
+
+    The paper's first ``learning_starts`` episodes are uniformly random; with several envs
+    playing different episodes at once, the episode index in the tensordict says which is which.
+    """
+
+    def __init__(self, policy, random, random_below: int, action_spec, action_key="action"):
+        super().__init__()
+        self.policy, self.random, self.random_below = policy, random, int(random_below)
+        self.in_keys, self.out_keys = ["episode_index"], [action_key]
+        self.action_key = action_key
+        # A spec for every output: the collector then needs no trial call of the policy (which
+        # would draw random numbers before the first decision).
+        self.spec = Composite({action_key: action_spec.clone()}, shape=action_spec.shape)
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        rand = td.get("episode_index").reshape(-1) < self.random_below
+        if bool(rand.all()):
+            return self.random(td)
+        if not bool(rand.any()):
+            return self.policy(td)
+        r = self.random(td.copy()).get(self.action_key)
+        td = self.policy(td)
+        a = td.get(self.action_key)
+        pick = rand.reshape(*a.shape[: td.ndim], *([1] * (a.ndim - td.ndim)))
+        td.set(self.action_key, torch.where(pick, r, a))
+        return td
+
+
+@dataclass
+class _Running:
+    """One env slot's episode in progress."""
+
+    index: int
+    decisions: int = 0
+    base_steps: int = 0
+    prompts: list[str] = field(default_factory=list)
+    oracle_hits: list[int] = field(default_factory=list)
+    stages: dict[str, bool] = field(default_factory=dict)  # reached at some decision end
+
+
+class EpisodeCollector:
+    """Finished episodes (and every decision) of ``env`` under ``policy`` (see the module docstring).
+
+    Args:
+        env: a TorchRL env whose base env(s) are ManiSkillEnv (``schedule_episodes``).
+        policy: a TensorDict module writing ``"action"``.
+        base_seed: episode ``e`` is reset with seed ``base_seed + e``.
+        next_index: per env slot, the episode it plays next (``None``: slot ``g`` starts at ``g``).
+        exploration: the collector's exploration type (random, or deterministic for greedy evaluation).
+    """
+
+    def __init__(self, env: EnvBase, policy, *, base_seed: int, next_index: list[int] | None = None,
+                 exploration: ExplorationType = ExplorationType.RANDOM):
+        self.env = env
+        self.slots = max(1, int(env.batch_size.numel()))
+        self.stride = self.slots
+        nxt = list(range(self.slots)) if next_index is None else [int(i) for i in next_index]
+        if len(nxt) != self.slots:
+            raise ValueError(f"next_index has {len(nxt)} entries for {self.slots} env slots")
+        _started(env).schedule_episodes(int(base_seed), nxt, self.stride)  # a ParallelEnv sends it to every worker
+        self.running = [_Running(i) for i in nxt]
+        self.collector = Collector(env, policy, frames_per_batch=self.slots, total_frames=-1, exploration_type=exploration,
+                                   use_buffers=False, trust_policy=True, track_traj_ids=False,
+                                   auto_register_policy_transforms=False)
+        self._it: Iterator | None = None
+
+    def next_index(self) -> list[int]:
+        """Per slot, the episode it is playing (or about to start): where a resumed run restarts."""
+        return [r.index for r in self.running]
+
+    def step(self) -> tuple[TensorDictBase, list[dict]]:
+        """One decision of every env: the batch (``[slots]``, holding ``"next"``) and the episodes it finished."""
+        if self._it is None:
+            self._it = iter(self.collector)
+        batch = next(self._it).reshape(-1)
+        finished = []
+        for g in range(self.slots):
+            row, run = batch[g], self.running[g]
+            index = int(row.get("episode_index"))
+            if index != run.index:
+                raise RuntimeError(f"env slot {g} plays episode {index}, its schedule says {run.index}")
+            nxt = row.get("next")
+            run.decisions += 1
+            run.base_steps += int(nxt.get("base_steps"))
+            run.prompts.append(_text(nxt.get("prompt")))
+            if ORACLE_PROMPT_KEY in row.keys() and "candidates" in row.keys():
+                offered = _text(row.get("candidates")).split(" | ")
+                run.oracle_hits.append(int(_text(row.get(ORACLE_PROMPT_KEY)) in offered))
+            if "stages" in nxt.keys():
+                for k, v in nxt.get("stages").items():
+                    run.stages[k] = run.stages.get(k, False) or bool(v.any())
+            if bool(nxt.get("done").all()):
+                shown = run.prompts if len(set(run.prompts)) > 1 else run.prompts[:1]
+                finished.append({
+                    "slot": g, "episode_index": run.index, "success": bool(nxt.get("success").all()),
+                    "return": float(nxt.get("episode_reward").sum()), "decisions": run.decisions,
+                    "base_steps": run.base_steps, "prompts": " | ".join(shown), "oracle_hits": run.oracle_hits,
+                    "stages": run.stages,
+                })
+                self.running[g] = _Running(run.index + self.stride)
+        return batch, finished
+
+    def shutdown(self) -> None:
+        """Stop the collector; the env stays open (its owner closes it)."""
+        self.collector.shutdown(close_env=False)
+
+
+def _text(value) -> str:
+    """A string entry of one env's tensordict (``NonTensorData`` or ``str``)."""
+    return value if isinstance(value, str) else str(getattr(value, "data", value))
+
+
+def _started(env: EnvBase) -> EnvBase:
+    """``env``, with its worker processes started (a ``ParallelEnv`` dispatches method calls only then)."""
+    inner = env
+    while not isinstance(inner, ParallelEnv) and hasattr(inner, "base_env"):
+        inner = inner.base_env
+    if isinstance(inner, ParallelEnv) and inner.is_closed:
+        inner.start()
+    return env

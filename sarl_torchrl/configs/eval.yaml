@@ -16,6 +16,7 @@ outer_policy:
   policy_chunk_size: 5    # base steps executed from each VLA chunk before re-querying (paper sim: 10)
 env:
   sim_backend: cpu
+  num_workers: 1            # env worker processes (TorchRL ParallelEnv)
   reward_mode: sparse
   image_size: 64
 eval:

@@ -9,19 +9,24 @@ steps/s), ``episodes.csv`` and optionally a video with the prompt written on the
 
 from __future__ import annotations
 
+import functools
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
+from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import Compose, RewardSum, StepCounter, TransformedEnv
 from tqdm import tqdm
 
-from sarl_torchrl.envs.maniskill import ManiSkillEnv
+from sarl_torchrl.envs.maniskill import ManiSkillEnv, registered_horizon
 from sarl_torchrl.envs.oracle import PROMPT_ORACLES
+from sarl_torchrl.recipes.collect import EpisodeCollector, make_workers
+from sarl_torchrl.transforms.oracle_prompt import ORACLE_PROMPT_KEY, OraclePrompt
 from sarl_torchrl.transforms.vla import VLA_PROMPT_KEY, VLATransform
 from sarl_torchrl.utils.outputs import caption, write_run, write_summary
+from sarl_torchrl.vla.base import prompts_from, set_strings
 
 METHODS = ("zero_shot", "prompt_oracle")
 
@@ -56,13 +61,100 @@ def high_level_step(cfg: DictConfig, task: str) -> int:
     return int(hls)
 
 
+class SendPrompt(TensorDictModuleBase):
+    """The prompting policies: send ``prompt`` (zero-shot: the instruction) or the text at ``from_key``
+    (the prompt oracle's, :class:`~sarl_torchrl.transforms.oracle_prompt.OraclePrompt`) to every env."""
+
+    def __init__(self, prompt: str | None = None, from_key: str | None = None):
+        super().__init__()
+        if (prompt is None) == (from_key is None):
+            raise ValueError("give a prompt or a key to read it from")
+        self.prompt, self.from_key = prompt, from_key
+        self.in_keys, self.out_keys = ([] if from_key is None else [from_key]), [VLA_PROMPT_KEY]
+
+    def forward(self, td):
+        b = int(td.batch_size.numel())
+        texts = [self.prompt] * b if self.prompt is not None else prompts_from(td.get(self.from_key), b)
+        return set_strings(td, VLA_PROMPT_KEY, texts)
+
+
+def _prompting_worker(task: str, cfg: DictConfig, reward_mode: str, image_size: int, render: bool, oracle: bool,
+                      worker: int, vla=None, on_base_step=None):
+    """One env worker of a prompting run: ManiSkillEnv -> VLATransform (prompt from the tensordict) [-> OraclePrompt]."""
+    torch.set_num_threads(int(cfg.threads))
+    base = ManiSkillEnv(task, sim_backend=cfg.env.sim_backend, reward_mode=reward_mode, image_size=image_size, slot_offset=worker)
+    vla = make_vla(cfg, int(cfg.seed)) if vla is None else vla
+    vt = VLATransform(vla, high_level_step=high_level_step(cfg, task), policy_chunk_size=int(cfg.outer_policy.policy_chunk_size),
+                      render_image=render, on_base_step=on_base_step, episode_seeded=int(cfg.seed))
+    extra = [OraclePrompt(PROMPT_ORACLES[task])] if oracle else []
+    return TransformedEnv(base, Compose(vt, *extra, StepCounter(), RewardSum()))
+
+
+def run_prompting(task: str, cfg: DictConfig, policy_of, *, reward_mode: str, image_size: int, render: bool = False,
+                  oracle: bool = False, desc: str = "") -> dict:
+    """``eval.num_evaluations`` episodes of a policy that only prompts, on the fixed evaluation layouts.
+
+    Zero-shot, the prompt oracle and ICL-VLM all run here, through the collector every method
+    uses (:class:`~sarl_torchrl.recipes.collect.EpisodeCollector`): episode ``i`` is reset with
+    seed ``EVAL_SEED_BASE + i``, the layouts every method is evaluated on, so ``sarl eval`` and
+    ``sarl train method=zero_shot`` give the same numbers. ``policy_of(instruction)`` builds the
+    policy. Returns the rows, frames (one worker: the first ``video.episodes`` episodes), the
+    VLA (of this process) and the stack's facts.
+    """
+    from .loop import EVAL_SEED_BASE
+
+    n = int(cfg.eval.num_evaluations)
+    if n < 1:
+        raise ValueError(f"eval.num_evaluations must be >= 1, got {n}")
+    workers = int(cfg.env.get("num_workers", 1))
+    frames: list = []
+    recording = {"on": False, "ep": 0}
+    vla = make_vla(cfg, int(cfg.seed))
+    if workers == 1:
+        holder = {}
+
+        def grab(sent, _next):
+            if recording["on"]:
+                frames.append(caption(holder["base"].render_frame().cpu().numpy(), f"ep {recording['ep']}  prompt: {sent[0]}"))
+
+        env = _prompting_worker(task, cfg, reward_mode, image_size, render, oracle, 0, vla=vla, on_base_step=grab)
+        holder["base"] = env.base_env
+        instruction, vt = env.base_env.instruction, env.transform[0]
+    else:
+        env = make_workers(functools.partial(_prompting_worker, task, cfg, reward_mode, image_size, render, oracle), workers)
+        instruction, vt = ManiSkillEnv(task, sim_backend=cfg.env.sim_backend).instruction, None
+    policy = policy_of(instruction)
+    videos = int(cfg.video.episodes) if bool(cfg.video.enabled) and workers == 1 else 0
+    results: dict[int, dict] = {}
+    t0 = time.perf_counter()
+    stream = EpisodeCollector(env, policy, base_seed=EVAL_SEED_BASE)
+    bar = tqdm(total=n, desc=desc or task, unit="ep")
+    try:
+        while len(results) < n:
+            i = stream.running[0].index
+            recording.update(on=i < videos, ep=i)
+            with torch.no_grad():
+                _, finished = stream.step()
+            for f in finished:
+                if f["episode_index"] < n:
+                    results[f["episode_index"]] = f
+                    bar.update(1)
+    finally:
+        bar.close()
+        stream.shutdown()
+        env.close()
+    rows = [{"episode": i, "success": results[i]["success"], "decisions": results[i]["decisions"],
+             "base_steps": results[i]["base_steps"], "return": results[i]["return"], "prompts": results[i]["prompts"],
+             **{f"stage_{k}": v for k, v in results[i]["stages"].items()}} for i in range(n)]
+    return {"rows": rows, "frames": frames, "vla": vla, "wall": time.perf_counter() - t0, "workers": workers,
+            "vla_queries": vt.num_vla_queries if vt is not None else None,
+            "policy_chunk_size": vt.policy_chunk_size if vt is not None else min(int(cfg.outer_policy.policy_chunk_size), vla.chunk_size)}
+
+
 def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
     method = cfg.method
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    n = int(cfg.eval.num_evaluations)
-    if n < 1:
-        raise ValueError(f"eval.num_evaluations must be >= 1, got {n}")
     if method == "prompt_oracle" and task not in PROMPT_ORACLES:
         raise ValueError(f"no prompt oracle for {task}; known: {sorted(PROMPT_ORACLES)}")
     seed = int(cfg.seed)
@@ -70,65 +162,30 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
     # Small per-step networks gain nothing from intra-op threads, and threads thrash when
     # several runs share the CPU (make premise runs them side by side).
     torch.set_num_threads(int(cfg.threads))
-    base = ManiSkillEnv(task, sim_backend=cfg.env.sim_backend, reward_mode=cfg.env.reward_mode, image_size=cfg.env.image_size)
-    vla = make_vla(cfg, seed)
-    hls = high_level_step(cfg, task)
-    frames: list = []
-    recording = {"on": False, "ep": 0}
-
-    def grab(sent, _next):
-        if recording["on"]:
-            frames.append(caption(base.render_frame().cpu().numpy(), f"ep {recording['ep']}  prompt: {sent[0]}"))
-
-    vt = VLATransform(vla, high_level_step=hls, policy_chunk_size=int(cfg.outer_policy.policy_chunk_size),
-                      on_base_step=grab)
-    env = TransformedEnv(base, Compose(vt, StepCounter(), RewardSum()))
-    env.set_seed(seed)
-    rows = []
-    base_total, t0 = 0, time.perf_counter()
-    want_video = bool(cfg.video.enabled)
-    try:
-        for ep in tqdm(range(n), desc=f"{method} {cfg.vla.name} {task}", unit="ep"):
-            td = env.reset()
-            sequence = [base.instruction] if method == "zero_shot" else PROMPT_ORACLES[task](base.unwrapped)
-            ever = {k: False for k in base.stage_names}
-            decisions, steps, sent = 0, 0, []
-            recording.update(on=want_video and ep < int(cfg.video.episodes), ep=ep)
-            while True:
-                prompt = sequence[min(decisions, len(sequence) - 1)]
-                sent.append(prompt)
-                td.set_non_tensor(VLA_PROMPT_KEY, prompt)  # the prompt travels in the tensordict
-                td = env.step(td)
-                nxt = td["next"]
-                decisions += 1
-                steps += int(nxt["base_steps"])
-                for k in ever:
-                    ever[k] |= bool(nxt["stages", k].any())
-                if bool(nxt["done"].all()):
-                    break
-                td = nxt
-            base_total += steps
-            rows.append({"episode": ep, "success": bool(nxt["success"].all()), "decisions": decisions, "base_steps": steps,
-                         "return": float(nxt["episode_reward"].sum()), "prompts": " | ".join(sent),
-                         **{f"stage_{k}": v for k, v in ever.items()}})
-    finally:
-        env.close()
-    wall = time.perf_counter() - t0
+    oracle = method == "prompt_oracle"
+    policy_of = (lambda _i: SendPrompt(from_key=ORACLE_PROMPT_KEY)) if oracle else (lambda instruction: SendPrompt(instruction))
+    run = run_prompting(task, cfg, policy_of, reward_mode=cfg.env.reward_mode, image_size=int(cfg.env.image_size),
+                        oracle=oracle, desc=f"{method} {cfg.vla.name} {task}")
+    rows, wall = run["rows"], run["wall"]
+    base_total = sum(r["base_steps"] for r in rows)
+    stage_names = [k[len("stage_"):] for k in rows[0] if k.startswith("stage_")]
     rate = float(np.mean([r["success"] for r in rows]))
     summary = {
-        "command": "eval", "task": task, "method": method, "seed": seed, "episodes": n,
-        "evals": [{"episode": 0, "success_rate": rate, "num_evaluations": n}],
+        "command": "eval", "task": task, "method": method, "seed": seed, "episodes": len(rows),
+        "evals": [{"episode": 0, "success_rate": rate, "num_evaluations": len(rows)}],
         "final_success_rate": rate,
-        "vla": cfg.vla.name, "vla_checkpoint": vla.checkpoint_digest,
-        "high_level_step": hls, "policy_chunk_size": vt.policy_chunk_size, "horizon": base.max_episode_steps,
-        "stage_rates_at_decision_ends": {k: float(np.mean([r[f"stage_{k}"] for r in rows])) for k in base.stage_names},
+        "vla": cfg.vla.name, "vla_checkpoint": run["vla"].checkpoint_digest,
+        "high_level_step": high_level_step(cfg, task), "policy_chunk_size": run["policy_chunk_size"],
+        "horizon": registered_horizon(task),
+        "stage_rates_at_decision_ends": {k: float(np.mean([r[f"stage_{k}"] for r in rows])) for k in stage_names},
         "mean_decisions": float(np.mean([r["decisions"] for r in rows])),
         "mean_base_steps": float(np.mean([r["base_steps"] for r in rows])),
-        "vla_queries": vt.num_vla_queries, "base_steps": base_total,
+        "vla_queries": run["vla_queries"], "base_steps": base_total, "env_workers": run["workers"],
         "wall_time_s": wall, "base_steps_per_s": base_total / wall,
+        "layouts": "evaluation layouts: episode i reset with seed EVAL_SEED_BASE + i, as in every method's evaluation",
         "prompt_sequence_example": rows[0]["prompts"],
     }
-    return write_run(out, summary, rows, frames, fps=int(cfg.video.fps))
+    return write_run(out, summary, rows, run["frames"], fps=int(cfg.video.fps))
 
 
 def run(cfg: DictConfig) -> dict:

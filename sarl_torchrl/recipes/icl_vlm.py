@@ -7,32 +7,62 @@
   decomposes the task but has no grounding in what the VLA does with its words.
 - **Zero-shot** (``method=zero_shot``): the task instruction at every decision.
 
-Both run in the same harness as the learners: ``eval.num_evaluations`` episodes on the fixed
-evaluation layouts (``EVAL_SEED_BASE + i``) through the same VLATransform. Having nothing to
+Both run in the harness of ``sarl eval`` (:func:`~sarl_torchrl.recipes.eval.run_prompting`, the
+TorchRL collector every method uses, ``env.num_workers`` workers): ``eval.num_evaluations``
+episodes on the fixed evaluation layouts (``EVAL_SEED_BASE + i``) through the same
+VLATransform, so zero-shot here equals ``sarl eval method=zero_shot``. Having nothing to
 train, a run is one evaluation at episode 0; comparison plots draw it as a flat line.
 Writes ``summary.json``, ``episodes.csv`` and (``video.enabled``) ``video.mp4``.
 """
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
-from torchrl.envs import Compose, RewardSum, StepCounter, TransformedEnv
-from torchrl.envs.utils import step_mdp
-from tqdm import tqdm
+from tensordict.nn import TensorDictModuleBase
 
-from ..envs.maniskill import OBJECTS_KEY, ManiSkillEnv
-from ..transforms.vla import IMAGE_KEY, STATE_KEY, VLA_PROMPT_KEY, VLATransform
-from ..utils.outputs import caption, write_run
+from ..envs.maniskill import OBJECTS_KEY, registered_horizon
+from ..transforms.vla import IMAGE_KEY, STATE_KEY, VLA_PROMPT_KEY
+from ..utils.outputs import write_run
+from ..vla.base import set_strings
 from ..vlm.base import Scene, Turn
-from .eval import high_level_step, make_vla
-from .loop import EVAL_SEED_BASE
+from .eval import SendPrompt, high_level_step, run_prompting
 
 METHODS = ("icl_vlm", "zero_shot")
+
+
+class ICLPolicy(TensorDictModuleBase):
+    """ICL-VLM as a policy: per env, the VLM picks the next command from the instruction, the
+    current observation and that episode's earlier (image, command) turns."""
+
+    def __init__(self, vlm, instruction: str):
+        super().__init__()
+        self.vlm, self.instruction = vlm, instruction
+        self.in_keys, self.out_keys = [STATE_KEY, OBJECTS_KEY, "episode_index"], [VLA_PROMPT_KEY]
+        self._turns: dict[int, tuple[int, list[Turn]]] = {}  # env -> (episode index, its turns)
+
+    def forward(self, td):
+        b = int(td.batch_size.numel())
+        episode = td.get("episode_index").reshape(-1)
+        objects = td.get(OBJECTS_KEY).reshape(b, *td.get(OBJECTS_KEY).shape[-2:])
+        state = td.get(STATE_KEY).reshape(b, -1)
+        image = td.get(IMAGE_KEY, None)
+        image = None if image is None else image.reshape(b, *image.shape[-3:])
+        prompts = []
+        for i in range(b):
+            e = int(episode[i])
+            if self._turns.get(i, (None,))[0] != e:
+                self._turns[i] = (e, [])  # a new episode: no history
+            history = self._turns[i][1]
+            frame = None if image is None else image[i]
+            scene = Scene(objects[i], state[i])
+            prompt = self.vlm.next_prompt(frame, self.instruction, history, scene=scene)
+            history.append(Turn(prompt, frame, scene))
+            prompts.append(prompt)
+        return set_strings(td, VLA_PROMPT_KEY, prompts)
 
 
 class PromptingRun:
@@ -45,75 +75,31 @@ class PromptingRun:
         self.out, self.task, self.seed = Path(cfg.out), cfg.task, int(cfg.seed)
         torch.manual_seed(self.seed)
         torch.set_num_threads(int(cfg.threads))
-        self.base = ManiSkillEnv(self.task, sim_backend=cfg.env.sim_backend, reward_mode="sparse",
-                                 image_size=int(cfg.outer_policy.image_resolution[0]))
-        self.hls = high_level_step(cfg, self.task)
-        self.vla = make_vla(cfg, self.seed)
         self.vlm = None
         if self.method == "icl_vlm":
             from .sarl import make_vlm
 
             self.vlm = make_vlm(cfg, self.seed)
-        self.frames: list = []
-        self.recording = {"on": False, "label": ""}
-        # A real VLM reads the image; the scripted one perceives the scene rows instead.
-        render = self.vlm is not None and cfg.vlm.name != "scene"
-        self.vt = VLATransform(self.vla, high_level_step=self.hls,
-                               policy_chunk_size=int(cfg.outer_policy.policy_chunk_size), render_image=render,
-                               on_base_step=self._grab)
-        self.env = TransformedEnv(self.base, Compose(self.vt, StepCounter(), RewardSum()))
-
-    def _grab(self, sent, _next):
-        if self.recording["on"]:
-            self.frames.append(caption(self.base.render_frame().cpu().numpy(), f"{self.recording['label']}  prompt: {sent[0]}"))
-
-    def choose(self, td, history: list[Turn]) -> str:
-        if self.vlm is None:
-            return self.base.instruction
-        objects = td.get(OBJECTS_KEY)
-        scene = Scene(objects.reshape(-1, objects.shape[-1]), td.get(STATE_KEY).reshape(-1))
-        image = td.get(IMAGE_KEY, None)
-        prompt = self.vlm.next_prompt(image, self.base.instruction, history, scene=scene)
-        history.append(Turn(prompt, image, scene))
-        return prompt
 
     def run(self) -> dict:
-        n = int(self.cfg.eval.num_evaluations)
-        if n < 1:
-            raise ValueError(f"eval.num_evaluations must be >= 1, got {n}")
-        rows, t0, steps_total = [], time.perf_counter(), 0
-        try:
-            for i in tqdm(range(n), desc=f"{self.method} {self.task}", unit="ep"):
-                self.env.set_seed(EVAL_SEED_BASE + i)
-                td = self.env.reset()
-                self.recording.update(on=bool(self.cfg.video.enabled) and i < int(self.cfg.video.episodes), label=f"eval ep {i}")
-                history: list[Turn] = []
-                sent, steps = [], 0
-                while True:
-                    sent.append(self.choose(td, history))
-                    td.set_non_tensor(VLA_PROMPT_KEY, sent[-1])  # the prompt travels in the tensordict
-                    td = self.env.step(td)
-                    steps += int(td["next", "base_steps"])
-                    if bool(td["next", "done"].all()):
-                        break
-                    td = step_mdp(td)
-                steps_total += steps
-                rows.append({"episode": i, "success": bool(td["next", "success"].all()), "decisions": len(sent),
-                             "base_steps": steps, "prompts": " | ".join(sent)})
-        finally:
-            self.recording["on"] = False
-            self.env.close()
-        wall = time.perf_counter() - t0
+        cfg = self.cfg
+        # A real VLM reads the image; the scripted one perceives the scene rows instead.
+        render = self.vlm is not None and cfg.vlm.name != "scene"
+        policy_of = (lambda instruction: ICLPolicy(self.vlm, instruction)) if self.vlm is not None else SendPrompt
+        run = run_prompting(self.task, cfg, policy_of, reward_mode="sparse", image_size=int(cfg.outer_policy.image_resolution[0]),
+                            render=render, desc=f"{self.method} {self.task}")
+        rows, n = run["rows"], len(run["rows"])
         rate = float(np.mean([r["success"] for r in rows]))
         summary = {
             "command": "train", "task": self.task, "method": self.method, "seed": self.seed, "episodes": 0,
             "evals": [{"episode": 0, "env_steps": 0, "success_rate": rate, "num_evaluations": n}],
             "final_success_rate": rate, "learns": False,
-            "vla": self.cfg.vla.name, "vla_checkpoint": self.vla.checkpoint_digest, "vlm": self.cfg.vlm.name if self.vlm is not None else None,
+            "vla": cfg.vla.name, "vla_checkpoint": run["vla"].checkpoint_digest, "vlm": cfg.vlm.name if self.vlm is not None else None,
             "vlm_calls": {"total": self.vlm.num_calls if self.vlm is not None else 0, "in_td_updates": 0},
-            "high_level_step": self.hls, "horizon": int(self.base.max_episode_steps),
-            "mean_decisions": float(np.mean([r["decisions"] for r in rows])), "eval_base_steps": steps_total,
-            "prompt_sequence_example": rows[0]["prompts"], "wall_time_s": wall,
-            "config": OmegaConf.to_container(self.cfg, resolve=True),
+            "high_level_step": high_level_step(cfg, self.task), "horizon": registered_horizon(self.task), "env_workers": run["workers"],
+            "mean_decisions": float(np.mean([r["decisions"] for r in rows])),
+            "eval_base_steps": sum(r["base_steps"] for r in rows),
+            "prompt_sequence_example": rows[0]["prompts"], "wall_time_s": run["wall"],
+            "config": OmegaConf.to_container(cfg, resolve=True),
         }
-        return write_run(self.out, summary, rows, self.frames, fps=int(self.cfg.video.fps))
+        return write_run(self.out, summary, rows, run["frames"], fps=int(cfg.video.fps))

@@ -6,6 +6,8 @@ transitions as the same seeds and prompts run one after another in this process.
 
 import functools
 
+import pytest
+
 import torch
 from torchrl.envs import ParallelEnv, TransformedEnv
 from torchrl.envs.utils import step_mdp
@@ -58,3 +60,45 @@ def test_two_workers_equal_the_same_seeds_run_one_after_another():
                 td = step_mdp(td)
         finally:
             env.close()
+
+
+# ---------------------------------------------------------------- the recipes on 2 workers
+TINY = ["task=SARL-PlaceCubeOnPlate-v1", "train.num_episodes=4", "train.learning_starts=2", "train.multi_grad_step=2",
+        "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=8", "eval.eval_every=4", "eval.num_evaluations=2",
+        "logger.wandb=false", "threads=1", "video.enabled=false"]
+
+
+def _csv(path):
+    import csv
+
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_sarl_eval_on_two_workers_equals_one(tmp_path):
+    """The same episodes (layouts, FlowVLA's sampling), whichever worker plays them."""
+    from sarl_torchrl.cli import main
+
+    args = ["eval", "method=zero_shot", "vla=flow", "task=SARL-PlaceCubeOnPlate-v1", "eval.num_evaluations=3", "video.enabled=false"]
+    assert main([*args, "env.num_workers=1", f"out={tmp_path / 'one'}"]) == 0
+    assert main([*args, "env.num_workers=2", f"out={tmp_path / 'two'}"]) == 0
+    one, two = _csv(tmp_path / "one" / "episodes.csv"), _csv(tmp_path / "two" / "episodes.csv")
+    assert len(one) == 3 and one == two
+
+
+@pytest.mark.parametrize("method", ["sarl", "dsrl"])
+def test_train_on_two_workers(tmp_path, method):
+    import json
+
+    from sarl_torchrl.cli import main
+
+    out = tmp_path / method
+    assert main(["train", f"method={method}", *TINY, "env.num_workers=2", f"out={out}"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    rows = _csv(out / "episodes.csv")
+    assert s["episodes"] == 4 and len(rows) == 4
+    assert sorted(int(r["episode_index"]) for r in rows) == [0, 1, 2, 3]
+    assert [r["mode"] for r in sorted(rows, key=lambda r: int(r["episode_index"]))] == ["random"] * 2 + ["policy"] * 2
+    # Every finished episode's decisions are in the buffer (plus those of episodes still running at the end).
+    assert s["transitions"] >= sum(int(r["decisions"]) for r in rows)
+    assert s["grad_steps"] > 0 and [e["episode"] for e in s["evals"]] == [4]

@@ -79,10 +79,11 @@ def compare(ref: Path, run: Path) -> dict[str, bool]:
     a, b = (json.loads((d / "summary.json").read_text()) for d in (ref, run))
     strip = lambda s: {k: v for k, v in s.items() if k not in UNCOMPARED and k != "config"}  # noqa: E731
     sa, sb = (torch.load(d / "checkpoint" / "state.pt", weights_only=True) for d in (ref, run))
-    buf_a, buf_b = sa["buffer"]["_storage"]["_storage"], sb["buffer"]["_storage"]["_storage"]
+    buf_a, buf_b = sa["buffer"]["state"]["_storage"]["_storage"], sb["buffer"]["state"]["_storage"]["_storage"]
     n = sa["buffer_len"]
     fa, fb = _leaves(buf_a), _leaves(buf_b)
-    same_buffer = n == sb["buffer_len"] and fa.keys() == fb.keys() and all(torch.equal(fa[k][:n], fb[k][:n]) for k in fa)
+    same_buffer = (n == sb["buffer_len"] and fa.keys() == fb.keys() and all(torch.equal(fa[k][:n], fb[k][:n]) for k in fa)
+                   and sa["buffer"]["texts"] == sb["buffer"]["texts"])
     la, lb = sa["learner"]["loss"], sb["learner"]["loss"]
     return {
         "summary": strip(a) == strip(b),

@@ -70,16 +70,19 @@ def test_replay_buffer_and_learner_are_identical(runs):
         assert states[name]["learner"]["space"] == ref["learner"]["space"], name
         assert states[name]["rng"]["torch"].equal(ref["rng"]["torch"]), name
     from sarl_torchrl.data import make_replay_buffer
+    from sarl_torchrl.data.replay import load_buffer_state
 
     buffers = {}
     for name, state in states.items():
         rb = make_replay_buffer(100, 8)
-        rb.load_state_dict(state["buffer"])
+        load_buffer_state(rb, state["buffer"])
         buffers[name] = rb[: len(rb)]
+        assert buffers[name].get(("next", "prompt")).tolist() == state["buffer"]["texts"]["next/prompt"]
     assert len(buffers["rare"]) == int(json.loads((runs["rare"] / "summary.json").read_text())["transitions"])
     for name in ("often", "often_greedy"):
         assert sorted(buffers[name].keys(True, True), key=str) == sorted(buffers["rare"].keys(True, True), key=str)
-        assert (buffers[name] == buffers["rare"]).all(), name
+        assert (buffers[name].exclude(("next", "prompt")) == buffers["rare"].exclude(("next", "prompt"))).all(), name
+        assert buffers[name].get(("next", "prompt")).tolist() == buffers["rare"].get(("next", "prompt")).tolist(), name
 
 
 def test_grow_cache_lets_evaluation_prompts_join_the_cache(tmp_path):

@@ -5,6 +5,7 @@ import torch
 from tensordict import TensorDict
 
 from sarl_torchrl.data import make_replay_buffer, transition
+from sarl_torchrl.data.replay import buffer_state, load_buffer_state
 
 
 def step_td(i: int) -> TensorDict:
@@ -14,13 +15,14 @@ def step_td(i: int) -> TensorDict:
         "next": {"observation": {"state": torch.full((8,), i + 1.0), "objects": torch.zeros(2, 12)},
                  "reward": torch.tensor([float(i)]), "done": torch.tensor([False]), "terminated": torch.tensor([False]),
                  "truncated": torch.tensor([False]), "action_mask": torch.tensor([False, True, True, False]),
-                 "episode_reward": torch.tensor([1.0])}}, [])
+                 "episode_reward": torch.tensor([1.0]), "prompt": f"prompt {i}"}}, [])
 
 
 def test_transition_keeps_the_next_candidate_mask_and_drops_logs():
     t = transition(step_td(3), "policy")
     assert t["next", "action_mask"].tolist() == [False, True, True, False]
     assert t["collected_by"].item() == 1 and "prompt" not in t.keys() and ("next", "episode_reward") not in t.keys(True)
+    assert t["next", "prompt"] == "prompt 3"  # the text the VLA was sent
     with pytest.raises(KeyError, match="SemanticActionSpace"):
         transition(step_td(0).exclude(("next", "action_mask")), "policy")
     with pytest.raises(ValueError):
@@ -30,16 +32,24 @@ def test_transition_keeps_the_next_candidate_mask_and_drops_logs():
 @pytest.mark.parametrize("storage", ["memory", "memmap"])
 def test_sample_and_dumps_loads_roundtrip(tmp_path, storage):
     rb = make_replay_buffer(100, batch_size=16, storage=storage, scratch_dir=tmp_path / "mm")
+    text = storage == "memory"  # memmap storage keeps one string per key, so the runs leave the text out there
     for i in range(10):
-        rb.extend(transition(step_td(i), "random").unsqueeze(0))
+        rb.extend(transition(step_td(i), "random", text=text).unsqueeze(0))
     b = rb.sample()
     assert b.batch_size == (16,) and b["next", "action_mask"].shape == (16, 4)
     assert torch.equal(b["next", "observation", "state"], b["observation", "state"] + 1)
-    rb.dumps(tmp_path / "saved")
+    # A checkpoint's round trip (torch.save, weights_only load) keeps tensors and prompt texts.
+    torch.save(buffer_state(rb), tmp_path / "state.pt")
     rb2 = make_replay_buffer(100, batch_size=16, storage=storage, scratch_dir=tmp_path / "mm2")
-    rb2.loads(tmp_path / "saved")
+    load_buffer_state(rb2, torch.load(tmp_path / "state.pt", weights_only=True))
     assert len(rb2) == 10
     assert torch.equal(rb2[:]["next", "reward"], rb[:]["next", "reward"])
+    if not text:
+        assert ("next", "prompt") not in rb2[:].keys(True)
+        return
+    assert rb2[:].get(("next", "prompt")).tolist() == [f"prompt {i}" for i in range(10)]
+    b = rb2.sample()
+    assert b.get(("next", "prompt")).tolist() == [f"prompt {int(r)}" for r in b["next", "reward"].flatten()]
 
 
 def test_bad_buffer_arguments():

@@ -72,6 +72,7 @@ RULES: tuple[Rule, ...] = (
          _one_of("sparse", "stage_progress", "dense", "normalized_dense"), "shaped", RUNS),
     Rule("env.stage_bonus", "a number >= 0", _nonneg_float, "-1", RUNS),
     Rule("env.num_workers", "an integer >= 1", _int(1), "0", RUNS),
+    Rule("env.num_envs", "an integer >= 1", _int(1), "0", TRAIN),
     Rule("train.num_episodes", "an integer >= 0", _int(0), "-5", TRAIN),
     Rule("train.learning_starts", "an integer >= 0", _int(0), "-1", TRAIN),
     Rule("train.multi_grad_step", "an integer >= 0", _int(0), "-1", TRAIN),
@@ -122,6 +123,7 @@ CROSS_CHECKS = (
     ("sac.critic_reduction", "min for method=dsrl or residual (TorchRL's SACLoss)", "mean"),
     ("train.human_demos", "0 for method=dsrl (it cannot ingest action demos)", "1"),
     ("env.num_workers", "1 with train.human_demos > 0 (demos run in this process)", "2"),
+    ("env.num_envs", "1 unless env.sim_backend=gpu (ManiSkill's CPU sim runs one env per process)", "4"),
     ("vla", "a VLA with an initial noise (flow) for method=dsrl", "skill"),
 )
 
@@ -169,6 +171,11 @@ def validate(cfg: DictConfig, command: str) -> None:
     if method == "dsrl" and int(cfg.train.human_demos) > 0:
         raise ConfigError("train.human_demos must be 0 for method=dsrl: DSRL learns over the VLA's noise and cannot "
                           "ingest action demos (paper Section 5)")
+    if method is not None and int(cfg.env.get("num_envs", 1)) > 1 and cfg.env.sim_backend != "gpu":
+        raise ConfigError(f"env.num_envs={cfg.env.num_envs} is not allowed with env.sim_backend={cfg.env.sim_backend}: "
+                          "ManiSkill's CPU sim runs one env per process (use env.num_workers, or env.sim_backend=gpu)")
+    if method is not None and int(cfg.env.get("num_envs", 1)) > 1 and int(cfg.train.get("human_demos", 0)) > 0:
+        raise ConfigError("train.human_demos > 0 needs env.num_envs=1: demo episodes run one env")
     if method is not None and int(cfg.train.get("human_demos", 0)) > 0 and int(cfg.env.get("num_workers", 1)) > 1:
         raise ConfigError(f"env.num_workers={cfg.env.num_workers} is not allowed with train.human_demos="
                           f"{cfg.train.human_demos}: demo episodes run in the learner's process (use env.num_workers=1)")

@@ -73,6 +73,7 @@ eval:
 env:
   sim_backend: cpu
   num_workers: 1            # env worker processes (TorchRL ParallelEnv); the prompt cache, VLM and learner stay in this one
+  num_envs: 1               # sims per worker: > 1 needs sim_backend=gpu (ManiSkill's batched GPU sim; untested here, no GPU)
   reward_mode: sparse       # sparse (success) | stage_progress (+ stage_bonus per stage a decision completes) | dense | normalized_dense
   stage_bonus: 1.0
 logger:

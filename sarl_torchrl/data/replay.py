@@ -6,11 +6,14 @@ decision, reduced to tensors: the observation (proprio, object rows and, for pix
 64x64 image), ``"action"`` (the cache slot), ``"action_mask"`` (the candidates it was chosen
 from) and under ``"next"`` the next observation, ``"reward"`` (summed over the decision's base
 steps), ``"done"``/``"terminated"``/``"truncated"`` and the next ``"action_mask"``. Plus
-``"collected_by"`` (0 random, 1 policy, 2 demo) for bookkeeping.
+``"collected_by"`` (0 random, 1 policy, 2 demo) for bookkeeping, and ``("next", "prompt")``, the
+prompt *text* the VLA was sent (so a buffer is readable without the cache it was filled under; in
+memory storage only: TorchRL's memory-mapped storage keeps one string per key, not one per row).
 
 Storage is TorchRL's: in memory (``LazyTensorStorage``) or memory-mapped on disk
-(``LazyMemmapStorage``, for image buffers that outgrow RAM); ``rb.dumps(dir)`` /
-``rb.loads(dir)`` persist it for resume.
+(``LazyMemmapStorage``, for image buffers that outgrow RAM). :func:`buffer_state` /
+:func:`load_buffer_state` persist it for resume: TorchRL's storage ``state_dict`` drops string
+entries (measured, torchrl 0.14: they come back as empty tensordicts), so the texts travel beside it.
 """
 
 from __future__ import annotations
@@ -25,18 +28,21 @@ from torchrl.data.replay_buffers.samplers import RandomSampler
 OBS_KEYS = (("observation", "state"), ("observation", "objects"), ("observation", "image"))
 TRANSITION_KEYS = (*OBS_KEYS, "action", "action_mask", "collected_by",
                    *[("next", k) for k in OBS_KEYS],
-                   ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"), ("next", "action_mask"))
+                   ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"), ("next", "action_mask"),
+                   ("next", "prompt"))
+TEXT_KEYS = (("next", "prompt"),)
 COLLECTED_BY = {"random": 0, "policy": 1, "demo": 2}
 
 
-def transition(step: TensorDictBase, collected_by: str) -> TensorDictBase:
-    """The stored part of one env step's tensordict (the one holding ``"next"``)."""
+def transition(step: TensorDictBase, collected_by: str, text: bool = True) -> TensorDictBase:
+    """The stored part of one env step's tensordict (the one holding ``"next"``); ``text=False``
+    leaves out the prompt text (TorchRL's memory-mapped storage keeps one string per key, not one per row)."""
     if collected_by not in COLLECTED_BY:
         raise ValueError(f"collected_by must be one of {sorted(COLLECTED_BY)}")
     missing = [k for k in ("action", "action_mask", ("next", "action_mask"), ("next", "reward")) if k not in step.keys(True)]
     if missing:
         raise KeyError(f"step tensordict lacks {missing} (is SemanticActionSpace in the env?)")
-    out = step.select(*TRANSITION_KEYS, strict=False).clone()
+    out = step.select(*(k for k in TRANSITION_KEYS if text or k not in TEXT_KEYS), strict=False).clone()
     out.set("collected_by", torch.full(step.batch_size, COLLECTED_BY[collected_by], dtype=torch.long))
     return out
 
@@ -52,3 +58,33 @@ def make_replay_buffer(capacity: int, batch_size: int, storage: str = "memory", 
     else:
         raise ValueError(f"storage must be 'memory' or 'memmap', got {storage!r}")
     return TensorDictReplayBuffer(storage=store, sampler=RandomSampler(), batch_size=batch_size)
+
+
+def buffer_state(rb: TensorDictReplayBuffer) -> dict:
+    """The buffer's ``state_dict`` plus its string entries (see the module docstring)."""
+    n = len(rb)
+    texts = {}
+    if n:
+        stored = rb.storage[:n]
+        for key in TEXT_KEYS:
+            if key in stored.keys(True):
+                texts["/".join(key)] = list(stored.get(key).tolist())
+    return {"state": rb.state_dict(), "texts": texts}
+
+
+def load_buffer_state(rb: TensorDictReplayBuffer, saved: dict) -> None:
+    """Restore a :func:`buffer_state` into ``rb``, string entries included."""
+    from ..vla.base import set_strings
+
+    rb.load_state_dict(saved["state"])
+    store = rb.storage._storage
+    for name, texts in saved["texts"].items():
+        key = tuple(name.split("/"))
+        locked = store.is_locked  # a memory-mapped storage is
+        if locked:
+            store.unlock_()
+        if key in store.keys(True):
+            store.del_(key)
+        set_strings(store, key, texts + [""] * (store.shape[0] - len(texts)))
+        if locked:
+            store.lock_()

@@ -15,6 +15,17 @@ hyperparameters"), which lives here once:
 - every ``train.checkpoint_every`` episodes a crash-safe checkpoint (learner, optimizers, buffer,
   method state, RNGs, progress); ``resume=true`` continues from it.
 
+A TorchRL collector drives every decision (:mod:`.collect`): ``env.num_workers`` env worker
+processes (or the one stack in this process), one decision of each env per batch, the envs
+playing the scheduled episodes ``seed * TRAIN_SEED_STRIDE + e``; the loop stores each batch,
+takes ``multi_grad_step`` gradient steps per new on-policy transition, and counts finished
+episodes for the schedule above. With one worker this is exactly the paper's
+decision-by-decision order. With several, an episode's randomness is the schedule's (its
+layout and the VLA's sampling) but the policy that acts in it is whatever the learner is at
+that decision; a resume restarts the episodes in progress at the checkpoint (the decisions they
+had taken stay in the buffer; with one worker a checkpoint falls between episodes, so nothing
+is restarted and a resumed run equals an uninterrupted one).
+
 Evaluation in isolation: evaluation episodes run in their own env stack (their own ManiSkill
 sim, transforms and, for SARL, a copy of the prompt cache with a fork of the VLM and fresh refresh
 clocks), and under their own random streams (torch, numpy, Python and the VLA's generator are
@@ -47,6 +58,7 @@ from torchrl.envs.utils import ExplorationType
 from tqdm import tqdm
 
 from ..configs.checks import validate
+from ..data.replay import buffer_state, load_buffer_state
 from ..envs.maniskill import ManiSkillEnv
 from ..utils.failpoints import failpoint
 from ..utils.outputs import caption, write_csv, write_summary, write_video
@@ -59,17 +71,20 @@ EVAL_SEED_BASE = 7_000_000
 DEMO_SEED_BASE = 9_000_000
 
 
-def make_base_env(cfg: DictConfig, slot_offset: int = 0) -> ManiSkillEnv:
-    """The run's ManiSkillEnv (a stage-progress reward is computed on top of the sparse one)."""
+def make_base_env(cfg: DictConfig, worker: int = 0) -> ManiSkillEnv:
+    """The run's ManiSkillEnv (a stage-progress reward is computed on top of the sparse one):
+    ``env.num_envs`` sims in one process (ManiSkill's GPU sim batches them), as worker ``worker``."""
     reward = "sparse" if cfg.env.reward_mode == "stage_progress" else cfg.env.reward_mode
-    return ManiSkillEnv(cfg.task, sim_backend=cfg.env.sim_backend, reward_mode=reward,
-                        image_size=int(cfg.outer_policy.image_resolution[0]), slot_offset=slot_offset)
+    n = int(cfg.env.get("num_envs", 1))
+    # device="cpu": the tensordicts live where the learner and the VLA do (a GPU sim's tensors are moved).
+    return ManiSkillEnv(cfg.task, num_envs=n, sim_backend=cfg.env.sim_backend, reward_mode=reward,
+                        image_size=int(cfg.outer_policy.image_resolution[0]), slot_offset=worker * n, device="cpu")
 
 
 def build_worker(run_cls: type, cfg: DictConfig, evaluation: bool, worker: int):
     """Env worker ``worker``'s stack, in its own process: its ManiSkillEnv, its VLA, ``run_cls``'s worker transforms."""
     torch.set_num_threads(int(cfg.threads))
-    base = make_base_env(cfg, slot_offset=worker)
+    base = make_base_env(cfg, worker=worker)
     vla = make_vla(cfg, int(cfg.seed))
     return TransformedEnv(base, Compose(*run_cls.worker_transforms(cfg, base, vla, evaluation)))
 
@@ -306,7 +321,7 @@ class OuterLoopRun:
     def save(self) -> None:
         """One file, written atomically: learner, optimizers, buffer, acting state, RNGs, progress."""
         state = {
-            "learner": self.learner_state(), "rng": self.rng_state(), "buffer": self.rb.state_dict(),
+            "learner": self.learner_state(), "rng": self.rng_state(), "buffer": buffer_state(self.rb),
             "progress": {"episode": self.episode, "demos_done": self.demos_done, "offline_done": self.offline_done,
                          "grad_steps": self.grad_steps, "env_steps": self.env_steps,
                          "vlm_calls_in_updates": self.vlm_calls_in_updates, "next_index": self.next_index,
@@ -322,7 +337,7 @@ class OuterLoopRun:
         self.load_learner_state(state["learner"])
         self.set_rng_state(state["rng"])
         if state["buffer_len"]:
-            self.rb.load_state_dict(state["buffer"])
+            load_buffer_state(self.rb, state["buffer"])
         if len(self.rb) != state["buffer_len"]:
             raise RunDirError(f"checkpoint {path}: buffer has {len(self.rb)} transitions, expected {state['buffer_len']}")
         p = state["progress"]

@@ -76,7 +76,9 @@ class SARLRun(OuterLoopRun):
                           render_image=op.obs == "pixels", on_base_step=on_base_step, episode_seeded=int(cfg.seed))
         extra = [StageProgressReward(base.stage_names, float(cfg.env.stage_bonus))] if cfg.env.reward_mode == "stage_progress" else []
         # Training's candidate diagnostic: the prompt the oracle sequence would send (read in the worker).
-        oracle = [OraclePrompt(PROMPT_ORACLES[cfg.task])] if cfg.task in PROMPT_ORACLES and not evaluation else []
+        # (One-env workers only: with a batched GPU sim the diagnostic is off.)
+        one = int(cfg.env.get("num_envs", 1)) == 1
+        oracle = [OraclePrompt(PROMPT_ORACLES[cfg.task])] if cfg.task in PROMPT_ORACLES and not evaluation and one else []
         return [vt, *extra, *oracle, StepCounter(), RewardSum()]
 
     def outer_transforms(self, evaluation):
@@ -114,7 +116,7 @@ class SARLRun(OuterLoopRun):
         return self.learner.learn(batch)
 
     def store(self, td, mode):
-        self.rb.extend(transition(td, mode).unsqueeze(0))
+        self.rb.extend(transition(td, mode, text=self.cfg.train.buffer_storage == "memory").unsqueeze(0))
 
     def episode_extras(self, finished):
         hits = finished["oracle_hits"]  # per decision: was the oracle's prompt a candidate?
@@ -151,6 +153,8 @@ class SARLRun(OuterLoopRun):
             raise ValueError(f"train.human_demos needs an operator prompt sequence for {self.task} (envs/oracle.py)")
         trans, ok = collect_demos(self.env, self.space, lambda i: self.oracle(self.base.unwrapped), n, lambda i: DEMO_SEED_BASE + i)
         for t in trans:
+            if self.cfg.train.buffer_storage != "memory":
+                t = t.exclude(("next", "prompt"))  # memmap keeps no per-row text (data/replay.py)
             self.rb.extend(t.unsqueeze(0))
         self.demo_successes = ok
 

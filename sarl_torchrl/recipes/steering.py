@@ -65,8 +65,9 @@ class SteeringRun(OuterLoopRun):
         self.rb = make_replay_buffer(int(tr.buffer_size), int(sac.batch_size), storage=str(tr.buffer_storage),
                                      scratch_dir=self.out / "buffer_memmap")
         obs = [STATE_KEY, OBJECTS_KEY] + ([IMAGE_KEY] if self.pixels else []) + ([CHUNK_KEY] if extra else [])
+        text = [("next", "prompt")] if tr.buffer_storage == "memory" else []  # memmap: one string per key (data/replay.py)
         self.keys = [*obs, "action", *[("next", k) for k in obs],
-                     ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated")]
+                     ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"), *text]
 
     # ------------------------------------------------------------------ hooks
     @staticmethod

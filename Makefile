@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results compare-results clean
+.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results compare-results clean
 
 setup: $(STAMP) vulkan
 
@@ -73,6 +73,18 @@ sarl-results: setup
 	  env.reward_mode=stage_progress $(SARL_EVAL) out=$(SARL_RESULTS)/pixels/SARL-RightPlateAndBin-v1/seed0
 	rm -rf $(SARL_RESULTS)/*/*/*/checkpoint $(SARL_RESULTS)/*/*/*/logs
 	$(BIN)/python scripts/sarl_table.py $(SARL_RESULTS)
+
+# SARL with 1 and 2 env workers (issue 18): the same run, RightPlateAndBin, 3 seeds each. The
+# seed-0 pair runs alone (its wall times are the comparison); the rest two at a time.
+MANY := docs/results/many_envs
+MANY_ARGS := task=SARL-RightPlateAndBin-v1 env.reward_mode=stage_progress $(SARL_EVAL) video.enabled=false
+many-envs-results: setup
+	for w in 1 2; do $(BIN)/sarl train $(MANY_ARGS) seed=0 env.num_workers=$$w out=$(MANY)/w$$w-s0 resume=true || exit 1; done
+	$(BIN)/sarl train $(MANY_ARGS) seed=1 env.num_workers=1 out=$(MANY)/w1-s1 resume=true & \
+	$(BIN)/sarl train $(MANY_ARGS) seed=2 env.num_workers=1 out=$(MANY)/w1-s2 resume=true; wait
+	for s in 1 2; do $(BIN)/sarl train $(MANY_ARGS) seed=$$s env.num_workers=2 out=$(MANY)/w2-s$$s resume=true || exit 1; done
+	rm -rf $(MANY)/*/checkpoint $(MANY)/*/logs
+	$(BIN)/python scripts/many_envs_table.py $(MANY)
 
 # The paper's comparison (issue 5): every method x SARL-Bench task x 3 seeds, 100 training
 # episodes, one process per core. Resumable: re-run until docs/results/compare/summary.json lists

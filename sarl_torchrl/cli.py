@@ -55,7 +55,10 @@ def main(argv: list[str] | None = None) -> int:
     from .configs.checks import ConfigError, validate
     from .utils.run_dir import RunDirError
 
+    from .factories import import_user_modules
+
     try:
+        import_user_modules(cfg)  # env.imports: the user's tasks register before the checks look them up
         validate(cfg, command)
         summary = importlib.import_module(COMMANDS[command]).run(cfg)
     except ConfigError as err:

@@ -118,7 +118,7 @@ RULES: tuple[Rule, ...] = (
 #: Checks that read more than one key or the task registry (README table rows too).
 CROSS_CHECKS = (
     ("task", "a registered env id (train); an id, a list of ids or all (eval, oracle, compare)", "SARL-NoSuchTask-v1"),
-    ("outer_policy.high_level_step", "set when the task has no decision length of its own (configs/tasks.yaml)", None),
+    ("outer_policy.high_level_step", "set when the task has no decision length of its own (HIGH_LEVEL_STEP on its class)", None),
     ("outer_policy.action_dim", "equal to outer_policy.cache_size for method=sarl (one-hot over the cache)", "5"),
     ("sac.critic_reduction", "min for method=dsrl or residual (TorchRL's SACLoss)", "mean"),
     ("train.human_demos", "0 for method=dsrl (it cannot ingest action demos)", "1"),
@@ -201,10 +201,10 @@ def _check_task(cfg: DictConfig, command: str) -> None:
                               + ("" if command == "train" else "; or all") + ")")
     if command in ("train", "eval") and "outer_policy" in cfg and cfg.outer_policy.get("high_level_step") is None:
         from ..envs.tasks import TASKS
-        from ..recipes.eval import task_settings
+        from ..factories import task_high_level_step
 
         for t in (list(TASKS) if tasks == ["all"] else tasks):
-            if task_settings(t).get("high_level_step") is None:
+            if task_high_level_step(t) is None:
                 raise ConfigError(f"outer_policy.high_level_step=null is not allowed for task={t}: it has no decision length "
                                   "of its own, so set outer_policy.high_level_step=<base steps per decision>")
 

@@ -8,6 +8,8 @@ num_episodes: 100             # training episodes per learning run
 jobs: 2                       # runs in parallel processes (one per core here)
 threads: 1                    # torch threads per run
 video_seed: 0                 # runs of this seed record an eval video
+env:
+  imports: []                 # a user's task modules, imported here and by every run
 common:                       # overrides every run gets
   - train.num_episodes=${num_episodes}
   - env.reward_mode=stage_progress

@@ -12,11 +12,12 @@ seed: 0
 out: outputs/eval
 threads: 1                # torch intra-op threads (the VLA's networks are small)
 outer_policy:
-  high_level_step: null   # base steps per decision; null = the task's value in configs/tasks.yaml
+  high_level_step: null   # base steps per decision; null = the task class's HIGH_LEVEL_STEP
   policy_chunk_size: 5    # base steps executed from each VLA chunk before re-querying (paper sim: 10)
 env:
   sim_backend: cpu
   num_workers: 1            # env worker processes (TorchRL ParallelEnv)
+  imports: []              # modules (dotted names or .py paths) imported first: a user's @register_env tasks
   reward_mode: sparse
   image_size: 64
 eval:

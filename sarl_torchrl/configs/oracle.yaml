@@ -6,6 +6,7 @@ seed: 0
 out: outputs/oracle
 env:
   sim_backend: cpu
+  imports: []              # modules (dotted names or .py paths) imported first: a user's @register_env tasks
   reward_mode: sparse
   image_size: 64
 eval:

@@ -1,12 +1,13 @@
 # sarl train: SARL (paper Algorithm 2 with the appendix's optimizations) on one task.
 # Keys and defaults are the paper's sim values (Table "SARL hyperparameters"); a task's
-# high_level_step comes from configs/tasks.yaml. gamma = 1 - 1/H with H counted in decisions (the
+# high_level_step comes from the task class (HIGH_LEVEL_STEP). gamma = 1 - 1/H with H counted in decisions (the
 # semantic MDP's steps): with H in base steps (~240) gamma ~ 0.996 per decision, and the min over
 # 10 target critics then drags every value of a sparse-reward task far below zero (measured: -0.9).
 # method=sarl|dsrl|residual|icl_vlm|zero_shot picks configs/method/<m>.yaml, which overrides
 # the keys below where that method's paper table differs (SARL's values are the defaults here).
 defaults:
   - vla: flow
+  - vlm: scene
   - _self_
   - method: sarl
 command: train
@@ -20,7 +21,7 @@ outer_policy:
   cache_size: 32            # k, the prompt cache
   action_dim: ${outer_policy.cache_size}   # one-hot over cached prompts
   state_dim: 8              # proprio
-  high_level_step: null     # base steps per decision; null = configs/tasks.yaml
+  high_level_step: null     # base steps per decision; null = the task class's HIGH_LEVEL_STEP
   policy_chunk_size: 5      # base steps per VLA query (paper sim: 10 with pi0.5's chunk)
   noise_mode: repeated      # dsrl: repeated (one noise row over the chunk, the paper's) | full (the whole chunk's noise)
   action_magnitude: 1.0     # dsrl: noise = action_magnitude * (action scaled to sac.action_range)
@@ -29,10 +30,6 @@ outer_policy:
   state_features: geometry  # obs=state: geometry (positions, TCP offsets, in dm) | raw (proprio + whole rows)
   image_resolution: [64, 64]
   camera_names: [global]
-vlm:
-  name: scene               # SceneVLM, offline (vlm/scripted.py)
-  noise: 0.3                # its sampling temperature over plausibility scores
-  primitives: true          # also offer motions, gripper commands and "reset to home"
 sac:
   batch_size: 256
   critic_lr: 3.0e-4
@@ -74,6 +71,7 @@ env:
   sim_backend: cpu
   num_workers: 1            # env worker processes (TorchRL ParallelEnv); the prompt cache, VLM and learner stay in this one
   num_envs: 1               # sims per worker: > 1 needs sim_backend=gpu (ManiSkill's batched GPU sim; untested here, no GPU)
+  imports: []              # modules (dotted names or .py paths) imported first: a user's @register_env tasks
   reward_mode: sparse       # sparse (success) | stage_progress (+ stage_bonus per stage a decision completes) | dense | normalized_dense
   stage_bonus: 1.0
 logger:

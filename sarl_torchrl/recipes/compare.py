@@ -52,8 +52,10 @@ def run_dir(out: Path, task: str, method: str, seed: int) -> Path:
 def run_overrides(cfg: DictConfig, task: str, method: str, seed: int) -> list[str]:
     extra = list(cfg.common) + list((cfg.overrides or {}).get(method, []) or [])
     video = "true" if seed == int(cfg.video_seed) else "false"
+    imports = list(cfg.env.imports) if "env" in cfg and cfg.env.get("imports") else []
+    plug = [f"env.imports=[{','.join(str(m) for m in imports)}]"] if imports else []
     return [f"method={method}", f"task={task}", f"seed={seed}", f"threads={int(cfg.threads)}", f"video.enabled={video}",
-            *extra, "resume=true"]
+            *plug, *extra, "resume=true"]
 
 
 def _check_kept(summary: dict, overrides: list[str], where: Path) -> None:

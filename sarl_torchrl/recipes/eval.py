@@ -21,44 +21,15 @@ from torchrl.envs import Compose, RewardSum, StepCounter, TransformedEnv
 from tqdm import tqdm
 
 from sarl_torchrl.envs.maniskill import ManiSkillEnv, registered_horizon
-from sarl_torchrl.envs.oracle import PROMPT_ORACLES
+from sarl_torchrl.factories import check_parts, high_level_step, import_user_modules, make_vla, prompt_oracle
 from sarl_torchrl.recipes.collect import EpisodeCollector, make_workers
 from sarl_torchrl.transforms.oracle_prompt import ORACLE_PROMPT_KEY, OraclePrompt
 from sarl_torchrl.transforms.vla import VLA_PROMPT_KEY, VLATransform
+from sarl_torchrl.configs.checks import ConfigError
 from sarl_torchrl.utils.outputs import caption, write_run, write_summary
 from sarl_torchrl.vla.base import prompts_from, set_strings
 
 METHODS = ("zero_shot", "prompt_oracle")
-
-
-def task_settings(task: str) -> dict:
-    from importlib.resources import files
-
-    table = OmegaConf.load(files("sarl_torchrl.configs") / "tasks.yaml")
-    return OmegaConf.to_container(table.get(task, OmegaConf.create({})))
-
-
-def make_vla(cfg: DictConfig, seed: int):
-    name = cfg.vla.name
-    if name == "skill":
-        from sarl_torchrl.vla.skill import SkillVLA
-
-        return SkillVLA(action_noise=float(cfg.vla.action_noise), seed=seed, confusions=bool(cfg.vla.confusions))
-    if name == "flow":
-        from sarl_torchrl.vla.flow import FlowVLA
-
-        return FlowVLA.load(cfg.vla.checkpoint, integration_steps=int(cfg.vla.integration_steps), seed=seed,
-                            noise_temperature=float(cfg.vla.noise_temperature))
-    raise ValueError(f"unknown vla {name!r}; choose flow or skill")
-
-
-def high_level_step(cfg: DictConfig, task: str) -> int:
-    if cfg.outer_policy.high_level_step is not None:
-        return int(cfg.outer_policy.high_level_step)
-    hls = task_settings(task).get("high_level_step")
-    if hls is None:
-        raise ValueError(f"no high_level_step for {task}; set outer_policy.high_level_step")
-    return int(hls)
 
 
 class SendPrompt(TensorDictModuleBase):
@@ -82,11 +53,13 @@ def _prompting_worker(task: str, cfg: DictConfig, reward_mode: str, image_size: 
                       worker: int, vla=None, on_base_step=None):
     """One env worker of a prompting run: ManiSkillEnv -> VLATransform (prompt from the tensordict) [-> OraclePrompt]."""
     torch.set_num_threads(int(cfg.threads))
+    import_user_modules(cfg)  # a spawned worker: the user's tasks register here too
     base = ManiSkillEnv(task, sim_backend=cfg.env.sim_backend, reward_mode=reward_mode, image_size=image_size, slot_offset=worker)
     vla = make_vla(cfg, int(cfg.seed)) if vla is None else vla
     vt = VLATransform(vla, high_level_step=high_level_step(cfg, task), policy_chunk_size=int(cfg.outer_policy.policy_chunk_size),
                       render_image=render, on_base_step=on_base_step, episode_seeded=int(cfg.seed))
-    extra = [OraclePrompt(PROMPT_ORACLES[task])] if oracle else []
+    check_parts(vla, base)
+    extra = [OraclePrompt(prompt_oracle(task))] if oracle else []
     return TransformedEnv(base, Compose(vt, *extra, StepCounter(), RewardSum()))
 
 
@@ -122,7 +95,10 @@ def run_prompting(task: str, cfg: DictConfig, policy_of, *, reward_mode: str, im
         instruction, vt = env.base_env.instruction, env.transform[0]
     else:
         env = make_workers(functools.partial(_prompting_worker, task, cfg, reward_mode, image_size, render, oracle), workers)
-        instruction, vt = ManiSkillEnv(task, sim_backend=cfg.env.sim_backend).instruction, None
+        meta = ManiSkillEnv(task, sim_backend=cfg.env.sim_backend)  # the task's facts, in this process
+        check_parts(vla, meta)
+        instruction, vt = meta.instruction, None
+        meta.close()
     policy = policy_of(instruction)
     videos = int(cfg.video.episodes) if bool(cfg.video.enabled) and workers == 1 else 0
     results: dict[int, dict] = {}
@@ -155,8 +131,9 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
     method = cfg.method
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if method == "prompt_oracle" and task not in PROMPT_ORACLES:
-        raise ValueError(f"no prompt oracle for {task}; known: {sorted(PROMPT_ORACLES)}")
+    if method == "prompt_oracle" and prompt_oracle(task) is None:
+        raise ConfigError(f"method=prompt_oracle is not allowed for task={task}: it has no prompt-oracle sequence "
+                          "(a prompt_oracle(self) method on the task class)")
     seed = int(cfg.seed)
     torch.manual_seed(seed)
     # Small per-step networks gain nothing from intra-op threads, and threads thrash when

@@ -29,7 +29,8 @@ from ..transforms.vla import IMAGE_KEY, STATE_KEY, VLA_PROMPT_KEY
 from ..utils.outputs import write_run
 from ..vla.base import set_strings
 from ..vlm.base import Scene, Turn
-from .eval import SendPrompt, high_level_step, run_prompting
+from ..factories import high_level_step, make_vlm
+from .eval import SendPrompt, run_prompting
 
 METHODS = ("icl_vlm", "zero_shot")
 
@@ -77,8 +78,6 @@ class PromptingRun:
         torch.set_num_threads(int(cfg.threads))
         self.vlm = None
         if self.method == "icl_vlm":
-            from .sarl import make_vlm
-
             self.vlm = make_vlm(cfg, self.seed)
 
     def run(self) -> dict:

@@ -64,7 +64,7 @@ from ..utils.failpoints import failpoint
 from ..utils.outputs import caption, write_csv, write_summary, write_video
 from ..utils.run_dir import RunDirError, atomic_write_text, load_state, save_state
 from .collect import EpisodeCollector, ModePolicy, make_workers
-from .eval import high_level_step, make_vla
+from ..factories import check_parts, high_level_step, import_user_modules, make_vla
 
 TRAIN_SEED_STRIDE = 100_003
 EVAL_SEED_BASE = 7_000_000
@@ -84,6 +84,7 @@ def make_base_env(cfg: DictConfig, worker: int = 0) -> ManiSkillEnv:
 def build_worker(run_cls: type, cfg: DictConfig, evaluation: bool, worker: int):
     """Env worker ``worker``'s stack, in its own process: its ManiSkillEnv, its VLA, ``run_cls``'s worker transforms."""
     torch.set_num_threads(int(cfg.threads))
+    import_user_modules(cfg)  # a spawned worker: the user's tasks register here too
     base = make_base_env(cfg, worker=worker)
     vla = make_vla(cfg, int(cfg.seed))
     return TransformedEnv(base, Compose(*run_cls.worker_transforms(cfg, base, vla, evaluation)))
@@ -102,6 +103,7 @@ class OuterLoopRun:
         random.seed(self.seed)
         np.random.seed(self.seed)
         torch.set_num_threads(int(cfg.threads))
+        import_user_modules(cfg)  # env.imports: the user's task modules
         validate(cfg, "train")  # the CLI's checks, also for runs built in Python (ConfigError is a ValueError)
         self.pixels = cfg.outer_policy.obs == "pixels"
         self.progress_reward = cfg.env.reward_mode == "stage_progress"
@@ -117,6 +119,7 @@ class OuterLoopRun:
         sac = cfg.sac
         self.gamma = float(sac.discount) if sac.discount is not None else 1.0 - 1.0 / self.decision_horizon
         self.vla = make_vla(cfg, self.seed)
+        check_parts(self.vla, self.base)
         self.frames: list[np.ndarray] = []
         self.recording: dict = {"on": False, "label": ""}
         self.vlm = None

@@ -20,25 +20,16 @@ from omegaconf import DictConfig
 from torchrl.envs import ActionMask, RewardSum, StepCounter
 
 from ..data import collect_demos, make_replay_buffer, transition
-from ..envs.oracle import PROMPT_ORACLES
+from ..factories import high_level_step, make_vlm, prompt_oracle
 from ..modules import BoltzmannActor, make_semantic_q
 from ..transforms.oracle_prompt import OraclePrompt
 from ..transforms.prompt_space import SemanticActionSpace
 from ..transforms.stage_reward import StageProgressReward
 from ..transforms.vla import VLATransform
-from .eval import high_level_step
 from .learners import SoftQLearner
 from .loop import DEMO_SEED_BASE, EVAL_SEED_BASE, TRAIN_SEED_STRIDE, OuterLoopRun
 
-__all__ = ["SARLRun", "make_vlm", "EVAL_SEED_BASE", "TRAIN_SEED_STRIDE", "DEMO_SEED_BASE"]
-
-
-def make_vlm(cfg: DictConfig, seed: int):
-    if cfg.vlm.name == "scene":
-        from ..vlm.scripted import SceneVLM
-
-        return SceneVLM(noise=float(cfg.vlm.noise), seed=seed, primitives=bool(cfg.vlm.primitives))
-    raise ValueError(f"unknown vlm {cfg.vlm.name!r}; choose scene")
+__all__ = ["SARLRun", "EVAL_SEED_BASE", "TRAIN_SEED_STRIDE", "DEMO_SEED_BASE"]
 
 
 class SARLRun(OuterLoopRun):
@@ -64,7 +55,7 @@ class SARLRun(OuterLoopRun):
         self.random_actor = BoltzmannActor(self.loss.policy_values, float(sac.softmax_temp), uniform=True)
         self.rb = make_replay_buffer(int(tr.buffer_size), int(sac.batch_size), storage=str(tr.buffer_storage),
                                      scratch_dir=self.out / "buffer_memmap")
-        self.oracle = PROMPT_ORACLES.get(self.task)
+        self.oracle = prompt_oracle(self.task)
         self.diag = {"hits": [], "counts": []}  # per decision index (checkpointed with the learner)
 
     # ------------------------------------------------------------------ hooks
@@ -78,7 +69,8 @@ class SARLRun(OuterLoopRun):
         # Training's candidate diagnostic: the prompt the oracle sequence would send (read in the worker).
         # (One-env workers only: with a batched GPU sim the diagnostic is off.)
         one = int(cfg.env.get("num_envs", 1)) == 1
-        oracle = [OraclePrompt(PROMPT_ORACLES[cfg.task])] if cfg.task in PROMPT_ORACLES and not evaluation and one else []
+        sequence = prompt_oracle(cfg.task)
+        oracle = [OraclePrompt(sequence)] if sequence is not None and not evaluation and one else []
         return [vt, *extra, *oracle, StepCounter(), RewardSum()]
 
     def outer_transforms(self, evaluation):
@@ -150,7 +142,7 @@ class SARLRun(OuterLoopRun):
 
     def ingest_demos(self, n):
         if self.oracle is None:
-            raise ValueError(f"train.human_demos needs an operator prompt sequence for {self.task} (envs/oracle.py)")
+            raise ValueError(f"train.human_demos needs an operator prompt sequence for {self.task} (a prompt_oracle method on its class)")
         trans, ok = collect_demos(self.env, self.space, lambda i: self.oracle(self.base.unwrapped), n, lambda i: DEMO_SEED_BASE + i)
         for t in trans:
             if self.cfg.train.buffer_storage != "memory":

@@ -33,7 +33,7 @@ from ..transforms.residual import ResidualAction
 from ..transforms.stage_reward import StageProgressReward
 from ..transforms.vla import IMAGE_KEY, STATE_KEY, VLATransform
 from ..vla.base import CHUNK_KEY
-from .eval import high_level_step
+from ..factories import high_level_step
 from .learners import SACLearner
 from .loop import OuterLoopRun
 

@@ -85,7 +85,12 @@ class VLA(VLAWrapperBase):
         chunk_size: base actions per query.
         noise_shape: shape of one env's initial noise, or ``None``.
         use_image: whether ``("observation", "image")`` is an input.
+
+    ``needs_objects`` (class attribute): whether :meth:`act` reads the object rows
+    ``("observation", "objects")``; a VLA that does not can run on stock ManiSkill tasks.
     """
+
+    needs_objects: bool = True
 
     @dataclass
     class _AcceptedKeys(VLAWrapperBase._AcceptedKeys):

@@ -195,6 +195,11 @@ class FlowVLA(VLA):
         self.noise_temperature = float(noise_temperature)
 
     @classmethod
+    def from_config(cls, checkpoint: str | Path | None = None, **kwargs) -> "FlowVLA":
+        """What the ``vla=flow`` config group builds (``vla.checkpoint``: null = the shipped one)."""
+        return cls.load(checkpoint, **kwargs)
+
+    @classmethod
     def load(cls, path: str | Path | None = None, **kwargs) -> "FlowVLA":
         from safetensors import safe_open
         from safetensors.torch import load_file

@@ -57,6 +57,8 @@ class SARLBenchEnv(BaseEnv):
     OBJECTS: ClassVar[tuple[O.ObjectSpec, ...]] = ()
     #: The task's language instruction.
     INSTRUCTION: ClassVar[str] = ""
+    #: Base steps per SARL decision (the semantic MDP's step); None: the user sets outer_policy.high_level_step.
+    HIGH_LEVEL_STEP: ClassVar[int | None] = None
     #: Names of the stage flags ``evaluate()`` returns beside ``success``, in task order.
     STAGES: ClassVar[tuple[str, ...]] = ()
     #: Optional per-object layout regions (object name -> ((x0, y0), (x1, y1))).

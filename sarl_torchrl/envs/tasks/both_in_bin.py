@@ -27,6 +27,7 @@ class BothCubesInBinEnv(SARLBenchEnv):
 
     OBJECTS = (O.cube("red"), O.cube("yellow"), O.cube("green"), O.bin_("brown", name="bin"))
     INSTRUCTION = "put both the red and the yellow cube in the bin"
+    HIGH_LEVEL_STEP = 60
     STAGES = ("red_cube_in_bin", "yellow_cube_in_bin")
 
     def _evaluate_stages(self):

@@ -29,6 +29,7 @@ class HammerToPlateThenGraspEnv(SARLBenchEnv):
 
     OBJECTS = (O.bar("gray", name="hammer"), O.ball("purple"), O.plate("white", radius=0.08), O.cube("orange"))
     INSTRUCTION = "move the hammer to the plate, then grasp the purple ball"
+    HIGH_LEVEL_STEP = 70
     STAGES = ("hammer_on_plate", "ball_grasped")
 
     def _evaluate_stages(self):

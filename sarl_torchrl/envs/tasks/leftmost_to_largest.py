@@ -39,6 +39,7 @@ class LeftmostCubeToLargestPlateEnv(SARLBenchEnv):
         O.plate("white", radius=0.075, name="large_plate"),
     )
     INSTRUCTION = "move the leftmost cube onto the largest plate"
+    HIGH_LEVEL_STEP = 70
     STAGES = ("target_cube_grasped", "target_cube_on_largest_plate")
 
     def _load_scene(self, options):

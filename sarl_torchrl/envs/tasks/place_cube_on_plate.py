@@ -28,6 +28,7 @@ class PlaceCubeOnPlateEnv(SARLBenchEnv):
 
     OBJECTS = (O.cube("red"), O.cube("blue"), O.plate("green"), O.plate("yellow"))
     INSTRUCTION = "put the red cube on the green plate"
+    HIGH_LEVEL_STEP = 60
     STAGES = ("red_cube_grasped", "red_cube_on_green_plate")
 
     def _evaluate_stages(self):

@@ -39,6 +39,7 @@ class RightPlateAndBinEnv(SARLBenchEnv):
         "right_plate": ((-0.17, 0.07), (0.15, 0.25)),
     }
     INSTRUCTION = "put the red cube on the plate on the right and the blue cube in the bin"
+    HIGH_LEVEL_STEP = 60
     STAGES = ("red_cube_on_right_plate", "blue_cube_in_bin")
 
     def _evaluate_stages(self):

@@ -26,6 +26,7 @@ class StackTowerEnv(SARLBenchEnv):
 
     OBJECTS = (O.cube("red"), O.cube("green"), O.cube("blue"))
     INSTRUCTION = "stack the red, green and blue cubes, red at the bottom"
+    HIGH_LEVEL_STEP = 65
     STAGES = ("green_on_red", "blue_on_green")
 
     def _evaluate_stages(self):

@@ -1,0 +1,151 @@
+"""Where a run's parts come from: the VLA, the VLM, the task's settings and the user's modules.
+
+Everything a user brings plugs in here, with no edit to the package:
+
+- ``env.imports=[my_pkg.tasks, ./my_task.py]``: modules (dotted names or ``.py`` paths) imported
+  before any env is made, so their ``@register_env`` tasks exist, in this process and in every
+  env worker process.
+- ``vla._target_`` / ``vlm._target_``: the class (or factory function) a ``vla`` / ``vlm`` config
+  group builds, in Hydra's ``instantiate`` convention: the group's other keys except ``name`` are
+  its keyword arguments, and ``seed`` is added when it takes one. A user's own group file lives
+  in their config directory, put on Hydra's search path with
+  ``hydra.searchpath=[file:///abs/path/conf]`` (then ``vla=my_vla`` reads ``conf/vla/my_vla.yaml``).
+- A task's own settings are attributes of its class, with defaults: ``HIGH_LEVEL_STEP`` (base
+  steps per decision; ``None`` = the user must set ``outer_policy.high_level_step``) and an
+  optional ``prompt_oracle(self) -> list[str]`` (the hand-written prompt sequence that solves the
+  episode: ``sarl eval method=prompt_oracle``, SARL's candidate diagnostic, demos).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import inspect
+import sys
+from pathlib import Path
+from typing import Callable
+
+from omegaconf import DictConfig, OmegaConf
+
+from .configs.checks import ConfigError
+
+
+def import_user_modules(cfg: DictConfig) -> None:
+    """Import ``env.imports`` (idempotent: a module already imported is not run again)."""
+    names = OmegaConf.select(cfg, "env.imports", default=None) or []
+    for name in names:
+        name = str(name)
+        if name.endswith(".py") or "/" in name:
+            path = Path(name).expanduser().resolve()
+            if not path.is_file():
+                raise ConfigError(f"env.imports: {name} is not a file")
+            mod = f"sarl_user_{path.stem}_{abs(hash(str(path))) % 10**8}"
+            if mod in sys.modules:
+                continue
+            spec = importlib.util.spec_from_file_location(mod, path)
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[mod] = module
+            try:
+                spec.loader.exec_module(module)
+            except Exception:
+                del sys.modules[mod]
+                raise
+        else:
+            try:
+                importlib.import_module(name)
+            except ModuleNotFoundError as err:
+                raise ConfigError(f"env.imports: cannot import {name!r} ({err}); is it on PYTHONPATH?") from err
+
+
+def task_class(task: str):
+    """The registered ManiSkill env class of ``task`` (None if unknown)."""
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    from .envs.maniskill import _import_tasks
+
+    _import_tasks()
+    spec = REGISTERED_ENVS.get(task)
+    return None if spec is None else spec.cls
+
+
+def task_high_level_step(task: str) -> int | None:
+    """The task's own decision length (``HIGH_LEVEL_STEP`` on its class), if it declares one."""
+    value = getattr(task_class(task), "HIGH_LEVEL_STEP", None)
+    return None if value is None else int(value)
+
+
+def high_level_step(cfg: DictConfig, task: str) -> int:
+    """Base steps per decision: ``outer_policy.high_level_step``, else the task's own."""
+    if cfg.outer_policy.high_level_step is not None:
+        return int(cfg.outer_policy.high_level_step)
+    hls = task_high_level_step(task)
+    if hls is None:
+        raise ConfigError(f"outer_policy.high_level_step=null is not allowed for task={task}: it has no decision length "
+                          "of its own (HIGH_LEVEL_STEP), so set outer_policy.high_level_step=<base steps per decision>")
+    return hls
+
+
+def prompt_oracle(task: str) -> Callable[[object], list[str]] | None:
+    """The task's prompt-oracle sequence, as ``f(unwrapped_env) -> prompts`` (None if it has none)."""
+    cls = task_class(task)
+    if cls is not None and callable(getattr(cls, "prompt_oracle", None)):
+        return _call_prompt_oracle
+    from .envs.oracle import PROMPT_ORACLES
+
+    return PROMPT_ORACLES.get(task)
+
+
+def _call_prompt_oracle(unwrapped) -> list[str]:
+    return list(unwrapped.prompt_oracle())
+
+
+def _build(group: str, cfg: DictConfig, seed: int, builtin: dict[str, str], base: type):
+    spec = OmegaConf.to_container(cfg[group], resolve=True)
+    name = spec.pop("name", None)
+    target = spec.pop("_target_", None) or builtin.get(name)
+    if target is None:
+        raise ConfigError(f"{group}={name} is not allowed: it must be one of {', '.join(builtin)} or a config with "
+                          f"{group}._target_=<module.Class>")
+    from hydra.utils import get_object
+
+    try:
+        obj = get_object(str(target))  # Hydra's locator: modules, classes, class methods
+    except Exception as err:  # noqa: BLE001 - Hydra raises ImportError or its own errors
+        raise ConfigError(f"{group}._target_={target} cannot be imported ({str(err).splitlines()[0]})") from err
+    params = inspect.signature(obj).parameters
+    if "seed" in params or any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        spec.setdefault("seed", seed)
+    try:
+        built = obj(**spec)
+    except TypeError as err:
+        raise ConfigError(f"{group}._target_={target}: {err}") from err
+    if not isinstance(built, base):
+        raise ConfigError(f"{group}._target_={target} built a {type(built).__name__}, not a {base.__module__}.{base.__name__}")
+    return built
+
+
+BUILTIN_VLAS = {"flow": "sarl_torchrl.vla.flow.FlowVLA.load", "skill": "sarl_torchrl.vla.skill.SkillVLA"}
+BUILTIN_VLMS = {"scene": "sarl_torchrl.vlm.scripted.SceneVLM"}
+
+
+def make_vla(cfg: DictConfig, seed: int):
+    """The VLA of ``cfg.vla`` (see the module docstring)."""
+    from .vla.base import VLA
+
+    return _build("vla", cfg, seed, BUILTIN_VLAS, VLA)
+
+
+def make_vlm(cfg: DictConfig, seed: int):
+    """The VLM of ``cfg.vlm`` (see the module docstring)."""
+    from .vlm.base import VLM
+
+    return _build("vlm", cfg, seed, BUILTIN_VLMS, VLM)
+
+
+def check_parts(vla, env) -> None:
+    """Refuse, in one line, a VLA that needs observation entries the task does not have."""
+    needs = getattr(vla, "needs_objects", True)
+    if needs and not getattr(env, "has_objects", True):
+        raise ConfigError(f"vla={type(vla).__name__} is not allowed for task={env.env_id}: it reads object rows "
+                          "(observation/objects, SARL-Bench's object_features()), which this task does not have; "
+                          "use a VLA that needs no object rows (needs_objects = False), or a SARL-Bench task")

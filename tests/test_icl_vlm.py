@@ -71,3 +71,15 @@ def test_prompting_runs_evaluate_in_the_shared_harness(tmp_path):
             assert set(s["prompt_sequence_example"].split(" | ")) == {INSTR} and s["vlm_calls"]["total"] == 0
         else:
             assert s["high_level_step"] == 20 and s["vlm_calls"]["total"] == s["mean_decisions"] * 2
+
+
+def test_zero_shot_is_one_implementation_on_the_evaluation_layouts(tmp_path):
+    """`sarl train method=zero_shot` (the comparison's row) and `sarl eval method=zero_shot` (the premise
+    table) run the same episodes: same layouts, same VLA sampling, same rows."""
+    import csv
+
+    common = ["method=zero_shot", "vla=flow", "task=SARL-PlaceCubeOnPlate-v1", "eval.num_evaluations=3", "video.enabled=false"]
+    assert main(["train", *common, f"out={tmp_path / 'train'}"]) == 0
+    assert main(["eval", *common, f"out={tmp_path / 'eval'}"]) == 0
+    rows = [list(csv.DictReader(open(tmp_path / d / "episodes.csv"))) for d in ("train", "eval")]
+    assert len(rows[0]) == 3 and rows[0] == rows[1]

@@ -71,7 +71,7 @@ RULES: tuple[Rule, ...] = (
     Rule("env.reward_mode", "sparse, stage_progress, dense or normalized_dense",
          _one_of("sparse", "stage_progress", "dense", "normalized_dense"), "shaped", RUNS),
     Rule("env.stage_bonus", "a number >= 0", _nonneg_float, "-1", RUNS),
-    Rule("env.num_workers", "an integer >= 1", _int(1), "0", RUNS),
+    Rule("env.num_workers", "an integer >= 1", _int(1), "0", ("train", "eval", "compare")),
     Rule("env.num_envs", "an integer >= 1", _int(1), "0", TRAIN),
     Rule("train.num_episodes", "an integer >= 0", _int(0), "-5", TRAIN),
     Rule("train.learning_starts", "an integer >= 0", _int(0), "-1", TRAIN),

@@ -10,6 +10,7 @@ threads: 1                    # torch threads per run
 video_seed: 0                 # runs of this seed record an eval video
 env:
   imports: []                 # a user's task modules, imported here and by every run
+  num_workers: 1              # env worker processes per run (with jobs=1 on a 2-core machine)
 common:                       # overrides every run gets
   - train.num_episodes=${num_episodes}
   - env.reward_mode=stage_progress

@@ -54,6 +54,8 @@ def run_overrides(cfg: DictConfig, task: str, method: str, seed: int) -> list[st
     video = "true" if seed == int(cfg.video_seed) else "false"
     imports = list(cfg.env.imports) if "env" in cfg and cfg.env.get("imports") else []
     plug = [f"env.imports=[{','.join(str(m) for m in imports)}]"] if imports else []
+    workers = int(cfg.env.get("num_workers", 1)) if "env" in cfg else 1
+    plug += [f"env.num_workers={workers}"] if workers != 1 else []
     return [f"method={method}", f"task={task}", f"seed={seed}", f"threads={int(cfg.threads)}", f"video.enabled={video}",
             *plug, *extra, "resume=true"]
 

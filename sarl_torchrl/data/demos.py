@@ -13,38 +13,53 @@ from typing import Callable, Sequence
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
-from torchrl.envs.utils import step_mdp
 
 from .replay import transition
 
 
+class OperatorPolicy(TensorDictModuleBase):
+    """Sends episode ``i``'s prompt sequence, one prompt per decision (the last one repeats), as cache slots."""
+
+    def __init__(self, space, sequences: Sequence[Sequence[str]] | Callable[[int], Sequence[str]]):
+        super().__init__()
+        self.space, self.sequences = space, sequences
+        self.in_keys, self.out_keys = ["episode_index", "step_count"], ["action"]
+        self._episode, self._slots = None, []
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        e, t = int(td.get("episode_index")), int(td.get("step_count"))
+        if e != self._episode:  # a new episode: its prompts join the cache
+            seq = self.sequences
+            prompts = list(seq(e) if callable(seq) else seq[e % len(seq)])
+            if not prompts:
+                raise ValueError("a demo needs at least one prompt")
+            self._episode, self._slots = e, self.space.add_prompts(prompts)
+        td.set("action", torch.tensor(self._slots[min(t, len(self._slots) - 1)]))
+        return td
+
+
 def collect_demos(env: EnvBase, space, sequences: Sequence[Sequence[str]] | Callable[[int], Sequence[str]], episodes: int,
-                  seed_of: Callable[[int], int]) -> tuple[list[TensorDictBase], list[bool]]:
-    """Run ``episodes`` demo episodes; returns their transitions and whether each succeeded.
+                  base_seed: int) -> tuple[list[TensorDictBase], list[bool]]:
+    """Run demo episodes ``0..episodes-1`` (episode ``i`` reset from ``base_seed + i``) through the
+    collector every run uses; returns their transitions and whether each succeeded.
 
     ``sequences`` is a list of prompt lists (one per episode, cycled) or a callable giving the
     list for episode ``i`` (e.g. from the scene, as an operator looking at it would). After its
-    last prompt an episode repeats it until done, as the operator would wait.
+    last prompt an episode repeats it until done, as the operator would wait. ``env`` is one env
+    (its episodes run one after another) with a ``StepCounter``.
     """
+    from ..recipes.collect import EpisodeCollector
+
     out, successes = [], []
-    for i in range(episodes):
-        env.set_seed(seed_of(i))
-        td = env.reset()
-        prompts = list(sequences(i) if callable(sequences) else sequences[i % len(sequences)])
-        if not prompts:
-            raise ValueError("a demo needs at least one prompt")
-        slots = space.add_prompts(prompts)
-        t, success = 0, False
+    stream = EpisodeCollector(env, OperatorPolicy(space, sequences), base_seed=int(base_seed))
+    try:
         with space.operator():
-            while True:
-                td.set("action", torch.tensor(slots[min(t, len(slots) - 1)]))
-                td = env.step(td)
-                out.append(transition(td, "demo"))
-                t += 1
-                if bool(td["next", "done"].all()):
-                    success = bool(td["next", "success"].all()) if ("next", "success") in td.keys(True) else False
-                    break
-                td = step_mdp(td)
-        successes.append(success)
+            while len(successes) < episodes:
+                batch, finished = stream.step()
+                out.append(transition(batch[0], "demo"))
+                successes += [f["success"] for f in finished]
+    finally:
+        stream.shutdown()
     return out, successes

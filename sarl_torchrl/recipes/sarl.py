@@ -143,7 +143,7 @@ class SARLRun(OuterLoopRun):
     def ingest_demos(self, n):
         if self.oracle is None:
             raise ValueError(f"train.human_demos needs an operator prompt sequence for {self.task} (a prompt_oracle method on its class)")
-        trans, ok = collect_demos(self.env, self.space, lambda i: self.oracle(self.base.unwrapped), n, lambda i: DEMO_SEED_BASE + i)
+        trans, ok = collect_demos(self.env, self.space, lambda i: self.oracle(self.base.unwrapped), n, DEMO_SEED_BASE)
         for t in trans:
             if self.cfg.train.buffer_storage != "memory":
                 t = t.exclude(("next", "prompt"))  # memmap keeps no per-row text (data/replay.py)

@@ -74,7 +74,7 @@ sarl-results: setup
 	rm -rf $(SARL_RESULTS)/*/*/*/checkpoint $(SARL_RESULTS)/*/*/*/logs
 	$(BIN)/python scripts/sarl_table.py $(SARL_RESULTS)
 
-# SARL with 1 and 2 env workers (issue 18): the same run, RightPlateAndBin, 3 seeds each. The
+# SARL with 1 and 2 env workers (issue 18): the same run, RightPlateAndBin, 4 seeds each. The
 # seed-0 pair runs alone (its wall times are the comparison); the rest two at a time.
 MANY := docs/results/many_envs
 MANY_ARGS := task=SARL-RightPlateAndBin-v1 env.reward_mode=stage_progress $(SARL_EVAL) video.enabled=false
@@ -83,6 +83,8 @@ many-envs-results: setup
 	$(BIN)/sarl train $(MANY_ARGS) seed=1 env.num_workers=1 out=$(MANY)/w1-s1 resume=true & \
 	$(BIN)/sarl train $(MANY_ARGS) seed=2 env.num_workers=1 out=$(MANY)/w1-s2 resume=true; wait
 	for s in 1 2; do $(BIN)/sarl train $(MANY_ARGS) seed=$$s env.num_workers=2 out=$(MANY)/w2-s$$s resume=true || exit 1; done
+	$(BIN)/sarl train $(MANY_ARGS) seed=3 env.num_workers=1 out=$(MANY)/w1-s3 resume=true & \
+	$(BIN)/sarl train $(MANY_ARGS) seed=3 env.num_workers=2 out=$(MANY)/w2-s3 resume=true; wait
 	rm -rf $(MANY)/*/checkpoint $(MANY)/*/logs
 	$(BIN)/python scripts/many_envs_table.py $(MANY)
 

@@ -37,6 +37,7 @@ from torchrl.envs import EnvBase, ParallelEnv
 from torchrl.envs.utils import ExplorationType
 
 from ..transforms.oracle_prompt import ORACLE_PROMPT_KEY
+from ..vla.base import prompts_from
 
 
 def make_workers(make_worker: Callable[[int], EnvBase], num_workers: int) -> EnvBase:
@@ -110,12 +111,11 @@ class EpisodeCollector:
     def __init__(self, env: EnvBase, policy, *, base_seed: int, next_index: list[int] | None = None,
                  exploration: ExplorationType = ExplorationType.RANDOM):
         self.env = env
-        self.slots = max(1, int(env.batch_size.numel()))
-        self.stride = self.slots
+        self.slots = max(1, int(env.batch_size.numel()))  # slot g plays episodes g, g + slots, ...
         nxt = list(range(self.slots)) if next_index is None else [int(i) for i in next_index]
         if len(nxt) != self.slots:
             raise ValueError(f"next_index has {len(nxt)} entries for {self.slots} env slots")
-        _started(env).schedule_episodes(int(base_seed), nxt, self.stride)  # a ParallelEnv sends it to every worker
+        _started(env).schedule_episodes(int(base_seed), nxt, self.slots)  # a ParallelEnv sends it to every worker
         self.running = [_Running(i) for i in nxt]
         self.collector = Collector(env, policy, frames_per_batch=self.slots, total_frames=-1, exploration_type=exploration,
                                    use_buffers=False, trust_policy=True, track_traj_ids=False,
@@ -140,10 +140,10 @@ class EpisodeCollector:
             nxt = row.get("next")
             run.decisions += 1
             run.base_steps += int(nxt.get("base_steps"))
-            run.prompts.append(_text(nxt.get("prompt")))
+            run.prompts.append(_one_string(nxt.get("prompt")))
             if ORACLE_PROMPT_KEY in row.keys() and "candidates" in row.keys():
-                offered = _text(row.get("candidates")).split(" | ")
-                run.oracle_hits.append(int(_text(row.get(ORACLE_PROMPT_KEY)) in offered))
+                offered = _one_string(row.get("candidates")).split(" | ")
+                run.oracle_hits.append(int(_one_string(row.get(ORACLE_PROMPT_KEY)) in offered))
             if "stages" in nxt.keys():
                 for k, v in nxt.get("stages").items():
                     run.stages[k] = run.stages.get(k, False) or bool(v.any())
@@ -155,7 +155,7 @@ class EpisodeCollector:
                     "base_steps": run.base_steps, "prompts": " | ".join(shown), "oracle_hits": run.oracle_hits,
                     "stages": run.stages,
                 })
-                self.running[g] = _Running(run.index + self.stride)
+                self.running[g] = _Running(run.index + self.slots)
         return batch, finished
 
     def shutdown(self) -> None:
@@ -163,9 +163,9 @@ class EpisodeCollector:
         self.collector.shutdown(close_env=False)
 
 
-def _text(value) -> str:
+def _one_string(value) -> str:
     """A string entry of one env's tensordict (``NonTensorData`` or ``str``)."""
-    return value if isinstance(value, str) else str(getattr(value, "data", value))
+    return prompts_from(value, 1)[0]
 
 
 def _started(env: EnvBase) -> EnvBase:

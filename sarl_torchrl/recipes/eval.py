@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import Compose, RewardSum, StepCounter, TransformedEnv
 from tqdm import tqdm
@@ -84,14 +84,11 @@ def run_prompting(task: str, cfg: DictConfig, policy_of, *, reward_mode: str, im
     recording = {"on": False, "ep": 0}
     vla = make_vla(cfg, int(cfg.seed))
     if workers == 1:
-        holder = {}
-
-        def grab(sent, _next):
+        def grab(sent, _next):  # called only after `env` below exists
             if recording["on"]:
-                frames.append(caption(holder["base"].render_frame().cpu().numpy(), f"ep {recording['ep']}  prompt: {sent[0]}"))
+                frames.append(caption(env.base_env.render_frame().cpu().numpy(), f"ep {recording['ep']}  prompt: {sent[0]}"))
 
         env = _prompting_worker(task, cfg, reward_mode, image_size, render, oracle, 0, vla=vla, on_base_step=grab)
-        holder["base"] = env.base_env
         instruction, vt = env.base_env.instruction, env.transform[0]
     else:
         env = make_workers(functools.partial(_prompting_worker, task, cfg, reward_mode, image_size, render, oracle), workers)

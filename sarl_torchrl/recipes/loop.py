@@ -157,8 +157,6 @@ class OuterLoopRun:
         outer = self.outer_transforms(evaluation)
         if self.num_workers == 1:
             base = self.base if not evaluation else make_base_env(self.cfg)
-            if evaluation:
-                self._eval_base = base
             inner = self.worker_transforms(self.cfg, base, self.vla, evaluation, self.grabber(base))
             return TransformedEnv(base, Compose(*inner, *outer))
         workers = make_workers(functools.partial(build_worker, type(self), self.cfg, evaluation), self.num_workers)

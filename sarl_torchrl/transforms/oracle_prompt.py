@@ -16,6 +16,8 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, NonTensor
 from torchrl.envs.transforms import Transform
 
+from .vla import base_env_of
+
 ORACLE_PROMPT_KEY = "oracle_prompt"
 
 
@@ -28,12 +30,6 @@ class OraclePrompt(Transform):
         self._sequence: list[str] = []
         self._t = 0
 
-    def _base(self):
-        env = self.parent
-        while hasattr(env, "base_env"):
-            env = env.base_env
-        return env
-
     def _write(self, td: TensorDictBase) -> TensorDictBase:
         td.set_non_tensor(self.out_key, self._sequence[min(self._t, len(self._sequence) - 1)])
         return td
@@ -41,7 +37,7 @@ class OraclePrompt(Transform):
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         if tensordict_reset.batch_size.numel() != 1:
             raise ValueError("OraclePrompt runs in a one-env worker (the oracles read one episode's referents)")
-        self._sequence = list(self.sequence_of(self._base().unwrapped))
+        self._sequence = list(self.sequence_of(base_env_of(self).unwrapped))
         if not self._sequence:
             raise ValueError("the prompt oracle returned an empty sequence")
         self._t = 0

@@ -118,10 +118,7 @@ class VLATransform(Transform):
     # ------------------------------------------------------------------------- helpers
     @property
     def base(self):
-        env = self.parent
-        while hasattr(env, "base_env"):
-            env = env.base_env
-        return env
+        return base_env_of(self)
 
     def _flat(self, td: TensorDictBase):
         state, objects = td.get(STATE_KEY), td.get(OBJECTS_KEY)
@@ -298,6 +295,14 @@ class VLATransform(Transform):
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(vla={type(self.vla).__name__}, prompt={self.prompt!r}, "
                 f"high_level_step={self.high_level_step}, policy_chunk_size={self.policy_chunk_size})")
+
+
+def base_env_of(transform: Transform):
+    """The innermost env under ``transform``'s parent (the ManiSkillEnv, through nested TransformedEnvs)."""
+    env = transform.parent
+    while hasattr(env, "base_env"):
+        env = env.base_env
+    return env
 
 
 def _tuple(key: NestedKey) -> tuple:

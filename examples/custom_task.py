@@ -4,9 +4,10 @@
 
 The task is a ManiSkill env like any other (``@register_env``, ``_load_scene`` /
 ``_initialize_episode`` / ``evaluate`` from :class:`~sarl_torchrl.envs.tasks.base.SARLBenchEnv`),
-plus the two things SARL needs to know about it, declared on the class: ``HIGH_LEVEL_STEP`` (base
-steps per decision) and, optionally, ``prompt_oracle`` (a prompt sequence that solves an
-episode: ``sarl eval method=prompt_oracle`` and SARL's candidate diagnostic use it). The CLI
+plus what SARL needs to know about it, declared on the class: ``HIGH_LEVEL_STEP`` (base steps
+per decision) and, optionally, ``prompt_oracle`` (a prompt sequence that solves an episode:
+``sarl eval method=prompt_oracle`` and SARL's candidate diagnostic use it) and ``oracle_plan``
+(scripted skills that solve it: ``sarl oracle`` runs them). The CLI
 finds the task through ``env.imports=[<this file>]`` (a dotted module name works too).
 """
 
@@ -16,6 +17,7 @@ import argparse
 
 from mani_skill.utils.registration import register_env
 
+from sarl_torchrl.envs import skills as S
 from sarl_torchrl.envs.tasks import objects as O
 from sarl_torchrl.envs.tasks.base import SARLBenchEnv
 
@@ -49,6 +51,10 @@ class YellowCubeOnBluePlateEnv(SARLBenchEnv):
 
     def prompt_oracle(self) -> list[str]:
         return ["pick up the yellow cube", "place it on the blue plate"]
+
+    def oracle_plan(self) -> list[S.Skill]:
+        cube, plate = self.object_names.index("yellow_cube"), self.object_names.index("blue_plate")
+        return [S.Pick(cube), S.PlaceOn(plate, held=cube)]
 
 
 def main(argv=None) -> int:

@@ -99,6 +99,21 @@ def _call_prompt_oracle(unwrapped) -> list[str]:
     return list(unwrapped.prompt_oracle())
 
 
+def oracle_plan(task: str):
+    """The task's scripted oracle plan, as ``f(unwrapped_env) -> [Skill]`` (None if it has none):
+    an ``oracle_plan`` method on the task class, else ``envs/oracle.py``'s ``ORACLE_PLANS``."""
+    cls = task_class(task)
+    if cls is not None and callable(getattr(cls, "oracle_plan", None)):
+        return _call_oracle_plan
+    from .envs.oracle import ORACLE_PLANS
+
+    return ORACLE_PLANS.get(task)
+
+
+def _call_oracle_plan(unwrapped) -> list:
+    return list(unwrapped.oracle_plan())
+
+
 def _build(group: str, cfg: DictConfig, seed: int, builtin: dict[str, str], base: type):
     spec = OmegaConf.to_container(cfg[group], resolve=True)
     name = spec.pop("name", None)

@@ -37,11 +37,14 @@ def test_a_task_module_outside_the_package_trains_and_evaluates(tmp_path):
           "eval.num_evaluations=1", "logger.wandb=false", "video.enabled=false", f"out={tmp_path / 'train'}"], tmp_path)
     _run(["-m", "sarl_torchrl.cli", "eval", *task, "method=prompt_oracle", "eval.num_evaluations=2",
           "video.enabled=false", f"out={tmp_path / 'oracle'}"], tmp_path)
+    _run(["-m", "sarl_torchrl.cli", "oracle", *task, "eval.num_evaluations=2", f"out={tmp_path / 'scripted'}"], tmp_path)
     train = json.loads((tmp_path / "train" / "summary.json").read_text())
     oracle = json.loads((tmp_path / "oracle" / "summary.json").read_text())
     assert train["task"] == "MyYellowCubeOnBluePlate-v1" and train["episodes"] == 2 and train["high_level_step"] == 60
     assert train["candidate_diagnostic"] is not None  # its prompt_oracle feeds SARL's diagnostic
     assert oracle["prompt_sequence_example"] == "pick up the yellow cube | place it on the blue plate"
+    scripted = json.loads((tmp_path / "scripted" / "summary.json").read_text())  # its oracle_plan, by sarl oracle
+    assert scripted["task"] == "MyYellowCubeOnBluePlate-v1" and scripted["final_success_rate"] == 1.0
     # Without env.imports the task is unknown, in one line.
     bad = subprocess.run([*sarl, "eval", "task=MyYellowCubeOnBluePlate-v1", f"out={tmp_path / 'x'}"],
                          capture_output=True, text=True, cwd=tmp_path, timeout=300)

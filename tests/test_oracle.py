@@ -39,6 +39,42 @@ def test_cli_oracle_video(tmp_path):
     assert ok and frame.shape[0] == 384 and frame.std() > 10
 
 
+def test_the_collector_restarts_the_plan_at_each_scheduled_episode():
+    """sarl oracle's collector (plan restarted from ``episode_index``) = explicit resets by hand."""
+    from torchrl.envs import RewardSum, TransformedEnv
+
+    from sarl_torchrl.envs.maniskill import ManiSkillEnv
+    from sarl_torchrl.envs.oracle import OraclePolicy
+    from sarl_torchrl.recipes.collect import EpisodeCollector
+
+    task, base_seed, n = "SARL-PlaceCubeOnPlate-v1", 123, 2
+    env = ManiSkillEnv(task)
+    policy = OraclePolicy(env)
+    stream = EpisodeCollector(TransformedEnv(env, RewardSum()), policy, base_seed=base_seed)
+    got = []
+    while len(got) < n:
+        _, finished = stream.step()
+        got += [(f["success"], f["base_steps"]) for f in finished]
+    stream.shutdown()
+    env.close()
+    env = ManiSkillEnv(task)
+    policy = OraclePolicy(env)
+    by_hand = []
+    for e in range(n):
+        env.set_seed(base_seed + e)
+        td = env.reset()
+        policy.reset()
+        steps = 0
+        while True:
+            td = env.step(policy(td))["next"]
+            steps += 1
+            if bool(td["done"]):
+                break
+        by_hand.append((bool(td["success"]), steps))
+    env.close()
+    assert got == by_hand and all(ok for ok, _ in got)
+
+
 def test_cli_rejects_bad_input(tmp_path, capsys):
     assert main(["oracle", "no_such_key=3", f"out={tmp_path}"]) == 2
     assert main(["oracle", "justaword"]) == 2

@@ -147,12 +147,12 @@ def test_summary_and_csv_writes_are_atomic(tmp_path):
 
 
 def test_csv_logs_continue_without_duplicates_after_a_resume(tmp_path):
-    from sarl_torchrl.recipes.loop import _trim_csv_logs
+    from sarl_torchrl.utils.run_logging import trim_csv_logs
 
     f = tmp_path / "logs" / "exp" / "scalars" / "eval" / "success_rate.csv"
     f.parent.mkdir(parents=True)
     f.write_text("1,0.5\n2,0.5\n3,1.0\n")
-    _trim_csv_logs(tmp_path / "logs", 2)
+    trim_csv_logs(tmp_path / "logs", 2)
     assert f.read_text() == "1,0.5\n2,0.5\n"
 
 

@@ -2,7 +2,10 @@
 
 An oracle may read what a policy may not (the episode's referents, e.g. which cube was leftmost
 at reset); it exists to show every task is solvable within its horizon and to generate demos.
-:class:`OraclePolicy` runs a plan as a TorchRL-style policy: ``policy(td)`` writes ``"action"``.
+:class:`OraclePolicy` runs a plan as a TensorDict module: ``policy(td)`` writes ``"action"``, so a
+TorchRL collector can drive it (``sarl oracle`` does, through
+:class:`~sarl_torchrl.recipes.collect.EpisodeCollector`). A task outside this file declares its
+plan on its class (``oracle_plan(self) -> list[Skill]``, see :func:`~sarl_torchrl.factories.oracle_plan`).
 """
 
 from __future__ import annotations
@@ -11,6 +14,8 @@ from typing import Callable
 
 import torch
 from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.data import Composite
 
 from . import skills as S
 
@@ -44,22 +49,32 @@ ORACLE_PLANS: dict[str, PlanFn] = {
 }
 
 
-class OraclePolicy:
-    """Runs a task's oracle plan on a :class:`~sarl_torchrl.envs.maniskill.ManiSkillEnv`.
+class OraclePolicy(TensorDictModuleBase):
+    """Runs a task's oracle plan on a :class:`~sarl_torchrl.envs.maniskill.ManiSkillEnv` (in this process).
 
     Each env of the batch walks through the plan on its own: when its current skill is done the
-    next one starts from wherever the arm is. Call :meth:`reset` after every env reset (with the
-    reset mask for partial resets): referents are read from the freshly reset scene.
+    next one starts from wherever the arm is. The plan restarts for an env whose
+    ``"episode_index"`` (an episode schedule's, in the tensordict) changed since the last call, so
+    a collector needs no reset hook; without a schedule, call :meth:`reset` after every env reset
+    (with the reset mask for partial resets). Referents are read from the freshly reset scene.
     """
 
     def __init__(self, env, plan: PlanFn | None = None):
+        super().__init__()
         if plan is None:
-            if env.env_id not in ORACLE_PLANS:
-                raise KeyError(f"no oracle plan for {env.env_id}; known: {sorted(ORACLE_PLANS)}")
-            plan = ORACLE_PLANS[env.env_id]
+            from ..factories import oracle_plan
+
+            plan = oracle_plan(env.env_id)
+            if plan is None:
+                raise KeyError(f"no oracle plan for {env.env_id}; known: {sorted(ORACLE_PLANS)} "
+                               "(or declare oracle_plan(self) on the task class)")
         self.env, self.plan_fn = env, plan
+        self.in_keys, self.out_keys = [("observation", "state"), ("observation", "objects")], ["action"]
+        # A spec for every output: a collector then makes no trial call.
+        self.spec = Composite(action=env.action_spec.clone(), shape=env.action_spec.shape[:-1])
         self.skills: list[S.Skill] | None = None
         self._pending: torch.Tensor | None = None
+        self._episodes: torch.Tensor | None = None
 
     def _batched(self, td: TensorDictBase):
         state, objects = td.get(("observation", "state")), td.get(("observation", "objects"))
@@ -84,7 +99,15 @@ class OraclePolicy:
     def plan_done(self) -> torch.Tensor:
         return self.stage >= len(self.skills)
 
-    def __call__(self, td: TensorDictBase) -> TensorDictBase:
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        episodes = td.get("episode_index", None)
+        if episodes is not None:
+            episodes = episodes.reshape(-1).cpu().clone()
+            if self._episodes is None or self.skills is None:
+                self.reset()
+            elif (episodes != self._episodes).any():
+                self.reset(episodes != self._episodes)
+            self._episodes = episodes
         if self.skills is None:
             self.reset()
         state, objects = self._batched(td)

@@ -139,8 +139,10 @@ class EpisodeCollector:
                 raise RuntimeError(f"env slot {g} plays episode {index}, its schedule says {run.index}")
             nxt = row.get("next")
             run.decisions += 1
-            run.base_steps += int(nxt.get("base_steps"))
-            run.prompts.append(_one_string(nxt.get("prompt")))
+            # A decision's base steps and prompt come from a VLATransform; a base env's step is one step.
+            run.base_steps += int(nxt.get("base_steps")) if "base_steps" in nxt.keys() else 1
+            if "prompt" in nxt.keys():
+                run.prompts.append(_one_string(nxt.get("prompt")))
             if ORACLE_PROMPT_KEY in row.keys() and "candidates" in row.keys():
                 offered = _one_string(row.get("candidates")).split(" | ")
                 run.oracle_hits.append(int(_one_string(row.get(ORACLE_PROMPT_KEY)) in offered))

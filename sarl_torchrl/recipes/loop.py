@@ -43,7 +43,6 @@ and wandb's offline run.
 from __future__ import annotations
 
 import functools
-import os
 import random
 import time
 from contextlib import contextmanager
@@ -62,7 +61,9 @@ from ..data.replay import buffer_state, load_buffer_state
 from ..envs.maniskill import ManiSkillEnv
 from ..utils.failpoints import failpoint
 from ..utils.outputs import caption, write_csv, write_summary, write_video
-from ..utils.run_dir import RunDirError, atomic_write_text, load_state, save_state
+from ..utils.rng import capture_rng, restore_rng
+from ..utils.run_dir import RunDirError, load_state, save_state
+from ..utils.run_logging import RunLogger, plot_curve
 from .collect import EpisodeCollector, ModePolicy, make_workers
 from ..factories import check_parts, high_level_step, import_user_modules, make_vla
 
@@ -239,21 +240,11 @@ class OuterLoopRun:
         return {} if stats is None else {k: float(v.detach()) for k, v in stats.items() if v.numel() == 1}
 
     def rng_state(self) -> dict:
-        """Every random stream acting consumes, as tensors and plain values (a safe checkpoint)."""
-        name, keys, pos, has_gauss, gauss = np.random.get_state()
-        version, internal, gauss_next = random.getstate()
-        return {"torch": torch.get_rng_state(), "vla": self.vla.get_rng_state(),
-                "numpy": {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
-                          "has_gauss": int(has_gauss), "gauss": float(gauss)},
-                "python": {"version": version, "internal": list(internal), "gauss_next": gauss_next}}
+        """Every random stream acting consumes (a safe checkpoint: tensors and plain values)."""
+        return capture_rng(self.vla)
 
     def set_rng_state(self, snap: dict) -> None:
-        torch.set_rng_state(snap["torch"])
-        n = snap["numpy"]
-        np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["gauss"]))
-        p = snap["python"]
-        random.setstate((p["version"], tuple(p["internal"]), p["gauss_next"]))
-        self.vla.set_rng_state(snap["vla"])
+        restore_rng(snap, self.vla)
 
     @contextmanager
     def isolated_evaluation(self, primary: bool):
@@ -361,7 +352,7 @@ class OuterLoopRun:
         if bool(cfg.resume) and ckpt.exists():
             self.load(ckpt)
             resumed = True
-        logger = _Logger(self.out, bool(cfg.logger.wandb), str(cfg.logger.project), f"{self.method}-{self.task}-s{self.seed}",
+        logger = RunLogger(self.out, bool(cfg.logger.wandb), str(cfg.logger.project), f"{self.method}-{self.task}-s{self.seed}",
                          OmegaConf.to_container(cfg, resolve=True), run_id=manifest["wandb_id"],
                          last_step=self.episode if resumed else None)
         n_eps, starts = int(tr.num_episodes), int(tr.learning_starts)
@@ -455,76 +446,3 @@ class OuterLoopRun:
         }
         write_summary(out, summary)
         return summary
-
-
-class _Logger:
-    """TorchRL's CSV logger, plus wandb (offline) when asked; a resumed run continues both.
-
-    On resume the CSV files drop the rows logged after the checkpoint (the resumed run logs those
-    episodes again), and wandb reopens the run id kept in ``run.json``.
-    """
-
-    def __init__(self, out: Path, use_wandb: bool, project: str, name: str, config: dict, run_id: str,
-                 last_step: int | None = None):
-        from torchrl.record.loggers.csv import CSVLogger
-
-        log_dir = out / "logs"
-        if last_step is not None:
-            _trim_csv_logs(log_dir, last_step)
-        self.loggers = [CSVLogger(exp_name=name, log_dir=str(log_dir))]
-        if use_wandb:
-            os.environ.setdefault("WANDB_MODE", "offline")
-            os.environ.setdefault("WANDB_SILENT", "true")
-            from torchrl.record.loggers.wandb import WandbLogger
-
-            (out / "wandb").mkdir(parents=True, exist_ok=True)
-            wl = WandbLogger(exp_name=name, offline=True, save_dir=str(out), project=project, id=run_id, resume="allow")
-            wl.log_hparams(config)
-            self.loggers.append(wl)
-
-    def log(self, scalars: dict, step: int) -> None:
-        for logger in self.loggers:
-            for k, v in scalars.items():
-                logger.log_scalar(k, float(v), step=step)
-
-    def close(self) -> None:
-        for logger in self.loggers:
-            exp = getattr(logger, "experiment", None)
-            if hasattr(exp, "finish"):
-                exp.finish()
-            for f in getattr(exp, "files", {}).values():
-                f.close()
-
-
-def _trim_csv_logs(log_dir: Path, last_step: int) -> None:
-    """Keep only the rows of TorchRL's ``step,value`` scalar CSVs with step <= ``last_step``."""
-    for path in log_dir.glob("*/scalars/**/*.csv"):
-        rows = [line for line in path.read_text().splitlines() if line and int(float(line.split(",")[0])) <= last_step]
-        atomic_write_text(path, "".join(r + "\n" for r in rows))
-
-
-def plot_curve(path: Path, evals: list[dict], rows: list[dict], title: str, starts: int) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.6))
-    if rows:
-        s = np.array([r["success"] for r in rows], dtype=float)
-        w = min(10, len(s))
-        ma = np.convolve(s, np.ones(w) / w, mode="valid")
-        ax.plot(np.arange(w, len(s) + 1), ma, color="0.6", label=f"training episodes ({w}-ep mean)")
-    if evals:
-        ax.plot([e["episode"] for e in evals], [e["success_rate"] for e in evals], "o-", color="C0", label="evaluation")
-    ax.axvline(starts, color="0.8", ls="--", lw=1)
-    ax.set_xlabel("training episodes")
-    ax.set_ylabel("success rate")
-    ax.set_ylim(-0.02, 1.02)
-    ax.set_title(title, fontsize=9)
-    if rows or evals:
-        ax.legend(fontsize=7, loc="upper left")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)

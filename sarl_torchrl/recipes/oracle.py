@@ -1,8 +1,12 @@
-"""`sarl oracle`: roll out a task's oracle plan through ManiSkillEnv and report success.
+"""`sarl oracle`: a task's scripted oracle plan, run through the episode collector, and its success.
 
 The oracle proves each SARL-Bench task is solvable within its horizon; its episodes are also
-what a demo generator looks like. Writes ``summary.json`` (DESIGN.md section 6), one CSV row per
-episode, and optionally a captioned video of the first episodes.
+what a demo generator looks like. It runs like every method: :class:`~.collect.EpisodeCollector`
+over ``ManiSkillEnv -> RewardSum`` with :class:`~sarl_torchrl.envs.oracle.OraclePolicy` (one
+base step per collector batch), on scheduled layouts: episode ``i`` is reset from seed
+``EVAL_SEED_BASE + seed * TRAIN_SEED_STRIDE + i``, so ``seed=0`` scores the plan on the evaluation
+layouts every method is scored on. Writes ``summary.json`` (DESIGN.md section 6), one CSV row
+per episode, and optionally a captioned video of the first episodes.
 """
 
 from __future__ import annotations
@@ -11,58 +15,65 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch
 from omegaconf import DictConfig
+from torchrl.envs import Compose, RewardSum, Transform, TransformedEnv
 from tqdm import tqdm
 
-from sarl_torchrl.envs.maniskill import ManiSkillEnv
-from sarl_torchrl.envs.oracle import OraclePolicy
-from sarl_torchrl.utils.outputs import caption, write_run, write_summary
+from ..envs.maniskill import ManiSkillEnv
+from ..envs.oracle import OraclePolicy
+from ..factories import import_user_modules, oracle_plan
+from ..utils.outputs import caption, write_run, write_summary
+from .collect import EpisodeCollector
+from .loop import EVAL_SEED_BASE, TRAIN_SEED_STRIDE
+
+
+class _AfterStep(Transform):
+    """Calls ``callback(next_td)`` after every base step, before a collector's reset (video frames)."""
+
+    def __init__(self, callback):
+        super().__init__()
+        self.callback = callback
+
+    def _step(self, tensordict, next_tensordict):
+        self.callback(next_tensordict)
+        return next_tensordict
 
 
 def run_oracle_task(task: str, cfg: DictConfig, out: Path) -> dict:
     n = int(cfg.eval.num_evaluations)
     if n < 1:
         raise ValueError(f"eval.num_evaluations must be >= 1, got {n}")
-    env = ManiSkillEnv(task, sim_backend=cfg.env.sim_backend, reward_mode=cfg.env.reward_mode, image_size=cfg.env.image_size)
-    policy = OraclePolicy(env)
-    env.set_seed(int(cfg.seed))
-    rows, frames = [], []
-    steps_total, t0 = 0, time.perf_counter()
-    want_video = bool(cfg.video.enabled)
+    base = ManiSkillEnv(task, sim_backend=cfg.env.sim_backend, reward_mode=cfg.env.reward_mode, image_size=cfg.env.image_size)
+    policy = OraclePolicy(base)
+    frames: list[np.ndarray] = []
+    shown = {"episode": 0, "t": 0}
+
+    def grab(_next):
+        shown["t"] += 1
+        if bool(cfg.video.enabled) and shown["episode"] < int(cfg.video.episodes):
+            stage = min(int(policy.stage[0]), len(policy.skills) - 1)
+            label = f"ep {shown['episode']}  t {shown['t']}  skill {stage}: {type(policy.skills[stage]).__name__}"
+            frames.append(caption(base.render_frame().cpu().numpy(), label))
+
+    env = TransformedEnv(base, Compose(RewardSum(), _AfterStep(grab)))
+    stream = EpisodeCollector(env, policy, base_seed=EVAL_SEED_BASE + int(cfg.seed) * TRAIN_SEED_STRIDE)
+    rows, steps_total, t0 = [], 0, time.perf_counter()
+    bar = tqdm(total=n, desc=f"oracle {task}", unit="ep")
     try:
-        for ep in tqdm(range(n), desc=f"oracle {task}", unit="ep"):
-            td = env.reset()
-            policy.reset()
-            ever = {k: False for k in env.stage_names}
-            ret, length = 0.0, 0
-            record = want_video and ep < int(cfg.video.episodes)
-            while True:
-                td = policy(td)
-                td = env.step(td)
-                nxt = td["next"]
-                length += 1
-                ret += float(nxt["reward"].sum())
-                for k in ever:
-                    ever[k] |= bool(nxt["stages", k].any())
-                if record:
-                    stage = min(int(policy.stage[0]), len(policy.skills) - 1)
-                    name = type(policy.skills[stage]).__name__
-                    frames.append(caption(env.render_frame().cpu().numpy(), f"ep {ep}  t {length}  skill {stage}: {name}"))
-                if bool(nxt["done"].all()):
-                    break
-                td = nxt
-            steps_total += length
-            rows.append(
-                {
-                    "episode": ep,
-                    "success": bool(nxt["success"].all()),
-                    "length": length,
-                    "return": ret,
-                    "plan_finished": bool(policy.plan_done.all()),
-                    **{f"stage_{k}": v for k, v in ever.items()},
-                }
-            )
+        while len(rows) < n:
+            with torch.no_grad():
+                _, finished = stream.step()
+            for f in finished:  # before the next call: the policy still holds the finished plan
+                steps_total += f["base_steps"]
+                rows.append({"episode": f["episode_index"], "success": f["success"], "length": f["base_steps"],
+                             "return": f["return"], "plan_finished": bool(policy.plan_done.all()),
+                             **{f"stage_{k}": bool(v) for k, v in f["stages"].items()}})
+                shown.update(episode=f["episode_index"] + 1, t=0)
+                bar.update(1)
     finally:
+        bar.close()
+        stream.shutdown()
         env.close()
     wall = time.perf_counter() - t0
     rate = float(np.mean([r["success"] for r in rows]))
@@ -74,10 +85,11 @@ def run_oracle_task(task: str, cfg: DictConfig, out: Path) -> dict:
         "episodes": n,
         "evals": [{"episode": n, "success_rate": rate, "num_evaluations": n}],
         "final_success_rate": rate,
-        "horizon": env.max_episode_steps,
+        "horizon": base.max_episode_steps,
         "mean_length": float(np.mean([r["length"] for r in rows])),
         "max_length": int(max(r["length"] for r in rows)),
-        "stage_rates": {k: float(np.mean([r[f"stage_{k}"] for r in rows])) for k in env.stage_names},
+        "stage_rates": {k: float(np.mean([r.get(f"stage_{k}", False) for r in rows])) for k in base.stage_names},
+        "layouts": f"seeds {EVAL_SEED_BASE + int(cfg.seed) * TRAIN_SEED_STRIDE} + episode",
         "base_steps": steps_total,
         "wall_time_s": wall,
         "base_steps_per_s": steps_total / wall,
@@ -96,6 +108,7 @@ def run(cfg: DictConfig) -> dict:
 def _run(cfg: DictConfig) -> dict:
     from sarl_torchrl.envs.tasks import TASKS
 
+    import_user_modules(cfg)
     out = Path(cfg.out)
     if cfg.task == "all":
         per_task = {t: run_oracle_task(t, cfg, out / t) for t in TASKS}
@@ -116,9 +129,7 @@ def _run(cfg: DictConfig) -> dict:
         }
         write_summary(out, summary)
         return summary
-    if cfg.task not in TASKS:
-        from sarl_torchrl.envs.oracle import ORACLE_PLANS
-
-        if cfg.task not in ORACLE_PLANS:
-            raise SystemExit(f"no oracle plan for task {cfg.task!r}; tasks: all, {', '.join(TASKS)}")
+    if oracle_plan(cfg.task) is None:
+        raise SystemExit(f"no oracle plan for task {cfg.task!r} (declare oracle_plan(self) on its class); "
+                         f"tasks with one: all, {', '.join(TASKS)}")
     return run_oracle_task(cfg.task, cfg, out)

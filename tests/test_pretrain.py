@@ -328,3 +328,42 @@ def test_scoring_never_asks_to_push_an_object_lying_in_a_bin():
 
     assert 1 in pushed()  # demos keep them (filtered by the check)
     assert pushed(push_in_bin=False) == {0}
+
+
+def test_a_scored_segment_is_one_vla_transform_decision_equal_to_the_segment_loop():
+    """FlowVLA's per-family scoring runs each held-out segment as one VLATransform decision; that
+    gives the same steps, check and final state as the hand-written segment loop did."""
+    import random
+
+    from sarl_torchrl.envs.maniskill import ManiSkillEnv
+    from sarl_torchrl.envs.tasks.pretrain_scenes import PRETRAIN_SCENES
+    from sarl_torchrl.vla.flow import FlowVLA
+    from sarl_torchrl.vla.pretrain import score_segment, segment_stepper
+
+    scene = sorted(PRETRAIN_SCENES)[0]
+    env = ManiSkillEnv(scene)
+    checked = 0
+    try:
+        for seed in range(3):
+            rng = random.Random(seed)
+            env.set_seed(1000 + seed)
+            td = env.reset()
+            seg = D.sample_segment(rng, td["observation", "state"], td["observation", "objects"])
+            if seg is None:
+                continue
+            results = []
+            for how in ("loop", "decision"):
+                env.set_seed(1000 + seed)
+                td = env.reset()
+                vla = FlowVLA.load(seed=7)
+                if how == "loop":
+                    out, ok, steps = D.run_segment(env, td, seg, vla, None, budget=60, chunk=5, hold=0)
+                else:
+                    out, ok, steps = score_segment(segment_stepper(env, vla, 60, 5), td, seg)
+                results.append((ok, steps, out["observation", "state"].clone()))
+            (ok_a, n_a, s_a), (ok_b, n_b, s_b) = results
+            assert (ok_a, n_a) == (ok_b, n_b) and torch.allclose(s_a, s_b, atol=1e-6), (seg, results)
+            checked += 1
+    finally:
+        env.close()
+    assert checked >= 2

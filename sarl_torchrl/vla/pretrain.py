@@ -240,6 +240,28 @@ def train(cfg, dataset: dict, seed: int, out: Path):
 
 
 # ----------------------------------------------------------------------------- 3. evaluation
+def segment_stepper(env, vla, budget: int, chunk: int = 1):
+    """``env`` under one :class:`~sarl_torchrl.transforms.vla.VLATransform` decision of ``budget``
+    base steps: the code that runs every method's prompts (chunking, re-queries, stop at done)
+    also runs a scored pretraining segment."""
+    from torchrl.envs import TransformedEnv
+
+    from ..transforms.vla import VLATransform
+
+    return TransformedEnv(env, VLATransform(vla, high_level_step=int(budget), policy_chunk_size=chunk, reset_home=False))
+
+
+def score_segment(stepper, td, seg: "D.Segment"):
+    """The VLA follows ``seg.prompt`` from state ``td`` for one decision of ``stepper``
+    (:func:`segment_stepper`); returns (td, ok, steps), ``ok`` by the family's check."""
+    from ..transforms.vla import VLA_PROMPT_KEY
+
+    s0, o0 = td["observation", "state"].clone(), td["observation", "objects"].clone()
+    nxt = stepper.step(td.clone().set_non_tensor(VLA_PROMPT_KEY, seg.prompt))["next"]
+    ok = D.check(seg, s0, o0, nxt["observation", "state"], nxt["observation", "objects"])
+    return nxt, ok, int(nxt["base_steps"])
+
+
 def evaluate_families(vla, per_family: int, seed: int, policy_chunk_size: int, scenes: list[str] | None = None,
                       families=D.FAMILIES, budget: int | None = None, progress: bool = True,
                       push_in_bin: bool = False) -> list[dict]:
@@ -256,6 +278,7 @@ def evaluate_families(vla, per_family: int, seed: int, policy_chunk_size: int, s
     script = SkillVLA(confusions=False)
     need = {f: per_family for f in families}
     rows: list[dict] = []
+    steppers: dict = {}  # per (scene, budget): the env under one VLATransform decision of that length
     bar = tqdm(total=per_family * len(families), desc="eval families", unit="seg", disable=not progress)
     try:
         while any(need.values()):
@@ -271,7 +294,10 @@ def evaluate_families(vla, per_family: int, seed: int, policy_chunk_size: int, s
                 if seg is None:
                     continue
                 if need.get(seg.family, 0) > 0:
-                    td, ok, steps = D.run_segment(env, td, seg, vla, None, budget=budget, chunk=policy_chunk_size, hold=0)
+                    n = D.segment_budget(seg) if budget is None else int(budget)
+                    if (scene, n) not in steppers:
+                        steppers[scene, n] = segment_stepper(env, vla, n, policy_chunk_size)
+                    td, ok, steps = score_segment(steppers[scene, n], td, seg)
                     need[seg.family] -= 1
                     rows.append({"scene": scene, "family": seg.family, "prompt": seg.prompt, "success": bool(ok), "steps": steps})
                     bar.update(1)

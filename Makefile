@@ -43,7 +43,7 @@ premise: setup
 	for m in zero_shot prompt_oracle; do for v in skill flow; do \
 	  $(BIN)/sarl eval method=$$m vla=$$v task=all eval.num_evaluations=50 seed=0 out=$(PREMISE)/$$m-$$v || exit 1; \
 	done; done
-	$(BIN)/python scripts/premise_table.py $(PREMISE)
+	$(BIN)/python scripts/premise_table.py $(PREMISE) docs/results/compare
 
 # Re-make the shipped FlowVLA checkpoint and its card (time on 2 CPU cores: see flow_vla.json).
 pretrain-vla: setup

@@ -73,6 +73,7 @@ RULES: tuple[Rule, ...] = (
     Rule("env.stage_bonus", "a number >= 0", _nonneg_float, "-1", RUNS),
     Rule("env.num_workers", "an integer >= 1", _int(1), "0", ("train", "eval", "compare")),
     Rule("env.num_envs", "an integer >= 1", _int(1), "0", TRAIN),
+    Rule("eval.num_workers", "null (env.num_workers) or an integer >= 1", _opt_int(1), "0", TRAIN),
     Rule("train.num_episodes", "an integer >= 0", _int(0), "-5", TRAIN),
     Rule("train.learning_starts", "an integer >= 0", _int(0), "-1", TRAIN),
     Rule("train.multi_grad_step", "an integer >= 0", _int(0), "-1", TRAIN),

@@ -65,6 +65,8 @@ eval:
   at_start: false           # also evaluate before training
   deterministic: false      # greedy over the mask instead of softmax(Q/T)
   greedy_also: false        # with deterministic=false: also evaluate greedily on the same layouts (isolated: training is unchanged)
+  num_workers: null         # env worker processes of the evaluation passes (null: env.num_workers); evaluation is isolated,
+                            # so training with 1 worker and evaluating with 2 keeps the single-worker learning curve
   grow_cache: false         # sarl: may the (sampled) evaluation's new VLM prompts join the training cache? false: evaluation
                             # works on a copy of the cache that it discards, so evaluation never changes training
 env:

@@ -109,6 +109,9 @@ class OuterLoopRun:
         self.pixels = cfg.outer_policy.obs == "pixels"
         self.progress_reward = cfg.env.reward_mode == "stage_progress"
         self.num_workers = int(cfg.env.get("num_workers", 1))
+        # Evaluation is isolated (its own stacks and random streams), so it may run on more workers than training.
+        ew = cfg.eval.get("num_workers", None)
+        self.eval_workers = self.num_workers if ew is None else int(ew)
         # With one worker, this is the env the run steps; with several, it only describes the
         # task (specs, instruction, stages, horizon) and each worker process makes its own.
         self.base = make_base_env(cfg)
@@ -149,18 +152,19 @@ class OuterLoopRun:
     def make_env(self, evaluation: bool):
         """The method's env stack: training's (``self.env``) or evaluation's own.
 
-        ``env.num_workers`` stacks of :meth:`worker_transforms` over their own ManiSkillEnv (in
+        ``env.num_workers`` (evaluation: ``eval.num_workers``) stacks of :meth:`worker_transforms` over their own ManiSkillEnv (in
         this process for one worker, else a ``ParallelEnv`` of processes), under
         :meth:`outer_transforms` in this process. Each call builds new transforms, so training's
         and evaluation's stacks share no per-env state; the learner's modules (actor, Q-function)
         are shared, read-only in evaluation.
         """
         outer = self.outer_transforms(evaluation)
-        if self.num_workers == 1:
+        n = self.eval_workers if evaluation else self.num_workers
+        if n == 1:
             base = self.base if not evaluation else make_base_env(self.cfg)
             inner = self.worker_transforms(self.cfg, base, self.vla, evaluation, self.grabber(base))
             return TransformedEnv(base, Compose(*inner, *outer))
-        workers = make_workers(functools.partial(build_worker, type(self), self.cfg, evaluation), self.num_workers)
+        workers = make_workers(functools.partial(build_worker, type(self), self.cfg, evaluation), n)
         return TransformedEnv(workers, Compose(*outer)) if outer else workers
 
     # ------------------------------------------------------------------ hooks
@@ -287,7 +291,7 @@ class OuterLoopRun:
         exploration = ExplorationType.DETERMINISTIC if greedy else ExplorationType.RANDOM
         stream = EpisodeCollector(env, self.acting_policy(), base_seed=EVAL_SEED_BASE, exploration=exploration)
         results: dict[int, dict] = {}
-        videos = int(self.cfg.video.episodes) if record and self.num_workers == 1 else 0
+        videos = int(self.cfg.video.episodes) if record and self.eval_workers == 1 else 0
         try:
             while len(results) < n:
                 failpoint("evaluation")

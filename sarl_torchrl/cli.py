@@ -18,6 +18,7 @@ COMMANDS = {
     "pretrain-vla": "sarl_torchrl.vla.pretrain",
     "train": "sarl_torchrl.recipes.methods",
     "compare": "sarl_torchrl.recipes.compare",
+    "serve-vlm": "sarl_torchrl.vlm.server",
 }
 USAGE = f"usage: sarl <command> [key=value ...]\ncommands: {', '.join(COMMANDS)}"
 
@@ -67,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     except RunDirError as err:
         print(f"sarl {command}: {err}", file=sys.stderr)
         return 2
-    print(json.dumps({k: summary[k] for k in ("command", "task", "method", "seed", "final_success_rate")}))
+    print(json.dumps({k: summary.get(k) for k in ("command", "task", "method", "seed", "final_success_rate")}))
     print(f"wrote {cfg.out}/summary.json")
     return 0
 

@@ -114,7 +114,7 @@ def _call_oracle_plan(unwrapped) -> list:
     return list(unwrapped.oracle_plan())
 
 
-def _build(group: str, cfg: DictConfig, seed: int, builtin: dict[str, str], base: type):
+def _build(group: str, cfg: DictConfig, seed: int, builtin: dict[str, str], base: type, defaults: dict | None = None):
     spec = OmegaConf.to_container(cfg[group], resolve=True)
     name = spec.pop("name", None)
     target = spec.pop("_target_", None) or builtin.get(name)
@@ -130,17 +130,23 @@ def _build(group: str, cfg: DictConfig, seed: int, builtin: dict[str, str], base
     params = inspect.signature(obj).parameters
     if "seed" in params or any(p.kind is p.VAR_KEYWORD for p in params.values()):
         spec.setdefault("seed", seed)
+    for k, v in (defaults or {}).items():  # run-level settings a part may take (e.g. where to record)
+        if k in params and spec.get(k) is None:
+            spec[k] = v
     try:
         built = obj(**spec)
     except TypeError as err:
         raise ConfigError(f"{group}._target_={target}: {err}") from err
+    except ValueError as err:  # the part refuses a setting (a missing API key, an unknown file...)
+        raise ConfigError(f"{group}={name or target}: {err}") from err
     if not isinstance(built, base):
         raise ConfigError(f"{group}._target_={target} built a {type(built).__name__}, not a {base.__module__}.{base.__name__}")
     return built
 
 
 BUILTIN_VLAS = {"flow": "sarl_torchrl.vla.flow.FlowVLA.load", "skill": "sarl_torchrl.vla.skill.SkillVLA"}
-BUILTIN_VLMS = {"scene": "sarl_torchrl.vlm.scripted.SceneVLM"}
+BUILTIN_VLMS = {"scene": "sarl_torchrl.vlm.scripted.SceneVLM", "chat": "sarl_torchrl.vlm.chat.ChatVLM",
+                "replay": "sarl_torchrl.vlm.replay.ReplayVLM"}
 
 
 def make_vla(cfg: DictConfig, seed: int):
@@ -150,11 +156,12 @@ def make_vla(cfg: DictConfig, seed: int):
     return _build("vla", cfg, seed, BUILTIN_VLAS, VLA)
 
 
-def make_vlm(cfg: DictConfig, seed: int):
-    """The VLM of ``cfg.vlm`` (see the module docstring)."""
+def make_vlm(cfg: DictConfig, seed: int, record_to: str | Path | None = None):
+    """The VLM of ``cfg.vlm`` (see the module docstring); a VLM that records its exchanges
+    (``record_to``, e.g. ChatVLM) records to ``record_to`` unless ``vlm.record_to`` says where."""
     from .vlm.base import VLM
 
-    return _build("vlm", cfg, seed, BUILTIN_VLMS, VLM)
+    return _build("vlm", cfg, seed, BUILTIN_VLMS, VLM, defaults={"record_to": record_to})
 
 
 def check_parts(vla, env) -> None:

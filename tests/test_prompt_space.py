@@ -141,3 +141,45 @@ def test_bad_arguments():
         SemanticActionSpace(CountingVLM(), [], "x", max_candidates=2)
     with pytest.raises(ValueError):
         SemanticActionSpace(CountingVLM(), [""], "x", max_candidates=0)
+
+
+class FaultyVLM(CountingVLM):
+    """CountingVLM whose calls listed in ``faulty`` (1-based call numbers) raise a VLMFault."""
+
+    def __init__(self, faulty):
+        super().__init__()
+        self.faulty = set(faulty)
+
+    def _propose(self, image, instruction, n, scene):
+        if self.num_calls in self.faulty:
+            from sarl_torchrl.vlm.base import VLMFault
+
+            raise VLMFault("timeout", "test")
+        return super()._propose(image, instruction, n, scene)
+
+    def _select(self, image, instruction, cache, n, scene):
+        if self.num_calls in self.faulty:
+            from sarl_torchrl.vlm.base import VLMFault
+
+            raise VLMFault("not_in_cache", "test")
+        return super()._select(image, instruction, cache, n, scene)
+
+
+def test_a_faulted_request_falls_back_and_the_run_goes_on():
+    cache = [""] * 4
+    space = SemanticActionSpace(FaultyVLM({1, 3, 5}), cache, "do the task", max_candidates=2)
+    env = TransformedEnv(TinyEnv(4, length=4), Compose(space, ActionMask()))
+    td = env.reset()  # call 1 faults at the episode's first decision: the instruction is the candidate
+    assert cache[0] == "do the task" and space.candidates() == ["do the task"]
+    assert td["action_mask"].tolist() == [True, False, False, False]
+    td = step_mdp(env.step(td.set("action", torch.tensor(0))))  # call 2 proposes p0, p1
+    assert space.candidates() == ["p0", "p1"]
+    td = step_mdp(env.step(td.set("action", torch.tensor(1))))  # call 3 faults: the previous candidates stay
+    assert space.candidates() == ["p0", "p1"] and td["action_mask"].tolist() == [False, True, True, False]
+    td = step_mdp(env.step(td.set("action", torch.tensor(2))))  # call 4 proposes p2 (the cache fills), p3 does not fit
+    assert space.full
+    env.step(td.set("action", torch.tensor(space.cache.index(space.candidates()[0]))))  # call 5 (select) faults
+    assert space.faults == {"timeout": 2, "not_in_cache": 1}
+    assert space.fallbacks == {"instruction": 1, "previous_candidates": 2}
+    state = space.get_extra_state()
+    assert state["faults"] == space.faults and state["fallbacks"] == space.fallbacks

@@ -126,7 +126,7 @@ def test_real_vlm_prompt_templates_fill_in():
 
     assert fields("open_ended") == {"instruction", "n"} and fields("from_cache") == {"instruction", "n", "cache"}
     text = render("from_cache", INSTR, 2, ["pick up the gray bar", "reset to home"])
-    assert INSTR in text and "1. reset to home" in text and "JSON list of 2 numbers" in text
+    assert INSTR in text and "1. reset to home" in text and '"choices": [<2 numbers' in text
     with pytest.raises(ValueError):
         render("from_cache", INSTR, 2)
 

@@ -78,7 +78,7 @@ class PromptingRun:
         torch.set_num_threads(int(cfg.threads))
         self.vlm = None
         if self.method == "icl_vlm":
-            self.vlm = make_vlm(cfg, self.seed)
+            self.vlm = make_vlm(cfg, self.seed, record_to=Path(cfg.out) / "vlm_transcript.jsonl")
 
     def run(self) -> dict:
         cfg = self.cfg

@@ -16,6 +16,8 @@ would send there (envs/oracle.py, used for this log only) among the offered cand
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from omegaconf import DictConfig
 from torchrl.envs import ActionMask, RewardSum, StepCounter
 
@@ -42,11 +44,12 @@ class SARLRun(OuterLoopRun):
             raise ValueError(f"SARLRun runs method=sarl, got {cfg.method!r}")
         op, sac, tr = cfg.outer_policy, cfg.sac, cfg.train
         super().__init__(cfg)
-        self.vlm = make_vlm(cfg, self.seed)
+        self.vlm = make_vlm(cfg, self.seed, record_to=Path(cfg.out) / "vlm_transcript.jsonl")
         self.cache: list[str] = [""] * int(op.cache_size)
         self.env = self.make_env(evaluation=False)
         self.space = _find(self.env, SemanticActionSpace)
         self.eval_vlm_calls = 0  # calls of the evaluation passes' VLM forks
+        self.eval_faults: dict[str, dict[str, int]] = {"faults": {}, "fallbacks": {}}  # the evaluation passes' VLM faults
         encoder, head = make_semantic_q(int(op.action_dim), **self.network_kwargs())
         self.learner = SoftQLearner(encoder, head, num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp), gamma=self.gamma,
                                     critic_reduction=str(sac.critic_reduction), tau=float(sac.tau), lr=float(sac.critic_lr))
@@ -95,6 +98,11 @@ class SARLRun(OuterLoopRun):
     def end_evaluation(self, primary):
         space = self.eval_space
         self.eval_vlm_calls += space.vlm.num_calls - self._eval_calls_before
+        for name in ("faults", "fallbacks"):
+            counts = getattr(space, name)
+            for k, v in counts.items():
+                self.eval_faults[name][k] = self.eval_faults[name].get(k, 0) + v
+            counts.clear()
         if primary and bool(self.cfg.eval.grow_cache):
             self.cache[:] = space.cache  # eval.grow_cache: its new prompts join the training cache
 
@@ -131,7 +139,7 @@ class SARLRun(OuterLoopRun):
         # a resumed run's collector resets that episode again (see SemanticActionSpace._reset).
         space = self.space.state_before_reset or self.space.get_extra_state()
         return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict(), "space": space,
-                "diag": self.diag, "eval_vlm_calls": self.eval_vlm_calls}
+                "diag": self.diag, "eval_vlm_calls": self.eval_vlm_calls, "eval_faults": self.eval_faults}
 
     def load_learner_state(self, state):
         self.loss.load_state_dict(state["loss"])
@@ -139,6 +147,7 @@ class SARLRun(OuterLoopRun):
         self.space.set_extra_state(state["space"])
         self.diag = state["diag"]
         self.eval_vlm_calls = int(state["eval_vlm_calls"])
+        self.eval_faults = state.get("eval_faults", {"faults": {}, "fallbacks": {}})
 
     def ingest_demos(self, n):
         if self.oracle is None:
@@ -157,6 +166,9 @@ class SARLRun(OuterLoopRun):
             "vlm": self.cfg.vlm.name,
             "vlm_calls": {"total": self.vlm.num_calls + self.eval_vlm_calls, "training": self.vlm.num_calls,
                           "evaluation": self.eval_vlm_calls, "in_td_updates": self.vlm_calls_in_updates},
+            "vlm_faults": {"training": dict(self.space.faults), "evaluation": dict(self.eval_faults["faults"]),
+                           "fallbacks_training": dict(self.space.fallbacks),
+                           "fallbacks_evaluation": dict(self.eval_faults["fallbacks"])},
             "eval_grow_cache": bool(self.cfg.eval.grow_cache),
             "candidate_diagnostic": {
                 "oracle_prompt_in_candidates": sum(self.diag["hits"]) / total_c if total_c else None,

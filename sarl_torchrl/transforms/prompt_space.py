@@ -19,6 +19,12 @@ decision go out together (:meth:`~sarl_torchrl.vlm.base.VLM.propose_batch` /
 :meth:`~sarl_torchrl.vlm.base.VLM.select_batch`: one batched call, or concurrent requests). Put TorchRL's :class:`~torchrl.envs.transforms.ActionMask`
 after it to keep the action spec's mask in step (``env.rand_action()`` then samples candidates).
 
+Faults never end a run: a request that faults (:class:`~sarl_torchrl.vlm.base.VLMFault`: a
+timeout, an HTTP error after retries, a reply that fails validation) leaves that env with its
+previous candidate set, or, at an episode's first decision, the instruction (or, with the cache
+full and the instruction not in it, the first cached prompts); :attr:`faults` counts faults by
+kind and :attr:`fallbacks` the fallbacks used.
+
 Reports its VLM's call count (:attr:`num_vlm_calls`), writes the candidate prompts (joined by " | ") at
 ``candidates_key`` for logs, rejects a chosen action outside the mask, and saves/restores the
 cache, the refresh clocks and the VLM's randomness with the module's ``state_dict``.
@@ -38,7 +44,7 @@ from torchrl.envs.transforms import Transform
 
 from ..envs.maniskill import OBJECTS_KEY
 from ..vla.base import set_strings
-from ..vlm.base import VLM, Scene
+from ..vlm.base import VLM, Scene, VLMFault
 from .vla import VLA_PROMPT_KEY
 
 STATE_KEY = ("observation", "state")
@@ -76,6 +82,8 @@ class SemanticActionSpace(Transform):
         self._prev: list[list[int]] = []  # per env: the current candidate slots
         self._operator = False
         self.state_before_reset: dict | None = None
+        self.faults: dict[str, int] = {}     # VLM faults by kind
+        self.fallbacks: dict[str, int] = {}  # what the faulted decisions used instead
 
     @contextmanager
     def operator(self):
@@ -150,6 +158,9 @@ class SemanticActionSpace(Transform):
                                                scenes=[seen[i][1] for i in due])
             select = []
             for i, props in zip(due, proposals):
+                if isinstance(props, VLMFault):
+                    out[i] = self._fallback(i, props)
+                    continue
                 for p in props:
                     if self.index(p) is None and not self.full:
                         self.cache[self.cache.index("")] = p
@@ -163,8 +174,25 @@ class SemanticActionSpace(Transform):
             chosen = self.vlm.select_batch([seen[i][0] for i in select], self.instruction, cache, self.max_candidates,
                                            scenes=[seen[i][1] for i in select])
             for i, c in zip(select, chosen):
-                out[i] = [self.index(p) for p in c]
+                out[i] = self._fallback(i, c) if isinstance(c, VLMFault) else [self.index(p) for p in c]
         return out
+
+    def _fallback(self, i: int, fault: VLMFault) -> list[int]:
+        """Env ``i``'s candidates after a faulted request (see the module docstring)."""
+        self.faults[fault.kind] = self.faults.get(fault.kind, 0) + 1
+        if self._prev[i]:
+            kind, slots = "previous_candidates", list(self._prev[i])
+        else:
+            instruction = " ".join(self.instruction.split())
+            slot = self.index(instruction)
+            if slot is None and not self.full:
+                slot = self.add_prompts([instruction])[0]
+            if slot is not None:
+                kind, slots = "instruction", [slot]
+            else:
+                kind, slots = "cache_head", [s for s, p in enumerate(self.cache) if p][: self.max_candidates]
+        self.fallbacks[kind] = self.fallbacks.get(kind, 0) + 1
+        return slots
 
     def _write(self, td: TensorDictBase, b: int, envs: Sequence[int]) -> TensorDictBase:
         shape = td.batch_size
@@ -244,7 +272,7 @@ class SemanticActionSpace(Transform):
     # -------------------------------------------------------------------- persistence
     def get_extra_state(self) -> dict:
         return {"cache": list(self.cache), "t": list(self._t), "prev": [list(p) for p in self._prev],
-                "vlm": self.vlm.state_dict()}
+                "vlm": self.vlm.state_dict(), "faults": dict(self.faults), "fallbacks": dict(self.fallbacks)}
 
     def set_extra_state(self, state: dict) -> None:
         if len(state["cache"]) != self.cache_size:
@@ -252,6 +280,7 @@ class SemanticActionSpace(Transform):
         self.cache[:] = state["cache"]  # in place: a caller may hold the list
         self._t, self._prev = list(state["t"]), [list(p) for p in state["prev"]]
         self.vlm.load_state_dict(state["vlm"])
+        self.faults, self.fallbacks = dict(state.get("faults", {})), dict(state.get("fallbacks", {}))
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(cache={self.filled}/{self.cache_size}, max_candidates={self.max_candidates}, "

@@ -23,7 +23,31 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Sequence
 
+import numpy as np
 import torch
+
+
+def call_seed(seed: int, k: int) -> int:
+    """The seed of a VLM's call ``k`` (31 bits: what every server accepts). A VLM with
+    ``seeds_per_call`` draws call ``k``'s randomness from it, and ChatVLM sends it as the request's
+    ``seed``: so a VLM served by ``sarl serve-vlm`` answers exactly as it does in-process."""
+    return int(np.random.SeedSequence([int(seed), int(k)]).generate_state(1)[0]) & 0x7FFFFFFF
+
+
+#: Kinds of VLM faults a run survives (``summary.json`` counts them).
+FAULT_KINDS = ("timeout", "http_error", "malformed", "empty", "oversized", "not_in_cache", "invalid_prompt")
+
+
+class VLMFault(RuntimeError):
+    """A VLM request that gave no usable answer (a timeout, an HTTP error after the client's
+    retries, or a reply that fails validation). Callers fall back and go on; ``kind`` is one of
+    :data:`FAULT_KINDS`."""
+
+    def __init__(self, kind: str, detail: str = ""):
+        if kind not in FAULT_KINDS:
+            raise ValueError(f"unknown VLM fault kind {kind!r}; known: {FAULT_KINDS}")
+        super().__init__(f"VLM fault ({kind}){': ' + detail if detail else ''}")
+        self.kind, self.detail = kind, detail
 
 
 @dataclass
@@ -44,16 +68,30 @@ class Turn:
 
 
 class VLM(ABC):
-    """Candidate proposer. Subclasses implement :meth:`_propose` and :meth:`_select`."""
+    """Candidate proposer. Subclasses implement :meth:`_propose` and :meth:`_select`.
+
+    ``needs_image``: whether it reads the rendered image (a run then renders one at every
+    decision, at ``vlm.image_resolution``); SceneVLM reads the object rows instead.
+    """
+
+    needs_image = False
+    #: Draw call k's randomness from ``call_seed(self.seed, k)`` through ``self.reseed`` (stateless
+    #: per call: the same answers in-process and behind a server that honours the request seed).
+    seeds_per_call = False
 
     def __init__(self):
         self.num_calls = 0
+
+    def _count_call(self) -> None:
+        self.num_calls += 1
+        if self.seeds_per_call:
+            self.reseed(call_seed(self.seed, self.num_calls))
 
     def propose(self, image: torch.Tensor | None, instruction: str, n: int, scene: Scene | None = None) -> list[str]:
         """Up to ``n`` distinct prompts, open-ended (they may join the prompt cache)."""
         if n < 1:
             raise ValueError(f"n must be >= 1, got {n}")
-        self.num_calls += 1
+        self._count_call()
         out = _distinct(self._propose(image, instruction, n, scene))[:n]
         if not out:
             raise RuntimeError(f"{type(self).__name__}.propose returned no prompt")
@@ -67,7 +105,7 @@ class VLM(ABC):
         cache = [c for c in cache if c]
         if not cache:
             raise ValueError("select needs a non-empty cache")
-        self.num_calls += 1
+        self._count_call()
         out = _distinct(self._select(image, instruction, cache, n, scene))[:n]
         foreign = [p for p in out if p not in cache]
         if foreign:
@@ -77,25 +115,26 @@ class VLM(ABC):
         return out
 
     def propose_batch(self, images: Sequence[torch.Tensor | None], instruction: str, n: int,
-                      scenes: Sequence[Scene | None] | None = None) -> list[list[str]]:
-        """:meth:`propose` for several envs at once (one request each, counted each).
+                      scenes: Sequence[Scene | None] | None = None) -> list[list[str] | VLMFault]:
+        """:meth:`propose` for several envs at once (one request each, counted each); an env
+        whose request faulted gets its :class:`VLMFault` in place of prompts.
 
         The default asks one after another; a VLM behind an endpoint overrides it to send the
         requests concurrently or as one batched call.
         """
         scenes = [None] * len(images) if scenes is None else list(scenes)
-        return [self.propose(img, instruction, n, scene=sc) for img, sc in zip(images, scenes)]
+        return [_or_fault(self.propose, img, instruction, n, scene=sc) for img, sc in zip(images, scenes)]
 
     def select_batch(self, images: Sequence[torch.Tensor | None], instruction: str, cache: Sequence[str], n: int,
-                     scenes: Sequence[Scene | None] | None = None) -> list[list[str]]:
+                     scenes: Sequence[Scene | None] | None = None) -> list[list[str] | VLMFault]:
         """:meth:`select` for several envs at once (see :meth:`propose_batch`)."""
         scenes = [None] * len(images) if scenes is None else list(scenes)
-        return [self.select(img, instruction, cache, n, scene=sc) for img, sc in zip(images, scenes)]
+        return [_or_fault(self.select, img, instruction, cache, n, scene=sc) for img, sc in zip(images, scenes)]
 
     def next_prompt(self, image: torch.Tensor | None, instruction: str, history: Sequence["Turn"],
                     scene: Scene | None = None) -> str:
         """The single command to send next, given the episode's earlier turns (the ICL-VLM baseline)."""
-        self.num_calls += 1
+        self._count_call()
         out = _distinct([self._next_prompt(image, instruction, list(history), scene)])
         if not out:
             raise RuntimeError(f"{type(self).__name__}.next_prompt returned no prompt")
@@ -122,6 +161,13 @@ class VLM(ABC):
 
     def load_state_dict(self, state: dict) -> None:
         self.num_calls = int(state["num_calls"])
+
+
+def _or_fault(call, *args, **kwargs):
+    try:
+        return call(*args, **kwargs)
+    except VLMFault as fault:
+        return fault
 
 
 def _distinct(prompts: Sequence[str]) -> list[str]:

@@ -1,0 +1,73 @@
+"""ReplayVLM: answers a run's VLM calls from a transcript, offline (``vlm=replay vlm.transcript=PATH``).
+
+A run made with a paid or remote VLM (:class:`~sarl_torchrl.vlm.chat.ChatVLM`) is reproduced
+exactly: call ``k`` of stream ``s`` (training ``train``, evaluation forks ``eval-j``, numbered
+as ChatVLM numbers them) gets the recorded answer, or the recorded fault. The request text it
+would send must equal the recorded one, so a run that has diverged from the recording (another
+task, seed or cache) stops with an error instead of being answered wrongly. Checkpoints resume
+mid-transcript: the call counter is the VLM's state.
+"""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+from .base import VLM, VLMFault
+from .prompts import render
+from .transcript import load_transcript
+
+
+class ReplayVLM(VLM):
+    """See the module docstring. ``transcript``: a ``vlm_transcript.jsonl`` of an earlier run."""
+
+    needs_image = True
+
+    def __init__(self, transcript: str | Path, seed: int = 0, stream: str = "train", **_ignored):
+        super().__init__()
+        if not transcript:
+            raise ValueError("vlm=replay needs vlm.transcript=PATH (a vlm_transcript.jsonl of an earlier run)")
+        self.path = Path(transcript)
+        self._entries = load_transcript(self.path)
+        self.stream, self._forks = stream, 0
+        self.seed = int(seed)
+
+    def _answer(self, k: int, kind: str, text: str):
+        entry = self._entries.get((self.stream, k))
+        if entry is None:
+            raise RuntimeError(f"vlm=replay: {self.path} has no call {k} of stream {self.stream!r}: "
+                               "this run goes past (or away from) the recorded one")
+        if entry["kind"] != kind or entry["text"] != text:
+            raise RuntimeError(f"vlm=replay: call {k} of stream {self.stream!r} differs from the recording "
+                               f"({kind} vs recorded {entry['kind']}): the run has diverged from the recorded one")
+        if entry.get("fault"):
+            return VLMFault(entry["fault"], "replayed")
+        return entry["answer"]
+
+    def _one(self, kind, text):
+        out = self._answer(self.num_calls, kind, text)
+        if isinstance(out, VLMFault):
+            raise out
+        return out
+
+    def _propose(self, image, instruction, n, scene):
+        return self._one("propose", render("open_ended", instruction, n))
+
+    def _select(self, image, instruction, cache, n, scene):
+        return self._one("select", render("from_cache", instruction, n, cache))
+
+    def _next_prompt(self, image, instruction, history, scene):
+        return self._one("next", render("icl", instruction, history=[t.prompt for t in history]))
+
+    def fork(self) -> "ReplayVLM":
+        self._forks += 1
+        twin = copy.copy(self)
+        twin.stream, twin._forks = f"eval-{self._forks}", 0
+        return twin
+
+    def state_dict(self) -> dict:
+        return {**super().state_dict(), "forks": self._forks}
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        self._forks = int(state.get("forks", 0))

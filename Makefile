@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results compare-results clean
+.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results many-envs-rounds compare-results clean
 
 setup: $(STAMP) vulkan
 
@@ -35,7 +35,9 @@ demo: setup
 	@echo "curve: outputs/demo/curve.png   video: outputs/demo/video.mp4"
 
 oracle-all: setup
-	$(BIN)/sarl oracle task=all eval.num_evaluations=20 out=outputs/oracle-all
+	rm -rf docs/results/oracle
+	$(BIN)/sarl oracle task=all eval.num_evaluations=20 seed=0 out=docs/results/oracle
+	rm -f docs/results/oracle/run.lock
 
 # The VLA layer's premise table: zero-shot vs prompt-oracle, SkillVLA vs FlowVLA, 50 episodes each.
 PREMISE := docs/results/premise
@@ -87,6 +89,12 @@ many-envs-results: setup
 	$(BIN)/sarl train $(MANY_ARGS) seed=3 env.num_workers=2 out=$(MANY)/w2-s3 resume=true; wait
 	rm -rf $(MANY)/*/checkpoint $(MANY)/*/logs
 	$(BIN)/python scripts/many_envs_table.py $(MANY)
+
+# 2-worker SARL continued to 125 episodes (seeds 0-2): its curve per decision round beside 1 worker's.
+many-envs-rounds: setup
+	for s in 0 1 2; do $(BIN)/sarl train $(MANY_ARGS) seed=$$s env.num_workers=2 train.num_episodes=125 out=$(MANY)/rounds/w2-s$$s resume=true || exit 1; done
+	rm -rf $(MANY)/rounds/*/checkpoint $(MANY)/rounds/*/logs
+	$(BIN)/python scripts/many_envs_rounds.py $(MANY) $(MANY)/rounds
 
 # The paper's comparison (issue 5): every method x SARL-Bench task x 3 seeds, 100 training
 # episodes, one process per core. Resumable: re-run until docs/results/compare/summary.json lists

@@ -45,7 +45,7 @@ def test_the_collector_restarts_the_plan_at_each_scheduled_episode():
 
     from sarl_torchrl.envs.maniskill import ManiSkillEnv
     from sarl_torchrl.envs.oracle import OraclePolicy
-    from sarl_torchrl.recipes.collect import EpisodeCollector
+    from sarl_torchrl.episodes import EpisodeCollector
 
     task, base_seed, n = "SARL-PlaceCubeOnPlate-v1", 123, 2
     env = ManiSkillEnv(task)

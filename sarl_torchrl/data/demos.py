@@ -50,7 +50,7 @@ def collect_demos(env: EnvBase, space, sequences: Sequence[Sequence[str]] | Call
     last prompt an episode repeats it until done, as the operator would wait. ``env`` is one env
     (its episodes run one after another) with a ``StepCounter``.
     """
-    from ..recipes.collect import EpisodeCollector
+    from ..episodes import EpisodeCollector
 
     out, successes = [], []
     stream = EpisodeCollector(env, OperatorPolicy(space, sequences), base_seed=int(base_seed))

@@ -4,7 +4,7 @@ An oracle may read what a policy may not (the episode's referents, e.g. which cu
 at reset); it exists to show every task is solvable within its horizon and to generate demos.
 :class:`OraclePolicy` runs a plan as a TensorDict module: ``policy(td)`` writes ``"action"``, so a
 TorchRL collector can drive it (``sarl oracle`` does, through
-:class:`~sarl_torchrl.recipes.collect.EpisodeCollector`). A task outside this file declares its
+:class:`~sarl_torchrl.episodes.EpisodeCollector`). A task outside this file declares its
 plan on its class (``oracle_plan(self) -> list[Skill]``, see :func:`~sarl_torchrl.factories.oracle_plan`).
 """
 

@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from sarl_torchrl.envs.maniskill import ManiSkillEnv, registered_horizon
 from sarl_torchrl.factories import check_parts, high_level_step, import_user_modules, make_vla, prompt_oracle
-from sarl_torchrl.recipes.collect import EpisodeCollector, make_workers
+from sarl_torchrl.episodes import EpisodeCollector, make_workers
 from sarl_torchrl.transforms.oracle_prompt import ORACLE_PROMPT_KEY, OraclePrompt
 from sarl_torchrl.transforms.vla import VLA_PROMPT_KEY, VLATransform
 from sarl_torchrl.configs.checks import ConfigError
@@ -68,7 +68,7 @@ def run_prompting(task: str, cfg: DictConfig, policy_of, *, reward_mode: str, im
     """``eval.num_evaluations`` episodes of a policy that only prompts, on the fixed evaluation layouts.
 
     Zero-shot, the prompt oracle and ICL-VLM all run here, through the collector every method
-    uses (:class:`~sarl_torchrl.recipes.collect.EpisodeCollector`): episode ``i`` is reset with
+    uses (:class:`~sarl_torchrl.episodes.EpisodeCollector`): episode ``i`` is reset with
     seed ``EVAL_SEED_BASE + i``, the layouts every method is evaluated on, so ``sarl eval`` and
     ``sarl train method=zero_shot`` give the same numbers. ``policy_of(instruction)`` builds the
     policy. Returns the rows, frames (one worker: the first ``video.episodes`` episodes), the

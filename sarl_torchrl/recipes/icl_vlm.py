@@ -28,8 +28,8 @@ from ..envs.maniskill import OBJECTS_KEY, registered_horizon
 from ..transforms.vla import IMAGE_KEY, STATE_KEY, VLA_PROMPT_KEY
 from ..utils.outputs import write_run
 from ..vla.base import set_strings
-from ..vlm.base import Scene, Turn
-from ..factories import high_level_step, make_vlm
+from ..vlm.base import Scene, Turn, VLMFault
+from ..factories import high_level_step, make_vlm, vlm_image_size
 from .eval import SendPrompt, run_prompting
 
 METHODS = ("icl_vlm", "zero_shot")
@@ -44,6 +44,8 @@ class ICLPolicy(TensorDictModuleBase):
         self.vlm, self.instruction = vlm, instruction
         self.in_keys, self.out_keys = [STATE_KEY, OBJECTS_KEY, "episode_index"], [VLA_PROMPT_KEY]
         self._turns: dict[int, tuple[int, list[Turn]]] = {}  # env -> (episode index, its turns)
+        self.faults: dict[str, int] = {}     # VLM faults by kind
+        self.fallbacks: dict[str, int] = {}  # what the faulted decisions sent instead
 
     def forward(self, td):
         b = int(td.batch_size.numel())
@@ -60,7 +62,13 @@ class ICLPolicy(TensorDictModuleBase):
             history = self._turns[i][1]
             frame = None if image is None else image[i]
             scene = Scene(objects[i], state[i])
-            prompt = self.vlm.next_prompt(frame, self.instruction, history, scene=scene)
+            try:
+                prompt = self.vlm.next_prompt(frame, self.instruction, history, scene=scene)
+            except VLMFault as fault:  # never ends a run: the previous command again, or the instruction
+                self.faults[fault.kind] = self.faults.get(fault.kind, 0) + 1
+                kind = "previous_command" if history else "instruction"
+                self.fallbacks[kind] = self.fallbacks.get(kind, 0) + 1
+                prompt = history[-1].prompt if history else self.instruction
             history.append(Turn(prompt, frame, scene))
             prompts.append(prompt)
         return set_strings(td, VLA_PROMPT_KEY, prompts)
@@ -82,10 +90,16 @@ class PromptingRun:
 
     def run(self) -> dict:
         cfg = self.cfg
-        # A real VLM reads the image; the scripted one perceives the scene rows instead.
-        render = self.vlm is not None and cfg.vlm.name != "scene"
-        policy_of = (lambda instruction: ICLPolicy(self.vlm, instruction)) if self.vlm is not None else SendPrompt
-        run = run_prompting(self.task, cfg, policy_of, reward_mode="sparse", image_size=int(cfg.outer_policy.image_resolution[0]),
+        # A VLM that reads images gets one at its resolution; the scripted one perceives the scene rows instead.
+        vlm_size = vlm_image_size(cfg) if self.vlm is not None else None
+        render = vlm_size is not None
+        policies = []
+
+        def policy_of(instruction):
+            policies.append(ICLPolicy(self.vlm, instruction) if self.vlm is not None else SendPrompt(instruction))
+            return policies[-1]
+
+        run = run_prompting(self.task, cfg, policy_of, reward_mode="sparse", image_size=vlm_size or int(cfg.outer_policy.image_resolution[0]),
                             render=render, desc=f"{self.method} {self.task}")
         rows, n = run["rows"], len(run["rows"])
         rate = float(np.mean([r["success"] for r in rows]))
@@ -95,6 +109,8 @@ class PromptingRun:
             "final_success_rate": rate, "learns": False,
             "vla": cfg.vla.name, "vla_checkpoint": run["vla"].checkpoint_digest, "vlm": cfg.vlm.name if self.vlm is not None else None,
             "vlm_calls": {"total": self.vlm.num_calls if self.vlm is not None else 0, "in_td_updates": 0},
+            "vlm_faults": _sum_counts(p.faults for p in policies if hasattr(p, "faults")),
+            "vlm_fallbacks": _sum_counts(p.fallbacks for p in policies if hasattr(p, "fallbacks")),
             "high_level_step": high_level_step(cfg, self.task), "horizon": registered_horizon(self.task), "env_workers": run["workers"],
             "mean_decisions": float(np.mean([r["decisions"] for r in rows])),
             "eval_base_steps": sum(r["base_steps"] for r in rows),
@@ -102,3 +118,11 @@ class PromptingRun:
             "config": OmegaConf.to_container(cfg, resolve=True),
         }
         return write_run(self.out, summary, rows, run["frames"], fps=int(cfg.video.fps))
+
+
+def _sum_counts(dicts) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for d in dicts:
+        for k, v in d.items():
+            out[k] = out.get(k, 0) + v
+    return out

@@ -15,7 +15,7 @@ hyperparameters"), which lives here once:
 - every ``train.checkpoint_every`` episodes a crash-safe checkpoint (learner, optimizers, buffer,
   method state, RNGs, progress); ``resume=true`` continues from it.
 
-A TorchRL collector drives every decision (:mod:`.collect`): ``env.num_workers`` env worker
+A TorchRL collector drives every decision (:mod:`~sarl_torchrl.episodes`): ``env.num_workers`` env worker
 processes (or the one stack in this process), one decision of each env per batch, the envs
 playing the scheduled episodes ``seed * TRAIN_SEED_STRIDE + e``; the loop stores each batch,
 takes ``multi_grad_step`` gradient steps per new on-policy transition, and counts finished
@@ -64,8 +64,8 @@ from ..utils.outputs import caption, write_csv, write_summary, write_video
 from ..utils.rng import capture_rng, restore_rng
 from ..utils.run_dir import RunDirError, load_state, save_state
 from ..utils.run_logging import RunLogger, plot_curve
-from .collect import EpisodeCollector, ModePolicy, make_workers
-from ..factories import check_parts, high_level_step, import_user_modules, make_vla
+from ..episodes import EpisodeCollector, ModePolicy, make_workers
+from ..factories import check_parts, high_level_step, import_user_modules, make_vla, vlm_image_size
 
 TRAIN_SEED_STRIDE = 100_003
 EVAL_SEED_BASE = 7_000_000
@@ -77,9 +77,12 @@ def make_base_env(cfg: DictConfig, worker: int = 0) -> ManiSkillEnv:
     ``env.num_envs`` sims in one process (ManiSkill's GPU sim batches them), as worker ``worker``."""
     reward = "sparse" if cfg.env.reward_mode == "stage_progress" else cfg.env.reward_mode
     n = int(cfg.env.get("num_envs", 1))
+    size = int(cfg.outer_policy.image_resolution[0])
+    if cfg.get("method") in ("sarl", "icl_vlm") and cfg.outer_policy.obs != "pixels":
+        size = vlm_image_size(cfg) or size  # the camera renders for the VLM alone
     # device="cpu": the tensordicts live where the learner and the VLA do (a GPU sim's tensors are moved).
     return ManiSkillEnv(cfg.task, num_envs=n, sim_backend=cfg.env.sim_backend, reward_mode=reward,
-                        image_size=int(cfg.outer_policy.image_resolution[0]), slot_offset=worker * n, device="cpu")
+                        image_size=size, slot_offset=worker * n, device="cpu")
 
 
 def build_worker(run_cls: type, cfg: DictConfig, evaluation: bool, worker: int):

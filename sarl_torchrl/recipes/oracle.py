@@ -1,7 +1,7 @@
 """`sarl oracle`: a task's scripted oracle plan, run through the episode collector, and its success.
 
 The oracle proves each SARL-Bench task is solvable within its horizon; its episodes are also
-what a demo generator looks like. It runs like every method: :class:`~.collect.EpisodeCollector`
+what a demo generator looks like. It runs like every method: :class:`~sarl_torchrl.episodes.EpisodeCollector`
 over ``ManiSkillEnv -> RewardSum`` with :class:`~sarl_torchrl.envs.oracle.OraclePolicy` (one
 base step per collector batch), on scheduled layouts: episode ``i`` is reset from seed
 ``EVAL_SEED_BASE + seed * TRAIN_SEED_STRIDE + i``, so ``seed=0`` scores the plan on the evaluation
@@ -24,7 +24,7 @@ from ..envs.maniskill import ManiSkillEnv
 from ..envs.oracle import OraclePolicy
 from ..factories import import_user_modules, oracle_plan
 from ..utils.outputs import caption, write_run, write_summary
-from .collect import EpisodeCollector
+from ..episodes import EpisodeCollector
 from .loop import EVAL_SEED_BASE, TRAIN_SEED_STRIDE
 
 

@@ -22,12 +22,13 @@ from omegaconf import DictConfig
 from torchrl.envs import ActionMask, RewardSum, StepCounter
 
 from ..data import collect_demos, make_replay_buffer, transition
-from ..factories import high_level_step, make_vlm, prompt_oracle
+from ..configs.checks import ConfigError
+from ..factories import high_level_step, make_vlm, prompt_oracle, vlm_image_size
 from ..modules import BoltzmannActor, make_semantic_q
 from ..transforms.oracle_prompt import OraclePrompt
 from ..transforms.prompt_space import SemanticActionSpace
 from ..transforms.stage_reward import StageProgressReward
-from ..transforms.vla import VLATransform
+from ..transforms.vla import IMAGE_KEY, VLM_IMAGE_KEY, VLATransform
 from .learners import SoftQLearner
 from .loop import DEMO_SEED_BASE, EVAL_SEED_BASE, TRAIN_SEED_STRIDE, OuterLoopRun
 
@@ -43,6 +44,10 @@ class SARLRun(OuterLoopRun):
         if cfg.method != "sarl":
             raise ValueError(f"SARLRun runs method=sarl, got {cfg.method!r}")
         op, sac, tr = cfg.outer_policy, cfg.sac, cfg.train
+        vlm_size = vlm_image_size(cfg)
+        if op.obs == "pixels" and vlm_size is not None and vlm_size != int(op.image_resolution[0]):
+            raise ConfigError(f"vlm.image_resolution={vlm_size} is not allowed with outer_policy.obs=pixels at "
+                              f"outer_policy.image_resolution={int(op.image_resolution[0])}: one camera renders both (make them equal)")
         super().__init__(cfg)
         self.vlm = make_vlm(cfg, self.seed, record_to=Path(cfg.out) / "vlm_transcript.jsonl")
         self.cache: list[str] = [""] * int(op.cache_size)
@@ -66,8 +71,12 @@ class SARLRun(OuterLoopRun):
     def worker_transforms(cfg, base, vla, evaluation, on_base_step=None):
         # The VLA reads the prompt text the semantic action space (in the learner's process) writes.
         op = cfg.outer_policy
+        pixels, vlm_size = op.obs == "pixels", vlm_image_size(cfg)
+        # The decision-end image: the Q-function's pixels (which a VLM that reads images reads too),
+        # or, with a state Q-function, an image for the VLM alone at its resolution.
         vt = VLATransform(vla, high_level_step=high_level_step(cfg, cfg.task), policy_chunk_size=int(op.policy_chunk_size),
-                          render_image=op.obs == "pixels", on_base_step=on_base_step, episode_seeded=int(cfg.seed))
+                          render_image=pixels or vlm_size is not None, image_key=IMAGE_KEY if pixels else VLM_IMAGE_KEY,
+                          on_base_step=on_base_step, episode_seeded=int(cfg.seed))
         extra = [StageProgressReward(base.stage_names, float(cfg.env.stage_bonus))] if cfg.env.reward_mode == "stage_progress" else []
         # Training's candidate diagnostic: the prompt the oracle sequence would send (read in the worker).
         # (One-env workers only: with a batched GPU sim the diagnostic is off.)

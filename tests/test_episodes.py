@@ -11,7 +11,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Categorical, Composite, NonTensor, Unbounded
 from torchrl.envs import EnvBase
 
-from sarl_torchrl.recipes.collect import EpisodeCollector, ModePolicy
+from sarl_torchrl.episodes import EpisodeCollector, ModePolicy
 from sarl_torchrl.vla.base import set_strings
 
 

@@ -14,7 +14,7 @@ episodes ``g, g + S, g + 2S, ...``, each reset from its own seed) and write ``"e
 into every tensordict, and the VLA's sampling restarts from each episode's seed. So N workers
 play exactly the episodes one env would play one after another.
 
-What a collector does not express, and the loop (:mod:`.loop`) does around it, in the paper's
+What a collector does not express, and the training loop (:mod:`~sarl_torchrl.recipes.loop`) does around it, in the paper's
 episode terms: the schedule counts *finished episodes* (``learning_starts`` random episodes,
 evaluation every ``eval_every``, checkpoints); a decision is random or on-policy by its
 episode's index (:class:`ModePolicy`); gradient steps follow each batch
@@ -36,8 +36,8 @@ from torchrl.data import Composite
 from torchrl.envs import EnvBase, ParallelEnv
 from torchrl.envs.utils import ExplorationType
 
-from ..transforms.oracle_prompt import ORACLE_PROMPT_KEY
-from ..vla.base import prompts_from
+from .transforms.oracle_prompt import ORACLE_PROMPT_KEY
+from .vla.base import prompts_from
 
 
 def make_workers(make_worker: Callable[[int], EnvBase], num_workers: int) -> EnvBase:

@@ -164,6 +164,29 @@ def make_vlm(cfg: DictConfig, seed: int, record_to: str | Path | None = None):
     return _build("vlm", cfg, seed, BUILTIN_VLMS, VLM, defaults={"record_to": record_to})
 
 
+def vlm_class(cfg: DictConfig):
+    """The class ``cfg.vlm`` builds (without building it: worker processes ask what to render)."""
+    from hydra.utils import get_object
+
+    target = cfg.vlm.get("_target_") or BUILTIN_VLMS.get(cfg.vlm.get("name"))
+    if target is None:
+        raise ConfigError(f"vlm={cfg.vlm.get('name')} is not allowed: it must be one of {', '.join(BUILTIN_VLMS)} "
+                          "or a config with vlm._target_=<module.Class>")
+    obj = get_object(str(target))
+    return obj if inspect.isclass(obj) else getattr(obj, "__self__", obj)
+
+
+def vlm_image_size(cfg: DictConfig) -> int | None:
+    """The square image side the VLM reads at each decision (``vlm.image_resolution``), or None
+    if it reads no image (SceneVLM)."""
+    if "vlm" not in cfg or not getattr(vlm_class(cfg), "needs_image", False):
+        return None
+    res = cfg.vlm.get("image_resolution") or [256, 256]
+    if int(res[0]) != int(res[1]):
+        raise ConfigError(f"vlm.image_resolution={list(res)} is not allowed: the scene camera renders square images")
+    return int(res[0])
+
+
 def check_parts(vla, env) -> None:
     """Refuse, in one line, a VLA that needs observation entries the task does not have."""
     needs = getattr(vla, "needs_objects", True)

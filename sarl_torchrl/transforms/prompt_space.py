@@ -45,7 +45,7 @@ from torchrl.envs.transforms import Transform
 from ..envs.maniskill import OBJECTS_KEY
 from ..vla.base import set_strings
 from ..vlm.base import VLM, Scene, VLMFault
-from .vla import VLA_PROMPT_KEY
+from .vla import VLA_PROMPT_KEY, VLM_IMAGE_KEY
 
 STATE_KEY = ("observation", "state")
 IMAGE_KEY = ("observation", "image")
@@ -131,7 +131,9 @@ class SemanticActionSpace(Transform):
 
     # -------------------------------------------------------------------- candidates
     def _scene(self, td: TensorDictBase, b: int, i: int) -> tuple[torch.Tensor | None, Scene | None]:
-        objects, state, image = td.get(OBJECTS_KEY, None), td.get(STATE_KEY, None), td.get(IMAGE_KEY, None)
+        objects, state = td.get(OBJECTS_KEY, None), td.get(STATE_KEY, None)
+        image = td.get(VLM_IMAGE_KEY, None)  # rendered for the VLM; else the Q-function's pixels
+        image = td.get(IMAGE_KEY, None) if image is None else image
         scene = None
         if objects is not None and state is not None:
             scene = Scene(objects.reshape(b, *objects.shape[-2:])[i], state.reshape(b, -1)[i])

@@ -44,6 +44,8 @@ from .reset_home import ResetHomeController, is_reset_home
 
 STATE_KEY = ("observation", "state")
 IMAGE_KEY = ("observation", "image")
+#: The image rendered for the VLM only (at its own resolution; not an input of the Q-function, not stored in replay).
+VLM_IMAGE_KEY = ("observation", "vlm_image")
 _DONE_KEYS = ("done", "terminated", "truncated")
 #: Base actions a caller wants executed at the start of the decision (see ``planned_chunk_key``).
 PLANNED_CHUNK_KEY: NestedKey = "planned_chunk"
@@ -63,8 +65,10 @@ class VLATransform(Transform):
         high_level_step: base steps per decision.
         policy_chunk_size: base steps executed from each VLA chunk before re-querying (capped by
             the VLA's ``chunk_size``). ``None`` = the VLA's chunk size.
-        render_image: render ``("observation", "image")`` at each decision end and at reset
+        render_image: render the scene image at each decision end and at reset, at ``image_key``
             (needs a :class:`~sarl_torchrl.envs.maniskill.ManiSkillEnv` with ``image="on_demand"``).
+        image_key: where the rendered image goes: ``("observation", "image")`` (the Q-function's
+            pixels), or :data:`VLM_IMAGE_KEY` for an image only the VLM reads.
         reset_home: the auxiliary controller for "reset to home" (``None`` disables routing;
             by default a :class:`ResetHomeController`).
         action_key, prompt_key, base_steps_key: keys of the base action, the prompt sent
@@ -90,7 +94,7 @@ class VLATransform(Transform):
                  action_key: NestedKey = "action", prompt_key: NestedKey = "prompt",
                  base_steps_key: NestedKey = "base_steps", vla_prompt_key: NestedKey = VLA_PROMPT_KEY,
                  noise_key: NestedKey = NOISE_KEY, planned_chunk_key: NestedKey = PLANNED_CHUNK_KEY, on_base_step=None,
-                 episode_seeded: int | None = None):
+                 episode_seeded: int | None = None, image_key: NestedKey = IMAGE_KEY):
         if high_level_step < 1:
             raise ValueError(f"high_level_step must be >= 1, got {high_level_step}")
         if prompt is not None and (not isinstance(prompt, str) or not prompt.strip()):
@@ -105,6 +109,7 @@ class VLATransform(Transform):
         self.high_level_step = int(high_level_step)
         self.policy_chunk_size = min(chunk, vla.chunk_size)
         self.render_image = bool(render_image)
+        self.image_key = image_key
         self.reset_home = ResetHomeController() if reset_home is True else (reset_home or None)
         self.action_key, self.prompt_key, self.base_steps_key, self.noise_key = action_key, prompt_key, base_steps_key, noise_key
         self.vla_prompt_key = vla_prompt_key
@@ -240,7 +245,7 @@ class VLATransform(Transform):
         next_tensordict.set(self.base_steps_key, steps)
         set_strings(next_tensordict, self.prompt_key, self._decision["prompts"])
         if self.render_image:
-            next_tensordict.set(IMAGE_KEY, self.base.render_image())
+            next_tensordict.set(self.image_key, self.base.render_image())
         self._decision = None
         return next_tensordict
 
@@ -264,7 +269,7 @@ class VLATransform(Transform):
             # expect every NonTensor key of the specs, actions included, in a reset's output.
             set_strings(tensordict_reset, self.vla_prompt_key, [""] * int(shape.numel()))
         if self.render_image:
-            tensordict_reset.set(IMAGE_KEY, self.base.render_image())
+            tensordict_reset.set(self.image_key, self.base.render_image())
         return tensordict_reset
 
     # --------------------------------------------------------------------------- specs
@@ -289,7 +294,7 @@ class VLATransform(Transform):
             base = self.base
             if not hasattr(base, "image_spec"):
                 raise TypeError("render_image=True needs a ManiSkillEnv base env (image='on_demand')")
-            observation_spec[IMAGE_KEY] = base.image_spec
+            observation_spec[self.image_key] = base.image_spec
         return observation_spec
 
     def __repr__(self) -> str:

@@ -136,7 +136,7 @@ def make_app(vlm, faults: Faults | None = None, model: str = "sarl-vlm"):
 
     app = FastAPI(title="sarl serve-vlm")
     lock = threading.Lock()  # one VLM, one request at a time (its generator is reseeded per request)
-    stats = {"requests": 0, "by_kind": {}}
+    stats = {"requests": 0, "by_kind": {}, "image_sizes": [], "with_response_format": 0, "seeds": 0}
     app.state.stats, app.state.faults = stats, faults
 
     @app.get("/healthz")
@@ -166,6 +166,13 @@ def make_app(vlm, faults: Faults | None = None, model: str = "sarl-vlm"):
         with lock:
             stats["requests"] += 1
             stats["by_kind"][req["kind"]] = stats["by_kind"].get(req["kind"], 0) + 1
+            for img in req["images"]:
+                size = [int(img.shape[-1]), int(img.shape[-2])]
+                if size not in stats["image_sizes"]:
+                    stats["image_sizes"].append(size)
+            rf = body.get("response_format") or {}
+            stats["with_response_format"] += int(rf.get("type") == "json_schema" and "schema" in rf.get("json_schema", {}))
+            stats["seeds"] += int("seed" in body)
             result = await asyncio.to_thread(answer, vlm, req, seed)
         content = json.dumps(result)
         if fault == "malformed" or (fault == "not_in_cache" and req["kind"] != "select"):
@@ -211,7 +218,7 @@ def run(cfg: DictConfig) -> dict:
     print(f"sarl serve-vlm: {type(vlm).__name__} on http://{cfg.host}:{cfg.port}/v1 (faults.rate={f.rate})", flush=True)
     uvicorn.run(app, host=str(cfg.host), port=int(cfg.port), log_level=str(cfg.log_level))
     summary = {"command": "serve-vlm", "task": None, "method": None, "seed": int(cfg.seed), "final_success_rate": None,
-               "vlm": cfg.vlm.name, "requests": app.state.stats["requests"], "requests_by_kind": app.state.stats["by_kind"],
+               "vlm": cfg.vlm.name, **{k: v for k, v in app.state.stats.items()},
                "faults_injected": {} if faults is None else faults.injected, "faults_rate": float(f.rate)}
     write_summary(Path(cfg.out), summary)
     return summary

@@ -32,7 +32,7 @@ import numpy as np
 
 from ..envs.tasks import objects as O
 from ..vla import grammar as G
-from .base import VLM, Scene
+from .base import VLM, Scene, Turn
 
 #: How a VLM names each shape (first: its usual word).
 SHAPE_WORDS = {"cube": "cube", "ball": "ball", "bar": "bar", "plate": "plate", "bin": "bin"}
@@ -64,13 +64,14 @@ class SceneVLM(VLM):
 
     # ------------------------------------------------------------------ interface
     def _propose(self, image, instruction, n, scene):
-        scores = self.vocabulary(instruction, self._need(scene))
+        scores = self.vocabulary(instruction, self._perceive(image, scene))
         return self._draw(scores, n)
 
     def _select(self, image, instruction, cache, n, scene):
+        scene = self._perceive(image, scene)
         known = self.vocabulary(instruction, scene)
         words = set(_words(instruction))
-        held = G.held_object(scene.state, scene.objects) is not None
+        held = self._held(scene) is not None
         scores = {p: known.get(p, _overlap_score(p, words, held)) for p in cache}
         return self._draw(scores, n)
 
@@ -84,7 +85,8 @@ class SceneVLM(VLM):
         what the words and the scene suggest: the paper's "semantically meaningful, but lacks
         grounding".
         """
-        scores = self.vocabulary(instruction, self._need(scene))
+        scene = self._perceive(image, scene)
+        scores = self.vocabulary(instruction, scene)
         if history:
             last = history[-1].prompt
             run = 0
@@ -92,9 +94,8 @@ class SceneVLM(VLM):
                 if turn.prompt != last:
                     break
                 run += 1
-            first = history[-run].scene
-            if last in scores and first is not None:
-                moved = _scene_moved(first, scene)
+            moved = self._moved(history[-run], image, scene) if last in scores else None
+            if moved is not None:
                 scores[last] += self.PERSIST if moved else -self.STUCK * run
         return self._draw(scores, 1)[0]
 
@@ -107,6 +108,21 @@ class SceneVLM(VLM):
         super().load_state_dict(state)
         self.rng.bit_generator.state = state["rng"]
 
+    # ------------------------------------------------------------------ perception
+    # What it sees, behind three hooks so that a VLM perceiving from pixels (ImageVLM) can reuse
+    # the vocabulary and scoring below unchanged.
+    def _perceive(self, image, scene: Scene | None) -> Scene:
+        """The object rows it reasons over (here: the privileged ones it is given)."""
+        return self._need(scene)
+
+    def _held(self, scene: Scene) -> int | None:
+        """Row of the object it sees in the gripper, if any."""
+        return G.held_object(scene.state, scene.objects)
+
+    def _moved(self, first: "Turn", image, scene: Scene) -> bool | None:
+        """Did the scene visibly change since ``first`` was sent (None: cannot tell)?"""
+        return None if first.scene is None else _scene_moved(first.scene, scene)
+
     # ------------------------------------------------------------------ candidates
     @staticmethod
     def _need(scene: Scene | None) -> Scene:
@@ -117,8 +133,8 @@ class SceneVLM(VLM):
     def vocabulary(self, instruction: str, scene: Scene | None) -> dict[str, float]:
         """Every prompt it could say in this scene, with its plausibility score."""
         scene = self._need(scene)
-        objs, state = scene.objects, scene.state
-        held = G.held_object(state, objs)
+        objs = scene.objects
+        held = self._held(scene)
         words = set(_words(instruction))
         things = [_describe(objs, i) for i in range(objs.shape[0])]
         movable = [t for t in things if t["shape"] in O.MOVABLE_SHAPES]

@@ -19,7 +19,6 @@ cache or the ICL history from its text, decodes the ``image_url`` data URLs, and
 writes ``<out>/summary.json`` with the requests served and the faults injected, by kind.
 """
 
-from __future__ import annotations
 
 import asyncio
 import base64
@@ -135,7 +134,7 @@ def make_app(vlm, faults: Faults | None = None, model: str = "sarl-vlm"):
     from fastapi.responses import JSONResponse, PlainTextResponse
 
     app = FastAPI(title="sarl serve-vlm")
-    lock = threading.Lock()  # one VLM, one request at a time (its generator is reseeded per request)
+    lock = asyncio.Lock()  # one VLM, one request at a time (its generator is reseeded per request)
     stats = {"requests": 0, "by_kind": {}, "image_sizes": [], "with_response_format": 0, "seeds": 0}
     app.state.stats, app.state.faults = stats, faults
 
@@ -163,7 +162,7 @@ def make_app(vlm, faults: Faults | None = None, model: str = "sarl-vlm"):
                                 headers={"Retry-After": "0"})
         if fault == "timeout":
             await asyncio.sleep(faults.timeout_s)
-        with lock:
+        async with lock:
             stats["requests"] += 1
             stats["by_kind"][req["kind"]] = stats["by_kind"].get(req["kind"], 0) + 1
             for img in req["images"]:
@@ -218,6 +217,7 @@ def run(cfg: DictConfig) -> dict:
     print(f"sarl serve-vlm: {type(vlm).__name__} on http://{cfg.host}:{cfg.port}/v1 (faults.rate={f.rate})", flush=True)
     uvicorn.run(app, host=str(cfg.host), port=int(cfg.port), log_level=str(cfg.log_level))
     summary = {"command": "serve-vlm", "task": None, "method": None, "seed": int(cfg.seed), "final_success_rate": None,
+               "episodes": 0, "evals": [],
                "vlm": cfg.vlm.name, **{k: v for k, v in app.state.stats.items()},
                "faults_injected": {} if faults is None else faults.injected, "faults_rate": float(f.rate)}
     write_summary(Path(cfg.out), summary)

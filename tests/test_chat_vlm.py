@@ -1,0 +1,186 @@
+"""ChatVLM against a live `sarl serve-vlm` process on 127.0.0.1 (a real HTTP server, never a patched client).
+
+Round trips of propose / select / next_prompt; the image arrives as a data URL of the configured
+size and ``response_format`` is sent; the served ImageVLM answers exactly as the in-process one
+(seeds per call); every injected fault kind is survived and counted; the API key is in no file a
+run writes; a replayed transcript reproduces the recorded run.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+
+from sarl_torchrl.vlm.base import FAULT_KINDS, Turn, VLMFault
+
+SECRET = "sk-test-0123456789-DO-NOT-LEAK"
+INSTR = "put the red cube on the plate on the right, then put the blue cube in the bin"
+TASK = "SARL-RightPlateAndBin-v1"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextmanager
+def serve(tmp: Path, *overrides: str):
+    """A `sarl serve-vlm` process; yields (base_url, path of the summary it writes on shutdown)."""
+    port = _free_port()
+    out = tmp / f"server-{port}"
+    proc = subprocess.Popen([sys.executable, "-m", "sarl_torchrl.cli", "serve-vlm", f"port={port}", f"out={out}", *overrides],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        for _ in range(240):
+            if proc.poll() is not None:
+                raise RuntimeError(f"serve-vlm exited: {proc.stdout.read()[-2000:]}")
+            try:
+                if urllib.request.urlopen(url + "/healthz", timeout=1).read() == b"ok":
+                    break
+            except OSError:
+                time.sleep(0.25)
+        else:
+            raise RuntimeError("serve-vlm did not come up")
+        yield url + "/v1", out / "summary.json"
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+@pytest.fixture(scope="module")
+def frames():
+    """Two real 256x256 renders of the task (a reset and the scene a few steps later)."""
+    import torch
+
+    from sarl_torchrl.envs.maniskill import ManiSkillEnv
+
+    env = ManiSkillEnv(TASK, image="on_demand", image_size=256)
+    try:
+        env.set_seed(3)
+        td = env.reset()
+        a = env.render_image()
+        for _ in range(10):
+            td["action"] = torch.tensor([0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+            td = env.step(td)["next"]
+        return a, env.render_image()
+    finally:
+        env.close()
+
+
+def _chat(url, **kw):
+    from sarl_torchrl.vlm.chat import ChatVLM
+
+    os.environ["SARL_TEST_KEY"] = SECRET
+    return ChatVLM(model="sarl-vlm", base_url=url, api_key_env="SARL_TEST_KEY", **kw)
+
+
+def test_round_trips_equal_the_in_process_vlm(tmp_path, frames):
+    from sarl_torchrl.vlm.image import ImageVLM
+
+    a, b = frames
+    with serve(tmp_path) as (url, summary_path):
+        chat = _chat(url, seed=5, record_to=tmp_path / "t.jsonl", image_resolution=[128, 128])
+        local = ImageVLM(seed=5)
+        cache = ["pick up the red cube", "place it on the right plate", "put it in the bin", "reset to home"]
+        for vlm in (chat, local):
+            vlm.out = [vlm.propose(a, INSTR, 4), vlm.select(a, INSTR, cache, 2),
+                       vlm.next_prompt(b, INSTR, [Turn("pick up the red cube", a)]),
+                       vlm.propose_batch([a, b], INSTR, 3)]
+        assert chat.num_calls == local.num_calls == 5
+    # 128 px on the wire vs 256 px in-process: what is seen may differ only through the resolution;
+    # the same image size gives the same answers (next test) -- here: shapes of the answers.
+    p, s, nxt, batch = chat.out
+    assert 1 <= len(p) <= 4 and set(s) <= set(cache) and len(s) >= 1 and isinstance(nxt, str) and len(batch) == 2
+    summary = json.loads(summary_path.read_text())
+    assert summary["requests"] == 5 and summary["image_sizes"] == [[128, 128]]
+    assert summary["with_response_format"] == 5 and summary["seeds"] == 5
+    lines = [json.loads(x) for x in (tmp_path / "t.jsonl").read_text().splitlines()]
+    assert sorted(e["k"] for e in lines) == [1, 2, 3, 4, 5] and all(len(e["images_sha256"][0]) == 64 for e in lines)
+    assert SECRET not in (tmp_path / "t.jsonl").read_text()
+
+
+def test_served_answers_equal_the_in_process_ones_at_the_same_size(tmp_path, frames):
+    from sarl_torchrl.vlm.image import ImageVLM
+
+    a, b = frames
+    with serve(tmp_path) as (url, _):
+        chat, local = _chat(url, seed=11), ImageVLM(seed=11)
+        cache = ["pick up the red cube", "place it on the right plate", "put it in the bin", "reset to home", "lift up"]
+        for _ in range(3):
+            assert chat.propose(a, INSTR, 4) == local.propose(a, INSTR, 4)
+            assert chat.select(b, INSTR, cache, 3) == local.select(b, INSTR, cache, 3)
+
+
+def test_every_injected_fault_kind_is_survived_and_counted(tmp_path, frames):
+    a, _ = frames
+    kinds = ["timeout", "500", "429", "malformed", "empty", "huge", "not_in_cache", "injection"]
+    with serve(tmp_path, "faults.rate=0.6", f"faults.kinds=[{','.join(kinds)}]", "faults.timeout_s=1.5", "faults.seed=1") as (url, summary_path):
+        chat = _chat(url, seed=2, timeout_s=1.0, max_retries=1, record_to=tmp_path / "t.jsonl")
+        cache = ["pick up the red cube", "place it on the right plate", "put it in the bin"]
+        ok, faults = 0, {}
+        for i in range(40):
+            try:
+                if i % 2:
+                    chat.select(a, INSTR, cache, 2)
+                else:
+                    chat.propose(a, INSTR, 3)
+                ok += 1
+            except VLMFault as f:  # nothing else may come out
+                faults[f.kind] = faults.get(f.kind, 0) + 1
+    injected = json.loads(summary_path.read_text())["faults_injected"]
+    assert set(injected) == set(kinds), injected  # 40 requests at 0.6 meet every kind
+    assert ok > 0 and set(faults) <= set(FAULT_KINDS)
+    # What the client saw, by kind: reply faults directly, transport faults through retries.
+    assert {"malformed", "empty", "oversized", "not_in_cache", "invalid_prompt"} <= set(faults), faults
+    assert chat.retries and any(r.startswith("timeout") for r in chat.retries) and any(":500" in r or ":429" in r for r in chat.retries)
+    lines = [json.loads(x) for x in (tmp_path / "t.jsonl").read_text().splitlines()]
+    assert sum(1 for e in lines if e["fault"]) == sum(faults.values()) and len(lines) == 40
+
+
+TINY = [f"task={TASK}", "train.num_episodes=3", "train.learning_starts=1", "train.multi_grad_step=1",
+        "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=4", "eval.eval_every=3",
+        "eval.num_evaluations=2", "logger.wandb=false", "video.enabled=false", "vla=skill", "threads=1"]
+
+
+def _train(args, cwd):
+    env = {**os.environ, "SARL_TEST_KEY": SECRET}
+    r = subprocess.run([sys.executable, "-m", "sarl_torchrl.cli", "train", *args], cwd=cwd, env=env,
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert SECRET not in r.stdout + r.stderr
+    return r
+
+
+def test_a_run_over_http_equals_the_in_process_vlm_leaks_no_key_and_replays(tmp_path):
+    with serve(tmp_path) as (url, _):
+        _train([*TINY, "vlm=chat", f"vlm.base_url={url}", "vlm.api_key_env=SARL_TEST_KEY", f"out={tmp_path / 'http'}"], tmp_path)
+    _train([*TINY, "vlm=image", f"out={tmp_path / 'local'}"], tmp_path)
+    transcript = tmp_path / "http" / "vlm_transcript.jsonl"
+    _train([*TINY, "vlm=replay", f"vlm.transcript={transcript}", f"out={tmp_path / 'replay'}"], tmp_path)
+
+    def rows(name):
+        return (tmp_path / name / "episodes.csv").read_text(), json.loads((tmp_path / name / "summary.json").read_text())
+
+    http, local, replay = rows("http"), rows("local"), rows("replay")
+    assert http[0] == local[0] == replay[0]  # the protocol changes nothing; the transcript reproduces it
+    assert http[1]["evals"] == local[1]["evals"] == replay[1]["evals"]
+    assert http[1]["prompt_cache"] == local[1]["prompt_cache"] == replay[1]["prompt_cache"]
+    assert transcript.exists() and len(transcript.read_text().splitlines()) == http[1]["vlm_calls"]["total"]
+    for path in (tmp_path / "http").rglob("*"):  # the key is in no file the run wrote
+        if path.is_file():
+            assert SECRET.encode() not in path.read_bytes(), path

@@ -94,3 +94,18 @@ def test_grow_cache_lets_evaluation_prompts_join_the_cache(tmp_path):
     kept, grown = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("kept", "grown"))
     a, b = ({p for p in s["prompt_cache"] if p} for s in (kept, grown))
     assert a <= b and kept["eval_grow_cache"] is False and grown["eval_grow_cache"] is True
+
+
+def test_evaluation_workers_leave_training_untouched_with_a_vla_that_draws_at_construction(tmp_path):
+    """FlowVLA initialises its networks from the global generator before loading its weights; with
+    evaluation workers TorchRL builds one worker stack in the learner's process to read the specs.
+    That must happen inside evaluation's saved random streams (it once did not: training diverged
+    after the first evaluation)."""
+    flow = [a if a != "vla=skill" else "vla=flow" for a in TINY] + ["train.num_episodes=3", "eval.eval_every=1",
+                                                                   "eval.num_evaluations=1"]
+    for name, extra in (("one", []), ("two", ["eval.num_workers=2"])):
+        assert main(["train", *flow, *extra, f"out={tmp_path / name}"]) == 0
+    one, two = (_rows(tmp_path / n / "episodes.csv") for n in ("one", "two"))
+    assert one == two and any(r["mode"] == "policy" for r in one)
+    a, b = (_state(tmp_path / n)["learner"]["loss"] for n in ("one", "two"))
+    assert all(torch.equal(a[k], b[k]) for k in a)

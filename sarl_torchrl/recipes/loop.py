@@ -256,20 +256,25 @@ class OuterLoopRun:
     @contextmanager
     def isolated_evaluation(self, primary: bool):
         """Evaluation's own env stack and random streams; training's are put back afterwards."""
-        if self._eval_env is None:
-            self._eval_env = self.make_env(evaluation=True)
         saved = self.rng_state()
-        seed = int(np.random.SeedSequence([EVAL_SEED_BASE, self.seed, self.episode]).generate_state(1)[0])
-        torch.manual_seed(seed)
-        np.random.seed(seed)
-        random.seed(seed)
-        if saved["vla"] is not None:
-            self.vla.set_rng_state(torch.Generator().manual_seed(seed).get_state())
-        self.begin_evaluation()
         try:
-            yield self._eval_env
+            if self._eval_env is None:
+                # Inside the saved region: building it may draw random numbers (with evaluation
+                # workers, TorchRL builds one worker stack here to read the specs, and its VLA
+                # initialises its networks from the global generator before loading weights).
+                self._eval_env = self.make_env(evaluation=True)
+            seed = int(np.random.SeedSequence([EVAL_SEED_BASE, self.seed, self.episode]).generate_state(1)[0])
+            torch.manual_seed(seed)
+            np.random.seed(seed)
+            random.seed(seed)
+            if saved["vla"] is not None:
+                self.vla.set_rng_state(torch.Generator().manual_seed(seed).get_state())
+            self.begin_evaluation()
+            try:
+                yield self._eval_env
+            finally:
+                self.end_evaluation(primary)
         finally:
-            self.end_evaluation(primary)
             self.set_rng_state(saved)
 
     def evaluate(self, record: bool) -> dict:

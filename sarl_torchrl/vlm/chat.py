@@ -20,7 +20,6 @@ client: it is never logged, checkpointed, written to a transcript or put in an e
 from __future__ import annotations
 
 import base64
-import copy
 import hashlib
 import inspect
 import os
@@ -36,7 +35,7 @@ import torch
 from . import replies
 from .base import VLM, VLMFault, _distinct, call_seed
 from .prompts import render
-from .transcript import TranscriptWriter
+from .transcript import TranscriptStreams, TranscriptWriter
 
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1", "0.0.0.0")
 
@@ -60,7 +59,7 @@ def png_data_url(image, size: Sequence[int] | None) -> tuple[str, str]:
     return "data:image/png;base64," + base64.b64encode(raw).decode(), hashlib.sha256(raw).hexdigest()
 
 
-class ChatVLM(VLM):
+class ChatVLM(TranscriptStreams, VLM):
     """A VLM behind an OpenAI-compatible ``/v1/chat/completions`` endpoint (see the module docstring).
 
     Args:
@@ -105,7 +104,6 @@ class ChatVLM(VLM):
             kwargs["on_retry"] = self._on_retry
         self._client = OpenAI(**kwargs)
         self._writer = None if record_to is None else TranscriptWriter(record_to)
-        self._forks = 0
 
     # ------------------------------------------------------------------ one request
     def _on_retry(self, event) -> None:
@@ -223,20 +221,8 @@ class ChatVLM(VLM):
         out = self._batch([(k, ("select", text, [img], n, cache)) for k, img in zip(self._ks(len(images)), images)])
         return [o if isinstance(o, VLMFault) else _distinct(o)[:n] for o in out]
 
-    # ------------------------------------------------------------------ forks and state
-    def fork(self) -> "ChatVLM":
-        """Same client and transcript, its own stream ``eval-j`` and counters (evaluation passes)."""
-        self._forks += 1
-        twin = copy.copy(self)
-        twin.stream, twin._forks, twin.retries = f"eval-{self._forks}", 0, {}
-        return twin
-
-    def state_dict(self) -> dict:
-        return {**super().state_dict(), "forks": self._forks}
-
-    def load_state_dict(self, state: dict) -> None:
-        super().load_state_dict(state)
-        self._forks = int(state.get("forks", 0))
+    def _forked(self) -> None:
+        self.retries = {}
 
     def __repr__(self) -> str:
         return f"ChatVLM(model={self.model!r}, base_url={self.base_url!r})"

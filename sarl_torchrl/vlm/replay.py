@@ -10,15 +10,14 @@ mid-transcript: the call counter is the VLM's state.
 
 from __future__ import annotations
 
-import copy
 from pathlib import Path
 
 from .base import VLM, VLMFault
 from .prompts import render
-from .transcript import load_transcript
+from .transcript import TranscriptStreams, load_transcript
 
 
-class ReplayVLM(VLM):
+class ReplayVLM(TranscriptStreams, VLM):
     """See the module docstring. ``transcript``: a ``vlm_transcript.jsonl`` of an earlier run."""
 
     needs_image = True
@@ -29,7 +28,7 @@ class ReplayVLM(VLM):
             raise ValueError("vlm=replay needs vlm.transcript=PATH (a vlm_transcript.jsonl of an earlier run)")
         self.path = Path(transcript)
         self._entries = load_transcript(self.path)
-        self.stream, self._forks = stream, 0
+        self.stream = stream
         self.seed = int(seed)
 
     def _answer(self, k: int, kind: str, text: str):
@@ -58,16 +57,3 @@ class ReplayVLM(VLM):
 
     def _next_prompt(self, image, instruction, history, scene):
         return self._one("next", render("icl", instruction, history=[t.prompt for t in history]))
-
-    def fork(self) -> "ReplayVLM":
-        self._forks += 1
-        twin = copy.copy(self)
-        twin.stream, twin._forks = f"eval-{self._forks}", 0
-        return twin
-
-    def state_dict(self) -> dict:
-        return {**super().state_dict(), "forks": self._forks}
-
-    def load_state_dict(self, state: dict) -> None:
-        super().load_state_dict(state)
-        self._forks = int(state.get("forks", 0))

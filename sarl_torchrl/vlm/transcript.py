@@ -10,9 +10,37 @@ line of a ``(stream, k)`` is the one the finished run used (:func:`load_transcri
 
 from __future__ import annotations
 
+import copy
 import json
 import threading
 from pathlib import Path
+
+
+class TranscriptStreams:
+    """How ChatVLM and ReplayVLM number their calls, so a replay finds each recorded answer:
+    training's calls are stream ``train``; the j-th fork (an evaluation pass) is ``eval-j``, its
+    calls continuing the count it was forked at. Mixed in before :class:`~sarl_torchrl.vlm.base.VLM`."""
+
+    stream = "train"
+    _forks = 0
+
+    def fork(self):
+        """Same connection or recording, its own stream ``eval-j`` (evaluation passes)."""
+        self._forks += 1
+        twin = copy.copy(self)
+        twin.stream, twin._forks = f"eval-{self._forks}", 0
+        twin._forked()
+        return twin
+
+    def _forked(self) -> None:
+        """Reset what a fork must not share (counters)."""
+
+    def state_dict(self) -> dict:
+        return {**super().state_dict(), "forks": self._forks}
+
+    def load_state_dict(self, state: dict) -> None:
+        super().load_state_dict(state)
+        self._forks = int(state.get("forks", 0))
 
 
 class TranscriptWriter:

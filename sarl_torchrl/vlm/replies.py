@@ -23,7 +23,9 @@ from typing import Sequence
 from .base import VLMFault
 
 MAX_REPLY_CHARS = 20_000  # a longer reply is "oversized" (a runaway or hostile answer)
-MAX_WORDS = 12
+#: A command is at most this many words: a task instruction is a fair candidate (SARL-Bench's longest
+#: has 17 words), a paragraph is not.
+MAX_WORDS = 32
 _ALLOWED = re.compile(r"^[a-z0-9 ,'\-]+$")
 _FENCE = re.compile(r"```(?:json)?\s*(.*?)```", re.S)
 

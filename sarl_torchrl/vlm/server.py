@@ -33,7 +33,7 @@ import numpy as np
 import torch
 from omegaconf import DictConfig
 
-FAULT_KINDS = ("timeout", "500", "429", "malformed", "empty", "huge", "not_in_cache", "injection")
+from ..configs.checks import SERVER_FAULT_KINDS as FAULT_KINDS  # one list: the config checks name it too
 _TASK = re.compile(r'The overall task is: "(.*)"')
 _PROPOSE_N = re.compile(r"Propose (\d+) different")
 _SELECT_N = re.compile(r"Choose the (\d+) commands")

@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results many-envs-rounds compare-results clean
+.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results many-envs-rounds many-envs-eval-workers compare-results clean
 
 setup: $(STAMP) vulkan
 
@@ -95,6 +95,11 @@ many-envs-rounds: setup
 	for s in 0 1 2; do $(BIN)/sarl train $(MANY_ARGS) seed=$$s env.num_workers=2 train.num_episodes=125 out=$(MANY)/rounds/w2-s$$s resume=true || exit 1; done
 	rm -rf $(MANY)/rounds/*/checkpoint $(MANY)/rounds/*/logs
 	$(BIN)/python scripts/many_envs_rounds.py $(MANY) $(MANY)/rounds
+
+# 1 training worker, 2 evaluation workers (seed 0): training rows equal w1-s0's; wall time beside it.
+many-envs-eval-workers: setup
+	$(BIN)/sarl train $(MANY_ARGS) seed=0 env.num_workers=1 eval.num_workers=2 out=$(MANY)/eval_workers/w1e2-s0 resume=true
+	rm -rf $(MANY)/eval_workers/*/checkpoint $(MANY)/eval_workers/*/logs
 
 # The paper's comparison (issue 5): every method x SARL-Bench task x 3 seeds, 100 training
 # episodes, one process per core. Resumable: re-run until docs/results/compare/summary.json lists

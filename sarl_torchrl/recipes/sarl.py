@@ -177,7 +177,8 @@ class SARLRun(OuterLoopRun):
                           "evaluation": self.eval_vlm_calls, "in_td_updates": self.vlm_calls_in_updates},
             "vlm_faults": {"training": dict(self.space.faults), "evaluation": dict(self.eval_faults["faults"]),
                            "fallbacks_training": dict(self.space.fallbacks),
-                           "fallbacks_evaluation": dict(self.eval_faults["fallbacks"])},
+                           "fallbacks_evaluation": dict(self.eval_faults["fallbacks"]),
+                           "client_retries": dict(getattr(self.vlm, "retries", {}))},  # ChatVLM: retried requests by reason
             "eval_grow_cache": bool(self.cfg.eval.grow_cache),
             "candidate_diagnostic": {
                 "oracle_prompt_in_candidates": sum(self.diag["hits"]) / total_c if total_c else None,

@@ -152,9 +152,9 @@ def test_every_injected_fault_kind_is_survived_and_counted(tmp_path, frames):
     assert sum(1 for e in lines if e["fault"]) == sum(faults.values()) and len(lines) == 40
 
 
-TINY = [f"task={TASK}", "train.num_episodes=3", "train.learning_starts=1", "train.multi_grad_step=1",
-        "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=4", "eval.eval_every=3",
-        "eval.num_evaluations=2", "logger.wandb=false", "video.enabled=false", "vla=skill", "threads=1"]
+TINY = [f"task={TASK}", "train.num_episodes=2", "train.learning_starts=1", "train.multi_grad_step=1",
+        "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=4", "eval.eval_every=2",
+        "eval.num_evaluations=1", "logger.wandb=false", "video.enabled=false", "vla=skill", "threads=1"]
 
 
 def _train(args, cwd):

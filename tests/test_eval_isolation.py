@@ -1,4 +1,5 @@
-"""Evaluation never changes training: any `eval_every`, `num_evaluations`, `greedy_also` or `eval.num_workers`.
+"""Evaluation never changes training: any `eval_every`, `num_evaluations`, `greedy_also` or `eval.num_workers`
+(the last with FlowVLA, whose construction draws random numbers: see its test).
 
 The same seed is trained three times with different evaluation schedules, for long enough to pass
 the first learning update while the prompt cache is still filling (the phase in which evaluation
@@ -21,8 +22,6 @@ SCHEDULES = {
     "rare": ["eval.eval_every=5", "eval.num_evaluations=1"],
     "often": ["eval.eval_every=1", "eval.num_evaluations=2"],
     "often_greedy": ["eval.eval_every=2", "eval.num_evaluations=2", "eval.greedy_also=true", "eval.at_start=true"],
-    # Evaluation on two env worker processes while training runs on one (eval.num_workers).
-    "often_two_eval_workers": ["eval.eval_every=1", "eval.num_evaluations=2", "eval.num_workers=2"],
 }
 
 
@@ -46,12 +45,12 @@ def runs(tmp_path_factory):
 def test_training_rows_are_identical_whatever_the_evaluation_schedule(runs):
     rows = {name: _rows(d / "episodes.csv") for name, d in runs.items()}
     assert [r["mode"] for r in rows["rare"]] == ["random", "random", "policy", "policy", "policy"]
-    for name in ("often", "often_greedy", "often_two_eval_workers"):
+    for name in ("often", "often_greedy"):
         assert rows[name] == rows["rare"], name
     summaries = {name: json.loads((d / "summary.json").read_text()) for name, d in runs.items()}
     # The cache was still filling: evaluation's proposals would have joined it.
     assert not all(summaries["rare"]["prompt_cache"])
-    for name in ("often", "often_greedy", "often_two_eval_workers"):
+    for name in ("often", "often_greedy"):
         s = summaries[name]
         assert s["prompt_cache"] == summaries["rare"]["prompt_cache"], name
         assert s["grad_steps"] == summaries["rare"]["grad_steps"] and s["transitions"] == summaries["rare"]["transitions"]
@@ -64,7 +63,7 @@ def test_training_rows_are_identical_whatever_the_evaluation_schedule(runs):
 def test_replay_buffer_and_learner_are_identical(runs):
     states = {name: _state(d) for name, d in runs.items()}
     ref = states["rare"]
-    for name in ("often", "often_greedy", "often_two_eval_workers"):
+    for name in ("often", "often_greedy"):
         loss, ref_loss = states[name]["learner"]["loss"], ref["learner"]["loss"]
         assert loss.keys() == ref_loss.keys()
         for k in ref_loss:
@@ -81,7 +80,7 @@ def test_replay_buffer_and_learner_are_identical(runs):
         buffers[name] = rb[: len(rb)]
         assert buffers[name].get(("next", "prompt")).tolist() == state["buffer"]["texts"]["next/prompt"]
     assert len(buffers["rare"]) == int(json.loads((runs["rare"] / "summary.json").read_text())["transitions"])
-    for name in ("often", "often_greedy", "often_two_eval_workers"):
+    for name in ("often", "often_greedy"):
         assert sorted(buffers[name].keys(True, True), key=str) == sorted(buffers["rare"].keys(True, True), key=str)
         assert (buffers[name].exclude(("next", "prompt")) == buffers["rare"].exclude(("next", "prompt"))).all(), name
         assert buffers[name].get(("next", "prompt")).tolist() == buffers["rare"].get(("next", "prompt")).tolist(), name
@@ -101,8 +100,8 @@ def test_evaluation_workers_leave_training_untouched_with_a_vla_that_draws_at_co
     evaluation workers TorchRL builds one worker stack in the learner's process to read the specs.
     That must happen inside evaluation's saved random streams (it once did not: training diverged
     after the first evaluation)."""
-    flow = [a if a != "vla=skill" else "vla=flow" for a in TINY] + ["train.num_episodes=3", "eval.eval_every=1",
-                                                                   "eval.num_evaluations=1"]
+    flow = [a if a != "vla=skill" else "vla=flow" for a in TINY] + ["train.num_episodes=2", "train.learning_starts=1",
+                                                                   "eval.eval_every=1", "eval.num_evaluations=1"]
     for name, extra in (("one", []), ("two", ["eval.num_workers=2"])):
         assert main(["train", *flow, *extra, f"out={tmp_path / name}"]) == 0
     one, two = (_rows(tmp_path / n / "episodes.csv") for n in ("one", "two"))

@@ -1,7 +1,7 @@
 #!/bin/bash
 # Usage: bash scripts/chat_vlm_runs.sh [OUT]  (about 40 min on 2 cores: three 100-episode runs side by side)
 # SARL with ImageVLM in-process vs served over HTTP (vlm=chat), and over HTTP with 20% injected faults.
-cd /work/main
+cd "$(dirname "$0")/.."
 OUT=${1:-docs/results/chat_vlm}
 mkdir -p $OUT
 ARGS="task=SARL-RightPlateAndBin-v1 env.reward_mode=stage_progress eval.eval_every=25 eval.num_evaluations=20 logger.wandb=false video.enabled=false seed=0"

@@ -114,19 +114,26 @@ def _call_oracle_plan(unwrapped) -> list:
     return list(unwrapped.oracle_plan())
 
 
-def _build(group: str, cfg: DictConfig, seed: int, builtin: dict[str, str], base: type, defaults: dict | None = None):
-    spec = OmegaConf.to_container(cfg[group], resolve=True)
-    name = spec.pop("name", None)
-    target = spec.pop("_target_", None) or builtin.get(name)
+def _target(group: str, cfg: DictConfig, builtin: dict[str, str]):
+    """What ``cfg.<group>`` builds: ``(name, target string, the imported class or factory)``."""
+    from hydra.utils import get_object
+
+    name = cfg[group].get("name")
+    target = cfg[group].get("_target_") or builtin.get(name)
     if target is None:
         raise ConfigError(f"{group}={name} is not allowed: it must be one of {', '.join(builtin)} or a config with "
                           f"{group}._target_=<module.Class>")
-    from hydra.utils import get_object
-
     try:
-        obj = get_object(str(target))  # Hydra's locator: modules, classes, class methods
+        return name, target, get_object(str(target))  # Hydra's locator: modules, classes, class methods
     except Exception as err:  # noqa: BLE001 - Hydra raises ImportError or its own errors
         raise ConfigError(f"{group}._target_={target} cannot be imported ({str(err).splitlines()[0]})") from err
+
+
+def _build(group: str, cfg: DictConfig, seed: int, builtin: dict[str, str], base: type, defaults: dict | None = None):
+    name, target, obj = _target(group, cfg, builtin)
+    spec = OmegaConf.to_container(cfg[group], resolve=True)
+    spec.pop("name", None)
+    spec.pop("_target_", None)
     params = inspect.signature(obj).parameters
     if "seed" in params or any(p.kind is p.VAR_KEYWORD for p in params.values()):
         spec.setdefault("seed", seed)
@@ -166,13 +173,7 @@ def make_vlm(cfg: DictConfig, seed: int, record_to: str | Path | None = None):
 
 def vlm_class(cfg: DictConfig):
     """The class ``cfg.vlm`` builds (without building it: worker processes ask what to render)."""
-    from hydra.utils import get_object
-
-    target = cfg.vlm.get("_target_") or BUILTIN_VLMS.get(cfg.vlm.get("name"))
-    if target is None:
-        raise ConfigError(f"vlm={cfg.vlm.get('name')} is not allowed: it must be one of {', '.join(BUILTIN_VLMS)} "
-                          "or a config with vlm._target_=<module.Class>")
-    obj = get_object(str(target))
+    obj = _target("vlm", cfg, BUILTIN_VLMS)[2]
     return obj if inspect.isclass(obj) else getattr(obj, "__self__", obj)
 
 

@@ -68,6 +68,12 @@ class SARLRun(OuterLoopRun):
 
     # ------------------------------------------------------------------ hooks
     @staticmethod
+    def camera_size(cfg):
+        # With a state Q-function and a VLM that reads images, the camera renders for the VLM alone.
+        size = vlm_image_size(cfg) if cfg.outer_policy.obs != "pixels" else None
+        return size or OuterLoopRun.camera_size(cfg)
+
+    @staticmethod
     def worker_transforms(cfg, base, vla, evaluation, on_base_step=None):
         # The VLA reads the prompt text the semantic action space (in the learner's process) writes.
         op = cfg.outer_policy

@@ -71,14 +71,14 @@ def read_request(body: dict) -> dict:
     if m is None:
         raise BadRequest("not a SARL request: no 'The overall task is: \"...\"' line")
     out = {"instruction": m.group(1), "images": images, "text": text}
-    if _PROPOSE_N.search(text):
-        out.update(kind="propose", n=int(_PROPOSE_N.search(text).group(1)))
-    elif _SELECT_N.search(text):
+    if m := _PROPOSE_N.search(text):
+        out.update(kind="propose", n=int(m.group(1)))
+    elif m := _SELECT_N.search(text):
         block = text.split("numbered:", 1)[1].split("\n\n", 1)[0]
         cache = [mm.group(2) for mm in (_CACHE_LINE.match(line.strip()) for line in block.splitlines()) if mm]
         if not cache:
             raise BadRequest("a select request needs its numbered cache")
-        out.update(kind="select", n=int(_SELECT_N.search(text).group(1)), cache=cache)
+        out.update(kind="select", n=int(m.group(1)), cache=cache)
     elif "So far in this episode" in text:
         out.update(kind="next", history=[mm.group(1) for mm in (_HISTORY_LINE.match(line.strip()) for line in text.splitlines()) if mm])
     else:

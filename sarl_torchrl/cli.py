@@ -19,6 +19,7 @@ COMMANDS = {
     "train": "sarl_torchrl.recipes.methods",
     "compare": "sarl_torchrl.recipes.compare",
     "serve-vlm": "sarl_torchrl.vlm.server",
+    "serve-vla": "sarl_torchrl.vla.server",
 }
 USAGE = f"usage: sarl <command> [key=value ...]\ncommands: {', '.join(COMMANDS)}"
 

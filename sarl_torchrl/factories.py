@@ -157,10 +157,20 @@ BUILTIN_VLMS = {"scene": "sarl_torchrl.vlm.scripted.SceneVLM", "chat": "sarl_tor
 
 
 def make_vla(cfg: DictConfig, seed: int):
-    """The VLA of ``cfg.vla`` (see the module docstring)."""
+    """The VLA of ``cfg.vla`` (see the module docstring).
+
+    Built with the global random streams put back afterwards: a VLA's construction (FlowVLA
+    initialises its networks before loading weights) must not move the run's streams, or the
+    same run would differ with a VLA that is the same policy built another way (in-process vs
+    served over openpi)."""
+    from .utils.rng import capture_rng, restore_rng
     from .vla.base import VLA
 
-    return _build("vla", cfg, seed, BUILTIN_VLAS, VLA)
+    snap = capture_rng()
+    try:
+        return _build("vla", cfg, seed, BUILTIN_VLAS, VLA)
+    finally:
+        restore_rng(snap)
 
 
 def make_vlm(cfg: DictConfig, seed: int, record_to: str | Path | None = None):
@@ -186,6 +196,12 @@ def vlm_image_size(cfg: DictConfig) -> int | None:
     if int(res[0]) != int(res[1]):
         raise ConfigError(f"vlm.image_resolution={list(res)} is not allowed: the scene camera renders square images")
     return int(res[0])
+
+
+def vla_cameras(vla) -> dict[str, int | None]:
+    """The cameras a VLA reads, for the env to build (name -> side, or None: the camera's own)."""
+    sizes = dict(getattr(vla, "camera_sizes", None) or {})
+    return {c: sizes.get(c) for c in getattr(vla, "cameras", ())}
 
 
 def check_parts(vla, env) -> None:

@@ -75,7 +75,7 @@ RULES: tuple[Rule, ...] = (
     Rule("env.num_workers", "an integer >= 1", _int(1), "0", ("train", "eval", "compare")),
     Rule("env.num_envs", "an integer >= 1", _int(1), "0", TRAIN),
     Rule("eval.num_workers", "null (env.num_workers) or an integer >= 1", _opt_int(1), "0", TRAIN),
-    Rule("port", "an integer in [1, 65535]", lambda v: _int(1)(v) and v <= 65535, "70000", ("serve-vlm",)),
+    Rule("port", "an integer in [1, 65535]", lambda v: _int(1)(v) and v <= 65535, "70000", ("serve-vlm", "serve-vla")),
     Rule("faults.rate", "a number in [0, 1]", lambda v: _nonneg_float(v) and v <= 1, "1.5", ("serve-vlm",)),
     Rule("faults.kinds", "a list of timeout, 500, 429, malformed, empty, huge, not_in_cache, injection",
          lambda v: isinstance(v, ListConfig) and all(str(k) in SERVER_FAULT_KINDS for k in v), "[slow]", ("serve-vlm",)),
@@ -220,7 +220,7 @@ def markdown_table() -> str:
     """The README's table of checks (one row per rule, then the cross-key checks)."""
     from ..cli import load_config
 
-    defaults = {c: load_config(c, []) for c in ("train", "eval", "oracle", "compare", "serve-vlm")}
+    defaults = {c: load_config(c, []) for c in ("train", "eval", "oracle", "compare", "serve-vlm", "serve-vla")}
     lines = ["| key | commands | allowed | e.g. refused |", "|---|---|---|---|"]
     for r in RULES:
         where = [c for c in r.commands if _get(defaults[c], r.key) is not _MISSING]

@@ -88,6 +88,9 @@ class ManiSkillEnv(EnvBase):
         slot_offset: this env's first slot among all envs of a run (worker ``w`` of a
             ``ParallelEnv`` of ``num_envs``-env workers: ``w * num_envs``), to pick its share of
             an episode schedule.
+        camera_sizes: cameras a VLA reads (name -> square side, or None for the camera's own):
+            SARL-Bench's wrist camera ``"hand"`` is built only when asked for (default side 128);
+            a camera the env does not have is an error.
     """
 
     def __init__(
@@ -107,6 +110,7 @@ class ManiSkillEnv(EnvBase):
         device=None,
         fresh_scene: bool = True,
         slot_offset: int = 0,
+        camera_sizes: dict[str, int | None] | None = None,
     ):
         if image not in ("none", "step", "on_demand"):
             raise ValueError(f"image must be 'none', 'step' or 'on_demand', got {image!r}")
@@ -129,10 +133,15 @@ class ManiSkillEnv(EnvBase):
             kwargs["control_mode"] = control_mode
         from sarl_torchrl.envs.tasks import TASKS
 
+        extra = {str(k): (None if v is None else int(v)) for k, v in (camera_sizes or {}).items() if str(k) != camera}
         if env_id in TASKS:
             kwargs.setdefault("camera_size", image_size)
-        elif image != "none":
-            kwargs.setdefault("sensor_configs", {camera: dict(width=image_size, height=image_size)})
+            if "hand" in extra:
+                kwargs.setdefault("hand_camera_size", extra.pop("hand") or 128)
+        sizes = {camera: image_size} if image != "none" and env_id not in TASKS else {}
+        sizes |= {c: v for c, v in extra.items() if v is not None}
+        if sizes:
+            kwargs.setdefault("sensor_configs", {c: dict(width=v, height=v) for c, v in sizes.items()})
         try:
             self._env = gym.make(env_id, **kwargs).unwrapped
         except gym.error.Error as err:
@@ -144,6 +153,9 @@ class ManiSkillEnv(EnvBase):
         self.camera = camera
         if image != "none" and camera not in u._sensors:
             raise ValueError(f"{env_id} has no camera {camera!r}; cameras: {tuple(u._sensors)}")
+        missing = [c for c in (camera_sizes or {}) if c not in u._sensors]
+        if missing:
+            raise ValueError(f"{env_id} has no camera(s) {missing}; cameras: {tuple(u._sensors)}")
         self.max_episode_steps = int(max_episode_steps or registered_horizon(env_id) or 0)
         if self.max_episode_steps <= 0:
             raise ValueError(f"{env_id} has no registered horizon: pass max_episode_steps")
@@ -262,14 +274,32 @@ class ManiSkillEnv(EnvBase):
 
     def render_image(self) -> torch.Tensor:
         """Render the scene camera now: uint8 ``[*B, 3, H, W]``."""
+        return self.render_cameras((self.camera,))[self.camera]
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """The env's sensor cameras (what :meth:`render_cameras` can render)."""
+        return tuple(self._env._sensors)
+
+    def render_cameras(self, names) -> dict[str, torch.Tensor]:
+        """Render the named cameras now (one scene update): name -> uint8 ``[*B, 3, H, W]``."""
         u = self._env
         for obj in getattr(u, "_hidden_objects", ()):
             obj.hide_visual()
         u.scene.update_render(update_sensors=True, update_human_render_cameras=False)
-        cam = u._sensors[self.camera]
-        cam.capture()
-        rgb = cam.get_obs(rgb=True, depth=False, position=False, segmentation=False)["rgb"]
-        return self._unbatch(rgb[..., :3].permute(0, 3, 1, 2).contiguous())
+        out = {}
+        for name in names:
+            if name not in u._sensors:
+                raise KeyError(f"{self.env_id} has no camera {name!r}; cameras: {tuple(u._sensors)}")
+            cam = u._sensors[name]
+            cam.capture()
+            rgb = cam.get_obs(rgb=True, depth=False, position=False, segmentation=False)["rgb"]
+            out[name] = self._unbatch(rgb[..., :3].permute(0, 3, 1, 2).contiguous())
+        return out
+
+    def joint_positions(self) -> torch.Tensor:
+        """The robot's joint positions ``[*B, dof]`` (Panda: 7 arm joints, 2 fingers)."""
+        return self._unbatch(self._env.agent.robot.get_qpos())
 
     def render_frame(self) -> torch.Tensor:
         """A human-view frame ``[*B, H, W, 3]`` uint8 for videos (the high-resolution camera)."""

@@ -21,7 +21,7 @@ from torchrl.envs import Compose, RewardSum, StepCounter, TransformedEnv
 from tqdm import tqdm
 
 from sarl_torchrl.envs.maniskill import ManiSkillEnv, registered_horizon
-from sarl_torchrl.factories import check_parts, high_level_step, import_user_modules, make_vla, prompt_oracle
+from sarl_torchrl.factories import check_parts, high_level_step, import_user_modules, make_vla, prompt_oracle, vla_cameras
 from sarl_torchrl.episodes import EpisodeCollector, make_workers
 from sarl_torchrl.transforms.oracle_prompt import ORACLE_PROMPT_KEY, OraclePrompt
 from sarl_torchrl.transforms.vla import VLA_PROMPT_KEY, VLATransform
@@ -54,8 +54,9 @@ def _prompting_worker(task: str, cfg: DictConfig, reward_mode: str, image_size: 
     """One env worker of a prompting run: ManiSkillEnv -> VLATransform (prompt from the tensordict) [-> OraclePrompt]."""
     torch.set_num_threads(int(cfg.threads))
     import_user_modules(cfg)  # a spawned worker: the user's tasks register here too
-    base = ManiSkillEnv(task, sim_backend=cfg.env.sim_backend, reward_mode=reward_mode, image_size=image_size, slot_offset=worker)
     vla = make_vla(cfg, int(cfg.seed)) if vla is None else vla
+    base = ManiSkillEnv(task, sim_backend=cfg.env.sim_backend, reward_mode=reward_mode, image_size=image_size, slot_offset=worker,
+                        camera_sizes=vla_cameras(vla))
     vt = VLATransform(vla, high_level_step=high_level_step(cfg, task), policy_chunk_size=int(cfg.outer_policy.policy_chunk_size),
                       render_image=render, on_base_step=on_base_step, episode_seeded=int(cfg.seed))
     check_parts(vla, base)

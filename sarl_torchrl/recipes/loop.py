@@ -65,31 +65,33 @@ from ..utils.rng import capture_rng, restore_rng
 from ..utils.run_dir import RunDirError, load_state, save_state
 from ..utils.run_logging import RunLogger, plot_curve
 from ..episodes import EpisodeCollector, ModePolicy, make_workers
-from ..factories import check_parts, high_level_step, import_user_modules, make_vla
+from ..factories import check_parts, high_level_step, import_user_modules, make_vla, vla_cameras
 
 TRAIN_SEED_STRIDE = 100_003
 EVAL_SEED_BASE = 7_000_000
 DEMO_SEED_BASE = 9_000_000
 
 
-def make_base_env(cfg: DictConfig, worker: int = 0, image_size: int | None = None) -> ManiSkillEnv:
+def make_base_env(cfg: DictConfig, worker: int = 0, image_size: int | None = None, vla=None) -> ManiSkillEnv:
     """The run's ManiSkillEnv (a stage-progress reward is computed on top of the sparse one):
     ``env.num_envs`` sims in one process (ManiSkill's GPU sim batches them), as worker ``worker``,
-    its camera at ``image_size`` (default: the Q-function's ``outer_policy.image_resolution``)."""
+    its camera at ``image_size`` (default: the Q-function's ``outer_policy.image_resolution``),
+    with the cameras ``vla`` reads."""
     reward = "sparse" if cfg.env.reward_mode == "stage_progress" else cfg.env.reward_mode
     n = int(cfg.env.get("num_envs", 1))
     size = int(cfg.outer_policy.image_resolution[0]) if image_size is None else int(image_size)
     # device="cpu": the tensordicts live where the learner and the VLA do (a GPU sim's tensors are moved).
     return ManiSkillEnv(cfg.task, num_envs=n, sim_backend=cfg.env.sim_backend, reward_mode=reward,
-                        image_size=size, slot_offset=worker * n, device="cpu")
+                        image_size=size, slot_offset=worker * n, device="cpu",
+                        camera_sizes=None if vla is None else vla_cameras(vla))
 
 
 def build_worker(run_cls: type, cfg: DictConfig, evaluation: bool, worker: int):
     """Env worker ``worker``'s stack, in its own process: its ManiSkillEnv, its VLA, ``run_cls``'s worker transforms."""
     torch.set_num_threads(int(cfg.threads))
     import_user_modules(cfg)  # a spawned worker: the user's tasks register here too
-    base = make_base_env(cfg, worker=worker, image_size=run_cls.camera_size(cfg))
     vla = make_vla(cfg, int(cfg.seed))
+    base = make_base_env(cfg, worker=worker, image_size=run_cls.camera_size(cfg), vla=vla)
     return TransformedEnv(base, Compose(*run_cls.worker_transforms(cfg, base, vla, evaluation)))
 
 
@@ -116,7 +118,8 @@ class OuterLoopRun:
         self.eval_workers = self.num_workers if ew is None else int(ew)
         # With one worker, this is the env the run steps; with several, it only describes the
         # task (specs, instruction, stages, horizon) and each worker process makes its own.
-        self.base = make_base_env(cfg, image_size=self.camera_size(cfg))
+        self.vla = make_vla(cfg, self.seed)
+        self.base = make_base_env(cfg, image_size=self.camera_size(cfg), vla=self.vla)
         self._eval_env = None  # built at the first evaluation (see make_env)
         self.horizon = int(self.base.max_episode_steps)
         self.hls = high_level_step(cfg, self.task)
@@ -124,7 +127,6 @@ class OuterLoopRun:
         self.decision_horizon = -(-self.horizon // self.hls)
         sac = cfg.sac
         self.gamma = float(sac.discount) if sac.discount is not None else 1.0 - 1.0 / self.decision_horizon
-        self.vla = make_vla(cfg, self.seed)
         check_parts(self.vla, self.base)
         self.frames: list[np.ndarray] = []
         self.recording: dict = {"on": False, "label": ""}
@@ -163,7 +165,7 @@ class OuterLoopRun:
         outer = self.outer_transforms(evaluation)
         n = self.eval_workers if evaluation else self.num_workers
         if n == 1:
-            base = self.base if not evaluation else make_base_env(self.cfg, image_size=self.camera_size(self.cfg))
+            base = self.base if not evaluation else make_base_env(self.cfg, image_size=self.camera_size(self.cfg), vla=self.vla)
             inner = self.worker_transforms(self.cfg, base, self.vla, evaluation, self.grabber(base))
             return TransformedEnv(base, Compose(*inner, *outer))
         workers = make_workers(functools.partial(build_worker, type(self), self.cfg, evaluation), n)

@@ -22,7 +22,7 @@ from torchrl.envs.transforms import Transform
 from ..envs.maniskill import OBJECTS_KEY
 from ..vla.base import CHUNK_KEY, VLA
 from .noise import continuous_outer_action_spec, scale_to_range
-from .vla import PLANNED_CHUNK_KEY, STATE_KEY
+from .vla import PLANNED_CHUNK_KEY, STATE_KEY, base_env_of, vla_inputs
 
 
 class ResidualAction(Transform):
@@ -59,11 +59,13 @@ class ResidualAction(Transform):
         return scale_to_range(action.float(), self.low, self.high).reshape(*action.shape[:-1], self.steps, self.base_action_dim)
 
     def _propose(self, td: TensorDictBase) -> TensorDictBase:
-        state, objects = td.get(STATE_KEY), td.get(OBJECTS_KEY)
+        state, objects = td.get(STATE_KEY), td.get(OBJECTS_KEY, None)
         batch = state.shape[:-1]
         b = int(batch.numel())
+        objects = None if objects is None else objects.reshape(b, *objects.shape[-2:])
         with torch.no_grad():
-            chunk = self.vla.act(state.reshape(b, -1), objects.reshape(b, *objects.shape[-2:]), [self.instruction] * b)
+            chunk = self.vla.act(state.reshape(b, -1), objects, [self.instruction] * b,
+                                 **vla_inputs(self.vla, base_env_of(self), b))
         td.set(self.proposal_key, chunk[:, : self.steps].reshape(*batch, self.steps, chunk.shape[-1]))
         return td
 

@@ -126,10 +126,10 @@ class VLATransform(Transform):
         return base_env_of(self)
 
     def _flat(self, td: TensorDictBase):
-        state, objects = td.get(STATE_KEY), td.get(OBJECTS_KEY)
+        state, objects = td.get(STATE_KEY), td.get(OBJECTS_KEY, None)
         batch = state.shape[:-1]
         b = int(batch.numel())
-        return batch, b, state.reshape(b, -1), objects.reshape(b, *objects.shape[-2:])
+        return batch, b, state.reshape(b, -1), None if objects is None else objects.reshape(b, *objects.shape[-2:])
 
     def _action_bounds(self, device) -> tuple[torch.Tensor, torch.Tensor]:
         """The base env's action box as ``[E, 1, A]`` (E = 1, or one box per env), read once
@@ -148,11 +148,14 @@ class VLATransform(Transform):
         for source, idx in d["routes"]:
             sub = torch.as_tensor(idx, dtype=torch.long)
             prompts = [d["prompts"][i] for i in idx]
+            objs = None if objects is None else objects[sub]
             if source is self.reset_home:  # per-env state (home pose, PID terms): it needs to know which envs
-                c = source.act(state[sub], objects[sub], prompts, envs=sub)
+                c = source.act(state[sub], objs, prompts, envs=sub)
             else:
                 noise = None if d["noise"] is None else d["noise"][sub]
-                c = source.act(state[sub], objects[sub], prompts, noise=noise)
+                inputs = {k: ({c: f[sub] for c, f in v.items()} if isinstance(v, dict) else v[sub])
+                          for k, v in vla_inputs(source, self.base, b).items()}
+                c = source.act(state[sub], objs, prompts, noise=noise, **inputs)
             c = c[:, : self._every]
             if chunk is None:
                 chunk = torch.zeros(b, self._every, c.shape[-1], device=c.device)
@@ -300,6 +303,20 @@ class VLATransform(Transform):
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(vla={type(self.vla).__name__}, prompt={self.prompt!r}, "
                 f"high_level_step={self.high_level_step}, policy_chunk_size={self.policy_chunk_size})")
+
+
+def vla_inputs(vla: VLA, base, batch: int) -> dict:
+    """What ``vla`` declared it reads beyond proprio and object rows, read from ``base`` now (at
+    every query, so a pixel VLA sees the scene it acts in): ``images`` for its ``cameras``,
+    ``qpos`` when it ``reads_joints``. Flat batch ``batch``."""
+    inputs = {}
+    cams = tuple(getattr(vla, "cameras", ()))
+    if cams:
+        frames = base.render_cameras(cams)
+        inputs["images"] = {c: f.reshape(batch, *f.shape[-3:]) for c, f in frames.items()}
+    if getattr(vla, "reads_joints", False):
+        inputs["qpos"] = base.joint_positions().reshape(batch, -1)
+    return inputs
 
 
 def base_env_of(transform: Transform):

@@ -8,10 +8,14 @@ and the chunk ``[*B, chunk_size, action_dim]`` at ``("vla_action", "chunk")``.
 
 Where we differ from ``VLAWrapperBase``, and why:
 
-- **Object-centric input.** Our VLAs perceive ``("observation", "objects")`` (one row per object,
-  see :mod:`sarl_torchrl.envs.tasks.objects`) rather than pixels, because rendering is the
-  bottleneck on CPU. The image is an input only when ``use_image=True`` (a pixel VLA, e.g. an
-  openpi client, sets it); ``VLAWrapperBase`` always lists the image in ``in_keys``.
+- **Inputs a VLA declares.** Our own VLAs perceive ``("observation", "objects")`` (one row per
+  object, see :mod:`sarl_torchrl.envs.tasks.objects`) rather than pixels, because rendering is
+  the bottleneck on CPU. A VLA that reads pixels lists its ``cameras``: the VLA transform then
+  renders those cameras at *every* query (not only at decision ends) and passes them as
+  ``images`` (camera -> uint8 ``[B, 3, H, W]``); one that reads joint positions sets
+  ``reads_joints`` and gets ``qpos``. ``needs_objects = False`` lets a VLA run on stock ManiSkill
+  tasks (no object rows; ``objects`` is then ``None``). ``VLAWrapperBase`` always lists the
+  image in ``in_keys``; ours lists what the VLA reads.
 - **Explicit initial noise.** DSRL steers a generative VLA through its initial noise, so the
   noise is an optional input at ``"vla_noise"`` (shape ``[*B, *noise_shape]``); ``noise_shape``
   is ``None`` for VLAs without one.
@@ -84,10 +88,11 @@ class VLA(VLAWrapperBase):
         action_dim: size of one base action (7 for ``pd_ee_delta_pose``).
         chunk_size: base actions per query.
         noise_shape: shape of one env's initial noise, or ``None``.
-        use_image: whether ``("observation", "image")`` is an input.
+        cameras: the cameras :meth:`act` reads (``images``), rendered at every query.
+        reads_joints: whether :meth:`act` reads the robot's joint positions (``qpos``).
 
-    ``needs_objects`` (class attribute): whether :meth:`act` reads the object rows
-    ``("observation", "objects")``; a VLA that does not can run on stock ManiSkill tasks.
+    ``needs_objects`` (class attribute, or set per instance): whether :meth:`act` reads the
+    object rows ``("observation", "objects")``; a VLA that does not can run on stock ManiSkill tasks.
     """
 
     needs_objects: bool = True
@@ -101,8 +106,9 @@ class VLA(VLAWrapperBase):
     checkpoint_digest: str | None = None
 
     def __init__(self, *, action_dim: int = 7, chunk_size: int, noise_shape: Sequence[int] | None = None,
-                 use_image: bool = False, **kwargs):
-        self.use_image = bool(use_image)
+                 cameras: Sequence[str] = (), reads_joints: bool = False, **kwargs):
+        self.cameras = tuple(str(c) for c in cameras)
+        self.reads_joints = bool(reads_joints)
         self._noise_shape = None if noise_shape is None else tuple(int(s) for s in noise_shape)
         kwargs.setdefault("return_vla_action_container", False)
         super().__init__(action_dim=action_dim, chunk_size=chunk_size, action_head="continuous", **kwargs)
@@ -114,15 +120,21 @@ class VLA(VLAWrapperBase):
     def _update_keys(self) -> None:
         super()._update_keys()
         keys = self._tensor_keys
-        in_keys = [keys.state, keys.objects, keys.instruction]
-        if self.use_image:
+        in_keys = [keys.state, keys.instruction]
+        if self.needs_objects:
+            in_keys.insert(1, keys.objects)
+        if self.cameras:
             in_keys.insert(0, keys.image)
         self.in_keys = in_keys
 
     # -- the API a VLA implements -------------------------------------------------------------
-    def act(self, state: torch.Tensor, objects: torch.Tensor, prompts: list[str], noise: torch.Tensor | None = None,
-            image: torch.Tensor | None = None) -> torch.Tensor:
-        """Return the chunk ``[B, chunk_size, action_dim]`` for a flat batch ``B``."""
+    def act(self, state: torch.Tensor, objects: torch.Tensor | None, prompts: list[str], noise: torch.Tensor | None = None,
+            **inputs) -> torch.Tensor:
+        """Return the chunk ``[B, chunk_size, action_dim]`` for a flat batch ``B``.
+
+        ``inputs`` holds what the VLA declared: ``images`` (camera -> uint8 ``[B, 3, H, W]``) for
+        its ``cameras``, ``qpos`` ``[B, dof]`` when it ``reads_joints``.
+        """
         raise NotImplementedError
 
     def reset(self, mask: torch.Tensor | None = None) -> None:
@@ -143,15 +155,19 @@ class VLA(VLAWrapperBase):
         state = tensordict.get(keys.state)
         batch_shape = state.shape[:-1]
         b = int(torch.Size(batch_shape).numel())
-        objects = tensordict.get(keys.objects)
+        objects = tensordict.get(keys.objects, None)
+        if objects is not None:
+            objects = objects.reshape(b, *objects.shape[-2:])
         prompts = prompts_from(tensordict.get(keys.instruction), b)
         noise = tensordict.get(keys.noise, None)
         if noise is not None:
             noise = noise.reshape(b, *noise.shape[len(batch_shape):])
-        image = tensordict.get(keys.image) if self.use_image else None
-        if image is not None:
-            image = image.reshape(b, *image.shape[len(batch_shape):])
-        chunk = self.act(state.reshape(b, -1), objects.reshape(b, *objects.shape[-2:]), prompts, noise=noise, image=image)
+        inputs = {}
+        if self.cameras:
+            # TensorDict path: the one image in the tensordict stands for the VLA's first camera.
+            image = tensordict.get(keys.image)
+            inputs["images"] = {self.cameras[0]: image.reshape(b, *image.shape[len(batch_shape):])}
+        chunk = self.act(state.reshape(b, -1), objects, prompts, noise=noise, **inputs)
         return chunk.reshape(*batch_shape, self.chunk_size, self.action_dim)
 
 

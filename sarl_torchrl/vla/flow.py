@@ -234,7 +234,7 @@ class FlowVLA(VLA):
         return x
 
     @torch.no_grad()
-    def act(self, state, objects, prompts, noise=None, image=None):
+    def act(self, state, objects, prompts, noise=None, **inputs):
         b = state.shape[0]
         if noise is None:
             noise = torch.randn(b, *self.noise_shape, generator=self._gen) * self.noise_temperature

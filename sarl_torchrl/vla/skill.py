@@ -72,7 +72,7 @@ class SkillVLA(VLA):
             if i < len(self._programs):
                 self._programs[i], self._prompts[i] = None, None
 
-    def act(self, state, objects, prompts, noise=None, image=None):
+    def act(self, state, objects, prompts, noise=None, **inputs):
         b = state.shape[0]
         if len(self._programs) != b:
             self._programs, self._prompts = [None] * b, [None] * b

@@ -66,11 +66,16 @@ class SARLBenchEnv(BaseEnv):
     #: Movable objects get a random yaw; receptacles keep yaw 0 unless listed here.
     RANDOM_YAW_RECEPTACLES: ClassVar[bool] = False
 
-    def __init__(self, *args, robot_uids="panda", robot_init_qpos_noise=0.02, camera_size=64, **kwargs):
+    def __init__(self, *args, robot_uids="panda", robot_init_qpos_noise=0.02, camera_size=64, hand_camera_size: int | None = None,
+                 **kwargs):
         if not self.OBJECTS or not self.INSTRUCTION:
             raise TypeError(f"{type(self).__name__} must declare OBJECTS and INSTRUCTION")
         self.robot_init_qpos_noise = robot_init_qpos_noise
         self.camera_size = int(camera_size)
+        # An optional wrist camera "hand" (on the Panda hand, looking along the fingers), for VLAs
+        # trained with one (LIBERO's wrist_image, DROID's wrist_image_left). Off by default: a
+        # camera the run never reads would only cost scene-building time.
+        self.hand_camera_size = None if hand_camera_size is None else int(hand_camera_size)
         self.object_names = tuple(o.name for o in self.OBJECTS)
         if len(set(self.object_names)) != len(self.object_names):
             raise ValueError(f"duplicate object names in {self.object_names}")
@@ -85,7 +90,13 @@ class SARLBenchEnv(BaseEnv):
     @property
     def _default_sensor_configs(self):
         # Scene camera across the table, facing the robot: image left is -y.
-        return [CameraConfig("global", GLOBAL_CAMERA_POSE, self.camera_size, self.camera_size, np.deg2rad(60), 0.01, 10)]
+        cams = [CameraConfig("global", GLOBAL_CAMERA_POSE, self.camera_size, self.camera_size, np.deg2rad(60), 0.01, 10)]
+        if self.hand_camera_size:
+            # Mounted on the hand link, a little behind the fingers, looking down them (+z of the hand).
+            pose = sapien.Pose(p=[0.0, 0.0, 0.04], q=[0.7071068, 0.0, -0.7071068, 0.0])
+            cams.append(CameraConfig("hand", pose, self.hand_camera_size, self.hand_camera_size, np.deg2rad(80), 0.01, 10,
+                                     mount=self.agent.robot.links_map["panda_hand"]))
+        return cams
 
     @property
     def _default_human_render_camera_configs(self):

@@ -1,0 +1,185 @@
+"""`sarl serve-vla`: any project VLA behind openpi's websocket policy protocol.
+
+So that :class:`~sarl_torchrl.vla.openpi.OpenPIVLA` is tested against a real server process, and
+users can run FlowVLA (or their own VLA) on another machine. The protocol is openpi's (see
+:mod:`.openpi`): the metadata dict on connect, one msgpack observation per binary frame, an
+answer ``{"actions": [chunk_size, action_dim] float32, "server_timing": {"infer_ms": ...}}``,
+a failure as a text frame (the traceback) followed by closing that connection, ``GET /healthz``.
+
+Observations use the ``sarl`` layout: ``observation/state`` (our 8-d proprio),
+``observation/objects`` (object rows, when the VLA reads them), ``observation/<camera>``
+(HWC uint8, for the cameras the VLA reads), ``observation/qpos`` (joint positions, when it reads
+them), ``prompt``. Extensions, all announced in the metadata: ``noise`` (the initial noise
+``[*noise_shape]`` a flow VLA integrates from: DSRL), and ``{"__ctrl__": "reset"}`` for VLAs
+that keep state between calls. The metadata says ``chunk_size``, ``action_dim``,
+``noise_shape``, ``cameras``, ``needs_objects``, ``stateful``, the VLA class and its checkpoint
+digest. One VLA serves every connection, one request at a time. On shutdown (SIGINT/SIGTERM)
+``<out>/summary.json`` holds the requests served, the errors and the mean inference time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import http
+import signal
+import threading
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig
+
+from . import wire
+from .base import VLA
+
+
+def metadata_of(vla: VLA) -> dict:
+    """What the server announces on connect (openpi metadata plus our extensions)."""
+    stateful = type(vla).reset is not VLA.reset
+    return {"server": "sarl serve-vla", "vla": type(vla).__name__, "checkpoint_digest": vla.checkpoint_digest,
+            "chunk_size": int(vla.chunk_size), "action_dim": int(vla.action_dim),
+            "noise_shape": None if vla.noise_shape is None else list(vla.noise_shape),
+            "cameras": list(getattr(vla, "cameras", ())), "reads_joints": bool(getattr(vla, "reads_joints", False)),
+            "needs_objects": bool(getattr(vla, "needs_objects", True)), "stateful": stateful,
+            "extensions": ["noise", "__ctrl__:reset"]}
+
+
+class PolicyEndpoint:
+    """One VLA answering openpi requests (``infer``); thread-safe, counts what it serves."""
+
+    def __init__(self, vla: VLA):
+        self.vla = vla
+        self.metadata = metadata_of(vla)
+        self._lock = threading.Lock()
+        self.stats = {"connections": 0, "requests": 0, "errors": 0, "resets": 0, "with_noise": 0, "infer_ms_total": 0.0,
+                      "observation_keys": [], "image_shapes": {}}
+
+    @staticmethod
+    def _array(msg: dict, key: str, shape: tuple | None = None, dtype=None) -> np.ndarray:
+        if key not in msg:
+            raise KeyError(f"the observation has no {key!r} (keys: {sorted(msg)})")
+        a = np.asarray(msg[key])
+        if dtype is not None and a.dtype != dtype:
+            raise ValueError(f"{key} must be {np.dtype(dtype)}, got {a.dtype}")
+        if shape is not None and (a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape))):
+            raise ValueError(f"{key} must have shape {shape} (None: any), got {a.shape}")
+        return a
+
+    def infer(self, msg: dict) -> dict:
+        vla = self.vla
+        if not isinstance(msg, dict):
+            raise ValueError(f"a request must be a dict, got {type(msg).__name__}")
+        state = torch.from_numpy(self._array(msg, "observation/state", (8,)).astype(np.float32))[None]
+        objects = None
+        if self.metadata["needs_objects"]:
+            objects = torch.from_numpy(self._array(msg, "observation/objects", (None, 12)).astype(np.float32))[None]
+        prompt = msg.get("prompt")
+        if not isinstance(prompt, str) or not prompt.strip():
+            raise ValueError(f"the observation's 'prompt' must be a non-empty string, got {prompt!r}")
+        inputs = {}
+        if self.metadata["cameras"]:
+            inputs["images"] = {c: torch.from_numpy(self._array(msg, f"observation/{c}", (None, None, 3), np.uint8))
+                                .permute(2, 0, 1)[None].contiguous() for c in self.metadata["cameras"]}
+        if self.metadata["reads_joints"]:
+            inputs["qpos"] = torch.from_numpy(self._array(msg, "observation/qpos", (None,)).astype(np.float32))[None]
+        noise = None
+        if msg.get("noise") is not None:
+            if vla.noise_shape is None:
+                raise ValueError(f"{type(vla).__name__} has no initial noise: the request's 'noise' cannot be used")
+            noise = torch.from_numpy(self._array(msg, "noise", tuple(vla.noise_shape)).astype(np.float32))[None]
+        with self._lock:
+            t0 = time.perf_counter()
+            with torch.no_grad():
+                chunk = vla.act(state, objects, [prompt], noise=noise, **inputs)
+            ms = (time.perf_counter() - t0) * 1000
+            st = self.stats
+            st["requests"] += 1
+            st["with_noise"] += noise is not None
+            st["infer_ms_total"] += ms
+            st["observation_keys"] = sorted(set(st["observation_keys"]) | set(msg))
+            for c, img in inputs.get("images", {}).items():
+                st["image_shapes"][c] = list(img.shape[1:])
+        return {"actions": chunk[0].detach().float().cpu().numpy(), "server_timing": {"infer_ms": ms}}
+
+    def control(self, msg: dict) -> dict:
+        ctrl = msg.get("__ctrl__")
+        if ctrl == "reset":
+            with self._lock:
+                self.vla.reset()
+                self.stats["resets"] += 1
+            return {"__ack__": "reset"}
+        return {"__ack__": "ignored"}
+
+    async def handle(self, ws) -> None:
+        from websockets.exceptions import ConnectionClosed
+        from websockets.frames import CloseCode
+
+        self.stats["connections"] += 1
+        await ws.send(wire.packb(self.metadata))
+        while True:
+            try:
+                frame = await ws.recv()
+            except ConnectionClosed:
+                return
+            try:
+                if isinstance(frame, str):
+                    raise ValueError("requests must be binary msgpack frames, got a text frame")
+                msg = wire.unpackb(frame)
+                if isinstance(msg, dict) and "__ctrl__" in msg:
+                    reply = self.control(msg)
+                else:
+                    reply = await asyncio.to_thread(self.infer, msg)
+                await ws.send(wire.packb(reply))
+            except ConnectionClosed:
+                return
+            except Exception:  # noqa: BLE001 - every failure goes back to the client as text, then the connection closes
+                self.stats["errors"] += 1
+                try:
+                    await ws.send(traceback.format_exc())
+                    await ws.close(code=CloseCode.INTERNAL_ERROR, reason="policy server error (traceback in the previous frame)")
+                except ConnectionClosed:
+                    pass
+                return
+
+
+def _health_check(connection, request):
+    if request.path == "/healthz":
+        return connection.respond(http.HTTPStatus.OK, "OK\n")
+    return None
+
+
+async def serve(endpoint: PolicyEndpoint, host: str, port: int, ready=None) -> None:
+    """Serve until SIGINT/SIGTERM."""
+    from websockets.asyncio.server import serve as ws_serve
+
+    stop = asyncio.get_running_loop().create_future()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        asyncio.get_running_loop().add_signal_handler(sig, lambda: stop.done() or stop.set_result(None))
+    async with ws_serve(endpoint.handle, host, port, compression=None, max_size=None, process_request=_health_check):
+        if ready is not None:
+            ready()
+        await stop
+
+
+def run(cfg: DictConfig) -> dict:
+    """What the CLI calls: serve until interrupted, then write ``<out>/summary.json``."""
+    from ..factories import make_vla
+    from ..utils.outputs import write_summary
+
+    torch.set_num_threads(int(cfg.threads))
+    vla = make_vla(cfg, int(cfg.seed))
+    if type(vla).__name__ == "OpenPIVLA":
+        raise ValueError("vla=openpi cannot be served: serve the VLA the client would reach")
+    endpoint = PolicyEndpoint(vla)
+    print(f"sarl serve-vla: {type(vla).__name__} on ws://{cfg.host}:{cfg.port} (chunk {vla.chunk_size}, "
+          f"noise {vla.noise_shape}, cameras {list(vla.cameras)})", flush=True)
+    asyncio.run(serve(endpoint, str(cfg.host), int(cfg.port)))
+    st = endpoint.stats
+    summary = {"command": "serve-vla", "task": None, "method": None, "seed": int(cfg.seed), "final_success_rate": None,
+               "episodes": 0, "evals": [], "vla": cfg.vla.name, "vla_checkpoint": vla.checkpoint_digest,
+               **{k: v for k, v in st.items() if k != "infer_ms_total"},
+               "infer_mean_ms": st["infer_ms_total"] / max(1, st["requests"])}
+    write_summary(Path(cfg.out), summary)
+    return summary

@@ -1,0 +1,183 @@
+"""OpenPIVLA against a live `sarl serve-vla` process on 127.0.0.1 (a real websocket server).
+
+The metadata handshake and ``/healthz``; the served FlowVLA answers exactly as the in-process one
+(with and without the noise extension); the observation keys and image sizes arrive as sent; a
+server-side error surfaces as a clear client error and the next query goes through; the client
+reconnects after the server restarts; SARL and DSRL runs over the socket equal in-process runs.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+import torch
+
+from sarl_torchrl.vla.openpi import OpenPIError, OpenPIVLA
+
+ROOT = Path(__file__).resolve().parents[1]
+PUSH_VLA = ["vla=custom", "vla._target_=examples.pixel_push_vla.PixelPushVLA"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextmanager
+def serve(tmp: Path, *overrides: str, port: int | None = None):
+    """A `sarl serve-vla` process (cwd = the repo root, so examples/ imports); yields (port, summary path)."""
+    port = port or _free_port()
+    out = tmp / f"server-{port}-{time.monotonic_ns()}"
+    proc = subprocess.Popen([sys.executable, "-m", "sarl_torchrl.cli", "serve-vla", f"port={port}", f"out={out}", *overrides],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        for _ in range(240):
+            if proc.poll() is not None:
+                raise RuntimeError(f"serve-vla exited: {proc.stdout.read()[-2000:]}")
+            try:
+                if urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=1).read() == b"OK\n":
+                    break
+            except OSError:
+                time.sleep(0.25)
+        else:
+            raise RuntimeError("serve-vla did not come up")
+        yield port, out / "summary.json"
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+@pytest.fixture(scope="module")
+def flow_server(tmp_path_factory):
+    with serve(tmp_path_factory.mktemp("serve-vla")) as (port, summary):
+        yield port, summary
+
+
+def _obs(n_objects: int = 5, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    return torch.randn(1, 8, generator=g), torch.randn(1, n_objects, 12, generator=g)
+
+
+def test_handshake_metadata_and_healthz(flow_server):
+    from sarl_torchrl.vla.flow import checkpoint_digest
+
+    port, _ = flow_server
+    client = OpenPIVLA(port=port)
+    md = client.metadata
+    assert md["vla"] == "FlowVLA" and md["chunk_size"] == 10 and md["action_dim"] == 7 and md["noise_shape"] == [10, 7]
+    assert md["needs_objects"] is True and md["stateful"] is False and "noise" in md["extensions"]
+    assert client.checkpoint_digest == checkpoint_digest()  # run summaries name the served weights
+    assert client.chunk_size == 10 and client.noise_shape == (10, 7) and client.needs_objects
+    with urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=5) as r:
+        assert r.status == 200 and r.read() == b"OK\n"
+    client.close()
+
+
+def test_served_flow_equals_in_process_with_and_without_noise(flow_server):
+    from sarl_torchrl.vla.flow import FlowVLA
+
+    port, _ = flow_server
+    client, local = OpenPIVLA(port=port), FlowVLA.load(noise_temperature=0.0)
+    state, objects = _obs()
+    prompts = ["pick up the red cube"]
+    assert torch.equal(client.act(state, objects, prompts), local.act(state, objects, prompts))
+    noise = torch.randn(1, 10, 7, generator=torch.Generator().manual_seed(1))
+    steered = client.act(state, objects, prompts, noise=noise)
+    assert torch.equal(steered, local.act(state, objects, prompts, noise=noise))
+    assert not torch.equal(steered, client.act(state, objects, prompts))  # the noise was used
+    lat = client.latency_summary()
+    assert lat["queries"] == 3 and lat["mean_ms"] > 0 and lat["server_infer_mean_ms"] > 0
+
+
+def test_server_error_is_a_clear_client_error_and_the_next_query_works(flow_server):
+    port, _ = flow_server
+    client = OpenPIVLA(port=port, backoff_s=0.05)
+    state, objects = _obs()
+    with pytest.raises(OpenPIError, match=r"failed: ValueError: observation/objects must have shape \(None, 12\).*\(5, 11\)"):
+        client.act(state, objects[..., :11], ["pick up the red cube"])
+    with pytest.raises(OpenPIError, match="prompt"):
+        client.act(state, objects, [" "])
+    assert client.act(state, objects, ["pick up the red cube"]).shape == (1, 10, 7)
+    assert client.reconnects == 2
+
+
+def test_unreachable_server_is_a_clear_error():
+    with pytest.raises(OpenPIError, match="no openpi policy server at ws://127.0.0.1:.* after 2 attempts"):
+        OpenPIVLA(port=_free_port(), max_reconnects=1, backoff_s=0.05)
+
+
+def test_client_reconnects_after_the_server_restarts(tmp_path):
+    port = _free_port()
+    state, objects = _obs()
+    with serve(tmp_path, port=port):
+        client = OpenPIVLA(port=port, backoff_s=0.2, max_reconnects=8)
+        first = client.act(state, objects, ["pick up the red cube"])
+    with serve(tmp_path, port=port) as (_, summary):
+        again = client.act(state, objects, ["pick up the red cube"])
+    assert torch.equal(first, again) and client.reconnects == 1
+    assert json.loads(summary.read_text())["requests"] == 1 and json.loads(summary.read_text())["connections"] == 1
+
+
+def test_pixel_vla_observation_keys_and_image_sizes_as_sent(tmp_path):
+    """A served VLA that reads a camera: the client renders it at every query and sends it
+    under observation/<camera> at the configured size (resized with padding), HWC uint8."""
+    import warnings
+
+    from examples.pixel_push_vla import PixelPushVLA
+    from sarl_torchrl.envs.maniskill import ManiSkillEnv
+    from sarl_torchrl.transforms.vla import vla_inputs
+    from sarl_torchrl.vla.adapters import resize_with_pad
+
+    with serve(tmp_path, *PUSH_VLA) as (port, summary):
+        client = OpenPIVLA(port=port, observation={"image_size": [96, 96]})
+        assert client.cameras == ("base_camera",) and not client.needs_objects and client.chunk_size == 2
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            env = ManiSkillEnv("PushCube-v1", camera_sizes={"base_camera": 128}, instruction="push the cube")
+        env.set_seed(0)
+        td = env.reset()
+        inputs = vla_inputs(client, env, 1)
+        assert inputs["images"]["base_camera"].shape == (1, 3, 128, 128)
+        served = client.act(td["observation", "state"][None], None, ["push the cube"], **inputs)
+        env.close()
+    local = PixelPushVLA().act(td["observation", "state"][None], None, ["push the cube"],
+                               images={"base_camera": resize_with_pad(inputs["images"]["base_camera"], 96, 96)})
+    assert torch.equal(served, local)
+    s = json.loads(summary.read_text())
+    assert s["observation_keys"] == ["observation/base_camera", "observation/state", "prompt"]
+    assert s["image_shapes"] == {"base_camera": [3, 96, 96]} and s["requests"] == 1
+
+
+def _train(args: list[str]) -> tuple[str, dict]:
+    out = Path(next(a for a in args if a.startswith("out="))[4:])
+    r = subprocess.run([sys.executable, "-m", "sarl_torchrl.cli", "train", *args], cwd=ROOT, capture_output=True, text=True,
+                       timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return (out / "episodes.csv").read_text(), json.loads((out / "summary.json").read_text())
+
+
+@pytest.mark.parametrize("method", ["sarl", "dsrl"])
+def test_train_over_the_socket_equals_in_process(flow_server, tmp_path, method):
+    """`sarl train vla=openpi` against the served FlowVLA = `vla=flow` in-process, row for row
+    (DSRL steers the served VLA through the noise extension)."""
+    port, _ = flow_server
+    common = [f"method={method}", "task=SARL-PlaceCubeOnPlate-v1", "train.num_episodes=2", "train.learning_starts=1",
+              "eval.eval_every=2", "eval.num_evaluations=1", "logger.wandb=false", "video.enabled=false", "seed=0",
+              "train.multi_grad_step=1", "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=4", "threads=1"]
+    local = _train([*common, "vla=flow", f"out={tmp_path / 'local'}"])
+    remote = _train([*common, "vla=openpi", f"vla.port={port}", f"out={tmp_path / 'socket'}"])
+    assert local[0] == remote[0] and len(local[0].splitlines()) == 3  # header + 2 episodes
+    assert local[1]["evals"] == remote[1]["evals"] and local[1]["vla_checkpoint"] == remote[1]["vla_checkpoint"]

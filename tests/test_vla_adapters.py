@@ -99,3 +99,23 @@ def test_identity_adapter_and_bad_configs():
         from_preset("aloha")
     with pytest.raises(ValueError, match="unknown observation/action"):
         from_preset("libero", observation={"camera": "x"})
+
+
+def test_a_lerobot_request_becomes_a_lerobot_batch():
+    """The request the lerobot preset sends, after the wire, is LeRobot's batch of one (CHW float in [0, 1])."""
+    from sarl_torchrl.vla.lerobot_policy import to_batch
+
+    obs, _ = from_preset("lerobot")
+    img = torch.randint(0, 256, (3, 64, 64), dtype=torch.uint8)
+    proprio = torch.tensor([0.1, 0.0, 0.2, 1.0, 0.0, 0.0, 0.0, 0.08])
+    req = wire.unpackb(wire.packb(obs.request(proprio, None, "put the cube in the bin", {"global": img, "hand": img})))
+    batch = to_batch(req)
+    for key in ("observation.images.image", "observation.images.wrist_image"):
+        assert batch[key].shape == (1, 3, 256, 256) and batch[key].dtype == torch.float32
+        assert 0.0 <= float(batch[key].min()) and float(batch[key].max()) <= 1.0
+    np.testing.assert_allclose(batch["observation.state"][0].numpy(), [0.1, 0, 0.2, 0, 0, 0, 0.04, -0.04], atol=1e-6)
+    assert batch["task"] == ["put the cube in the bin"]
+    with pytest.raises(ValueError, match="task"):
+        to_batch({k: v for k, v in req.items() if k != "task"})
+    with pytest.raises(ValueError, match="HWC uint8"):
+        to_batch({**req, "observation.images.image": np.zeros((3, 8, 8), dtype=np.uint8)})

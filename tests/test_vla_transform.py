@@ -157,3 +157,50 @@ def test_initial_noise_in_the_input_reaches_every_query_of_the_decision(base):
     td = env.reset()
     env.step(send(td, "move forward"))
     assert vla.noises == [None, None]  # no noise given: the VLA samples its own
+
+
+class PixelRecordingVLA(VLA):
+    """Reads the scene and wrist cameras (no object rows), moves down, records what it was given."""
+
+    needs_objects = False
+
+    def __init__(self):
+        super().__init__(chunk_size=2, cameras=("global", "hand"))
+        self.seen = []
+
+    def act(self, state, objects, prompts, noise=None, images=None, **inputs):
+        self.seen.append((objects, {c: f.clone() for c, f in images.items()}, state[:, 2].clone()))
+        a = torch.zeros(state.shape[0], self.chunk_size, 7)
+        a[..., 2] = -0.3
+        a[..., 6] = 1.0
+        return a
+
+
+def test_a_pixel_vla_gets_its_cameras_rendered_at_every_query():
+    vla = PixelRecordingVLA()
+    env = ManiSkillEnv(TASK, camera_sizes={"hand": 48})
+    try:
+        assert "hand" in env.cameras
+        t = make(env, vla, high_level_step=6, policy_chunk_size=2)
+        td = t.reset()
+        cam = env.unwrapped._sensors["hand"].camera
+        z0 = float(cam.global_pose.p.reshape(-1)[2])
+        t.step(send(td, "move down"))
+        assert len(vla.seen) == 3  # 6 base steps, a query every 2: each query rendered its own frames
+        for objects, images, _ in vla.seen:
+            assert objects is None  # no object rows for a VLA that does not read them
+            assert images["global"].shape == (1, 3, 64, 64) and images["hand"].shape == (1, 3, 48, 48)
+            assert images["global"].dtype == torch.uint8
+        assert vla.seen[2][2] < vla.seen[0][2] - 0.01
+        z1 = float(cam.global_pose.p.reshape(-1)[2])
+        assert z1 < z0 - 0.01  # the wrist camera is mounted on the hand: it went down with it
+        assert (vla.seen[0][1]["hand"].float() - vla.seen[0][1]["global"].float()[..., :48, :48]).abs().mean() > 5
+    finally:
+        env.close()
+    plain = ManiSkillEnv(TASK)
+    try:
+        assert "hand" not in plain.cameras  # the wrist camera is built only when a VLA asks for it
+    finally:
+        plain.close()
+    with pytest.raises(ValueError, match="no camera"):
+        ManiSkillEnv(TASK, camera_sizes={"wrist": 64})

@@ -135,6 +135,9 @@ class ManiSkillEnv(EnvBase):
 
         extra = {str(k): (None if v is None else int(v)) for k, v in (camera_sizes or {}).items() if str(k) != camera}
         if env_id in TASKS:
+            unknown = sorted(set(extra) - {"hand"})
+            if unknown:
+                raise ValueError(f"{env_id} has no camera(s) {unknown}; cameras: ('global', 'hand')")
             kwargs.setdefault("camera_size", image_size)
             if "hand" in extra:
                 kwargs.setdefault("hand_camera_size", extra.pop("hand") or 128)
@@ -146,6 +149,10 @@ class ManiSkillEnv(EnvBase):
             self._env = gym.make(env_id, **kwargs).unwrapped
         except gym.error.Error as err:
             raise ValueError(f"cannot make ManiSkill env {env_id!r}: {err}") from err
+        except AttributeError as err:  # ManiSkill reads an unknown sensor_configs key as a camera attribute
+            if "CameraConfig" not in str(err):
+                raise
+            raise ValueError(f"{env_id} has no camera among {sorted(extra)} ({err})") from err
         u = self._env
         self.env_id = env_id
         self.num_envs = num_envs

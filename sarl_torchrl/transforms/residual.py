@@ -62,7 +62,7 @@ class ResidualAction(Transform):
         state, objects = td.get(STATE_KEY), td.get(OBJECTS_KEY, None)
         batch = state.shape[:-1]
         b = int(batch.numel())
-        objects = None if objects is None else objects.reshape(b, *objects.shape[-2:])
+        objects = None if objects is None or not self.vla.needs_objects else objects.reshape(b, *objects.shape[-2:])
         with torch.no_grad():
             chunk = self.vla.act(state.reshape(b, -1), objects, [self.instruction] * b,
                                  **vla_inputs(self.vla, base_env_of(self), b))

@@ -148,7 +148,8 @@ class VLATransform(Transform):
         for source, idx in d["routes"]:
             sub = torch.as_tensor(idx, dtype=torch.long)
             prompts = [d["prompts"][i] for i in idx]
-            objs = None if objects is None else objects[sub]
+            # A VLA that does not read object rows is not given them (no privileged state by accident).
+            objs = None if objects is None or not getattr(source, "needs_objects", True) else objects[sub]
             if source is self.reset_home:  # per-env state (home pose, PID terms): it needs to know which envs
                 c = source.act(state[sub], objs, prompts, envs=sub)
             else:

@@ -222,6 +222,13 @@ PRESETS: dict[str, dict] = {
                             prompt_key="prompt"),
         "action": dict(mode="ee_delta", pos_unit=0.05, rot_unit=0.5, rotation="axis_angle", gripper="close_positive"),
     },
+    "lerobot": {  # a LeRobot policy served by sarl_torchrl.vla.lerobot_policy (LIBERO-style data by default)
+        "observation": dict(images={"observation.images.image": "global", "observation.images.wrist_image": "hand"},
+                            image_size=[256, 256], image_layout="hwc",
+                            state={"observation.state": ["eef_pos", "eef_axis_angle", "gripper_qpos"]}, objects_key=None,
+                            prompt_key="task"),
+        "action": dict(mode="ee_delta", pos_unit=0.05, rot_unit=0.5, rotation="axis_angle", gripper="close_positive"),
+    },
     "droid": {
         "observation": dict(images={"observation/exterior_image_1_left": "global", "observation/wrist_image_left": "hand"},
                             image_size=[224, 224], image_layout="hwc",

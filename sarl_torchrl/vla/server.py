@@ -20,19 +20,16 @@ digest. One VLA serves every connection, one request at a time. On shutdown (SIG
 from __future__ import annotations
 
 import asyncio
-import http
-import signal
 import threading
 import time
-import traceback
 from pathlib import Path
 
 import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from . import wire
 from .base import VLA
+from .policy_server import serve
 
 
 def metadata_of(vla: VLA) -> dict:
@@ -53,7 +50,7 @@ class PolicyEndpoint:
         self.vla = vla
         self.metadata = metadata_of(vla)
         self._lock = threading.Lock()
-        self.stats = {"connections": 0, "requests": 0, "errors": 0, "resets": 0, "with_noise": 0, "infer_ms_total": 0.0,
+        self.stats = {"requests": 0, "resets": 0, "with_noise": 0, "infer_ms_total": 0.0,
                       "observation_keys": [], "image_shapes": {}}
 
     @staticmethod
@@ -112,57 +109,6 @@ class PolicyEndpoint:
             return {"__ack__": "reset"}
         return {"__ack__": "ignored"}
 
-    async def handle(self, ws) -> None:
-        from websockets.exceptions import ConnectionClosed
-        from websockets.frames import CloseCode
-
-        self.stats["connections"] += 1
-        await ws.send(wire.packb(self.metadata))
-        while True:
-            try:
-                frame = await ws.recv()
-            except ConnectionClosed:
-                return
-            try:
-                if isinstance(frame, str):
-                    raise ValueError("requests must be binary msgpack frames, got a text frame")
-                msg = wire.unpackb(frame)
-                if isinstance(msg, dict) and "__ctrl__" in msg:
-                    reply = self.control(msg)
-                else:
-                    reply = await asyncio.to_thread(self.infer, msg)
-                await ws.send(wire.packb(reply))
-            except ConnectionClosed:
-                return
-            except Exception:  # noqa: BLE001 - every failure goes back to the client as text, then the connection closes
-                self.stats["errors"] += 1
-                try:
-                    await ws.send(traceback.format_exc())
-                    await ws.close(code=CloseCode.INTERNAL_ERROR, reason="policy server error (traceback in the previous frame)")
-                except ConnectionClosed:
-                    pass
-                return
-
-
-def _health_check(connection, request):
-    if request.path == "/healthz":
-        return connection.respond(http.HTTPStatus.OK, "OK\n")
-    return None
-
-
-async def serve(endpoint: PolicyEndpoint, host: str, port: int, ready=None) -> None:
-    """Serve until SIGINT/SIGTERM."""
-    from websockets.asyncio.server import serve as ws_serve
-
-    stop = asyncio.get_running_loop().create_future()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        asyncio.get_running_loop().add_signal_handler(sig, lambda: stop.done() or stop.set_result(None))
-    async with ws_serve(endpoint.handle, host, port, compression=None, max_size=None, process_request=_health_check):
-        if ready is not None:
-            ready()
-        await stop
-
-
 def run(cfg: DictConfig) -> dict:
     """What the CLI calls: serve until interrupted, then write ``<out>/summary.json``."""
     from ..factories import make_vla
@@ -175,7 +121,7 @@ def run(cfg: DictConfig) -> dict:
     endpoint = PolicyEndpoint(vla)
     print(f"sarl serve-vla: {type(vla).__name__} on ws://{cfg.host}:{cfg.port} (chunk {vla.chunk_size}, "
           f"noise {vla.noise_shape}, cameras {list(vla.cameras)})", flush=True)
-    asyncio.run(serve(endpoint, str(cfg.host), int(cfg.port)))
+    asyncio.run(serve(endpoint.metadata, endpoint.infer, endpoint.control, endpoint.stats, str(cfg.host), int(cfg.port)))
     st = endpoint.stats
     summary = {"command": "serve-vla", "task": None, "method": None, "seed": int(cfg.seed), "final_success_rate": None,
                "episodes": 0, "evals": [], "vla": cfg.vla.name, "vla_checkpoint": vla.checkpoint_digest,

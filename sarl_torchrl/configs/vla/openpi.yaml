@@ -4,7 +4,7 @@ name: openpi
 _target_: sarl_torchrl.vla.openpi.OpenPIVLA
 host: 127.0.0.1
 port: 8000
-preset: sarl              # sarl (a project VLA behind serve-vla), libero (pi0/pi05 LIBERO checkpoints) or droid
+preset: sarl              # sarl (a project VLA behind serve-vla), libero (pi0/pi05 LIBERO checkpoints), droid, or lerobot (python -m sarl_torchrl.vla.lerobot_policy)
 observation: {}           # ObservationMap fields overriding the preset's (images, image_size, state, objects_key, prompt_key, extra)
 action: {}                # ActionAdapter fields overriding the preset's (pos_unit, rot_unit, rotation, gripper, chunk, ...)
 chunk_size: null          # actions executed per answer; null = action.chunk, else the server's metadata

@@ -92,8 +92,9 @@ class SARLBenchEnv(BaseEnv):
         # Scene camera across the table, facing the robot: image left is -y.
         cams = [CameraConfig("global", GLOBAL_CAMERA_POSE, self.camera_size, self.camera_size, np.deg2rad(60), 0.01, 10)]
         if self.hand_camera_size:
-            # Mounted on the hand link, a little behind the fingers, looking down them (+z of the hand).
-            pose = sapien.Pose(p=[0.0, 0.0, 0.04], q=[0.7071068, 0.0, -0.7071068, 0.0])
+            # Mounted on the hand link 6 cm to the side of the fingers (hand +x), 2 cm down, looking at
+            # the fingertips (9 cm further along the hand's +z): the view a wrist camera gives.
+            pose = sapien.Pose(p=[0.06, 0.0, 0.02], q=[0.4718579, 0.0, -0.8816746, 0.0])
             cams.append(CameraConfig("hand", pose, self.hand_camera_size, self.hand_camera_size, np.deg2rad(80), 0.01, 10,
                                      mount=self.agent.robot.links_map["panda_hand"]))
         return cams

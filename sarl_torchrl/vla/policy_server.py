@@ -1,0 +1,82 @@
+"""The server side of openpi's websocket policy protocol, for any ``infer(observation) -> answer``.
+
+Needs only ``websockets``, ``msgpack`` and numpy (no torch, no TorchRL), so it also runs in another
+environment: ``sarl serve-vla`` serves project VLAs with it, ``scripts/serve_lerobot.py`` a
+LeRobot policy from LeRobot's own install. What a client sees: the metadata dict on connect; one
+binary msgpack answer per binary request; control messages (``"__ctrl__"``) answered by
+``control``; any failure as a *text* frame holding the traceback, then that connection closes
+(openpi's convention); ``GET /healthz`` -> 200 ``OK``. One request is served at a time
+(``infer`` runs in a worker thread, so health checks are answered meanwhile).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import http
+import signal
+import traceback
+from typing import Callable
+
+from . import wire
+
+
+def _health_check(connection, request):
+    if request.path == "/healthz":
+        return connection.respond(http.HTTPStatus.OK, "OK\n")
+    return None
+
+
+def _ignore(msg: dict) -> dict:
+    return {"__ack__": "ignored"}
+
+
+async def serve(metadata: dict, infer: Callable[[dict], dict], control: Callable[[dict], dict] | None = None,
+                stats: dict | None = None, host: str = "127.0.0.1", port: int = 8000, ready=None) -> None:
+    """Serve until SIGINT/SIGTERM; ``stats`` (if given) gets ``connections`` and ``errors`` counted."""
+    from websockets.asyncio.server import serve as ws_serve
+    from websockets.exceptions import ConnectionClosed
+    from websockets.frames import CloseCode
+
+    stats = {} if stats is None else stats
+    stats.setdefault("connections", 0)
+    stats.setdefault("errors", 0)
+    control = control or _ignore
+    one_at_a_time = asyncio.Lock()
+
+    async def handle(ws) -> None:
+        stats["connections"] += 1
+        await ws.send(wire.packb(metadata))
+        while True:
+            try:
+                frame = await ws.recv()
+            except ConnectionClosed:
+                return
+            try:
+                if isinstance(frame, str):
+                    raise ValueError("requests must be binary msgpack frames, got a text frame")
+                msg = wire.unpackb(frame)
+                async with one_at_a_time:
+                    if isinstance(msg, dict) and "__ctrl__" in msg:
+                        reply = control(msg)
+                    else:
+                        reply = await asyncio.to_thread(infer, msg)
+                await ws.send(wire.packb(reply))
+            except ConnectionClosed:
+                return
+            except Exception:  # noqa: BLE001 - every failure goes back to the client as text, then the connection closes
+                stats["errors"] += 1
+                try:
+                    await ws.send(traceback.format_exc())
+                    await ws.close(code=CloseCode.INTERNAL_ERROR, reason="policy server error (traceback in the previous frame)")
+                except ConnectionClosed:
+                    pass
+                return
+
+    loop = asyncio.get_running_loop()
+    stop = loop.create_future()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, lambda: stop.done() or stop.set_result(None))
+    async with ws_serve(handle, host, port, compression=None, max_size=None, process_request=_health_check):
+        if ready is not None:
+            ready()
+        await stop

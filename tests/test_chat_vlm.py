@@ -10,12 +10,8 @@ from __future__ import annotations
 
 import json
 import os
-import signal
-import socket
 import subprocess
 import sys
-import time
-import urllib.request
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -23,43 +19,20 @@ import pytest
 
 from sarl_torchrl.vlm.base import FAULT_KINDS, Turn, VLMFault
 
+from servers import free_port, sarl_server
+
 SECRET = "sk-test-0123456789-DO-NOT-LEAK"
 INSTR = "put the red cube on the plate on the right, then put the blue cube in the bin"
 TASK = "SARL-RightPlateAndBin-v1"
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @contextmanager
 def serve(tmp: Path, *overrides: str):
     """A `sarl serve-vlm` process; yields (base_url, path of the summary it writes on shutdown)."""
-    port = _free_port()
+    port = free_port()
     out = tmp / f"server-{port}"
-    proc = subprocess.Popen([sys.executable, "-m", "sarl_torchrl.cli", "serve-vlm", f"port={port}", f"out={out}", *overrides],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        for _ in range(240):
-            if proc.poll() is not None:
-                raise RuntimeError(f"serve-vlm exited: {proc.stdout.read()[-2000:]}")
-            try:
-                if urllib.request.urlopen(url + "/healthz", timeout=1).read() == b"ok":
-                    break
-            except OSError:
-                time.sleep(0.25)
-        else:
-            raise RuntimeError("serve-vlm did not come up")
-        yield url + "/v1", out / "summary.json"
-    finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+    with sarl_server("serve-vlm", port, out, b"ok", *overrides):
+        yield f"http://127.0.0.1:{port}/v1", out / "summary.json"
 
 
 @pytest.fixture(scope="module")

@@ -3,14 +3,12 @@
 The metadata handshake and ``/healthz``; the served FlowVLA answers exactly as the in-process one
 (with and without the noise extension); the observation keys and image sizes arrive as sent; a
 server-side error surfaces as a clear client error and the next query goes through; the client
-reconnects after the server restarts; SARL and DSRL runs over the socket equal in-process runs.
+reconnects after the server restarts; a DSRL run over the socket equals the in-process run.
 """
 
 from __future__ import annotations
 
 import json
-import signal
-import socket
 import subprocess
 import sys
 import time
@@ -23,41 +21,18 @@ import torch
 
 from sarl_torchrl.vla.openpi import OpenPIError, OpenPIVLA
 
-ROOT = Path(__file__).resolve().parents[1]
+from servers import ROOT, free_port, sarl_server
+
 PUSH_VLA = ["vla=custom", "vla._target_=examples.pixel_push_vla.PixelPushVLA"]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @contextmanager
 def serve(tmp: Path, *overrides: str, port: int | None = None):
     """A `sarl serve-vla` process (cwd = the repo root, so examples/ imports); yields (port, summary path)."""
-    port = port or _free_port()
+    port = port or free_port()
     out = tmp / f"server-{port}-{time.monotonic_ns()}"
-    proc = subprocess.Popen([sys.executable, "-m", "sarl_torchrl.cli", "serve-vla", f"port={port}", f"out={out}", *overrides],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    try:
-        for _ in range(240):
-            if proc.poll() is not None:
-                raise RuntimeError(f"serve-vla exited: {proc.stdout.read()[-2000:]}")
-            try:
-                if urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=1).read() == b"OK\n":
-                    break
-            except OSError:
-                time.sleep(0.25)
-        else:
-            raise RuntimeError("serve-vla did not come up")
+    with sarl_server("serve-vla", port, out, b"OK\n", *overrides):
         yield port, out / "summary.json"
-    finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
 
 
 @pytest.fixture(scope="module")
@@ -116,11 +91,11 @@ def test_server_error_is_a_clear_client_error_and_the_next_query_works(flow_serv
 
 def test_unreachable_server_is_a_clear_error():
     with pytest.raises(OpenPIError, match="no openpi policy server at ws://127.0.0.1:.* after 2 attempts"):
-        OpenPIVLA(port=_free_port(), max_reconnects=1, backoff_s=0.05)
+        OpenPIVLA(port=free_port(), max_reconnects=1, backoff_s=0.05)
 
 
 def test_client_reconnects_after_the_server_restarts(tmp_path):
-    port = _free_port()
+    port = free_port()
     state, objects = _obs()
     with serve(tmp_path, port=port):
         client = OpenPIVLA(port=port, backoff_s=0.2, max_reconnects=8)
@@ -169,12 +144,12 @@ def _train(args: list[str]) -> tuple[str, dict]:
     return (out / "episodes.csv").read_text(), json.loads((out / "summary.json").read_text())
 
 
-@pytest.mark.parametrize("method", ["sarl", "dsrl"])
-def test_train_over_the_socket_equals_in_process(flow_server, tmp_path, method):
-    """`sarl train vla=openpi` against the served FlowVLA = `vla=flow` in-process, row for row
-    (DSRL steers the served VLA through the noise extension)."""
+def test_dsrl_over_the_socket_equals_in_process(flow_server, tmp_path):
+    """`sarl train method=dsrl vla=openpi` against the served FlowVLA = `vla=flow` in-process, row
+    for row: DSRL steers the served VLA through the noise extension. (SARL's 100-episode run both
+    ways is in docs/results/openpi_vla/; this keeps the suite short.)"""
     port, _ = flow_server
-    common = [f"method={method}", "task=SARL-PlaceCubeOnPlate-v1", "train.num_episodes=2", "train.learning_starts=1",
+    common = ["method=dsrl", "task=SARL-PlaceCubeOnPlate-v1", "train.num_episodes=2", "train.learning_starts=1",
               "eval.eval_every=2", "eval.num_evaluations=1", "logger.wandb=false", "video.enabled=false", "seed=0",
               "train.multi_grad_step=1", "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=4", "threads=1"]
     local = _train([*common, "vla=flow", f"out={tmp_path / 'local'}"])

@@ -1,4 +1,4 @@
-"""Evaluation never changes training: any `eval_every`, `num_evaluations`, `greedy_also` or `eval.num_workers`
+"""Evaluation never changes training: any `eval_every`, `num_evaluations`, `greedy_also`, `vlm_free` or `eval.num_workers`
 (the last with FlowVLA, whose construction draws random numbers: see its test).
 
 The same seed is trained three times with different evaluation schedules, for long enough to pass
@@ -21,7 +21,8 @@ TINY = ["vla=skill", "task=SARL-PlaceCubeOnPlate-v1", "train.learning_starts=2",
 SCHEDULES = {
     "rare": ["eval.eval_every=5", "eval.num_evaluations=1"],
     "often": ["eval.eval_every=1", "eval.num_evaluations=2"],
-    "often_greedy": ["eval.eval_every=2", "eval.num_evaluations=2", "eval.greedy_also=true", "eval.at_start=true"],
+    "often_greedy": ["eval.eval_every=2", "eval.num_evaluations=2", "eval.greedy_also=true", "eval.at_start=true",
+                     "eval.vlm_free=true"],
 }
 
 
@@ -58,6 +59,11 @@ def test_training_rows_are_identical_whatever_the_evaluation_schedule(runs):
         assert s["vlm_calls"]["evaluation"] > summaries["rare"]["vlm_calls"]["evaluation"]
     assert [e["episode"] for e in summaries["often_greedy"]["evals"]] == [0, 2, 4, 5]
     assert all("greedy_success_rate" in e for e in summaries["often_greedy"]["evals"])
+    # VLM-free deployment: the same layouts over every cached prompt, and not one VLM call.
+    for e in summaries["often_greedy"]["evals"]:
+        assert 0.0 <= e["vlm_free_success_rate"] <= 1.0 and e["vlm_free_vlm_calls_per_episode"] == 0
+        assert e["vlm_calls_per_episode"] > 0
+    assert "vlm_free_success_rate" not in summaries["rare"]["evals"][0]
 
 
 def test_replay_buffer_and_learner_are_identical(runs):

@@ -183,3 +183,21 @@ def test_a_faulted_request_falls_back_and_the_run_goes_on():
     assert space.fallbacks == {"instruction": 1, "previous_candidates": 2}
     state = space.get_extra_state()
     assert state["faults"] == space.faults and state["fallbacks"] == space.fallbacks
+
+
+def test_vlm_free_deployment_offers_every_cached_prompt_without_a_call():
+    env, space, cache = make(k=6, n=2)
+    td = env.reset()
+    td = step_mdp(env.step(td.set("action", torch.tensor(1))))  # cache: p0..p3
+    calls = space.num_vlm_calls
+    space.every_cached_prompt = True
+    td = env.reset()
+    assert td["action_mask"].tolist() == [True, True, True, True, False, False]
+    assert space.candidates() == ["p0", "p1", "p2", "p3"]
+    td = env.step(td.set("action", torch.tensor(3)))
+    assert td["next", "action_mask"].tolist() == [True, True, True, True, False, False]
+    assert space.num_vlm_calls == calls and cache == ["p0", "p1", "p2", "p3", "", ""]
+    empty, space2, cache2 = make(k=3, n=2)
+    space2.every_cached_prompt = True
+    assert empty.reset()["action_mask"].tolist() == [True, False, False] and cache2[0] == "do the task"
+    assert space2.num_vlm_calls == 0

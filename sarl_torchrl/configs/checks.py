@@ -93,6 +93,7 @@ RULES: tuple[Rule, ...] = (
     Rule("eval.deterministic", "true or false", _bool, "2", TRAIN),
     Rule("eval.greedy_also", "true or false", _bool, "yes please", TRAIN),
     Rule("eval.grow_cache", "true or false", _bool, "sometimes", TRAIN),
+    Rule("eval.vlm_free", "true or false", _bool, "never", TRAIN),
     Rule("outer_policy.max_candidates", "an integer >= 1", _int(1), "0", TRAIN),
     Rule("outer_policy.cache_size", "an integer >= 1", _int(1), "0", TRAIN),
     Rule("outer_policy.t_vlm", "an integer >= 1", _int(1), "0", TRAIN),

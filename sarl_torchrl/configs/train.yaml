@@ -69,6 +69,7 @@ eval:
                             # so training with 1 worker and evaluating with 2 keeps the single-worker learning curve
   grow_cache: false         # sarl: may the (sampled) evaluation's new VLM prompts join the training cache? false: evaluation
                             # works on a copy of the cache that it discards, so evaluation never changes training
+  vlm_free: false           # sarl: also evaluate VLM-free (candidates = every cached prompt, no VLM call) on the same layouts
 env:
   sim_backend: cpu
   num_workers: 1            # env worker processes (TorchRL ParallelEnv); the prompt cache, VLM and learner stay in this one

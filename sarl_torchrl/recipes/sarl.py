@@ -110,9 +110,28 @@ class SARLRun(OuterLoopRun):
         space.vlm = self.vlm.fork()
         self._eval_calls_before = space.vlm.num_calls
 
+    def evaluate(self, record):
+        entry = super().evaluate(record)
+        n = int(entry["num_evaluations"])
+        entry["vlm_calls_per_episode"] = self._pass_calls[0] / n  # the primary (VLM-gated) pass
+        if bool(self.cfg.eval.get("vlm_free", False)):
+            # VLM-free deployment: the learned Q over every cached prompt, no VLM call; same layouts,
+            # isolated like every evaluation pass (training is unchanged).
+            with self.isolated_evaluation(primary=False) as env:
+                space = self.eval_space
+                space.every_cached_prompt = True
+                try:
+                    entry["vlm_free_success_rate"] = self._eval_pass(env, n, bool(self.cfg.eval.deterministic), record=False)
+                finally:
+                    space.every_cached_prompt = False
+            entry["vlm_free_vlm_calls_per_episode"] = self._pass_calls[-1] / n
+        return entry
+
     def end_evaluation(self, primary):
         space = self.eval_space
-        self.eval_vlm_calls += space.vlm.num_calls - self._eval_calls_before
+        calls = space.vlm.num_calls - self._eval_calls_before
+        self._pass_calls = [calls] if primary else [*getattr(self, "_pass_calls", []), calls]
+        self.eval_vlm_calls += calls
         for name in ("faults", "fallbacks"):
             counts = getattr(space, name)
             for k, v in counts.items():

@@ -77,6 +77,8 @@ class SemanticActionSpace(Transform):
         self.prompt_key = prompt_key
         self.vlm, self.cache, self.instruction = vlm, cache, instruction
         self.max_candidates, self.t_vlm = int(max_candidates), int(t_vlm)
+        #: VLM-free deployment (``eval.vlm_free``): the candidate set is every cached prompt, no VLM call.
+        self.every_cached_prompt = False
         self.mask_key, self.action_key, self.candidates_key = mask_key, action_key, candidates_key
         self._t: list[int] = []          # per env: 1-based index of the decision about to be taken
         self._prev: list[list[int]] = []  # per env: the current candidate slots
@@ -151,6 +153,10 @@ class SemanticActionSpace(Transform):
         and their new prompts join it in env order; an env whose proposals all found the cache
         full meanwhile, or every env once it is full, selects from the cache.
         """
+        if self.every_cached_prompt:
+            # VLM-free deployment: every cached prompt is a candidate and the VLM is never asked.
+            slots = [s for s, p in enumerate(self.cache) if p] or self.add_prompts([" ".join(self.instruction.split())])
+            return {i: list(slots) for i in envs}
         out = {i: self._prev[i] for i in envs if not self._due(i)}
         due = [i for i in envs if self._due(i)]
         seen = {i: self._scene(td, b, i) for i in due}

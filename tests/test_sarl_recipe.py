@@ -59,3 +59,23 @@ def _csv(path):
 
     with open(path) as f:
         return list(csv.DictReader(f))
+
+
+def test_prompt_embedding_head_trains_and_resumes_exactly(tmp_path):
+    """outer_policy.q_head=prompt_embedding end to end; its prompt table is rebuilt from the cache
+    on resume, so a run killed (SIGKILL) mid-learning and resumed equals the uninterrupted one."""
+    import os
+    import subprocess
+    import sys
+
+    args = ["train", *TINY, "outer_policy.q_head=prompt_embedding", "train.num_episodes=4", "eval.eval_every=4",
+            "eval.num_evaluations=1", "video.enabled=false", "train.checkpoint_every=1"]
+    assert main([*args, f"out={tmp_path / 'whole'}"]) == 0
+    cmd = [sys.executable, "-m", "sarl_torchrl.cli", *args, f"out={tmp_path / 'split'}"]
+    killed = subprocess.run(cmd, env={**os.environ, "SARL_KILL_AT": "grad_step:8"}, capture_output=True)
+    assert killed.returncode == -9
+    assert subprocess.run([*cmd, "resume=true"], capture_output=True).returncode == 0
+    whole, split = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("whole", "split"))
+    assert whole["config"]["outer_policy"]["q_head"] == "prompt_embedding" and split["resumed"]
+    assert (tmp_path / "whole" / "episodes.csv").read_text() == (tmp_path / "split" / "episodes.csv").read_text()
+    assert whole["evals"] == split["evals"] and whole["grad_steps"] == split["grad_steps"] > 8

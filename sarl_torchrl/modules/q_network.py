@@ -1,4 +1,4 @@
-"""The semantic Q-network: encoder -> MLP -> one Q-value per cache slot.
+"""The semantic Q-network: encoder -> MLP -> one Q-value per cache slot (or ``Q(s, e(l))``).
 
 The action is an index into the prompt cache of size k (``outer_policy.action_dim`` = k), so the
 network outputs all k values at once (the same function class as feeding a one-hot prompt
@@ -13,8 +13,10 @@ pixel runs ten times slower on CPU for no reported gain.
 
 from __future__ import annotations
 
-from typing import Sequence
+import math
+from typing import Callable, Sequence
 
+import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
@@ -40,12 +42,66 @@ def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, layer_norm: bool = Tru
     return nn.Sequential(*layers)
 
 
+class PromptEmbeddingHead(nn.Module):
+    """``Q(s, l) = b(s) + <g(s), u(e(l))> / sqrt(H)`` for every cache slot ``l`` (``outer_policy.q_head=prompt_embedding``).
+
+    Beyond the paper, whose head has one output per slot (what it learns about a prompt stays in
+    that slot): ``e(l)`` is the prompt's frozen all-MiniLM-L6-v2 sentence embedding (FlowVLA's
+    encoder), ``u`` a small learned MLP of it and ``g`` the state MLP, so what is learned about one
+    prompt carries over to its paraphrases and to prompts that join the cache late. The output is
+    ``[*B, k]`` like the one-hot head's, so the loss, the mask and the actor are unchanged.
+
+    ``prompts()`` returns the active cache (k strings, ``""`` for a free slot); :meth:`prepare`
+    embeds it (outside any ``vmap``: the encoder cannot run inside one) and the loss calls it
+    before each ensemble pass. Free slots get a zero embedding (they are masked anyway).
+    """
+
+    def __init__(self, in_dim: int, hidden_dims: Sequence[int], slots: int, prompts: Callable[[], Sequence[str]],
+                 layer_norm: bool = True, dropout: float = 0.0, embed_dim: int = 384):
+        super().__init__()
+        hidden = list(hidden_dims)
+        width = hidden[-1]
+        self.state = mlp(in_dim, hidden[:-1], width, layer_norm, dropout)           # g(s)
+        self.bias = nn.Linear(width, 1)                                             # b(s), from g's features
+        self.prompt = nn.Sequential(nn.Linear(embed_dim, width), nn.ReLU(), nn.Linear(width, width))  # u(e)
+        self.slots, self.width, self.embed_dim = int(slots), width, int(embed_dim)
+        self._prompts = prompts
+        self._signature: tuple[str, ...] | None = None
+        self.table = torch.zeros(self.slots, self.embed_dim)  # not a parameter or buffer: shared by every member and the target
+
+    def prepare(self) -> None:
+        cache = tuple(self._prompts())
+        if len(cache) != self.slots:
+            raise ValueError(f"the head has {self.slots} slots, the cache {len(cache)}")
+        if cache == self._signature:
+            return
+        from ..vla.flow import PromptEncoder
+
+        enc = getattr(self, "_encoder", None) or PromptEncoder()
+        self._encoder = enc
+        table = torch.zeros(self.slots, self.embed_dim)
+        for i, p in enumerate(cache):
+            if p:
+                # One prompt per encoder call: a batch's padding moves the embedding in its last bits,
+                # and a resumed run (which embeds the whole cache at once) must see the same numbers.
+                table[i] = enc([p])[0]
+        self.table, self._signature = table, cache
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        g = self.state(features)                                     # [*B, H]
+        u = self.prompt(self.table.to(features.device))              # [k, H]
+        return self.bias(torch.relu(g)) + g @ u.T / math.sqrt(self.width)
+
+
 def make_semantic_q(action_dim: int, *, obs: str = "state", num_objects: int | None = None, image_size: int = 64,
                     hidden_dims: Sequence[int] = (128, 128, 128), cnn_features: Sequence[int] = (32, 32, 32, 32),
                     cnn_strides: Sequence[int] = (2, 2, 2, 2), cnn_padding: str = "VALID", cnn_latent_dim: int = 50,
                     state_dim: int = 8, layer_norm: bool = True, dropout: float = 0.0,
-                    state_features: str = "geometry") -> tuple[TensorDictModule, TensorDictModule]:
-    """(encoder, head) for ``obs="state"`` (proprio + objects) or ``obs="pixels"`` (image + proprio)."""
+                    state_features: str = "geometry", q_head: str = "one_hot",
+                    prompts: Callable[[], Sequence[str]] | None = None) -> tuple[TensorDictModule, TensorDictModule]:
+    """(encoder, head) for ``obs="state"`` (proprio + objects) or ``obs="pixels"`` (image + proprio);
+    ``q_head="one_hot"`` (the paper's: one output per slot) or ``"prompt_embedding"``
+    (:class:`PromptEmbeddingHead`, reading the active cache through ``prompts()``)."""
     if obs == "state":
         if num_objects is None:
             raise ValueError("obs='state' needs num_objects")
@@ -56,5 +112,13 @@ def make_semantic_q(action_dim: int, *, obs: str = "state", num_objects: int | N
         encoder = TensorDictModule(enc, in_keys=[IMAGE_KEY, STATE_KEY], out_keys=[FEATURES_KEY])
     else:
         raise ValueError(f"obs must be 'state' or 'pixels', got {obs!r}")
-    head = TensorDictModule(mlp(enc.out_dim, hidden_dims, action_dim, layer_norm, dropout), in_keys=[FEATURES_KEY], out_keys=["action_value"])
+    if q_head == "one_hot":
+        net = mlp(enc.out_dim, hidden_dims, action_dim, layer_norm, dropout)
+    elif q_head == "prompt_embedding":
+        if prompts is None:
+            raise ValueError("q_head='prompt_embedding' needs prompts (a callable returning the active cache)")
+        net = PromptEmbeddingHead(enc.out_dim, hidden_dims, action_dim, prompts, layer_norm, dropout)
+    else:
+        raise ValueError(f"q_head must be 'one_hot' or 'prompt_embedding', got {q_head!r}")
+    head = TensorDictModule(net, in_keys=[FEATURES_KEY], out_keys=["action_value"])
     return encoder, head

@@ -110,6 +110,9 @@ class SemanticSoftQLoss(LossModule):
     def action_values(self, td: TensorDictBase, target: bool = False) -> torch.Tensor:
         """Q of every member: ``[num_qs, *B, k]``."""
         feats = self._features(td, target).select(FEATURES_KEY)
+        prepare = getattr(self.qvalue_network.module, "prepare", None)
+        if prepare is not None:  # a head that reads the prompts (PromptEmbeddingHead) embeds them outside the vmap
+            prepare()
         params = self.target_qvalue_network_params if target else self.qvalue_network_params
         return self._vmap_head(feats, params).get(self.tensor_keys.action_value)
 

@@ -55,7 +55,10 @@ class SARLRun(OuterLoopRun):
         self.space = _find(self.env, SemanticActionSpace)
         self.eval_vlm_calls = 0  # calls of the evaluation passes' VLM forks
         self.eval_faults: dict[str, dict[str, int]] = {"faults": {}, "fallbacks": {}}  # the evaluation passes' VLM faults
-        encoder, head = make_semantic_q(int(op.action_dim), **self.network_kwargs())
+        # The prompts a prompt-embedding head reads: the training cache, or an evaluation pass's own copy.
+        self._q_prompts = self.cache
+        encoder, head = make_semantic_q(int(op.action_dim), **self.network_kwargs(), q_head=str(op.get("q_head", "one_hot")),
+                                        prompts=lambda: self._q_prompts)
         self.learner = SoftQLearner(encoder, head, num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp), gamma=self.gamma,
                                     critic_reduction=str(sac.critic_reduction), tau=float(sac.tau), lr=float(sac.critic_lr))
         self.loss, self.updater, self.optim = self.learner.loss, self.learner.updater, self.learner.optim
@@ -109,6 +112,7 @@ class SARLRun(OuterLoopRun):
         space.cache[:] = self.cache
         space.vlm = self.vlm.fork()
         self._eval_calls_before = space.vlm.num_calls
+        self._q_prompts = space.cache
 
     def evaluate(self, record):
         entry = super().evaluate(record)
@@ -129,6 +133,7 @@ class SARLRun(OuterLoopRun):
 
     def end_evaluation(self, primary):
         space = self.eval_space
+        self._q_prompts = self.cache
         calls = space.vlm.num_calls - self._eval_calls_before
         self._pass_calls = [calls] if primary else [*getattr(self, "_pass_calls", []), calls]
         self.eval_vlm_calls += calls

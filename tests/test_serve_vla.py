@@ -24,6 +24,7 @@ from sarl_torchrl.vla.openpi import OpenPIError, OpenPIVLA
 from servers import ROOT, free_port, sarl_server
 
 PUSH_VLA = ["vla=custom", "vla._target_=examples.pixel_push_vla.PixelPushVLA"]
+JOINT_VLA = ["vla=custom", "vla._target_=helper_vlas.JointEchoVLA"]
 
 
 @contextmanager
@@ -156,3 +157,35 @@ def test_dsrl_over_the_socket_equals_in_process(flow_server, tmp_path):
     remote = _train([*common, "vla=openpi", f"vla.port={port}", f"out={tmp_path / 'socket'}"])
     assert local[0] == remote[0] and len(local[0].splitlines()) == 3  # header + 2 episodes
     assert local[1]["evals"] == remote[1]["evals"] and local[1]["vla_checkpoint"] == remote[1]["vla_checkpoint"]
+
+
+def test_a_served_vla_that_reads_joints_gets_them_and_a_slow_answer_is_a_timeout(tmp_path, monkeypatch):
+    import os
+
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
+    with serve(tmp_path, *JOINT_VLA) as (port, summary):
+        client = OpenPIVLA(port=port, timeout_s=0.5)
+        assert client.reads_joints and not client.needs_objects
+        qpos = torch.arange(9, dtype=torch.float32)[None] / 10
+        state = torch.zeros(1, 8)
+        chunk = client.act(state, None, ["move"], qpos=qpos)
+        assert torch.allclose(chunk[0, :, :6], qpos[0, :6].expand(2, 6)) and torch.allclose(chunk[0, :, 6], torch.tensor(1.5))
+        t0 = time.monotonic()
+        with pytest.raises(OpenPIError, match="did not answer within 0.5 s"):
+            client.act(state, None, ["sleep 2"], qpos=qpos)
+        assert time.monotonic() - t0 < 1.5  # not resent on a new connection and waited for again
+    assert "observation/qpos" in json.loads(summary.read_text())["observation_keys"]
+
+
+def test_a_served_flow_vla_at_a_noise_temperature_equals_in_process_draw_for_draw(tmp_path):
+    """The client draws the initial noise the served FlowVLA announces (its temperature), from its own
+    seeded generator, as the in-process VLA does: the same seed gives the same chunks, query after query."""
+    from sarl_torchrl.vla.flow import FlowVLA
+
+    with serve(tmp_path, "vla.noise_temperature=0.5") as (port, _):
+        client = OpenPIVLA(port=port, seed=3)
+        local = FlowVLA.load(noise_temperature=0.5, seed=3)
+        assert client.noise_temperature == 0.5 and client.get_rng_state() is not None
+        state, objects = _obs()
+        for _ in range(3):
+            assert torch.equal(client.act(state, objects, ["pick up the red cube"]), local.act(state, objects, ["pick up the red cube"]))

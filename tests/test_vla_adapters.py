@@ -90,7 +90,7 @@ def test_identity_adapter_and_bad_configs():
     a = np.random.default_rng(0).uniform(-1, 1, (4, 7)).astype(np.float32)
     np.testing.assert_array_equal(ActionAdapter()(a).numpy(), a)
     with pytest.raises(ValueError, match="6"):
-        ActionAdapter()(np.zeros((3, 5)))
+        ActionAdapter(pos_unit=0.05)(np.zeros((3, 5)))
     with pytest.raises(ValueError, match="gripper"):
         ActionAdapter(gripper="sideways")
     with pytest.raises(ValueError, match="unknown state"):
@@ -119,3 +119,26 @@ def test_a_lerobot_request_becomes_a_lerobot_batch():
         to_batch({k: v for k, v in req.items() if k != "task"})
     with pytest.raises(ValueError, match="HWC uint8"):
         to_batch({**req, "observation.images.image": np.zeros((3, 8, 8), dtype=np.uint8)})
+
+
+def test_a_rotation_about_several_axes_converts_and_clips_by_norm():
+    from mani_skill.utils.geometry.rotation_conversions import axis_angle_to_matrix, euler_angles_to_matrix
+
+    _, act = from_preset("libero")
+    aa = torch.tensor([0.02, -0.03, 0.04])  # policy units (x 0.5 rad): a small rotation about a skew axis
+    out = act(np.array([[0, 0, 0, *aa.tolist(), 0.0]], dtype=np.float32))[0]
+    # Our XYZ-Euler delta (x 0.1 rad) must be the same rotation as the policy's axis-angle.
+    np.testing.assert_allclose(euler_angles_to_matrix(out[3:6] * 0.1, "XYZ").numpy(),
+                               axis_angle_to_matrix(aa * 0.5).numpy(), atol=1e-6)
+    big = act(np.array([[0, 0, 0, 1.0, 0.5, 0.0, 0.0]], dtype=np.float32))[0, 3:6]  # 0.56 rad: past our unit
+    assert big.norm().item() == pytest.approx(1.0, abs=1e-6)  # clipped by norm, direction kept
+    from mani_skill.utils.geometry.rotation_conversions import matrix_to_euler_angles
+
+    euler = matrix_to_euler_angles(axis_angle_to_matrix(torch.tensor([0.5, 0.25, 0.0])), "XYZ")
+    np.testing.assert_allclose(big.numpy(), (euler / euler.norm()).numpy(), atol=1e-5)  # not clamped per component
+
+
+def test_a_project_vla_with_other_action_sizes_passes_through():
+    a = np.arange(12, dtype=np.float32).reshape(3, 4)
+    np.testing.assert_array_equal(ActionAdapter()(a).numpy(), a)
+    np.testing.assert_array_equal(ActionAdapter(chunk=2)(a).numpy(), a[:2])

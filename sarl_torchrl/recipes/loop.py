@@ -287,17 +287,18 @@ class OuterLoopRun:
         n = int(self.cfg.eval.num_evaluations)
         deterministic = bool(self.cfg.eval.deterministic)
         with self.isolated_evaluation(primary=True) as env:
-            rate = self._eval_pass(env, n, deterministic, record)
+            rate = self._eval_pass(env, n, deterministic, record, label="primary")
         entry = {"episode": self.episode, "env_steps": self.env_steps, "success_rate": rate, "num_evaluations": n}
         if bool(self.cfg.eval.get("greedy_also", False)) and not deterministic:
             # The same layouts acted greedily, from the same starting state as the sampled pass.
             with self.isolated_evaluation(primary=False) as env:
-                entry["greedy_success_rate"] = self._eval_pass(env, n, True, record=False)
+                entry["greedy_success_rate"] = self._eval_pass(env, n, True, record=False, label="greedy")
         self.evals.append(entry)
         return entry
 
-    def _eval_pass(self, env, n: int, greedy: bool, record: bool) -> float:
-        """Episodes ``0..n-1`` of the fixed evaluation layouts; their rows go to ``evals.csv``.
+    def _eval_pass(self, env, n: int, greedy: bool, record: bool, label: str = "primary") -> float:
+        """Episodes ``0..n-1`` of the fixed evaluation layouts; their rows go to ``evals.csv``
+        (``pass`` = ``label``: ``primary``, ``greedy`` (``eval.greedy_also``), ``vlm_free``).
 
         With several workers, a worker may start an episode past ``n`` before the last ones end;
         those are dropped.
@@ -320,7 +321,7 @@ class OuterLoopRun:
         for i in range(n):
             r = results[i]
             self.eval_rows.append({"after_episode": self.episode, "eval_episode": i, "success": r["success"],
-                                   "decisions": r["decisions"], "prompts": r["prompts"], "greedy": greedy})
+                                   "decisions": r["decisions"], "prompts": r["prompts"], "greedy": greedy, "pass": label})
         return float(np.mean([results[i]["success"] for i in range(n)]))
 
     # ------------------------------------------------------------------ checkpoint

@@ -125,7 +125,8 @@ class SARLRun(OuterLoopRun):
                 space = self.eval_space
                 space.every_cached_prompt = True
                 try:
-                    entry["vlm_free_success_rate"] = self._eval_pass(env, n, bool(self.cfg.eval.deterministic), record=False)
+                    entry["vlm_free_success_rate"] = self._eval_pass(env, n, bool(self.cfg.eval.deterministic), record=False,
+                                                                     label="vlm_free")
                 finally:
                     space.every_cached_prompt = False
             entry["vlm_free_vlm_calls_per_episode"] = self._pass_calls[-1] / n

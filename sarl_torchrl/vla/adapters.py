@@ -20,6 +20,7 @@ checked against hand computations, not against a LIBERO-trained policy acting in
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass, field
 
@@ -39,6 +40,7 @@ STATE_FIELDS = {
     "gripper_qpos": 2,     # the two finger joints (LIBERO): +w/2, -w/2
     "gripper_closed": 1,   # 0 open .. 1 closed (DROID's gripper position)
     "joint_position": 7,   # the arm's joint angles (needs the env's joint positions)
+    "qpos": None,          # every joint position, as the env reports them (Panda: 9); for project VLAs behind serve-vla
 }
 OPEN_WIDTH = 0.08  # Panda's fully open finger gap (m)
 
@@ -95,7 +97,7 @@ class ObservationMap:
 
     @property
     def reads_joints(self) -> bool:
-        return any("joint_position" in fields for fields in self.state.values())
+        return any(f in ("joint_position", "qpos") for fields in self.state.values() for f in fields)
 
     def state_vector(self, fields: list[str], proprio: torch.Tensor, qpos: torch.Tensor | None = None) -> np.ndarray:
         """Our proprio ``[8]`` (and the robot's joint positions, for ``joint_position``) as ``fields`` (float32)."""
@@ -104,10 +106,11 @@ class ObservationMap:
         parts = {"proprio": p, "eef_pos": pos, "eef_quat_wxyz": quat, "eef_axis_angle": quaternion_to_axis_angle(quat),
                  "gripper_width": width, "gripper_qpos": torch.cat([width / 2, -width / 2]),
                  "gripper_closed": (1 - width / OPEN_WIDTH).clamp(0, 1)}
-        if "joint_position" in fields:
+        if "joint_position" in fields or "qpos" in fields:
             if qpos is None:
                 raise KeyError("the observation map sends joint positions, but none were read from the env")
             parts["joint_position"] = qpos.float().cpu()[:7]
+            parts["qpos"] = qpos.float().cpu()
         return torch.cat([parts[f] for f in fields]).numpy().astype(np.float32)
 
     def request(self, proprio: torch.Tensor, objects: torch.Tensor | None, prompt: str,
@@ -118,7 +121,7 @@ class ObservationMap:
         for key, cam in self.images.items():
             if images is None or cam not in images:
                 raise KeyError(f"the observation map sends camera {cam!r} at {key!r}, but it was not rendered")
-            img = images[cam][None]
+            img = images[cam][None].cpu()
             if self.image_size is not None:
                 img = resize_with_pad(img, *self.image_size)
             img = img[0]
@@ -190,6 +193,8 @@ class ActionAdapter:
         a = torch.as_tensor(np.asarray(actions), dtype=torch.float32)
         if a.ndim != 2:
             raise ValueError(f"a policy answer's actions must be [H, D], got shape {tuple(a.shape)}")
+        if self.is_identity:  # our own conventions (a project VLA behind serve-vla): any action size, unchanged
+            return (a if self.chunk is None else a[: int(self.chunk)]).clone()
         need = max([*self.pos_dims, *([] if self.mode == "joint" else self.rot_dims), self.gripper_dim]) + 1
         if a.shape[-1] < need:
             raise ValueError(f"the policy answered {a.shape[-1]}-d actions; the action adapter reads dims up to {need - 1}")
@@ -198,13 +203,15 @@ class ActionAdapter:
         g = self.gripper_ours(a[:, self.gripper_dim: self.gripper_dim + 1]).clamp(-1, 1)
         if self.mode == "joint":
             return torch.cat([a[:, self.pos_dims], g], -1)
-        if self.is_identity:
-            return a[:, :7].clone()
         pos = a[:, self.pos_dims] * (self.pos_unit / self.controller_pos_unit)
         rot = a[:, self.rot_dims] * self.rot_unit  # radians
         if self.rotation == "axis_angle":
             rot = matrix_to_euler_angles(axis_angle_to_matrix(rot), "XYZ")
         rot = rot / self.controller_rot_unit
+        # Clipped by norm, as ManiSkill's controller clips it: a per-component clamp (what the VLA
+        # transform's action bounds would do) would turn a large rotation's axis.
+        norm = rot.norm(dim=-1, keepdim=True)
+        rot = torch.where(norm > 1, rot / norm.clamp_min(1e-12), rot)
         return torch.cat([pos.clamp(-1, 1), rot, g], -1)
 
 
@@ -244,8 +251,9 @@ def from_preset(preset: str, observation: dict | None = None, action: dict | Non
     """``(ObservationMap, ActionAdapter)`` of a preset, with the given fields overriding it."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; presets: {', '.join(PRESETS)}")
-    obs = {**PRESETS[preset]["observation"], **{k: v for k, v in (observation or {}).items() if v is not None}}
-    act = {**PRESETS[preset]["action"], **{k: v for k, v in (action or {}).items() if v is not None}}
+    # Deep copies: a client may adjust its map (the cameras a served VLA announces); the presets stay as written.
+    obs = copy.deepcopy({**PRESETS[preset]["observation"], **{k: v for k, v in (observation or {}).items() if v is not None}})
+    act = copy.deepcopy({**PRESETS[preset]["action"], **{k: v for k, v in (action or {}).items() if v is not None}})
     names = {f.name for f in dataclasses.fields(ObservationMap)}
     unknown = sorted(set(obs) - names) + sorted(set(act) - {f.name for f in dataclasses.fields(ActionAdapter)})
     if unknown:

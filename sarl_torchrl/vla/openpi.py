@@ -60,12 +60,13 @@ class OpenPIVLA(VLA):
         api_key_env: environment variable holding an API key (sent as ``Authorization: Api-Key``).
         timeout_s: how long one answer may take.
         max_reconnects / backoff_s: reconnection attempts per query, first wait (doubling).
+        seed: seed of the client's noise generator (used when the server announces a noise temperature).
     """
 
     def __init__(self, *, host: str = "127.0.0.1", port: int | None = 8000, preset: str = "sarl",
                  observation: dict | None = None, action: dict | None = None, chunk_size: int | None = None,
                  action_dim: int | None = None, noise_shape: Sequence[int] | None = None, api_key_env: str | None = None,
-                 timeout_s: float = 60.0, max_reconnects: int = 5, backoff_s: float = 0.5):
+                 timeout_s: float = 60.0, max_reconnects: int = 5, backoff_s: float = 0.5, seed: int = 0):
         if port is not None and not (isinstance(port, int) and 1 <= port <= 65535):
             raise ValueError(f"port must be an integer in [1, 65535], got {port!r}")
         self.obs_map, self.adapter = from_preset(preset, observation, action)
@@ -91,6 +92,8 @@ class OpenPIVLA(VLA):
             self.obs_map.images = {f"observation/{c}": str(c) for c in md["cameras"]}
         if md.get("needs_objects") is False:
             self.obs_map.objects_key = None
+        if md.get("reads_joints") and self.preset == "sarl":
+            self.obs_map.state["observation/qpos"] = ["qpos"]
         dim = int(action_dim or md.get("action_dim") or self.adapter.action_dim()) if self.adapter.is_identity \
             else int(action_dim or self.adapter.action_dim())
         super().__init__(action_dim=dim, chunk_size=int(chunk), noise_shape=noise_shape,
@@ -99,15 +102,24 @@ class OpenPIVLA(VLA):
         self._update_keys()
         self.stateful = bool(md.get("stateful", False))
         self.checkpoint_digest = md.get("checkpoint_digest")
+        # A served flow VLA that announces its noise temperature gets its initial noise from this
+        # client, drawn as the in-process VLA draws it: the stream is then seeded per episode,
+        # isolated in evaluation and checkpointed here, like an in-process VLA's.
+        temp = md.get("noise_temperature")
+        self.noise_temperature = None if temp is None or self.noise_shape is None else float(temp)
+        if self.noise_temperature is not None:
+            self._gen = torch.Generator().manual_seed(int(seed))
 
     # ---------------------------------------------------------------------------- connection
     def _connect(self, first: bool = False) -> dict:
+        from websockets.exceptions import ConnectionClosed, InvalidHandshake
         from websockets.sync.client import connect
 
         key = os.environ.get(self._api_key_env) if self._api_key_env else None
         headers = {"Authorization": f"Api-Key {key}"} if key else None
         wait, last = self.backoff_s, None
         for attempt in range(self.max_reconnects + 1):
+            ws = None
             try:
                 # A long-lived connection: entered by hand (websockets >= 17.1 wants connect() as a
                 # context manager; older versions return the connection itself, whose __enter__ is itself).
@@ -118,12 +130,18 @@ class OpenPIVLA(VLA):
                 if not first:
                     self.reconnects += 1
                 return metadata if isinstance(metadata, dict) else {}
-            except (OSError, TimeoutError) as err:
+            except (OSError, ConnectionClosed, InvalidHandshake, wire.WireError) as err:
+                # Refused, timed out (TimeoutError is an OSError), closed or garbled mid-handshake: a
+                # server that is (re)starting. Close what was opened, wait, try again.
+                if ws is not None:
+                    ws.close()
                 last = err
                 if attempt < self.max_reconnects:
                     time.sleep(wait)
                     wait *= 2
-            except Exception as err:  # websockets' handshake errors (InvalidStatus, InvalidURI...)
+            except Exception as err:  # noqa: BLE001 - e.g. an invalid URI: not worth retrying
+                if ws is not None:
+                    ws.close()
                 raise OpenPIError(f"cannot open an openpi session at {self.uri}: {err}") from err
         raise OpenPIError(f"no openpi policy server at {self.uri} after {self.max_reconnects + 1} attempts ({last})")
 
@@ -131,6 +149,8 @@ class OpenPIVLA(VLA):
         if self._ws is not None:
             try:
                 self._ws.close()
+            except Exception:  # noqa: BLE001 - already broken: nothing left to close
+                pass
             finally:
                 self._ws = None
 
@@ -151,14 +171,14 @@ class OpenPIVLA(VLA):
             try:
                 self._ws.send(frame)
                 reply = self._ws.recv(timeout=self.timeout_s)
+            except TimeoutError as err:  # before OSError, of which it is a subclass: a slow server, not a dropped one
+                self.close()
+                raise OpenPIError(f"the policy server at {self.uri} did not answer within {self.timeout_s} s") from err
             except (ConnectionClosed, OSError) as err:
-                self._ws = None
+                self.close()
                 if attempt == 0:
                     continue
                 raise OpenPIError(f"the openpi connection to {self.uri} dropped twice ({err})") from err
-            except TimeoutError as err:
-                self.close()
-                raise OpenPIError(f"the policy server at {self.uri} did not answer within {self.timeout_s} s") from err
             if isinstance(reply, str):
                 # The server's traceback; it closes this connection next, so the next query reconnects.
                 self.close()
@@ -178,6 +198,8 @@ class OpenPIVLA(VLA):
         if self.stateful and b > 1:
             raise OpenPIError("the served policy keeps state between calls, and the openpi protocol has one "
                               "observation per request: use one env per client (env.num_envs=1)")
+        if noise is None and self.noise_temperature is not None:
+            noise = torch.randn(b, *self.noise_shape, generator=self._gen) * self.noise_temperature
         chunks = []
         for i in range(b):
             msg = self.obs_map.request(state[i], None if objects is None else objects[i], prompts[i],

@@ -40,6 +40,8 @@ def metadata_of(vla: VLA) -> dict:
             "noise_shape": None if vla.noise_shape is None else list(vla.noise_shape),
             "cameras": list(getattr(vla, "cameras", ())), "reads_joints": bool(getattr(vla, "reads_joints", False)),
             "needs_objects": bool(getattr(vla, "needs_objects", True)), "stateful": stateful,
+            # A client that knows it draws the initial noise itself, as the in-process VLA would (see OpenPIVLA).
+            "noise_temperature": None if vla.noise_shape is None else getattr(vla, "noise_temperature", None),
             "extensions": ["noise", "__ctrl__:reset"]}
 
 

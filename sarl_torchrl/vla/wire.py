@@ -59,5 +59,5 @@ def unpackb(frame: bytes) -> Any:
         return msgpack.unpackb(frame, object_hook=_decode, raw=False, strict_map_key=False)
     except WireError:
         raise
-    except (ValueError, TypeError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError) as err:
+    except (ValueError, TypeError, KeyError, msgpack.ExtraData, msgpack.FormatError, msgpack.StackError) as err:
         raise WireError(f"not an openpi msgpack message: {err}") from err

@@ -138,3 +138,18 @@ def test_an_unknown_noun_is_grounded_to_the_object_it_must_mean():
     assert voc["pick up the gray bar"] > voc["pick up the orange cube"] + 0.5
     held = SceneVLM().vocabulary(INSTR, hammer_scene(True))
     assert held["place it on the white plate"] > held["place it on the orange cube"]
+
+
+def test_a_spatial_superlative_is_grounded_to_the_object_it_names():
+    # "the leftmost cube" is the cube furthest image-left (-y): a VLM looking at the image names it
+    # by its colour, so that attribute prompt is as plausible as the instruction's own words.
+    instr = "move the leftmost cube onto the largest plate"
+    cubes = [_row("cube", c, 0.0, y, 0.02, (0.02, 0.02, 0.02)) for c, y in (("red", 0.1), ("green", -0.05), ("blue", -0.2))]
+    plate = _row("plate", "white", 0.1, 0.0, 0.004, (0.07, 0.07, 0.004))
+    scene = Scene(torch.tensor([*cubes, plate]), torch.tensor([0.0, 0.0, 0.3, 1, 0, 0, 0, 0.08]))
+    voc = SceneVLM().vocabulary(instr, scene)
+    assert voc["pick up the blue cube"] >= voc["pick up the leftmost cube"]
+    assert voc["pick up the blue cube"] > voc["pick up the green cube"] + 0.5 and voc["pick up the green cube"] == voc["pick up the red cube"]
+    swapped = Scene(torch.tensor([_row("cube", "red", 0.0, -0.3, 0.02, (0.02, 0.02, 0.02)), *cubes[1:], plate]), scene.state)
+    voc = SceneVLM().vocabulary(instr, swapped)  # now the red cube is leftmost
+    assert voc["pick up the red cube"] > voc["pick up the blue cube"] + 0.5

@@ -10,6 +10,9 @@ answer, and nothing it could not know:
   "put it in the bin", "place it on the red cube";
 - **spatial and size words** where the scene has several of a kind: "place it on the right
   plate", "place it on the largest plate", "pick up the left cube";
+- **referents resolved from the image**: "the leftmost cube" is the cube furthest image-left,
+  so "pick up the blue cube" is as plausible as the instruction's words (superlatives:
+  leftmost, rightmost, largest, biggest, smallest; unknown nouns such as "the hammer" likewise);
 - **primitives**: motions, "lift up", "move down and grasp", open/close the gripper, and
   "reset to home".
 
@@ -162,6 +165,8 @@ class SceneVLM(VLM):
         # What it sees: attribute prompts, boosted when the instruction names the colour or shape
         # or calls it by a name the VLA may not know (e.g. the gray bar is "the hammer").
         alias = _ground_unknown_nouns(instruction, things)
+        for i, nouns in _ground_superlatives(instruction, things).items():
+            alias.setdefault(i, set()).update(nouns)
         for i, t in enumerate(things):
             t["alias"] = alias.get(i, set())
         for t in movable:
@@ -280,6 +285,33 @@ def _ground_unknown_nouns(instruction: str, things: list[dict]) -> dict[int, set
             pool = [i for i in pool if things[i]["shape"] == "bar"]
         if len(pool) == 1:
             out.setdefault(pool[0], set()).add(head)
+    return out
+
+
+#: Spatial and size superlatives a VLM resolves from the image: word -> (attribute, pick the max?).
+SUPERLATIVES = {"leftmost": ("y", False), "rightmost": ("y", True), "largest": ("size", True), "biggest": ("size", True),
+                "smallest": ("size", False)}
+
+
+def _ground_superlatives(instruction: str, things: list[dict]) -> dict[int, set[str]]:
+    """What a VLM looking at the image makes of "the leftmost cube": that cube, the one furthest
+    image-left (-y) among the visible cubes, so its attribute prompt ("pick up the blue cube")
+    is as plausible as the instruction's own words. Movable objects only (the receptacles of a
+    kind may all look alike: "the white plate" would not single out the largest). Returns
+    {row: {superlative}}."""
+    out: dict[int, set[str]] = {}
+    for _, obj, _ in _clauses(instruction):
+        words = _words(obj or "")
+        sup = [w for w in words if w in SUPERLATIVES]
+        if not sup or not words:
+            continue
+        head = words[-1].rstrip("s")
+        group = [i for i, t in enumerate(things) if t["shape"] in O.MOVABLE_SHAPES and (t["noun"] == head or head not in KNOWN_NOUNS)]
+        if len(group) < 2:
+            continue
+        attr, largest = SUPERLATIVES[sup[0]]
+        pick = (max if largest else min)(group, key=lambda i: things[i][attr])
+        out.setdefault(pick, set()).add(sup[0])
     return out
 
 

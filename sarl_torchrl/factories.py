@@ -199,9 +199,8 @@ def vlm_image_size(cfg: DictConfig) -> int | None:
 
 
 def vla_cameras(vla) -> dict[str, int | None]:
-    """The cameras a VLA reads, for the env to build (name -> side, or None: the camera's own)."""
-    sizes = dict(getattr(vla, "camera_sizes", None) or {})
-    return {c: sizes.get(c) for c in getattr(vla, "cameras", ())}
+    """The cameras a VLA reads, for the env to build at their own sizes (a VLA resizes what it gets)."""
+    return {c: None for c in getattr(vla, "cameras", ())}
 
 
 def check_parts(vla, env) -> None:

@@ -66,6 +66,9 @@ class PromptEmbeddingHead(nn.Module):
         self.prompt = nn.Sequential(nn.Linear(embed_dim, width), nn.ReLU(), nn.Linear(width, width))  # u(e)
         self.slots, self.width, self.embed_dim = int(slots), width, int(embed_dim)
         self._prompts = prompts
+        from ..vla.flow import PromptEncoder  # frozen MiniLM; the model itself loads on first use
+
+        self._encoder = PromptEncoder()
         self._signature: tuple[str, ...] | None = None
         self.table = torch.zeros(self.slots, self.embed_dim)  # not a parameter or buffer: shared by every member and the target
 
@@ -75,16 +78,12 @@ class PromptEmbeddingHead(nn.Module):
             raise ValueError(f"the head has {self.slots} slots, the cache {len(cache)}")
         if cache == self._signature:
             return
-        from ..vla.flow import PromptEncoder
-
-        enc = getattr(self, "_encoder", None) or PromptEncoder()
-        self._encoder = enc
         table = torch.zeros(self.slots, self.embed_dim)
         for i, p in enumerate(cache):
             if p:
                 # One prompt per encoder call: a batch's padding moves the embedding in its last bits,
                 # and a resumed run (which embeds the whole cache at once) must see the same numbers.
-                table[i] = enc([p])[0]
+                table[i] = self._encoder([p])[0]
         self.table, self._signature = table, cache
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:

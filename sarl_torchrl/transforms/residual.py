@@ -65,7 +65,7 @@ class ResidualAction(Transform):
         objects = None if objects is None or not self.vla.needs_objects else objects.reshape(b, *objects.shape[-2:])
         with torch.no_grad():
             chunk = self.vla.act(state.reshape(b, -1), objects, [self.instruction] * b,
-                                 **vla_inputs(self.vla, base_env_of(self), b))
+                                 **vla_inputs(self.vla, lambda: base_env_of(self), b))
         td.set(self.proposal_key, chunk[:, : self.steps].reshape(*batch, self.steps, chunk.shape[-1]))
         return td
 

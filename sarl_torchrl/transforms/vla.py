@@ -155,7 +155,7 @@ class VLATransform(Transform):
             else:
                 noise = None if d["noise"] is None else d["noise"][sub]
                 inputs = {k: ({c: f[sub] for c, f in v.items()} if isinstance(v, dict) else v[sub])
-                          for k, v in vla_inputs(source, self.base, b).items()}
+                          for k, v in vla_inputs(source, lambda: self.base, b).items()}
                 c = source.act(state[sub], objs, prompts, noise=noise, **inputs)
             c = c[:, : self._every]
             if chunk is None:
@@ -307,15 +307,22 @@ class VLATransform(Transform):
 
 
 def vla_inputs(vla: VLA, base, batch: int) -> dict:
-    """What ``vla`` declared it reads beyond proprio and object rows, read from ``base`` now (at
-    every query, so a pixel VLA sees the scene it acts in): ``images`` for its ``cameras``,
-    ``qpos`` when it ``reads_joints``. Flat batch ``batch``."""
+    """What ``vla`` declared it reads beyond proprio and object rows, read from the env ``base``
+    now (at every query, so a pixel VLA sees the scene it acts in): ``images`` for its
+    ``cameras``, ``qpos`` when it ``reads_joints``. Flat batch ``batch``. ``base`` may be a
+    zero-argument function returning the env: a VLA that declares nothing then costs no lookup
+    (the transforms call this at every query)."""
     inputs = {}
     cams = tuple(getattr(vla, "cameras", ()))
+    joints = bool(getattr(vla, "reads_joints", False))
+    if not cams and not joints:
+        return inputs
+    if not hasattr(base, "render_cameras"):
+        base = base()
     if cams:
         frames = base.render_cameras(cams)
         inputs["images"] = {c: f.reshape(batch, *f.shape[-3:]) for c, f in frames.items()}
-    if getattr(vla, "reads_joints", False):
+    if joints:
         inputs["qpos"] = base.joint_positions().reshape(batch, -1)
     return inputs
 

@@ -113,6 +113,13 @@ class ObservationMap:
             parts["qpos"] = qpos.float().cpu()
         return torch.cat([parts[f] for f in fields]).numpy().astype(np.float32)
 
+    def requests(self, state: torch.Tensor, objects: torch.Tensor | None, prompts: list[str],
+                 images: dict[str, torch.Tensor] | None = None, qpos: torch.Tensor | None = None) -> list[dict]:
+        """One :meth:`request` per env of a flat batch (the openpi protocol has no batch dimension)."""
+        return [self.request(state[i], None if objects is None else objects[i], prompts[i],
+                             None if images is None else {c: f[i] for c, f in images.items()},
+                             None if qpos is None else qpos[i]) for i in range(state.shape[0])]
+
     def request(self, proprio: torch.Tensor, objects: torch.Tensor | None, prompt: str,
                 images: dict[str, torch.Tensor] | None = None, qpos: torch.Tensor | None = None) -> dict:
         """One env's request (``proprio [8]``, ``objects [N, 12]``, ``images`` camera -> ``[3, H, W]``,

@@ -46,9 +46,6 @@ class LeRobotVLA(VLA):
         self.endpoint.control({"__ctrl__": "reset"})
 
     def act(self, state, objects, prompts, noise=None, images=None, qpos=None, **inputs):
-        out = []
-        for i in range(state.shape[0]):
-            req = self.obs_map.request(state[i], None, prompts[i], None if images is None else {c: f[i] for c, f in images.items()},
-                                       None if qpos is None else qpos[i])
-            out.append(self.adapter(self.endpoint.infer(req)["actions"])[: self.chunk_size])
+        out = [self.adapter(self.endpoint.infer(req)["actions"])[: self.chunk_size]
+               for req in self.obs_map.requests(state, None, prompts, images, qpos)]
         return torch.stack(out).to(state.device)

@@ -94,8 +94,9 @@ class OpenPIVLA(VLA):
             self.obs_map.objects_key = None
         if md.get("reads_joints") and self.preset == "sarl":
             self.obs_map.state["observation/qpos"] = ["qpos"]
-        dim = int(action_dim or md.get("action_dim") or self.adapter.action_dim()) if self.adapter.is_identity \
-            else int(action_dim or self.adapter.action_dim())
+        # Our own conventions pass the server's actions through (its action size); an adapter makes its own.
+        served_dim = md.get("action_dim") if self.adapter.is_identity else None
+        dim = int(action_dim or served_dim or self.adapter.action_dim())
         super().__init__(action_dim=dim, chunk_size=int(chunk), noise_shape=noise_shape,
                          cameras=self.obs_map.cameras, reads_joints=self.obs_map.reads_joints)
         self.needs_objects = self.obs_map.objects_key is not None
@@ -201,10 +202,7 @@ class OpenPIVLA(VLA):
         if noise is None and self.noise_temperature is not None:
             noise = torch.randn(b, *self.noise_shape, generator=self._gen) * self.noise_temperature
         chunks = []
-        for i in range(b):
-            msg = self.obs_map.request(state[i], None if objects is None else objects[i], prompts[i],
-                                       None if images is None else {c: f[i] for c, f in images.items()},
-                                       None if qpos is None else qpos[i])
+        for i, msg in enumerate(self.obs_map.requests(state, objects, prompts, images, qpos)):
             if noise is not None:
                 msg["noise"] = noise[i].detach().float().cpu().numpy()
             t0 = time.perf_counter()

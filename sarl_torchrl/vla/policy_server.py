@@ -1,8 +1,8 @@
 """The server side of openpi's websocket policy protocol, for any ``infer(observation) -> answer``.
 
 Needs only ``websockets``, ``msgpack`` and numpy (no torch, no TorchRL), so it also runs in another
-environment: ``sarl serve-vla`` serves project VLAs with it, ``scripts/serve_lerobot.py`` a
-LeRobot policy from LeRobot's own install. What a client sees: the metadata dict on connect; one
+environment: ``sarl serve-vla`` serves project VLAs with it, ``python -m
+sarl_torchrl.vla.lerobot_policy`` a LeRobot policy from LeRobot's own install. What a client sees: the metadata dict on connect; one
 binary msgpack answer per binary request; control messages (``"__ctrl__"``) answered by
 ``control``; any failure as a *text* frame holding the traceback, then that connection closes
 (openpi's convention); ``GET /healthz`` -> 200 ``OK``. One request is served at a time
@@ -31,7 +31,7 @@ def _ignore(msg: dict) -> dict:
 
 
 async def serve(metadata: dict, infer: Callable[[dict], dict], control: Callable[[dict], dict] | None = None,
-                stats: dict | None = None, host: str = "127.0.0.1", port: int = 8000, ready=None) -> None:
+                stats: dict | None = None, host: str = "127.0.0.1", port: int = 8000) -> None:
     """Serve until SIGINT/SIGTERM; ``stats`` (if given) gets ``connections`` and ``errors`` counted."""
     from websockets.asyncio.server import serve as ws_serve
     from websockets.exceptions import ConnectionClosed
@@ -77,6 +77,4 @@ async def serve(metadata: dict, infer: Callable[[dict], dict], control: Callable
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, lambda: stop.done() or stop.set_result(None))
     async with ws_serve(handle, host, port, compression=None, max_size=None, process_request=_health_check):
-        if ready is not None:
-            ready()
         await stop

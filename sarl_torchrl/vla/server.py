@@ -20,7 +20,6 @@ digest. One VLA serves every connection, one request at a time. On shutdown (SIG
 from __future__ import annotations
 
 import asyncio
-import threading
 import time
 from pathlib import Path
 
@@ -46,12 +45,12 @@ def metadata_of(vla: VLA) -> dict:
 
 
 class PolicyEndpoint:
-    """One VLA answering openpi requests (``infer``); thread-safe, counts what it serves."""
+    """One VLA answering openpi requests (``infer``, ``control``) and counting what it serves;
+    :func:`~.policy_server.serve` calls them one at a time."""
 
     def __init__(self, vla: VLA):
         self.vla = vla
         self.metadata = metadata_of(vla)
-        self._lock = threading.Lock()
         self.stats = {"requests": 0, "resets": 0, "with_noise": 0, "infer_ms_total": 0.0,
                       "observation_keys": [], "image_shapes": {}}
 
@@ -88,26 +87,24 @@ class PolicyEndpoint:
             if vla.noise_shape is None:
                 raise ValueError(f"{type(vla).__name__} has no initial noise: the request's 'noise' cannot be used")
             noise = torch.from_numpy(self._array(msg, "noise", tuple(vla.noise_shape)).astype(np.float32))[None]
-        with self._lock:
-            t0 = time.perf_counter()
-            with torch.no_grad():
-                chunk = vla.act(state, objects, [prompt], noise=noise, **inputs)
-            ms = (time.perf_counter() - t0) * 1000
-            st = self.stats
-            st["requests"] += 1
-            st["with_noise"] += noise is not None
-            st["infer_ms_total"] += ms
-            st["observation_keys"] = sorted(set(st["observation_keys"]) | set(msg))
-            for c, img in inputs.get("images", {}).items():
-                st["image_shapes"][c] = list(img.shape[1:])
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            chunk = vla.act(state, objects, [prompt], noise=noise, **inputs)
+        ms = (time.perf_counter() - t0) * 1000
+        st = self.stats
+        st["requests"] += 1
+        st["with_noise"] += noise is not None
+        st["infer_ms_total"] += ms
+        st["observation_keys"] = sorted(set(st["observation_keys"]) | set(msg))
+        for c, img in inputs.get("images", {}).items():
+            st["image_shapes"][c] = list(img.shape[1:])
         return {"actions": chunk[0].detach().float().cpu().numpy(), "server_timing": {"infer_ms": ms}}
 
     def control(self, msg: dict) -> dict:
         ctrl = msg.get("__ctrl__")
         if ctrl == "reset":
-            with self._lock:
-                self.vla.reset()
-                self.stats["resets"] += 1
+            self.vla.reset()
+            self.stats["resets"] += 1
             return {"__ack__": "reset"}
         return {"__ack__": "ignored"}
 

@@ -3,7 +3,7 @@
 Prints ratios against a baseline run in the same process (raw ManiSkill ``step``), and writes
 ``benchmarks/results/env_speed.json``. Not a test: numbers depend on the machine.
 
-    .venv/bin/python benchmarks/env_speed.py [--task SARL-PlaceCubeOnPlate-v1] [--steps 400]
+    .venv/bin/python benchmarks/env_speed.py [--task SARL-PlaceCubeOnPlate-v2] [--steps 400]
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from sarl_torchrl.envs.maniskill import ManiSkillEnv
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--task", default="SARL-PlaceCubeOnPlate-v1")
+    ap.add_argument("--task", default="SARL-PlaceCubeOnPlate-v2")
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--frames", type=int, default=40)
     args = ap.parse_args()

@@ -9,7 +9,7 @@ as the recipes build them (``make_sac_modules`` / ``make_semantic_q``, the paper
 weights) trained by plain PyTorch: the ensemble as ``torch.vmap`` over stacked weights, one fused
 Adam, ``torch._foreach_lerp_`` target updates, no TensorDict. Both compute the same step (the
 script checks that their second step's losses agree, i.e. after one optimizer step) on random tensors of the right shapes:
-proprio [256, 8], object rows [256, 4, 12] (SARL-PlaceCubeOnPlate-v1's 4 objects, read from the
+proprio [256, 8], object rows [256, 4, 12] (SARL-PlaceCubeOnPlate-v2's 4 objects, read from the
 task class), DSRL's 7-d noise action, Residual RL's 70-d correction plus the VLA's 70-d proposal
 in its observation, SARL's 32-slot cache with 4-candidate masks.
 

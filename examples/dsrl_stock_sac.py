@@ -1,6 +1,6 @@
 """DSRL with TorchRL's stock SACLoss: steer a flow VLA through its initial noise, in one short script.
 
-    python examples/dsrl_stock_sac.py [--task SARL-PlaceCubeOnPlate-v1] [--episodes 20] [--warmup 5]
+    python examples/dsrl_stock_sac.py [--task SARL-PlaceCubeOnPlate-v2] [--episodes 20] [--warmup 5]
 
 env -> VLATransform (fixed prompt: the task instruction) -> DSRLNoise (the SAC action, in
 [-1, 1]^d, becomes the VLA's initial noise) -> TorchRL Collector -> TensorDictReplayBuffer ->
@@ -31,7 +31,7 @@ KEEP = [("observation", "state"), ("observation", "objects"), "action", ("next",
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--task", default="SARL-PlaceCubeOnPlate-v1")
+    ap.add_argument("--task", default="SARL-PlaceCubeOnPlate-v2")
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--warmup", type=int, default=5, help="episodes of uniform random noise first")
     ap.add_argument("--utd", type=int, default=4, help="gradient steps per new decision")

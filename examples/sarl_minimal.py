@@ -1,6 +1,6 @@
 """SARL from TorchRL parts, in one short script: no recipe, no config system.
 
-    python examples/sarl_minimal.py [--task SARL-PlaceCubeOnPlate-v1] [--episodes 30] [--warmup 10]
+    python examples/sarl_minimal.py [--task SARL-PlaceCubeOnPlate-v2] [--episodes 30] [--warmup 10]
 
 env -> VLATransform (the VLA turns a prompt into base actions) -> SemanticActionSpace (prompt
 cache, the VLM's candidates, the action mask) -> TorchRL Collector (one decision per batch) ->
@@ -45,7 +45,7 @@ def make_env(task: str, seed: int) -> TransformedEnv:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--task", default="SARL-PlaceCubeOnPlate-v1")
+    ap.add_argument("--task", default="SARL-PlaceCubeOnPlate-v2")
     ap.add_argument("--episodes", type=int, default=30)
     ap.add_argument("--warmup", type=int, default=10, help="episodes collected before the first gradient step")
     ap.add_argument("--utd", type=int, default=5, help="gradient steps per new decision")

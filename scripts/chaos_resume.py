@@ -29,7 +29,7 @@ from pathlib import Path
 import torch
 
 PHASES = ("episode", "grad_step", "checkpoint_write", "evaluation")
-COMMON = ["task=SARL-PlaceCubeOnPlate-v1", "seed=3", "train.learning_starts=2", "train.multi_grad_step=2",
+COMMON = ["task=SARL-PlaceCubeOnPlate-v2", "seed=3", "train.learning_starts=2", "train.multi_grad_step=2",
           "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=8", "logger.wandb=false", "threads=1",
           "video.enabled=false", "train.checkpoint_every=2", "eval.eval_every=3", "eval.num_evaluations=2"]
 METHOD_ARGS = {"sarl": ["method=sarl", "vla=skill", "eval.greedy_also=true"], "dsrl": ["method=dsrl", "vla=flow"]}

@@ -11,7 +11,7 @@ torch.set_num_threads(1)
 N = int(sys.argv[1]) if len(sys.argv) > 1 else 20
 seq = ["pick up the green cube", "place it on the red cube", "pick up the blue cube", "place it on the green cube"]
 extra = ["lift up"]
-base = ManiSkillEnv("SARL-StackTower-v1", max_episode_steps=65 * 6)
+base = ManiSkillEnv("SARL-StackTower-v2", max_episode_steps=65 * 6)
 env = TransformedEnv(base, Compose(VLATransform(FlowVLA.load(noise_temperature=0.0), high_level_step=65, policy_chunk_size=5)))
 u = base.unwrapped
 rows = []

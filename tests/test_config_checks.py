@@ -25,7 +25,7 @@ def test_each_rule_refuses_its_bad_example(rule, tmp_path, capsys):
 def test_an_unknown_task_is_one_line(command, tmp_path, capsys):
     assert main([command, "task=SARL-NoSuchTask-v1", f"out={tmp_path}"]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "task=SARL-NoSuchTask-v1" in err and "SARL-PlaceCubeOnPlate-v1" in err
+    assert err.count("\n") == 1 and "task=SARL-NoSuchTask-v1" in err and "SARL-PlaceCubeOnPlate-v2" in err
 
 
 def test_train_needs_one_task_not_all(tmp_path, capsys):

@@ -11,7 +11,7 @@ from sarl_torchrl.transforms.vla import VLATransform
 from sarl_torchrl.vla import SkillVLA
 from sarl_torchrl.vla.base import VLA
 
-TASK = "SARL-PlaceCubeOnPlate-v1"
+TASK = "SARL-PlaceCubeOnPlate-v2"
 
 
 class NoiseEcho(VLA):

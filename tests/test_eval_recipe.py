@@ -5,7 +5,7 @@ import json
 import pytest
 
 from sarl_torchrl.cli import main
-from sarl_torchrl.envs.oracle import PROMPT_ORACLES
+from sarl_torchrl.envs.oracle import PROMPT_ORACLES, oracle_prompts
 from sarl_torchrl.envs.tasks import TASKS
 from sarl_torchrl.vla import grammar as G
 
@@ -13,7 +13,7 @@ REQUIRED = {"command", "task", "method", "seed", "episodes", "evals", "final_suc
 
 
 def test_prompt_oracle_with_skill_vla_solves_place_cube(tmp_path):
-    rc = main(["eval", "method=prompt_oracle", "vla=skill", "task=SARL-PlaceCubeOnPlate-v1", "eval.num_evaluations=2",
+    rc = main(["eval", "method=prompt_oracle", "vla=skill", "task=SARL-PlaceCubeOnPlate-v2", "eval.num_evaluations=2",
                f"out={tmp_path}"])
     assert rc == 0
     s = json.loads((tmp_path / "summary.json").read_text())
@@ -24,7 +24,7 @@ def test_prompt_oracle_with_skill_vla_solves_place_cube(tmp_path):
 
 
 def test_zero_shot_sends_the_instruction(tmp_path):
-    rc = main(["eval", "method=zero_shot", "vla=skill", "task=SARL-StackTower-v1", "eval.num_evaluations=1",
+    rc = main(["eval", "method=zero_shot", "vla=skill", "task=SARL-StackTower-v2", "eval.num_evaluations=1",
                f"out={tmp_path}"])
     assert rc == 0
     s = json.loads((tmp_path / "summary.json").read_text())
@@ -41,14 +41,14 @@ def test_bad_method_is_an_error(tmp_path):
 
 def test_every_task_has_a_prompt_oracle_of_known_atomic_prompts():
     assert set(PROMPT_ORACLES) == set(TASKS)
-    for seq in [PROMPT_ORACLES[t](None) for t in TASKS if "Leftmost" not in t]:
+    for seq in [oracle_prompts(PROMPT_ORACLES[t](None)) for t in TASKS if "Leftmost" not in t]:
         assert all(G.parse(p).mode in ("pick", "place") for p in seq)
 
 
 def test_video_has_one_captioned_frame_per_base_step(tmp_path):
     import cv2
 
-    rc = main(["eval", "method=prompt_oracle", "vla=skill", "task=SARL-PlaceCubeOnPlate-v1", "eval.num_evaluations=1",
+    rc = main(["eval", "method=prompt_oracle", "vla=skill", "task=SARL-PlaceCubeOnPlate-v2", "eval.num_evaluations=1",
                "video.enabled=true", "video.episodes=1", f"out={tmp_path}"])
     assert rc == 0
     s = json.loads((tmp_path / "summary.json").read_text())

@@ -62,7 +62,7 @@ def test_icl_template_renders_the_history():
 def test_prompting_runs_evaluate_in_the_shared_harness(tmp_path):
     for method in ("icl_vlm", "zero_shot"):
         out = tmp_path / method
-        assert main(["train", f"method={method}", "vla=skill", "task=SARL-PlaceCubeOnPlate-v1", "eval.num_evaluations=2",
+        assert main(["train", f"method={method}", "vla=skill", "task=SARL-PlaceCubeOnPlate-v2", "eval.num_evaluations=2",
                      "video.enabled=false", f"out={out}"]) == 0
         s = json.loads((out / "summary.json").read_text())
         assert s["learns"] is False and s["episodes"] == 0 and len(s["evals"]) == 1
@@ -78,7 +78,7 @@ def test_zero_shot_is_one_implementation_on_the_evaluation_layouts(tmp_path):
     table) run the same episodes: same layouts, same VLA sampling, same rows."""
     import csv
 
-    common = ["method=zero_shot", "vla=flow", "task=SARL-PlaceCubeOnPlate-v1", "eval.num_evaluations=3", "video.enabled=false"]
+    common = ["method=zero_shot", "vla=flow", "task=SARL-PlaceCubeOnPlate-v2", "eval.num_evaluations=3", "video.enabled=false"]
     assert main(["train", *common, f"out={tmp_path / 'train'}"]) == 0
     assert main(["eval", *common, f"out={tmp_path / 'eval'}"]) == 0
     rows = [list(csv.DictReader(open(tmp_path / d / "episodes.csv"))) for d in ("train", "eval")]

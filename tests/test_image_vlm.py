@@ -12,8 +12,8 @@ from sarl_torchrl.vlm.base import Scene, Turn
 from sarl_torchrl.vlm.image import Camera, ImageVLM
 from sarl_torchrl.vlm.scripted import SceneVLM
 
-TASKS = ("SARL-RightPlateAndBin-v1", "SARL-HammerToPlateThenGrasp-v1", "SARL-LeftmostCubeToLargestPlate-v1",
-         "SARL-PlaceCubeOnPlate-v1")
+TASKS = ("SARL-RightPlateAndBin-v2", "SARL-HammerToPlateThenGrasp-v2", "SARL-LeftmostCubeToLargestPlate-v2",
+         "SARL-PlaceCubeOnPlate-v2")
 
 
 def _truth(objects):
@@ -35,7 +35,7 @@ def renders():
             env.set_seed(seed)
             td = env.reset()
             shots.append((env.render_image(), td["observation", "objects"].clone(), td["observation", "state"].clone(), env.instruction))
-        if task == "SARL-PlaceCubeOnPlate-v1":
+        if task == "SARL-PlaceCubeOnPlate-v2":
             policy = OraclePolicy(env)
             policy.reset()
             for _ in range(80):
@@ -89,7 +89,7 @@ def test_perceives_colours_shapes_and_left_right_from_pixels(renders):
 
 def test_two_white_plates_are_ordered_left_to_right(renders):
     vlm = ImageVLM(noise=0.0)
-    for image, objects, _, _ in renders["SARL-RightPlateAndBin-v1"][:2]:
+    for image, objects, _, _ in renders["SARL-RightPlateAndBin-v2"][:2]:
         plates = sorted((d for d in vlm.perceive(image).detections if d.shape == "plate"), key=lambda d: d.centroid[0])
         truth = sorted(float(r[1]) for r in objects if O.SHAPES[int(r[O.SHAPE])] == "plate")
         assert len(plates) == 2
@@ -100,7 +100,7 @@ def test_two_white_plates_are_ordered_left_to_right(renders):
 def test_sizes_tell_the_largest_plate(renders):
     vlm = ImageVLM(noise=0.0)
     checked = 0
-    for image, objects, _, _ in renders["SARL-LeftmostCubeToLargestPlate-v1"][:2]:
+    for image, objects, _, _ in renders["SARL-LeftmostCubeToLargestPlate-v2"][:2]:
         plates = [d for d in vlm.perceive(image).detections if d.shape == "plate"]
         rows = [r for r in objects if O.SHAPES[int(r[O.SHAPE])] == "plate"]
         largest = max(rows, key=lambda r: float(r[O.HALF][0]))
@@ -113,7 +113,7 @@ def test_sizes_tell_the_largest_plate(renders):
 
 
 def test_sees_the_cube_in_the_gripper_and_prefers_placing(renders):
-    image, objects, state, instr = renders["SARL-PlaceCubeOnPlate-v1"][2]
+    image, objects, state, instr = renders["SARL-PlaceCubeOnPlate-v2"][2]
     held = G.held_object(state, objects)
     vlm = ImageVLM(noise=0.0)
     seen = vlm.perceive(image)
@@ -122,7 +122,7 @@ def test_sees_the_cube_in_the_gripper_and_prefers_placing(renders):
     assert (d.colour, d.shape) == (O.COLOUR_NAMES[int(objects[held, O.COLOUR])], "cube")
     top = vlm.propose(image, instr, 2)
     assert all(p.startswith(("place", "put")) for p in top), top
-    before = vlm.propose(renders["SARL-PlaceCubeOnPlate-v1"][0][0], instr, 2)
+    before = vlm.propose(renders["SARL-PlaceCubeOnPlate-v2"][0][0], instr, 2)
     assert any(p.startswith("pick") for p in before), before
 
 
@@ -139,7 +139,7 @@ def test_proposals_name_only_visible_objects(renders):
 
 
 def test_select_returns_cache_entries_and_is_deterministic(renders):
-    image, objects, state, instr = renders["SARL-HammerToPlateThenGrasp-v1"][0]
+    image, objects, state, instr = renders["SARL-HammerToPlateThenGrasp-v2"][0]
     cache = ["pick up the gray bar", "place it on the white plate", "grasp the purple ball", "a demo prompt", "lift up"]
     a, b = ImageVLM(noise=0.5, seed=7), ImageVLM(noise=0.5, seed=7)
     for _ in range(10):
@@ -150,7 +150,7 @@ def test_select_returns_cache_entries_and_is_deterministic(renders):
 
 
 def test_never_reads_the_scene(renders):
-    image, objects, state, instr = renders["SARL-RightPlateAndBin-v1"][0]
+    image, objects, state, instr = renders["SARL-RightPlateAndBin-v2"][0]
     wrong = Scene(torch.zeros(1, 12), torch.zeros(8))  # a lie about the scene changes nothing
     a, b = ImageVLM(noise=0.4, seed=1), ImageVLM(noise=0.4, seed=1)
     assert a.propose(image, instr, 6) == b.propose(image, instr, 6, scene=wrong)
@@ -162,7 +162,7 @@ def test_never_reads_the_scene(renders):
 
 
 def test_agrees_with_scene_vlm_on_clear_scenes(renders):
-    image, objects, state, instr = renders["SARL-RightPlateAndBin-v1"][0]
+    image, objects, state, instr = renders["SARL-RightPlateAndBin-v2"][0]
     mine = ImageVLM(noise=0.0).propose(image, instr, 4)
     theirs = SceneVLM(noise=0.0).propose(None, instr, 4, scene=Scene(objects, state))
     assert len(set(mine) & set(theirs)) >= 3, (mine, theirs)
@@ -183,7 +183,7 @@ def test_state_dict_round_trip_and_fork(renders):
 
 
 def test_icl_next_prompt_reads_motion_from_images(renders):
-    shots = renders["SARL-PlaceCubeOnPlate-v1"]
+    shots = renders["SARL-PlaceCubeOnPlate-v2"]
     image, _, _, instr = shots[0]
     vlm = ImageVLM(noise=0.0)
     first = vlm.next_prompt(image, instr, [])

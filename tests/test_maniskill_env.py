@@ -29,7 +29,7 @@ def test_check_env_specs_every_task(task):
 
 
 def test_seeding_reproduces_episodes_and_differs_across_seeds():
-    env = ManiSkillEnv("SARL-StackTower-v1")
+    env = ManiSkillEnv("SARL-StackTower-v2")
     try:
         def first_two(seed):
             env.set_seed(seed)
@@ -49,7 +49,7 @@ def test_seeding_reproduces_episodes_and_differs_across_seeds():
 
 
 def test_time_limit_truncates_and_rollout_stops():
-    env = ManiSkillEnv("SARL-PlaceCubeOnPlate-v1", max_episode_steps=5)
+    env = ManiSkillEnv("SARL-PlaceCubeOnPlate-v2", max_episode_steps=5)
     try:
         r = env.rollout(50, break_when_any_done=True)
         assert r.shape == (5,)
@@ -64,14 +64,14 @@ def test_time_limit_truncates_and_rollout_stops():
 
 def test_cpu_backend_refuses_batched_sim():
     with pytest.raises(ValueError, match="ParallelEnv"):
-        ManiSkillEnv("SARL-PlaceCubeOnPlate-v1", num_envs=2, sim_backend="cpu")
+        ManiSkillEnv("SARL-PlaceCubeOnPlate-v2", num_envs=2, sim_backend="cpu")
 
 
 def test_bad_arguments_are_rejected():
     with pytest.raises(ValueError, match="image"):
-        ManiSkillEnv("SARL-PlaceCubeOnPlate-v1", image="sometimes")
+        ManiSkillEnv("SARL-PlaceCubeOnPlate-v2", image="sometimes")
     with pytest.raises(ValueError, match="camera"):
-        ManiSkillEnv("SARL-PlaceCubeOnPlate-v1", image="step", camera="no_such_camera")
+        ManiSkillEnv("SARL-PlaceCubeOnPlate-v2", image="step", camera="no_such_camera")
 
 
 def test_any_maniskill_env_id_works():
@@ -89,7 +89,7 @@ def test_any_maniskill_env_id_works():
 
 @pytest.mark.render
 def test_renders_a_real_image_on_every_step_and_on_demand():
-    env = ManiSkillEnv("SARL-PlaceCubeOnPlate-v1", image="step", image_size=64)
+    env = ManiSkillEnv("SARL-PlaceCubeOnPlate-v2", image="step", image_size=64)
     try:
         check_env_specs(env, seed=0)
         img = env.reset()["observation", "image"]
@@ -104,7 +104,7 @@ def test_renders_a_real_image_on_every_step_and_on_demand():
         assert (moved.int() - img.int()).abs().sum() > 0
     finally:
         env.close()
-    lazy = ManiSkillEnv("SARL-PlaceCubeOnPlate-v1", image="on_demand")
+    lazy = ManiSkillEnv("SARL-PlaceCubeOnPlate-v2", image="on_demand")
     try:
         assert ("observation", "image") not in lazy.observation_spec.keys(True)
         lazy.reset()
@@ -118,7 +118,7 @@ def test_renders_a_real_image_on_every_step_and_on_demand():
 def _make_env():
     from sarl_torchrl.envs.maniskill import ManiSkillEnv
 
-    return ManiSkillEnv("SARL-PlaceCubeOnPlate-v1")
+    return ManiSkillEnv("SARL-PlaceCubeOnPlate-v2")
 
 
 @pytest.mark.slow

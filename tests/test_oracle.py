@@ -15,7 +15,7 @@ def test_every_task_has_an_oracle_plan():
 
 def test_cli_oracle_writes_summary_and_episodes(tmp_path):
     out = tmp_path / "run"
-    rc = main(["oracle", "task=SARL-PlaceCubeOnPlate-v1", "eval.num_evaluations=2", "seed=1", f"out={out}"])
+    rc = main(["oracle", "task=SARL-PlaceCubeOnPlate-v2", "eval.num_evaluations=2", "seed=1", f"out={out}"])
     assert rc == 0
     s = json.loads((out / "summary.json").read_text())
     for key in ("command", "task", "method", "seed", "episodes", "evals", "final_success_rate"):
@@ -33,7 +33,7 @@ def test_cli_oracle_video(tmp_path):
     import cv2
 
     out = tmp_path / "vid"
-    assert main(["oracle", "task=SARL-PlaceCubeOnPlate-v1", "eval.num_evaluations=1", "video.enabled=true", f"out={out}"]) == 0
+    assert main(["oracle", "task=SARL-PlaceCubeOnPlate-v2", "eval.num_evaluations=1", "video.enabled=true", f"out={out}"]) == 0
     cap = cv2.VideoCapture(str(out / "video.mp4"))
     ok, frame = cap.read()
     assert ok and frame.shape[0] == 384 and frame.std() > 10
@@ -47,7 +47,7 @@ def test_the_collector_restarts_the_plan_at_each_scheduled_episode():
     from sarl_torchrl.envs.oracle import OraclePolicy
     from sarl_torchrl.episodes import EpisodeCollector
 
-    task, base_seed, n = "SARL-PlaceCubeOnPlate-v1", 123, 2
+    task, base_seed, n = "SARL-PlaceCubeOnPlate-v2", 123, 2
     env = ManiSkillEnv(task)
     policy = OraclePolicy(env)
     stream = EpisodeCollector(TransformedEnv(env, RewardSum()), policy, base_seed=base_seed)

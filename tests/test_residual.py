@@ -10,7 +10,7 @@ from sarl_torchrl.transforms.residual import ResidualAction
 from sarl_torchrl.transforms.vla import VLATransform
 from sarl_torchrl.vla.base import CHUNK_KEY, VLA
 
-TASK = "SARL-PlaceCubeOnPlate-v1"
+TASK = "SARL-PlaceCubeOnPlate-v2"
 
 
 class Fixed(VLA):

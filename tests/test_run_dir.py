@@ -16,7 +16,7 @@ from sarl_torchrl.cli import load_config, main
 from sarl_torchrl.utils.run_dir import (RunDirError, RunLock, load_state, manifest_diff, open_run,
                                         save_state)
 
-TINY = ["vla=skill", "task=SARL-PlaceCubeOnPlate-v1", "train.learning_starts=1", "train.multi_grad_step=2",
+TINY = ["vla=skill", "task=SARL-PlaceCubeOnPlate-v2", "train.learning_starts=1", "train.multi_grad_step=2",
         "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=8", "logger.wandb=false", "threads=1",
         "video.enabled=false", "train.num_episodes=2", "eval.eval_every=2", "eval.num_evaluations=1"]
 
@@ -56,7 +56,7 @@ def test_resume_with_another_vla_checkpoint_is_refused(tmp_path):
     other = tmp_path / "other.safetensors"
     other.write_bytes(Path(DEFAULT_CHECKPOINT).read_bytes() + b"\0")
     out = tmp_path / "run"
-    base = ["task=SARL-PlaceCubeOnPlate-v1", f"out={out}"]
+    base = ["task=SARL-PlaceCubeOnPlate-v2", f"out={out}"]
     open_run(out, load_config("train", base), "train", resume=False)
     open_run(out, load_config("train", [*base, "resume=true"]), "train", resume=True)  # same: fine
     with pytest.raises(RunDirError, match=r"vla_checkpoint: run has \"[0-9a-f]{64}\", now \"[0-9a-f]{64}\""):
@@ -176,7 +176,7 @@ def test_a_killed_run_resumes_the_same_wandb_run_and_csv_rows(tmp_path):
 def test_eval_and_oracle_never_overwrite_a_result(tmp_path, capsys):
     for command, extra in (("eval", ["vla=skill", "method=zero_shot"]), ("oracle", [])):
         out = tmp_path / command
-        args = [command, *extra, "task=SARL-PlaceCubeOnPlate-v1", "eval.num_evaluations=1", f"out={out}"]
+        args = [command, *extra, "task=SARL-PlaceCubeOnPlate-v2", "eval.num_evaluations=1", f"out={out}"]
         assert main(args) == 0
         first = (out / "summary.json").read_bytes()
         assert main(args) == 2

@@ -10,7 +10,7 @@ import pytest
 
 from sarl_torchrl.cli import main
 
-TINY = ["vla=skill", "task=SARL-PlaceCubeOnPlate-v1", "train.learning_starts=2", "train.multi_grad_step=2",
+TINY = ["vla=skill", "task=SARL-PlaceCubeOnPlate-v2", "train.learning_starts=2", "train.multi_grad_step=2",
         "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=8", "logger.wandb=false", "threads=1"]
 
 

@@ -150,7 +150,7 @@ def test_dsrl_over_the_socket_equals_in_process(flow_server, tmp_path):
     for row: DSRL steers the served VLA through the noise extension. (SARL's 100-episode run both
     ways is in docs/results/openpi_vla/; this keeps the suite short.)"""
     port, _ = flow_server
-    common = ["method=dsrl", "task=SARL-PlaceCubeOnPlate-v1", "train.num_episodes=2", "train.learning_starts=1",
+    common = ["method=dsrl", "task=SARL-PlaceCubeOnPlate-v2", "train.num_episodes=2", "train.learning_starts=1",
               "eval.eval_every=2", "eval.num_evaluations=1", "logger.wandb=false", "video.enabled=false", "seed=0",
               "train.multi_grad_step=1", "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=4", "threads=1"]
     local = _train([*common, "vla=flow", f"out={tmp_path / 'local'}"])

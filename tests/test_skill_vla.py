@@ -19,7 +19,7 @@ def run_prompt(env, vla, prompt, steps):
 
 @pytest.fixture(scope="module")
 def env():
-    e = ManiSkillEnv("SARL-PlaceCubeOnPlate-v1")
+    e = ManiSkillEnv("SARL-PlaceCubeOnPlate-v2")
     yield e
     e.close()
 

@@ -63,7 +63,7 @@ def run(env, td, skill, max_steps=250):
 
 @pytest.fixture()
 def env():
-    e = ManiSkillEnv("SARL-PlaceCubeOnPlate-v1", max_episode_steps=1000)
+    e = ManiSkillEnv("SARL-PlaceCubeOnPlate-v2", max_episode_steps=1000)
     e.set_seed(3)
     yield e
     e.close()

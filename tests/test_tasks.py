@@ -48,7 +48,7 @@ def test_layouts_are_collision_free_and_on_the_table(task):
 
 
 def test_object_features_rows():
-    u = _make("SARL-HammerToPlateThenGrasp-v1")
+    u = _make("SARL-HammerToPlateThenGrasp-v2")
     try:
         u.reset(seed=0)
         f = u.object_features()[0]
@@ -62,14 +62,14 @@ def test_object_features_rows():
 
 
 def test_spatial_referents():
-    u = _make("SARL-RightPlateAndBin-v1")
+    u = _make("SARL-RightPlateAndBin-v2")
     try:
         for seed in range(5):
             u.reset(seed=seed)
             assert u.pos("right_plate")[0, 1] > u.pos("left_plate")[0, 1]  # image right is +y
     finally:
         u.close()
-    u = _make("SARL-LeftmostCubeToLargestPlate-v1")
+    u = _make("SARL-LeftmostCubeToLargestPlate-v2")
     try:
         seen = set()
         for seed in range(8):
@@ -98,7 +98,7 @@ def _settle(u, steps=15):
 
 
 def test_success_when_cube_placed_on_plate_and_sparse_reward():
-    u = _make("SARL-PlaceCubeOnPlate-v1")
+    u = _make("SARL-PlaceCubeOnPlate-v2")
     try:
         u.reset(seed=0)
         p = u.pos("green_plate")[0]
@@ -116,7 +116,7 @@ def test_success_when_cube_placed_on_plate_and_sparse_reward():
 
 
 def test_stage_progress_reward_counts_stages():
-    u = _make("SARL-BothCubesInBin-v1", reward_mode="dense")
+    u = _make("SARL-BothCubesInBin-v2", reward_mode="dense")
     try:
         u.reset(seed=0)
         b = u.pos("bin")[0]
@@ -133,7 +133,7 @@ def test_stage_progress_reward_counts_stages():
         assert not info["success"].item()
     finally:
         u.close()
-    env = ManiSkillEnv("SARL-BothCubesInBin-v1", reward_mode="normalized_dense")
+    env = ManiSkillEnv("SARL-BothCubesInBin-v2", reward_mode="normalized_dense")
     try:
         r = env.rollout(2)
         assert (r["next", "reward"] >= 0).all() and (r["next", "reward"] <= 1).all()
@@ -142,7 +142,7 @@ def test_stage_progress_reward_counts_stages():
 
 
 def test_tower_needs_the_right_order():
-    u = _make("SARL-StackTower-v1")
+    u = _make("SARL-StackTower-v2")
     try:
         u.reset(seed=0)
         r = u.pos("red_cube")[0]
@@ -161,7 +161,7 @@ def test_tower_needs_the_right_order():
 
 
 def test_hammer_task_needs_the_ball_lifted_after_the_hammer():
-    u = _make("SARL-HammerToPlateThenGrasp-v1")
+    u = _make("SARL-HammerToPlateThenGrasp-v2")
     try:
         u.reset(seed=0)
         p = u.pos("white_plate")[0]
@@ -169,5 +169,61 @@ def test_hammer_task_needs_the_ball_lifted_after_the_hammer():
         _, _, _, _, info = _settle(u)
         assert info["hammer_on_plate"].item()
         assert not info["ball_grasped"].item() and not info["success"].item()
+    finally:
+        u.close()
+
+
+def test_static_reads_displacement_over_the_last_steps_not_solver_velocity():
+    """v2's static check: a resting object is static whatever velocity the solver reports; one
+    that moved more than STATIC_DISPLACEMENT in the last STATIC_WINDOW control steps is not."""
+    from sarl_torchrl.envs.tasks.base import STATIC_DISPLACEMENT, STATIC_WINDOW
+
+    u = _make("SARL-PlaceCubeOnPlate-v2")
+    try:
+        u.reset(seed=0)
+        _settle(u, STATIC_WINDOW + 2)
+        assert u.is_static("red_cube").item()
+        # The solver's reported velocity plays no part (v1 read it, and stacked cubes jitter).
+        u.actors["red_cube"].set_linear_velocity(torch.tensor([[0.05, 0.0, 0.0]]))
+        assert u.is_static("red_cube").item()
+        # Moved 1 cm (a slide): not static until STATIC_WINDOW steps have passed without motion.
+        p = u.pos("red_cube")[0]
+        _settle(u, 1)
+        _teleport(u, "red_cube", [float(p[0]) + 0.01, float(p[1]), float(p[2])])
+        _settle(u, 1)
+        assert not u.is_static("red_cube").item()
+        _settle(u, STATIC_WINDOW - 2)
+        assert not u.is_static("red_cube").item()
+        _settle(u, 2)
+        assert u.is_static("red_cube").item()
+        # A drift below the threshold (what a settled tower does) stays static.
+        p = u.pos("red_cube")[0]
+        _teleport(u, "red_cube", [float(p[0]) + STATIC_DISPLACEMENT / 4, float(p[1]), float(p[2])])
+        _settle(u, 1)
+        assert u.is_static("red_cube").item()
+        # After a reset the history is the new layout's, not the last episode's.
+        u.reset(seed=1)
+        assert u.is_static("red_cube").item()
+    finally:
+        u.close()
+
+
+def test_a_cube_resting_on_a_cube_in_the_bin_is_in_the_bin():
+    """v2: the walls are lower than a cube, so a second cube put in lands on the first; it is in."""
+    u = _make("SARL-BothCubesInBin-v2")
+    try:
+        u.reset(seed=0)
+        b = u.pos("bin")[0]
+        _teleport(u, "red_cube", [float(b[0]), float(b[1]), 0.03])
+        _settle(u, 10)
+        _teleport(u, "yellow_cube", [float(b[0]), float(b[1]), float(u.pos("red_cube")[0, 2]) + 0.041])
+        _, _, _, _, info = _settle(u, 10)
+        assert float(u.pos("yellow_cube")[0, 2]) > 0.05  # on the red cube, above the walls' top
+        assert info["red_cube_in_bin"].item() and info["yellow_cube_in_bin"].item() and info["success"].item()
+        # The same stack outside the bin is not in it.
+        _teleport(u, "red_cube", [float(b[0]) + 0.2, float(b[1]), 0.02])
+        _teleport(u, "yellow_cube", [float(b[0]) + 0.2, float(b[1]), 0.061])
+        _, _, _, _, info = _settle(u, 10)
+        assert not info["red_cube_in_bin"].item() and not info["yellow_cube_in_bin"].item()
     finally:
         u.close()

@@ -10,7 +10,7 @@ from sarl_torchrl.transforms import ResetHomeController, VLATransform, is_reset_
 from sarl_torchrl.vla import SkillVLA
 from sarl_torchrl.vla.base import VLA
 
-TASK = "SARL-PlaceCubeOnPlate-v1"
+TASK = "SARL-PlaceCubeOnPlate-v2"
 
 
 class RecordingVLA(VLA):

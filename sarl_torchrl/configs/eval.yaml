@@ -7,7 +7,7 @@ defaults:
   - _self_
   - method: zero_shot
 command: eval
-task: SARL-PlaceCubeOnPlate-v1   # an env id, or "all"
+task: SARL-PlaceCubeOnPlate-v2   # an env id, or "all"
 seed: 0
 out: outputs/eval
 threads: 1                # torch intra-op threads (the VLA's networks are small)

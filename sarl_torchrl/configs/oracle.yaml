@@ -1,7 +1,7 @@
 # sarl oracle: run a SARL-Bench task's scripted oracle plan (proves the task is solvable).
 command: oracle
 method: oracle
-task: SARL-PlaceCubeOnPlate-v1   # an env id, or "all" for every SARL-Bench task
+task: SARL-PlaceCubeOnPlate-v2   # an env id, or "all" for every SARL-Bench task
 seed: 0
 out: outputs/oracle
 env:

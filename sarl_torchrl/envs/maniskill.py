@@ -67,7 +67,7 @@ class ManiSkillEnv(EnvBase):
     """TorchRL env over a ManiSkill3 task.
 
     Args:
-        env_id: a registered ManiSkill env id (``"SARL-PlaceCubeOnPlate-v1"``, ``"PickCube-v1"``...).
+        env_id: a registered ManiSkill env id (``"SARL-PlaceCubeOnPlate-v2"``, ``"PickCube-v1"``...).
         num_envs: parallel sims in one process (GPU backend only; the CPU sim allows 1).
         sim_backend: ``"cpu"``, ``"gpu"`` or ``"auto"`` (ManiSkill's choice).
         control_mode: ManiSkill controller; SARL-Bench uses ``"pd_ee_delta_pose"``.

@@ -10,6 +10,7 @@ plan on its class (``oracle_plan(self) -> list[Skill]``, see :func:`~sarl_torchr
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable
 
 import torch
@@ -39,13 +40,13 @@ def _leftmost_plan(u) -> list[S.Skill]:
 
 
 ORACLE_PLANS: dict[str, PlanFn] = {
-    "SARL-PlaceCubeOnPlate-v1": lambda u: _pick_place(u, "red_cube", "green_plate"),
-    "SARL-HammerToPlateThenGrasp-v1": lambda u: _pick_place(u, "hammer", "white_plate")
+    "SARL-PlaceCubeOnPlate-v2": lambda u: _pick_place(u, "red_cube", "green_plate"),
+    "SARL-HammerToPlateThenGrasp-v2": lambda u: _pick_place(u, "hammer", "white_plate")
     + [S.Pick(_ix(u, "purple_ball"), lift=0.08)],
-    "SARL-RightPlateAndBin-v1": lambda u: _pick_place(u, "red_cube", "right_plate") + _pick_place(u, "blue_cube", "bin"),
-    "SARL-LeftmostCubeToLargestPlate-v1": _leftmost_plan,
-    "SARL-StackTower-v1": lambda u: _pick_place(u, "green_cube", "red_cube") + _pick_place(u, "blue_cube", "green_cube"),
-    "SARL-BothCubesInBin-v1": lambda u: _pick_place(u, "red_cube", "bin") + _pick_place(u, "yellow_cube", "bin"),
+    "SARL-RightPlateAndBin-v2": lambda u: _pick_place(u, "red_cube", "right_plate") + _pick_place(u, "blue_cube", "bin"),
+    "SARL-LeftmostCubeToLargestPlate-v2": _leftmost_plan,
+    "SARL-StackTower-v2": lambda u: _pick_place(u, "green_cube", "red_cube") + _pick_place(u, "blue_cube", "green_cube"),
+    "SARL-BothCubesInBin-v2": lambda u: _pick_place(u, "red_cube", "bin") + _pick_place(u, "yellow_cube", "bin"),
 }
 
 
@@ -135,21 +136,70 @@ class OraclePolicy(TensorDictModuleBase):
 
 
 # ----------------------------------------------------------------------------- prompt oracles
-def _leftmost_prompts(u) -> list[str]:
+@dataclass(frozen=True)
+class PromptStep:
+    """One prompt of a closed-loop prompt oracle, and when it is done (``done(unwrapped_env) -> bool``).
+
+    At each decision the oracle sends the first step of its list that is not done, so a failed pick
+    or place is tried again (SARL-Bench v2's horizons leave room for one retried pick-and-place);
+    when every step is done the last prompt repeats. A list of plain strings is an open-loop
+    sequence instead: decision ``t`` sends prompt ``t``.
+    """
+
+    prompt: str
+    done: Callable[[object], bool]
+
+
+def _flag(u, stage: str) -> bool:
+    return bool(u.evaluate()[stage].reshape(-1)[0])
+
+
+def pick_and_place(obj: str | Callable[[object], str], pick: str, place: str, placed: str) -> list[PromptStep]:
+    """``pick`` until ``obj`` is held (or already placed), then ``place`` until stage flag ``placed`` holds."""
+    name = obj if callable(obj) else (lambda u: obj)
+    return [PromptStep(pick, lambda u: _flag(u, placed) or bool(u.is_grasped(name(u)).reshape(-1)[0])),
+            PromptStep(place, lambda u: _flag(u, placed))]
+
+
+def next_prompt(steps: list, u, t: int) -> str:
+    """The prompt an oracle (open-loop strings or closed-loop :class:`PromptStep` s) sends at decision ``t``."""
+    if all(isinstance(x, str) for x in steps):
+        return steps[min(t, len(steps) - 1)]
+    if not all(isinstance(x, PromptStep) for x in steps):
+        raise TypeError("a prompt oracle returns prompts (str) or PromptSteps, not a mix")
+    return next((x.prompt for x in steps if not x.done(u)), steps[-1].prompt)
+
+
+def oracle_prompts(steps: list) -> list[str]:
+    """The prompts of an oracle, in order (for display and checks)."""
+    return [x if isinstance(x, str) else x.prompt for x in steps]
+
+
+def _leftmost_prompts(u) -> list[PromptStep]:
     from .tasks.leftmost_to_largest import CUBES
 
     colour = CUBES[int(u.target_cube[0])].split("_")[0]
-    return [f"pick up the {colour} cube", "place it on the large plate"]
+    # "big", not "large": FlowVLA v4 puts the cube on the medium plate for "large" on 11 of the
+    # first 50 evaluation layouts, for "big" on 4 (scripts/leftmost_failures.py).
+    return pick_and_place(f"{colour}_cube", f"pick up the {colour} cube", "place it on the big plate", "target_cube_on_largest_plate")
 
 
-#: Per task, the sequence of *atomic* prompts (ones the VLAs were taught) that solves it, one
-#: decision each. Like ``ORACLE_PLANS`` it may read the episode's referents (which cube was
-#: leftmost); it measures whether SARL's search space holds a solution, not what a VLM knows.
-PROMPT_ORACLES: dict[str, Callable[[object], list[str]]] = {
-    "SARL-PlaceCubeOnPlate-v1": lambda u: ["pick up the red cube", "place it on the green plate"],
-    "SARL-HammerToPlateThenGrasp-v1": lambda u: ["pick up the gray bar", "place it on the white plate", "pick up the purple ball"],
-    "SARL-RightPlateAndBin-v1": lambda u: ["pick up the red cube", "place it on the right plate", "pick up the blue cube", "put it in the bin"],
-    "SARL-LeftmostCubeToLargestPlate-v1": _leftmost_prompts,
-    "SARL-StackTower-v1": lambda u: ["pick up the green cube", "place it on the red cube", "pick up the blue cube", "place it on the green cube"],
-    "SARL-BothCubesInBin-v1": lambda u: ["pick up the red cube", "put it in the bin", "pick up the yellow cube", "put it in the bin"],
+#: Per task, the *atomic* prompts (ones the VLAs were taught) that solve it, one decision each,
+#: closed-loop (:class:`PromptStep`: a failed pick or place is retried). Like ``ORACLE_PLANS`` it
+#: may read the simulator (which cube was leftmost, what is grasped, the stage flags); it
+#: measures whether SARL's search space holds a solution, not what a VLM knows.
+PROMPT_ORACLES: dict[str, Callable[[object], list]] = {
+    "SARL-PlaceCubeOnPlate-v2": lambda u: pick_and_place("red_cube", "pick up the red cube", "place it on the green plate",
+                                                         "red_cube_on_green_plate"),
+    "SARL-HammerToPlateThenGrasp-v2": lambda u: pick_and_place("hammer", "pick up the gray bar", "place it on the white plate",
+                                                               "hammer_on_plate")
+    + [PromptStep("pick up the purple ball", lambda u: _flag(u, "ball_grasped"))],
+    "SARL-RightPlateAndBin-v2": lambda u: pick_and_place("red_cube", "pick up the red cube", "place it on the right plate",
+                                                         "red_cube_on_right_plate")
+    + pick_and_place("blue_cube", "pick up the blue cube", "put it in the bin", "blue_cube_in_bin"),
+    "SARL-LeftmostCubeToLargestPlate-v2": _leftmost_prompts,
+    "SARL-StackTower-v2": lambda u: pick_and_place("green_cube", "pick up the green cube", "place it on the red cube", "green_on_red")
+    + pick_and_place("blue_cube", "pick up the blue cube", "place it on the green cube", "blue_on_green"),
+    "SARL-BothCubesInBin-v2": lambda u: pick_and_place("red_cube", "pick up the red cube", "put it in the bin", "red_cube_in_bin")
+    + pick_and_place("yellow_cube", "pick up the yellow cube", "put it in the bin", "yellow_cube_in_bin"),
 }

@@ -36,12 +36,12 @@ LABELS = {"sarl": "SARL", "dsrl": "DSRL", "residual": "Residual RL", "icl_vlm": 
 COLOURS = {"sarl": "C0", "dsrl": "C1", "residual": "C2", "icl_vlm": "C3", "zero_shot": "0.4"}
 #: What each SARL-Bench task tests (DESIGN.md section 4); the must-show margin is over multi-stage ones.
 TASK_KIND = {
-    "SARL-PlaceCubeOnPlate-v1": "single-stage",
-    "SARL-HammerToPlateThenGrasp-v1": "multi-stage (unknown noun)",
-    "SARL-RightPlateAndBin-v1": "multi-stage",
-    "SARL-LeftmostCubeToLargestPlate-v1": "referring expression",
-    "SARL-StackTower-v1": "multi-stage",
-    "SARL-BothCubesInBin-v1": "multi-stage",
+    "SARL-PlaceCubeOnPlate-v2": "single-stage",
+    "SARL-HammerToPlateThenGrasp-v2": "multi-stage (unknown noun)",
+    "SARL-RightPlateAndBin-v2": "multi-stage",
+    "SARL-LeftmostCubeToLargestPlate-v2": "referring expression",
+    "SARL-StackTower-v2": "multi-stage",
+    "SARL-BothCubesInBin-v2": "multi-stage",
 }
 
 

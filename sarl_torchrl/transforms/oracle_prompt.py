@@ -2,9 +2,10 @@
 
 The prompt oracle (``envs/oracle.py``) reads the episode's referents from the simulator (which
 cube is leftmost at reset...), so it must run where the simulator is: in the env worker. This
-transform computes the sequence at each reset and writes, at reset and after every decision,
-the sequence's prompt for the decision about to be taken (the last one repeats) at
-``"oracle_prompt"`` (``NonTensor``). The learner's process then reads it from the tensordict:
+transform builds the oracle at each reset and writes, at reset and after every decision, the
+prompt it sends at the decision about to be taken at ``"oracle_prompt"`` (``NonTensor``): an
+open-loop sequence's next prompt (the last repeats), or a closed-loop oracle's first step not yet
+done in the current state (:class:`~sarl_torchrl.envs.oracle.PromptStep`). The learner's process then reads it from the tensordict:
 ``method=prompt_oracle`` sends it, SARL's candidate diagnostic checks whether the VLM offered it.
 """
 
@@ -16,13 +17,14 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, NonTensor
 from torchrl.envs.transforms import Transform
 
+from ..envs.oracle import next_prompt
 from .vla import base_env_of
 
 ORACLE_PROMPT_KEY = "oracle_prompt"
 
 
 class OraclePrompt(Transform):
-    """See the module docstring. ``sequence_of(unwrapped_env) -> list[str]`` is the task's oracle."""
+    """See the module docstring. ``sequence_of(unwrapped_env) -> list[str | PromptStep]`` is the task's oracle."""
 
     def __init__(self, sequence_of: Callable[[object], list[str]], out_key: str = ORACLE_PROMPT_KEY):
         super().__init__(in_keys=[], out_keys=[out_key])
@@ -31,7 +33,7 @@ class OraclePrompt(Transform):
         self._t = 0
 
     def _write(self, td: TensorDictBase) -> TensorDictBase:
-        td.set_non_tensor(self.out_key, self._sequence[min(self._t, len(self._sequence) - 1)])
+        td.set_non_tensor(self.out_key, next_prompt(self._sequence, base_env_of(self).unwrapped, self._t))
         return td
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:

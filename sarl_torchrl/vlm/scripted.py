@@ -195,7 +195,10 @@ class SceneVLM(VLM):
                     if max(sizes) > 1.2 * min(sizes):
                         add(_place(f"largest {noun}"), base + bonus("largest") + bonus("large"), role)
                         add(_place(f"smallest {noun}"), base + bonus("smallest") + bonus("small"), role)
+                        # Its paraphrases: which one a VLA follows is for RL to find out (FlowVLA
+                        # places on the medium plate for "large" 22% of the time, for "big" 8%).
                         add(_place(f"large {noun}"), base + 0.5 * bonus("largest"), role)
+                        add(_place(f"big {noun}"), base + 0.5 * bonus("largest"), role)
         if self.primitives:
             for p in PRIMITIVES:
                 add(p, -0.2, "primitive")

@@ -1,6 +1,6 @@
 """SARL-Bench: multi-stage language tasks for ManiSkill3, built from primitives only.
 
-Importing this package registers the tasks with ManiSkill (``gym.make("SARL-...-v1")``).
+Importing this package registers the tasks with ManiSkill (``gym.make("SARL-...-v2")``).
 ``TASKS`` maps each env id to its class; ``PRETRAIN_SCENES`` are the VLA's pretraining scenes
 (not benchmark tasks).
 """
@@ -15,12 +15,12 @@ from .pretrain_scenes import PRETRAIN_SCENES
 from .stack_tower import StackTowerEnv
 
 TASKS: dict[str, type[SARLBenchEnv]] = {
-    "SARL-PlaceCubeOnPlate-v1": PlaceCubeOnPlateEnv,
-    "SARL-HammerToPlateThenGrasp-v1": HammerToPlateThenGraspEnv,
-    "SARL-RightPlateAndBin-v1": RightPlateAndBinEnv,
-    "SARL-LeftmostCubeToLargestPlate-v1": LeftmostCubeToLargestPlateEnv,
-    "SARL-StackTower-v1": StackTowerEnv,
-    "SARL-BothCubesInBin-v1": BothCubesInBinEnv,
+    "SARL-PlaceCubeOnPlate-v2": PlaceCubeOnPlateEnv,
+    "SARL-HammerToPlateThenGrasp-v2": HammerToPlateThenGraspEnv,
+    "SARL-RightPlateAndBin-v2": RightPlateAndBinEnv,
+    "SARL-LeftmostCubeToLargestPlate-v2": LeftmostCubeToLargestPlateEnv,
+    "SARL-StackTower-v2": StackTowerEnv,
+    "SARL-BothCubesInBin-v2": BothCubesInBinEnv,
 }
 
 __all__ = ["SARLBenchEnv", "TASKS", "PRETRAIN_SCENES", *[c.__name__ for c in TASKS.values()]]

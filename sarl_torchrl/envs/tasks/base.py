@@ -37,6 +37,13 @@ DEFAULT_REGION = ((-0.17, -0.25), (0.15, 0.25))
 LAYOUT_GAP = 0.02
 #: Pose of the "global" scene camera (and of the video camera, at a higher resolution).
 GLOBAL_CAMERA_POSE = sapien_utils.look_at(eye=[0.45, 0.0, 0.7], target=[-0.05, 0.0, 0.0])
+#: "Static" (SARL-Bench v2): over the last STATIC_WINDOW control steps (0.25 s at 20 Hz) the object
+#: moved less than STATIC_DISPLACEMENT metres and turned less than STATIC_ROTATION radians. v1 read
+#: the solver's reported velocity instead, and the CPU solver reports 3-4 cm/s for a cube resting
+#: on a cube that moves 0.3 mm in 65 steps (docs/results/sarl_ceiling/): standing towers failed.
+STATIC_WINDOW = 5
+STATIC_DISPLACEMENT = 2e-3
+STATIC_ROTATION = 0.05
 
 
 def yaw_to_quat(yaw: torch.Tensor) -> torch.Tensor:
@@ -115,6 +122,8 @@ class SARLBenchEnv(BaseEnv):
         for spec in self.OBJECTS:
             rows.append([*spec.half_size, spec.colour_id, spec.shape_id])
         self._static_features = torch.tensor(rows, dtype=torch.float32, device=self.device)
+        # Object poses after each of the last STATIC_WINDOW control steps and now, per env: [B, n, W+1, 7].
+        self._pose_history = torch.zeros(self.num_envs, len(self.OBJECTS), STATIC_WINDOW + 1, 7, device=self.device)
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
@@ -131,6 +140,16 @@ class SARLBenchEnv(BaseEnv):
                     yaw = torch.zeros(b)
                 self.actors[spec.name].set_pose(Pose.create_from_pq(p=p, q=yaw_to_quat(yaw)))
             self._after_layout(env_idx)
+        self._pose_history[env_idx] = self._object_poses()[env_idx, :, None].expand(-1, -1, STATIC_WINDOW + 1, -1)
+
+    def _step_action(self, action):
+        action = super()._step_action(action)
+        # After the (GPU) fetch, so the history holds the poses evaluate() sees.
+        self._pose_history = torch.cat([self._pose_history[:, :, 1:], self._object_poses()[:, :, None]], dim=2)
+        return action
+
+    def _object_poses(self) -> torch.Tensor:
+        return torch.stack([self.actors[n].pose.raw_pose for n in self.object_names], dim=1)
 
     def _after_layout(self, env_idx: torch.Tensor) -> None:
         """Hook for tasks whose referents depend on the layout (e.g. "the leftmost cube")."""
@@ -179,7 +198,7 @@ class SARLBenchEnv(BaseEnv):
     # ------------------------------------------------------------- state
     def object_features(self) -> torch.Tensor:
         """Object-centric privileged state ``[B, n_objects, 12]`` (see :mod:`.objects`)."""
-        poses = torch.stack([self.actors[n].pose.raw_pose for n in self.object_names], dim=1)
+        poses = self._object_poses()
         static = self._static_features.expand(poses.shape[0], -1, -1)
         return torch.cat([poses, static], dim=-1)
 
@@ -198,12 +217,27 @@ class SARLBenchEnv(BaseEnv):
         return (dxy <= xy_tol) & ((po[:, 2] - z_goal).abs() <= z_tol)
 
     def is_in_bin(self, obj: str, bin_name: str):
-        """``obj`` is inside the walls of ``bin_name`` and below their top."""
+        """``obj`` is inside the walls of ``bin_name``: below their top, or resting on an object that is.
+
+        v2 adds the second clause. The walls (3.5 cm) are lower than a cube (4 cm), and a cube put
+        in after another lands on it; v1 called it outside the bin, the most common failure of
+        BothCubesInBin's prompt oracle (docs/results/sarl_ceiling/).
+        """
+        within, below_top = self._bin_walls(obj, bin_name)
+        on_contents = torch.zeros_like(within)
+        for other, spec in self.specs.items():
+            if other != obj and spec.movable:
+                w, b = self._bin_walls(other, bin_name)
+                on_contents |= w & b & self.is_on(obj, other)
+        return within & (below_top | on_contents)
+
+    def _bin_walls(self, obj: str, bin_name: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """(``obj``'s centre is within the bin's inner walls in xy, and below their top)."""
         po, pb = self.pos(obj), self.pos(bin_name)
         inner = O.bin_inner_half(self.specs[bin_name])
         d = (po[:, :2] - pb[:, :2]).abs()
         top = pb[:, 2] + self.specs[bin_name].half_size[2]
-        return (d[:, 0] <= inner) & (d[:, 1] <= inner) & (po[:, 2] <= top)
+        return (d[:, 0] <= inner) & (d[:, 1] <= inner), po[:, 2] <= top
 
     def is_grasped(self, obj: str):
         return self.agent.is_grasping(self.actors[obj])
@@ -212,9 +246,16 @@ class SARLBenchEnv(BaseEnv):
         return ~self.agent.is_grasping(self.actors[obj])
 
     def is_static(self, obj: str):
-        # 3 cm/s: a settled stack of cubes jitters at ~1.7 cm/s in the CPU sim; a falling or
-        # sliding object moves far faster.
-        return self.actors[obj].is_static(lin_thresh=3e-2, ang_thresh=0.5)
+        """``obj`` barely moved over the last STATIC_WINDOW control steps (see STATIC_DISPLACEMENT).
+
+        Displacement, not reported velocity: a resting stack's solver velocity is jitter, while a
+        falling, sliding or tipping object moves centimetres in a quarter second.
+        """
+        hist = self._pose_history[:, self.object_names.index(obj)]
+        moved = torch.linalg.norm(hist[..., :3] - hist[:, -1:, :3], dim=-1).amax(-1)
+        cos_half = (hist[..., 3:] * hist[:, -1:, 3:]).sum(-1).abs().clamp(max=1.0)
+        turned = (2 * torch.acos(cos_half)).amax(-1)
+        return (moved <= STATIC_DISPLACEMENT) & (turned <= STATIC_ROTATION)
 
     def is_lifted(self, obj: str, height: float = 0.03):
         return self.pos(obj)[:, 2] >= self.specs[obj].rest_z + height

@@ -4,7 +4,7 @@ from . import objects as O
 from .base import SARLBenchEnv
 
 
-@register_env("SARL-BothCubesInBin-v1", max_episode_steps=240)
+@register_env("SARL-BothCubesInBin-v2", max_episode_steps=360)
 class BothCubesInBinEnv(SARLBenchEnv):
     """
     **Task Description:**
@@ -22,7 +22,8 @@ class BothCubesInBinEnv(SARLBenchEnv):
 
     **Stages:** ``red_cube_in_bin``, ``yellow_cube_in_bin``.
 
-    **Horizon:** 240 base steps.
+    **Horizon:** 360 base steps = 6 decisions of 60: the prompt oracle's four and room
+    for one retried pick-and-place (v1: 240, exactly the oracle's four, so one miss ended the episode).
     """
 
     OBJECTS = (O.cube("red"), O.cube("yellow"), O.cube("green"), O.bin_("brown", name="bin"))

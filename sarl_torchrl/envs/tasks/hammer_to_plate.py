@@ -4,7 +4,7 @@ from . import objects as O
 from .base import SARLBenchEnv
 
 
-@register_env("SARL-HammerToPlateThenGrasp-v1", max_episode_steps=220)
+@register_env("SARL-HammerToPlateThenGrasp-v2", max_episode_steps=220)
 class HammerToPlateThenGraspEnv(SARLBenchEnv):
     """
     **Task Description:**

@@ -8,7 +8,7 @@ CUBES = ("red_cube", "green_cube", "blue_cube")
 PLATES = ("small_plate", "medium_plate", "large_plate")
 
 
-@register_env("SARL-LeftmostCubeToLargestPlate-v1", max_episode_steps=140)
+@register_env("SARL-LeftmostCubeToLargestPlate-v2", max_episode_steps=280)
 class LeftmostCubeToLargestPlateEnv(SARLBenchEnv):
     """
     **Task Description:**
@@ -27,7 +27,8 @@ class LeftmostCubeToLargestPlateEnv(SARLBenchEnv):
 
     **Stages:** ``target_cube_grasped``, ``target_cube_on_largest_plate``.
 
-    **Horizon:** 140 base steps.
+    **Horizon:** 280 base steps = 4 decisions of 70: the prompt oracle's two and room
+    for one retried pick-and-place (v1: 140, exactly the oracle's two, so one miss ended the episode).
     """
 
     OBJECTS = (

@@ -4,7 +4,7 @@ from . import objects as O
 from .base import SARLBenchEnv
 
 
-@register_env("SARL-PlaceCubeOnPlate-v1", max_episode_steps=120)
+@register_env("SARL-PlaceCubeOnPlate-v2", max_episode_steps=120)
 class PlaceCubeOnPlateEnv(SARLBenchEnv):
     """
     **Task Description:**

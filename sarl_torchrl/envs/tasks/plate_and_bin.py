@@ -4,7 +4,7 @@ from . import objects as O
 from .base import SARLBenchEnv
 
 
-@register_env("SARL-RightPlateAndBin-v1", max_episode_steps=240)
+@register_env("SARL-RightPlateAndBin-v2", max_episode_steps=240)
 class RightPlateAndBinEnv(SARLBenchEnv):
     """
     **Task Description:**

@@ -4,7 +4,7 @@ from . import objects as O
 from .base import SARLBenchEnv
 
 
-@register_env("SARL-StackTower-v1", max_episode_steps=260)
+@register_env("SARL-StackTower-v2", max_episode_steps=390)
 class StackTowerEnv(SARLBenchEnv):
     """
     **Task Description:**
@@ -21,7 +21,8 @@ class StackTowerEnv(SARLBenchEnv):
 
     **Stages:** ``green_on_red``, ``blue_on_green``.
 
-    **Horizon:** 260 base steps.
+    **Horizon:** 390 base steps = 6 decisions of 65: the prompt oracle's four and room
+    for one retried pick-and-place (v1: 260, exactly the oracle's four, so one miss ended the episode).
     """
 
     OBJECTS = (O.cube("red"), O.cube("green"), O.cube("blue"))

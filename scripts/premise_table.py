@@ -41,6 +41,8 @@ def same_layouts_check(root: Path, grid: Path) -> list[str]:
         rates = [float(r["final_success_rate"]) for r in runs]
         same = all(abs(r - here) < 1e-9 for r in rates)
         lines.append(f"| `{task_dir.name}` | {here:.0%} | {', '.join(f'{r:.0%}' for r in rates)} | {n} | {'yes' if same else 'NO'} |")
+    if len(lines) == 5:
+        lines.append(f"| (none: `{grid}` holds no zero-shot run of these task ids yet) | | | | |")
     return lines
 
 

@@ -12,7 +12,7 @@ run() {
   mkdir -p $dir
   .venv/bin/sarl train method=sarl task=$task seed=$seed env.reward_mode=$reward outer_policy.q_head=$head \
     eval.eval_every=25 eval.num_evaluations=20 eval.vlm_free=true logger.wandb=false video.enabled=false resume=true \
-    out=$dir > $dir.log 2>&1 && rm -rf $dir/checkpoint $dir/logs && echo "finished: $dir"
+    out=$dir >> $dir.log 2>&1 && rm -rf $dir/checkpoint $dir/logs && echo "finished: $dir"
 }
 export -f run; export OUT
 printf '%s\n' "$@" | xargs -P $JOBS -I{} bash -c 'run {}'

@@ -25,7 +25,7 @@ for i in range(N):
         td = env.step(td)["next"]
         info = u.evaluate()
         rec.append({"after": p, "success": bool(info["success"][0]), "g_on_r": bool(info["green_on_red"][0]),
-                    "b_on_g": bool(u.is_on("blue_cube", "green_cube")[0]), "blue_released": bool(u.is_released("blue_cube")[0]),
+                    "b_on_g": bool(info["blue_on_green"][0]), "blue_released": bool(u.is_released("blue_cube")[0]),
                     "static": all(bool(u.is_static(c)[0]) for c in ("red_cube", "green_cube", "blue_cube")),
                     # the sim's reported speeds vs how far the cubes actually moved during this decision
                     "max_speed_m_s": max(float(u.actors[c].linear_velocity[0].norm()) for c in before),

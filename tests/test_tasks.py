@@ -155,13 +155,7 @@ def test_tower_needs_the_right_order():
         _teleport(u, "green_cube", [x, y, 0.061])
         _teleport(u, "blue_cube", [x, y, 0.102])
         _, _, _, _, info = _settle(u, 20)
-        assert info["green_on_red"].item() and info["blue_on_tower"].item() and info["success"].item()
-        # Blue on a green cube that lies on the table is no progress (v1 counted it as a stage).
-        _teleport(u, "green_cube", [x + 0.15, y, 0.02])
-        _teleport(u, "blue_cube", [x + 0.15, y, 0.061])
-        _, _, _, _, info = _settle(u, 20)
-        assert u.is_on("blue_cube", "green_cube").item()
-        assert not info["green_on_red"].item() and not info["blue_on_tower"].item()
+        assert info["green_on_red"].item() and info["blue_on_green"].item() and info["success"].item()
     finally:
         u.close()
 

@@ -199,7 +199,7 @@ PROMPT_ORACLES: dict[str, Callable[[object], list]] = {
     + pick_and_place("blue_cube", "pick up the blue cube", "put it in the bin", "blue_cube_in_bin"),
     "SARL-LeftmostCubeToLargestPlate-v2": _leftmost_prompts,
     "SARL-StackTower-v2": lambda u: pick_and_place("green_cube", "pick up the green cube", "place it on the red cube", "green_on_red")
-    + pick_and_place("blue_cube", "pick up the blue cube", "place it on the green cube", "blue_on_tower"),
+    + pick_and_place("blue_cube", "pick up the blue cube", "place it on the green cube", "blue_on_green"),
     "SARL-BothCubesInBin-v2": lambda u: pick_and_place("red_cube", "pick up the red cube", "put it in the bin", "red_cube_in_bin")
     + pick_and_place("yellow_cube", "pick up the yellow cube", "put it in the bin", "yellow_cube_in_bin"),
 }

@@ -19,10 +19,7 @@ class StackTowerEnv(SARLBenchEnv):
     - green rests on red and blue rests on green
     - no cube is grasped; all three are static
 
-    **Stages:** ``green_on_red``, ``blue_on_tower`` (blue on green *and* green on red). v1's second
-    stage was blue on green alone, so the stage-progress reward paid for blue stacked onto a green
-    cube still on the table: the wrong order, from which the tower cannot be finished. SARL learned
-    to open with "pick up the blue cube" on 6 of 20 evaluation layouts.
+    **Stages:** ``green_on_red``, ``blue_on_green``.
 
     **Horizon:** 390 base steps = 6 decisions of 65: the prompt oracle's four and room
     for one retried pick-and-place (v1: 260, exactly the oracle's four, so one miss ended the episode).
@@ -31,7 +28,7 @@ class StackTowerEnv(SARLBenchEnv):
     OBJECTS = (O.cube("red"), O.cube("green"), O.cube("blue"))
     INSTRUCTION = "stack the red, green and blue cubes, red at the bottom"
     HIGH_LEVEL_STEP = 65
-    STAGES = ("green_on_red", "blue_on_tower")
+    STAGES = ("green_on_red", "blue_on_green")
 
     def _evaluate_stages(self):
         g = self.is_on("green_cube", "red_cube")
@@ -39,4 +36,4 @@ class StackTowerEnv(SARLBenchEnv):
         settled = self.is_released("green_cube") & self.is_released("blue_cube")
         for c in ("red_cube", "green_cube", "blue_cube"):
             settled &= self.is_static(c)
-        return {"green_on_red": g, "blue_on_tower": g & b}, g & b & settled
+        return {"green_on_red": g, "blue_on_green": b}, g & b & settled

@@ -12,7 +12,7 @@ Everything a user brings plugs in here, with no edit to the package:
   ``hydra.searchpath=[file:///abs/path/conf]`` (then ``vla=my_vla`` reads ``conf/vla/my_vla.yaml``).
 - A task's own settings are attributes of its class, with defaults: ``HIGH_LEVEL_STEP`` (base
   steps per decision; ``None`` = the user must set ``outer_policy.high_level_step``) and an
-  optional ``prompt_oracle(self) -> list[str]`` (the hand-written prompt sequence that solves the
+  optional ``prompt_oracle(self) -> list[str] | list[PromptStep]`` (the hand-written prompts that solve the
   episode: ``sarl eval method=prompt_oracle``, SARL's candidate diagnostic, demos).
 """
 

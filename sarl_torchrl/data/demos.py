@@ -16,44 +16,58 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
+from ..envs.oracle import next_prompt, oracle_prompts
 from .replay import transition
 
 
 class OperatorPolicy(TensorDictModuleBase):
-    """Sends episode ``i``'s prompt sequence, one prompt per decision (the last one repeats), as cache slots."""
+    """Sends episode ``i``'s prompt sequence as cache slots, one prompt per decision.
 
-    def __init__(self, space, sequences: Sequence[Sequence[str]] | Callable[[int], Sequence[str]]):
+    A sequence of strings is open loop (the last prompt repeats). A closed-loop oracle's
+    :class:`~sarl_torchrl.envs.oracle.PromptStep` list is what an operator watching the robot
+    does: at each decision the first step not yet done in the current state (``scene_of()``
+    returns the unwrapped env it reads), so a missed pick is given again.
+    """
+
+    def __init__(self, space, sequences: Sequence[Sequence] | Callable[[int], Sequence], scene_of: Callable[[], object] | None = None):
         super().__init__()
-        self.space, self.sequences = space, sequences
+        self.space, self.sequences, self.scene_of = space, sequences, scene_of
         self.in_keys, self.out_keys = ["episode_index", "step_count"], ["action"]
-        self._episode, self._slots = None, []
+        self._episode, self._steps, self._slots = None, [], []
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         e, t = int(td.get("episode_index")), int(td.get("step_count"))
         if e != self._episode:  # a new episode: its prompts join the cache
             seq = self.sequences
-            prompts = list(seq(e) if callable(seq) else seq[e % len(seq)])
-            if not prompts:
+            self._steps = list(seq(e) if callable(seq) else seq[e % len(seq)])
+            if not self._steps:
                 raise ValueError("a demo needs at least one prompt")
-            self._episode, self._slots = e, self.space.add_prompts(prompts)
-        td.set("action", torch.tensor(self._slots[min(t, len(self._slots) - 1)]))
+            self._episode, self._slots = e, self.space.add_prompts(oracle_prompts(self._steps))
+        if all(isinstance(x, str) for x in self._steps):
+            slot = self._slots[min(t, len(self._slots) - 1)]
+        else:
+            if self.scene_of is None:
+                raise ValueError("a closed-loop demo (PromptSteps) needs scene_of, the env it reads")
+            slot = self.space.add_prompts([next_prompt(self._steps, self.scene_of(), t)])[0]
+        td.set("action", torch.tensor(slot))
         return td
 
 
-def collect_demos(env: EnvBase, space, sequences: Sequence[Sequence[str]] | Callable[[int], Sequence[str]], episodes: int,
-                  base_seed: int) -> tuple[list[TensorDictBase], list[bool]]:
+def collect_demos(env: EnvBase, space, sequences: Sequence[Sequence] | Callable[[int], Sequence], episodes: int,
+                  base_seed: int, scene_of: Callable[[], object] | None = None) -> tuple[list[TensorDictBase], list[bool]]:
     """Run demo episodes ``0..episodes-1`` (episode ``i`` reset from ``base_seed + i``) through the
     collector every run uses; returns their transitions and whether each succeeded.
 
     ``sequences`` is a list of prompt lists (one per episode, cycled) or a callable giving the
     list for episode ``i`` (e.g. from the scene, as an operator looking at it would). After its
-    last prompt an episode repeats it until done, as the operator would wait. ``env`` is one env
-    (its episodes run one after another) with a ``StepCounter``.
+    last prompt an episode repeats it until done, as the operator would wait; a list of
+    PromptSteps is followed closed loop instead, reading ``scene_of()`` (see :class:`OperatorPolicy`).
+    ``env`` is one env (its episodes run one after another) with a ``StepCounter``.
     """
     from ..episodes import EpisodeCollector
 
     out, successes = [], []
-    stream = EpisodeCollector(env, OperatorPolicy(space, sequences), base_seed=int(base_seed))
+    stream = EpisodeCollector(env, OperatorPolicy(space, sequences, scene_of), base_seed=int(base_seed))
     try:
         with space.operator():
             while len(successes) < episodes:

@@ -192,7 +192,8 @@ class SARLRun(OuterLoopRun):
     def ingest_demos(self, n):
         if self.oracle is None:
             raise ValueError(f"train.human_demos needs an operator prompt sequence for {self.task} (a prompt_oracle method on its class)")
-        trans, ok = collect_demos(self.env, self.space, lambda i: self.oracle(self.base.unwrapped), n, DEMO_SEED_BASE)
+        trans, ok = collect_demos(self.env, self.space, lambda i: self.oracle(self.base.unwrapped), n, DEMO_SEED_BASE,
+                                  scene_of=lambda: self.base.unwrapped)
         for t in trans:
             if self.cfg.train.buffer_storage != "memory":
                 t = t.exclude(("next", "prompt"))  # memmap keeps no per-row text (data/replay.py)

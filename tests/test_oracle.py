@@ -3,6 +3,7 @@
 import json
 
 import pytest
+import torch
 
 from sarl_torchrl.cli import main
 from sarl_torchrl.envs.oracle import ORACLE_PLANS
@@ -90,3 +91,35 @@ def test_oracle_solves_each_task_in_90_percent_of_20_seeded_episodes(task, tmp_p
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["final_success_rate"] >= 0.9, s
     assert s["max_length"] <= s["horizon"]
+
+
+def test_closed_loop_prompt_oracle_retries_a_missed_step():
+    """PromptStep oracles send the first step not done in the current state (SARL-Bench v2)."""
+    from sarl_torchrl.envs.oracle import PromptStep, next_prompt, oracle_prompts, pick_and_place
+
+    class Scene:  # what the oracle reads: stage flags and what is grasped
+        def __init__(self):
+            self.flags, self.held = {"a_placed": False, "b_placed": False}, None
+
+        def evaluate(self):
+            return {k: torch.tensor([v]) for k, v in self.flags.items()}
+
+        def is_grasped(self, obj):
+            return torch.tensor([self.held == obj])
+
+    steps = pick_and_place("a", "pick up a", "place a", "a_placed") + pick_and_place("b", "pick up b", "place b", "b_placed")
+    u = Scene()
+    assert oracle_prompts(steps) == ["pick up a", "place a", "pick up b", "place b"]
+    assert next_prompt(steps, u, 0) == "pick up a"
+    u.held = "a"
+    assert next_prompt(steps, u, 1) == "place a"
+    u.held = None  # the place missed: a lies beside its target, so pick it up again
+    assert next_prompt(steps, u, 2) == "pick up a"
+    u.flags["a_placed"] = True
+    assert next_prompt(steps, u, 3) == "pick up b"
+    u.flags["b_placed"] = True
+    assert next_prompt(steps, u, 4) == "place b"  # all done: the last prompt repeats
+    # Open-loop strings: decision t sends prompt t; a mix is refused.
+    assert next_prompt(["x", "y"], None, 0) == "x" and next_prompt(["x", "y"], None, 5) == "y"
+    with pytest.raises(TypeError):
+        next_prompt(["x", PromptStep("y", lambda u: False)], u, 0)

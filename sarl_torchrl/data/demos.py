@@ -33,7 +33,7 @@ class OperatorPolicy(TensorDictModuleBase):
         super().__init__()
         self.space, self.sequences, self.scene_of = space, sequences, scene_of
         self.in_keys, self.out_keys = ["episode_index", "step_count"], ["action"]
-        self._episode, self._steps, self._slots = None, [], []
+        self._episode, self._steps = None, []
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         e, t = int(td.get("episode_index")), int(td.get("step_count"))
@@ -42,13 +42,13 @@ class OperatorPolicy(TensorDictModuleBase):
             self._steps = list(seq(e) if callable(seq) else seq[e % len(seq)])
             if not self._steps:
                 raise ValueError("a demo needs at least one prompt")
-            self._episode, self._slots = e, self.space.add_prompts(oracle_prompts(self._steps))
-        if all(isinstance(x, str) for x in self._steps):
-            slot = self._slots[min(t, len(self._slots) - 1)]
-        else:
-            if self.scene_of is None:
+            closed = not all(isinstance(x, str) for x in self._steps)
+            if closed and self.scene_of is None:
                 raise ValueError("a closed-loop demo (PromptSteps) needs scene_of, the env it reads")
-            slot = self.space.add_prompts([next_prompt(self._steps, self.scene_of(), t)])[0]
+            self._episode = e
+            self.space.add_prompts(oracle_prompts(self._steps))
+        prompt = next_prompt(self._steps, self.scene_of() if self.scene_of is not None else None, t)
+        slot = self.space.add_prompts([prompt])[0]  # already cached: its slot
         td.set("action", torch.tensor(slot))
         return td
 

@@ -154,10 +154,9 @@ def _flag(u, stage: str) -> bool:
     return bool(u.evaluate()[stage].reshape(-1)[0])
 
 
-def pick_and_place(obj: str | Callable[[object], str], pick: str, place: str, placed: str) -> list[PromptStep]:
+def pick_and_place(obj: str, pick: str, place: str, placed: str) -> list[PromptStep]:
     """``pick`` until ``obj`` is held (or already placed), then ``place`` until stage flag ``placed`` holds."""
-    name = obj if callable(obj) else (lambda u: obj)
-    return [PromptStep(pick, lambda u: _flag(u, placed) or bool(u.is_grasped(name(u)).reshape(-1)[0])),
+    return [PromptStep(pick, lambda u: _flag(u, placed) or bool(u.is_grasped(obj).reshape(-1)[0])),
             PromptStep(place, lambda u: _flag(u, placed))]
 
 

@@ -114,9 +114,10 @@ class HandSAC:
     """Plain-PyTorch SAC step on the same networks and initial weights as a :class:`SACLearner`."""
 
     def __init__(self, learner: SACLearner, actor, qvalue, target_entropy: float):
-        self.features = copy.deepcopy(qvalue.module[0].module)            # ObservationFeatures (no parameters)
-        self.policy = copy.deepcopy(actor.module[0].module[1].module)      # mlp + NormalParamExtractor
-        head = qvalue.module[1].module.net
+        self.features = copy.deepcopy(qvalue.module.features)              # ObservationFeatures (no parameters)
+        net = actor.module[0].module                                       # GaussianPolicyNet
+        self.policy = nn.Sequential(copy.deepcopy(net.net), copy.deepcopy(net.params))  # mlp + NormalParamExtractor
+        head = qvalue.module.net
         self.kinds = _mlp_layers(head)
         self.q = _stacked(learner.loss.qvalue_network_params, "net.")
         self.q_target = [p.detach().clone() for p in self.q]

@@ -1,4 +1,7 @@
-"""recipes/learners.py: the fast set-up (foreach Adam, ForeachSoftUpdate) takes exactly the plain set-up's steps."""
+"""recipes/learners.py: the fast set-up (fused Adam, ForeachSoftUpdate) takes the plain set-up's steps.
+
+Fused Adam orders its floating-point operations differently from the per-tensor loop, so the two
+agree to float32 rounding (checked to 1e-5 relative over 4 steps), not bit for bit."""
 
 import pytest
 import torch
@@ -37,7 +40,7 @@ def _state(loss, optims):
 def _assert_same(a, b):
     assert a.keys() == b.keys()
     for k in a:
-        assert torch.equal(a[k], b[k]), k
+        torch.testing.assert_close(a[k], b[k], rtol=1e-5, atol=1e-6, msg=k)
 
 
 @pytest.mark.parametrize("extra", [False, True])
@@ -54,7 +57,7 @@ def test_sac_learner_fast_steps_equal_the_plain_ones(extra):
         batches = [_sac_batch(dim, extra) for _ in range(4)]
         torch.manual_seed(2)
         outs = [learner.learn(b.clone()) for b in batches]
-        runs[fast] = ([o.detach() for o in outs], _state(learner.loss, learner.optims.values()))
+        runs[fast] = ([o.detach() for o in outs], _state(learner.loss, [learner.optim]))
     for o0, o1 in zip(runs[False][0], runs[True][0]):
         _assert_same(dict(o0.items()), dict(o1.items()))
     _assert_same(runs[False][1], runs[True][1])
@@ -82,5 +85,5 @@ def test_soft_q_learner_fast_steps_equal_the_plain_ones():
             batches.append(td)
         outs = [learner.learn(b.clone())["loss_qvalue"].detach() for b in batches]
         runs[fast] = (outs, _state(learner.loss, [learner.optim]))
-    assert all(torch.equal(a, b) for a, b in zip(runs[False][0], runs[True][0]))
+    _assert_same(dict(enumerate(runs[False][0])), dict(enumerate(runs[True][0])))
     _assert_same(runs[False][1], runs[True][1])

@@ -29,7 +29,7 @@ def test_shapes_and_extra_inputs():
     assert td["action"].shape == (5, 70) and float(td["action"].abs().max()) <= 1.0
     q(td)
     assert td["state_action_value"].shape == (5, 1)
-    assert actor.module[0].module[0].module.out_dim == 4 + 6 * 2 + 70  # geometry + the proposal
+    assert actor.module[0].module.features.out_dim == 4 + 6 * 2 + 70  # geometry + the proposal
 
 
 def test_sac_learns_a_contextual_bandit():

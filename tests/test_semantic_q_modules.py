@@ -34,6 +34,16 @@ def test_state_encoder_and_heads():
     assert f[4 + 9 + 3: 4 + 9 + 6].tolist() == pytest.approx([0.0, 0.0, -1.5])  # object 1 is 15 cm below the TCP
     with pytest.raises(ValueError, match="3 objects"):
         enc(torch.randn(4, 8), torch.randn(4, 2, 12))
+    # relational: geometry, then the pairs (0,1), (0,2), (1,2) as pos_j - pos_i, in dm
+    rel = StateEncoder(num_objects=3, features="relational")
+    objects[0, 0, :3] = torch.tensor([0.1, 0.0, 0.01])  # object 1 stands 4 cm above object 0
+    r = rel(state, objects)[0]
+    assert r.shape == (4 + 18 + 9,) and rel.out_dim == 31
+    assert torch.equal(r[:22], geo(state, objects)[0])
+    assert r[22:25].tolist() == pytest.approx([0.0, 0.0, 0.4])
+    assert r[25:28].tolist() == pytest.approx([-1.0, 0.0, -0.1]) and r[28:31].tolist() == pytest.approx([-1.0, 0.0, -0.5])
+    with pytest.raises(ValueError, match="relational"):
+        StateEncoder(num_objects=3, features="pairs")
     encoder, head = make_semantic_q(32, obs="state", num_objects=3)
     td = TensorDict({"observation": {"state": torch.randn(4, 8), "objects": torch.randn(4, 3, 12)}}, [4])
     assert head(encoder(td))["action_value"].shape == (4, 32)

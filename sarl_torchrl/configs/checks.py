@@ -101,7 +101,7 @@ RULES: tuple[Rule, ...] = (
     Rule("outer_policy.policy_chunk_size", "an integer >= 1", _int(1), "0", ("train", "eval")),
     Rule("outer_policy.obs", "state or pixels", _one_of("state", "pixels"), "rgb", TRAIN),
     Rule("outer_policy.q_head", "one_hot or prompt_embedding", _one_of("one_hot", "prompt_embedding"), "bag_of_words", TRAIN),
-    Rule("outer_policy.state_features", "geometry or raw", _one_of("geometry", "raw"), "all", TRAIN),
+    Rule("outer_policy.state_features", "geometry, relational or raw", _one_of("geometry", "relational", "raw"), "all", TRAIN),
     Rule("outer_policy.noise_mode", "repeated or full", _one_of("repeated", "full"), "half", TRAIN),
     Rule("outer_policy.action_magnitude", "a number > 0", _pos_float, "0", TRAIN),
     Rule("outer_policy.image_resolution", "two equal integers >= 8, e.g. [64,64]", _square, "[64,32]", TRAIN),

@@ -27,7 +27,7 @@ outer_policy:
   action_magnitude: 1.0     # dsrl: noise = action_magnitude * (action scaled to sac.action_range)
   t_vlm: 1                  # refresh candidates every t_vlm decisions
   obs: state                # state: proprio + object rows (fast on CPU) | pixels: 64x64 "global" camera + proprio
-  state_features: geometry  # obs=state: geometry (positions, TCP offsets, in dm) | raw (proprio + whole rows)
+  state_features: geometry  # obs=state: geometry (positions, TCP offsets, in dm) | relational (+ object-object offsets) | raw (proprio + whole rows)
   q_head: one_hot           # sarl: one_hot (the paper's: one Q output per cache slot) | prompt_embedding (Q(s, e(l)) over the
                             # prompt's frozen MiniLM embedding: what is learned carries to paraphrases and late prompts)
   image_resolution: [64, 64]

@@ -53,17 +53,25 @@ class StateEncoder(nn.Module):
     lift is a 0.2 change: TCP position, gripper width, each object's position and its offset
     from the TCP (``4 + 6 N`` values). Colour/shape ids and sizes are constant within a task and
     yaw is irrelevant to these tasks; raw, they would drown a few hundred samples' signal.
+    ``features="relational"``: geometry plus every object pair's offset (``4 + 6 N + 3 N(N-1)/2``).
+    "The green cube is on the red one" is then one input near ``(0, 0, cube size)`` instead of a
+    difference the MLP must learn from absolute positions that change with every layout.
     ``features="raw"``: proprio and the flattened rows as they are (``8 + 12 N``).
     """
+
+    FEATURES = ("geometry", "relational", "raw")
 
     SCALE = 10.0
 
     def __init__(self, num_objects: int, state_dim: int = 8, object_features: int = 12, features: str = "geometry"):
         super().__init__()
-        if features not in ("geometry", "raw"):
-            raise ValueError(f"features must be 'geometry' or 'raw', got {features!r}")
-        self.num_objects, self.features = int(num_objects), features
-        self.out_dim = (4 + 6 * self.num_objects) if features == "geometry" else state_dim + object_features * self.num_objects
+        if features not in self.FEATURES:
+            raise ValueError(f"features must be one of {self.FEATURES}, got {features!r}")
+        n = self.num_objects = int(num_objects)
+        self.features = features
+        self._pairs = torch.triu_indices(n, n, offset=1)  # (i, j), i < j
+        self.out_dim = {"geometry": 4 + 6 * n, "relational": 4 + 6 * n + 3 * (n * (n - 1) // 2),
+                        "raw": state_dim + object_features * n}[features]
 
     def forward(self, state: torch.Tensor, objects: torch.Tensor) -> torch.Tensor:
         if objects.shape[-2] != self.num_objects:
@@ -72,4 +80,8 @@ class StateEncoder(nn.Module):
             return torch.cat([state, objects.flatten(-2)], -1)
         tcp, width, pos = state[..., :3], state[..., 7:8], objects[..., :3]
         rel = pos - tcp.unsqueeze(-2)
-        return self.SCALE * torch.cat([tcp, width, pos.flatten(-2), rel.flatten(-2)], -1)
+        parts = [tcp, width, pos.flatten(-2), rel.flatten(-2)]
+        if self.features == "relational":
+            i, j = self._pairs
+            parts.append((pos[..., j, :] - pos[..., i, :]).flatten(-2))
+        return self.SCALE * torch.cat(parts, -1)

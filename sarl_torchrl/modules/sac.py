@@ -8,7 +8,9 @@ the paper's ``outer_policy.state_dim`` 78 = 8 + 70).
 
 The actor is TorchRL's ``ProbabilisticActor`` with a ``TanhNormal`` in ``[-1, 1]`` (SAC always
 acts there; the transforms scale to ``sac.action_range``); the critic is a ``ValueOperator`` over
-``(features, action)`` that ``SACLoss`` turns into its ``num_qvalue_nets`` ensemble.
+``(observation, action)`` that ``SACLoss`` turns into its ``num_qvalue_nets`` ensemble. Each is
+one ``TensorDictModule`` with its encoder inside (``benchmarks/learner.py``: fewer module calls
+per step).
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from __future__ import annotations
 from typing import Sequence
 
 import torch
-from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
+from tensordict.nn import NormalParamExtractor, TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
@@ -24,9 +26,6 @@ from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 from ..envs.maniskill import OBJECTS_KEY
 from .encoders import PixelEncoder, StateEncoder
 from .q_network import IMAGE_KEY, STATE_KEY, mlp
-
-SAC_FEATURES_KEY = "sac_features"
-
 
 class ObservationFeatures(nn.Module):
     """Encoder output, then each extra input flattened after its batch dims and appended."""
@@ -43,17 +42,34 @@ class ObservationFeatures(nn.Module):
         return torch.cat([z, *[e.reshape(*batch, -1).to(z.dtype) for e in extra]], -1)
 
 
-class _QHead(nn.Module):
-    def __init__(self, in_dim: int, action_dim: int, hidden: Sequence[int], layer_norm: bool, dropout: float):
-        super().__init__()
-        self.net = mlp(in_dim + action_dim, hidden, 1, layer_norm, dropout)
+class GaussianPolicyNet(nn.Module):
+    """Observation -> (loc, scale): features, MLP, ``NormalParamExtractor``, in one module."""
 
-    def forward(self, features: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([features, action], -1))
+    def __init__(self, features: ObservationFeatures, action_dim: int, hidden: Sequence[int], layer_norm: bool, dropout: float):
+        super().__init__()
+        self.features = features
+        self.net = mlp(features.out_dim, hidden, 2 * action_dim, layer_norm, dropout)
+        self.params = NormalParamExtractor(scale_mapping="biased_softplus_1.0")
+
+    def forward(self, *obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.params(self.net(self.features(*obs)))
+
+
+class CriticNet(nn.Module):
+    """(observation..., action) -> Q: features, then the MLP on ``[features, action]``, in one module."""
+
+    def __init__(self, features: ObservationFeatures, action_dim: int, hidden: Sequence[int], layer_norm: bool, dropout: float):
+        super().__init__()
+        self.features = features
+        self.net = mlp(features.out_dim + action_dim, hidden, 1, layer_norm, dropout)
+
+    def forward(self, *obs_and_action: torch.Tensor) -> torch.Tensor:
+        *obs, action = obs_and_action
+        return self.net(torch.cat([self.features(*obs), action], -1))
 
 
 def _features(obs: str, num_objects: int | None, image_size: int, state_dim: int, state_features: str,
-              cnn: dict, extra: dict[NestedKey, int]) -> TensorDictModule:
+              cnn: dict, extra: dict[NestedKey, int]) -> tuple[ObservationFeatures, list[NestedKey]]:
     if obs == "state":
         if num_objects is None:
             raise ValueError("obs='state' needs num_objects")
@@ -62,30 +78,27 @@ def _features(obs: str, num_objects: int | None, image_size: int, state_dim: int
         enc, keys = PixelEncoder(image_size, state_dim=state_dim, **cnn), [IMAGE_KEY, STATE_KEY]
     else:
         raise ValueError(f"obs must be 'state' or 'pixels', got {obs!r}")
-    module = ObservationFeatures(enc, list(extra.values()))
-    return TensorDictModule(module, in_keys=keys + list(extra), out_keys=[SAC_FEATURES_KEY])
+    return ObservationFeatures(enc, list(extra.values())), keys + list(extra)
 
 
 def make_sac_modules(action_dim: int, *, obs: str = "state", num_objects: int | None = None, image_size: int = 64,
                      hidden_dims: Sequence[int] = (128, 128, 128), cnn_features: Sequence[int] = (32, 32, 32, 32),
                      cnn_strides: Sequence[int] = (2, 2, 2, 2), cnn_padding: str = "VALID", cnn_latent_dim: int = 50,
                      state_dim: int = 8, layer_norm: bool = True, dropout: float = 0.0, state_features: str = "geometry",
-                     extra_keys: dict[NestedKey, int] | None = None) -> tuple[ProbabilisticActor, TensorDictSequential]:
+                     extra_keys: dict[NestedKey, int] | None = None) -> tuple[ProbabilisticActor, ValueOperator]:
     """(actor, qvalue) for ``SACLoss``. ``extra_keys``: observation keys -> flattened size to append."""
     if action_dim < 1:
         raise ValueError(f"action_dim must be >= 1, got {action_dim}")
     extra = dict(extra_keys or {})
     cnn = dict(features=cnn_features, strides=cnn_strides, padding=cnn_padding, latent_dim=cnn_latent_dim)
-    actor_features = _features(obs, num_objects, image_size, state_dim, state_features, cnn, extra)
-    critic_features = _features(obs, num_objects, image_size, state_dim, state_features, cnn, extra)
-    d = actor_features.module.out_dim
-    actor_net = TensorDictModule(nn.Sequential(mlp(d, hidden_dims, 2 * action_dim, layer_norm, dropout),
-                                               NormalParamExtractor(scale_mapping="biased_softplus_1.0")),
-                                 in_keys=[SAC_FEATURES_KEY], out_keys=["loc", "scale"])
-    actor = ProbabilisticActor(TensorDictSequential(actor_features, actor_net), in_keys=["loc", "scale"],
-                               distribution_class=TanhNormal, distribution_kwargs={"low": -1.0, "high": 1.0},
-                               return_log_prob=False)
-    q_head = ValueOperator(_QHead(d, action_dim, hidden_dims, layer_norm, dropout), in_keys=[SAC_FEATURES_KEY, "action"],
+    actor_features, keys = _features(obs, num_objects, image_size, state_dim, state_features, cnn, extra)
+    critic_features, _ = _features(obs, num_objects, image_size, state_dim, state_features, cnn, extra)
+    # One TensorDictModule per network (features inside): SACLoss calls the critic 3 times per step
+    # under vmap and the actor twice, and each TensorDictModule call costs Python time of its own.
+    policy = TensorDictModule(GaussianPolicyNet(actor_features, action_dim, hidden_dims, layer_norm, dropout),
+                              in_keys=keys, out_keys=["loc", "scale"])
+    actor = ProbabilisticActor(policy, in_keys=["loc", "scale"], distribution_class=TanhNormal,
+                               distribution_kwargs={"low": -1.0, "high": 1.0}, return_log_prob=False)
+    qvalue = ValueOperator(CriticNet(critic_features, action_dim, hidden_dims, layer_norm, dropout), in_keys=[*keys, "action"],
                            out_keys=["state_action_value"])
-    qvalue = TensorDictSequential(critic_features, q_head)
     return actor, qvalue

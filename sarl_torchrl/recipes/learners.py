@@ -1,18 +1,19 @@
 """The learners' gradient steps, apart from the runs that own them (so ``benchmarks/learner.py`` times the real thing).
 
 - :class:`SACLearner`: DSRL / Residual RL's TorchRL ``SACLoss`` (``num_qvalue_nets`` critics, min
-  reduction, TD(0) target), one Adam per loss part (``sac.actor_lr`` / ``critic_lr`` / ``temp_lr``)
-  and ``SoftUpdate`` at ``sac.tau``;
+  reduction, TD(0) target), one Adam with a param group per loss part (``sac.actor_lr`` /
+  ``critic_lr`` / ``temp_lr``) and ``SoftUpdate`` at ``sac.tau``;
 - :class:`SoftQLearner`: SARL's :class:`~sarl_torchrl.objectives.SemanticSoftQLoss`, one Adam at
   ``sac.critic_lr``, ``SoftUpdate``.
 
 ``learn(batch)`` is one gradient step and returns the loss tensordict (nothing is read back to
 the host there: the loop converts the last step's scalars once per transition).
 
-Speed, without changing a step's result (``tests/test_learners.py`` checks bitwise equality with
-the plain set-up; ``benchmarks/learner.py`` times both against hand-written PyTorch):
+Speed, without changing a step's result beyond float32 rounding (``tests/test_learners.py``
+compares with the plain set-up; ``benchmarks/learner.py`` times both against hand-written PyTorch):
 
-- the Adams run ``foreach=True`` (the default on CPU is the per-tensor loop; same arithmetic);
+- the Adams run ``fused=True`` (one kernel over all of a network's tensors; the CPU default is
+  the per-tensor loop, ``foreach`` still launches ~6 kernels per tensor: 1.5 ms of a 38 ms DSRL step);
 - :class:`ForeachSoftUpdate` is ``SoftUpdate`` with its parameter lists flattened once, so a step
   is one ``torch._foreach_lerp_`` per network, as ``TensorDict.lerp_`` does, minus the lookups.
 """
@@ -49,7 +50,7 @@ class ForeachSoftUpdate(SoftUpdate):
 
 
 class SACLearner:
-    """TorchRL's stock ``SACLoss`` + three Adams + ``SoftUpdate`` (see the module docstring).
+    """TorchRL's stock ``SACLoss`` + Adam + ``SoftUpdate`` (see the module docstring).
 
     ``fast=False``: the plain set-up (per-tensor Adam, stock ``SoftUpdate``), for comparisons."""
 
@@ -60,30 +61,27 @@ class SACLearner:
                             target_entropy=float(target_entropy), action_spec=action_spec)
         self.loss.make_value_estimator(gamma=float(gamma))
         self.updater = (ForeachSoftUpdate if fast else SoftUpdate)(self.loss, tau=float(tau))
-        kw = {"foreach": True} if fast else {}
-        self.optims = {
-            "actor": torch.optim.Adam(list(self.loss.actor_network_params.flatten_keys().values()), lr=float(actor_lr), **kw),
-            "critic": torch.optim.Adam(list(self.loss.qvalue_network_params.flatten_keys().values()), lr=float(critic_lr), **kw),
-            "alpha": torch.optim.Adam([self.loss.log_alpha], lr=float(temp_lr), **kw),
-        }
+        # One Adam, one param group per loss part (each at its own learning rate): Adam is per-parameter,
+        # so this is three Adams' arithmetic in one optimizer call (the hand-written step's layout).
+        groups = [{"params": list(self.loss.actor_network_params.flatten_keys().values()), "lr": float(actor_lr)},
+                  {"params": list(self.loss.qvalue_network_params.flatten_keys().values()), "lr": float(critic_lr)},
+                  {"params": [self.loss.log_alpha], "lr": float(temp_lr)}]
+        self.optim = torch.optim.Adam(groups, **({"fused": True} if fast else {}))
 
     def learn(self, batch: TensorDictBase) -> TensorDictBase:
         out = self.loss(batch)
-        for opt in self.optims.values():
-            opt.zero_grad(set_to_none=True)
+        self.optim.zero_grad(set_to_none=True)
         (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
-        for opt in self.optims.values():
-            opt.step()
+        self.optim.step()
         self.updater.step()
         return out
 
     def state_dict(self) -> dict:
-        return {"loss": self.loss.state_dict(), "optims": {k: o.state_dict() for k, o in self.optims.items()}}
+        return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict()}
 
     def load_state_dict(self, state: dict) -> None:
         self.loss.load_state_dict(state["loss"])
-        for k, o in self.optims.items():
-            o.load_state_dict(state["optims"][k])
+        self.optim.load_state_dict(state["optim"])
 
 
 class SoftQLearner:
@@ -94,7 +92,7 @@ class SoftQLearner:
         self.loss = SemanticSoftQLoss(encoder, head, num_qs=int(num_qs), softmax_temp=float(softmax_temp), gamma=float(gamma),
                                       critic_reduction=str(critic_reduction))
         self.updater = (ForeachSoftUpdate if fast else SoftUpdate)(self.loss, tau=float(tau))
-        self.optim = torch.optim.Adam(self.loss.parameters(), lr=float(lr), **({"foreach": True} if fast else {}))
+        self.optim = torch.optim.Adam(self.loss.parameters(), lr=float(lr), **({"fused": True} if fast else {}))
 
     def learn(self, batch: TensorDictBase) -> TensorDictBase:
         out = self.loss(batch)

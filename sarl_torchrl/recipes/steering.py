@@ -61,7 +61,7 @@ class SteeringRun(OuterLoopRun):
         self.learner = SACLearner(self.actor, qvalue, action_spec=self.env.action_spec, num_qs=int(sac.num_qs), gamma=self.gamma,
                                   tau=float(sac.tau), alpha_init=float(sac.init_temperature), target_entropy=self.target_entropy,
                                   actor_lr=float(sac.actor_lr), critic_lr=float(sac.critic_lr), temp_lr=float(sac.temp_lr))
-        self.loss, self.optims, self.updater = self.learner.loss, self.learner.optims, self.learner.updater
+        self.loss, self.optim, self.updater = self.learner.loss, self.learner.optim, self.learner.updater
         self.rb = make_replay_buffer(int(tr.buffer_size), int(sac.batch_size), storage=str(tr.buffer_storage),
                                      scratch_dir=self.out / "buffer_memmap")
         obs = [STATE_KEY, OBJECTS_KEY] + ([IMAGE_KEY] if self.pixels else []) + ([CHUNK_KEY] if extra else [])

@@ -83,9 +83,7 @@ def train(variant: str) -> dict:
         learner.learn(data[idx].clone())
         if (step + 1) % 1000 == 0:
             print(f"  {variant}: {step + 1}/{args.steps}", flush=True)
-    learner.loss.eval()
-    with torch.no_grad():
-        q = learner.loss.action_values(data[starts].clone()).mean(0)  # [episodes, k]
+    q = learner.loss.policy_values(data[starts].clone())  # the ensemble mean, without dropout: [episodes, k]
     h = held[starts]
     blue_first = q[:, b] > q[:, g]
     err = (q[:, g] - rtg[starts]).abs()

@@ -119,3 +119,27 @@ def test_learns_a_tabular_semantic_mdp_to_its_optimum():
     # the greedy policy over each state's candidates is optimal
     assert torch.where(masks[0], q[0], -1e9).argmax().item() == 1
     assert torch.where(masks[1], q[1], -1e9).argmax().item() == 2
+
+
+def test_dropout_heads_draw_their_own_masks_and_the_policy_reads_without_dropout():
+    """sac.dropout_rate > 0: each critic of the vmapped ensemble draws its own mask in training;
+    policy_values (what acting and evaluation read) is deterministic, and the loss stays in training mode."""
+    encoder = TensorDictModule(nn.Identity(), in_keys=[("observation", "x")], out_keys=[FEATURES_KEY])
+    head = TensorDictModule(nn.Sequential(nn.Dropout(0.5), nn.Linear(16, 3)), in_keys=[FEATURES_KEY], out_keys=["action_value"])
+    loss = SemanticSoftQLoss(encoder, head, num_qs=4, softmax_temp=1.0, gamma=0.5)
+    assert loss.vmap_randomness == "different"
+    with torch.no_grad():  # identical critics: any difference between them is their dropout masks
+        loss.qvalue_network_params["module", "1", "weight"].copy_(torch.ones(4, 3, 16))
+    td = TensorDict({"observation": {"x": torch.ones(8, 16)}}, [8])
+    q = loss.action_values(td)
+    assert q.shape == (4, 8, 3) and not torch.allclose(q[0], q[1])
+    v1, v2 = loss.policy_values(td), loss.policy_values(td)
+    assert torch.equal(v1, v2) and torch.allclose(v1, torch.full((8, 3), 16.0) + loss.qvalue_network_params["module", "1", "bias"].mean(0))
+    assert loss.training
+    td = TensorDict({"observation": {"x": torch.ones(8, 16)}, "action": torch.zeros(8, dtype=torch.long),
+                     "next": {"observation": {"x": torch.ones(8, 16)}, "reward": torch.ones(8, 1),
+                              "terminated": torch.zeros(8, 1, dtype=torch.bool), "done": torch.zeros(8, 1, dtype=torch.bool),
+                              "action_mask": torch.ones(8, 3, dtype=torch.bool)}}, [8])
+    out = loss(td)
+    out["loss_qvalue"].backward()
+    assert torch.isfinite(out["loss_qvalue"])

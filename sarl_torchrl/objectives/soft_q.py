@@ -89,7 +89,8 @@ class SemanticSoftQLoss(LossModule):
         self.convert_to_functional(qvalue_network, "qvalue_network", num_qs, create_target_params=True)
         self.num_qs, self.softmax_temp, self.critic_reduction = int(num_qs), float(softmax_temp), critic_reduction
         self.register_buffer("gamma", torch.tensor(float(gamma)))
-        self._vmap_head = _vmap_func(self.qvalue_network, (None, 0))
+        # "different" when a head holds dropout (sac.dropout_rate > 0): each critic draws its own mask
+        self._vmap_head = _vmap_func(self.qvalue_network, (None, 0), randomness=self.vmap_randomness)
 
     def make_value_estimator(self, value_type: ValueEstimators = None, **hyperparams):
         # The target is computed in closed form in forward(); only the discount is a hyperparameter.
@@ -118,8 +119,20 @@ class SemanticSoftQLoss(LossModule):
 
     @torch.no_grad()
     def policy_values(self, td: TensorDictBase) -> torch.Tensor:
-        """The values the policy samples from: the online ensemble's mean ``[*B, k]``."""
-        return self.action_values(td).mean(0)
+        """The values the policy samples from: the online ensemble's mean ``[*B, k]``.
+
+        Read in eval mode: with ``sac.dropout_rate`` > 0 the dropout regularises the critics'
+        training; it does not add noise to the decisions."""
+        # (the functional networks are not registered children: self.train() does not reach them)
+        nets = [self.qvalue_network, self.encoder]
+        was = [m.training for m in nets]
+        for m in nets:
+            m.train(False)
+        try:
+            return self.action_values(td).mean(0)
+        finally:
+            for m, w in zip(nets, was):
+                m.train(w)
 
     def _reduce(self, q: torch.Tensor) -> torch.Tensor:
         return q.min(0).values if self.critic_reduction == "min" else q.mean(0)

@@ -10,7 +10,8 @@ episodes' transitions for N gradient steps, then read at the first state of ever
 - mean |Q(s0, green) - return| on held-out episodes that opened with green (value error on unseen layouts);
 - corr(Q(s0, green), return) on training episodes that opened with green (memorising each layout's outcome).
 
-Variants: base (the run's settings), dropout=P, wd=W (Adam L2), relational (object-object offsets).
+Variants: base (the run's settings), dropout=P, wd=W (Adam L2), relational (object-object offsets),
+mc=B (target (1 - B) * soft TD(0) + B * the transition's observed discounted return-to-go).
 Writes RUN_DIR/../q_generalization_probe.json beside printing the table.
 """
 import argparse
@@ -26,7 +27,18 @@ from omegaconf import OmegaConf
 from sarl_torchrl.modules.q_network import make_semantic_q
 from sarl_torchrl.recipes.critic_check import episode_starts, returns_to_go
 from sarl_torchrl.recipes.learners import SoftQLearner
+from sarl_torchrl.objectives import SemanticSoftQLoss
 from sarl_torchrl.recipes.sarl import SARLRun
+
+
+class MCMixLoss(SemanticSoftQLoss):
+    """The soft TD(0) target mixed with the observed return-to-go (``"rtg"`` in the batch)."""
+
+    beta = 0.0
+
+    def target(self, td, next_online=None):
+        y, v = super().target(td, next_online)
+        return (1 - self.beta) * y + self.beta * td.get("rtg").reshape(y.shape), v
 
 ap = argparse.ArgumentParser()
 ap.add_argument("run_dir", type=Path)
@@ -51,6 +63,7 @@ done = data["next", "done"].reshape(n)
 first = episode_starts(done)
 episode = torch.cumsum(first.long(), 0) - 1
 rtg = returns_to_go(data["next", "reward"], done, float(run.gamma)).reshape(n)
+data.set("rtg", rtg)
 held = episode % 5 == 4
 train_idx = torch.nonzero(~held).reshape(-1)
 starts = torch.nonzero(first).reshape(-1)
@@ -70,11 +83,16 @@ def train(variant: str) -> dict:
         wd = float(variant.split("=")[1])
     elif variant == "relational":
         k["state_features"] = "relational"
+    elif variant.startswith("mc="):
+        pass
     elif variant != "base":
         raise ValueError(variant)
     encoder, head = make_semantic_q(len(cache), **k)
     learner = SoftQLearner(encoder, head, num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp), gamma=float(run.gamma),
                            critic_reduction=str(sac.critic_reduction), tau=float(sac.tau), lr=float(sac.critic_lr))
+    if variant.startswith("mc="):
+        learner.loss.__class__ = MCMixLoss
+        learner.loss.beta = float(variant.split("=")[1])
     for group in learner.optim.param_groups:
         group["weight_decay"] = wd
     gen = torch.Generator().manual_seed(args.seed)

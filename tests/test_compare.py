@@ -123,3 +123,27 @@ def test_compare_runs_the_missing_runs_then_aggregates(tmp_path):
     mtime = (C.run_dir(tmp_path, TASK, "zero_shot", 0) / "summary.json").stat().st_mtime
     assert main(args) == 0  # everything is kept the second time
     assert (C.run_dir(tmp_path, TASK, "zero_shot", 0) / "summary.json").stat().st_mtime == mtime
+
+
+def test_the_prompt_oracle_ceiling_is_drawn_only_for_the_runs_vla_checkpoint(tmp_path):
+    out, oracle = tmp_path / "grid", tmp_path / "oracle"
+    for seed, rate in ((0, 0.8), (1, 0.9)):
+        _write(out, _summary("sarl", seed, [(50, 0.5), (100, rate)], vla="flow", vla_checkpoint="abc"))
+    (oracle / TASK).mkdir(parents=True)
+    c = {"method": "prompt_oracle", "task": TASK, "episodes": 50, "final_success_rate": 0.96, "vla": "flow", "vla_checkpoint": "abc"}
+    (oracle / TASK / "summary.json").write_text(json.dumps(c))
+    found = C.collect(out, [TASK], ["sarl"], [0, 1])
+    ceiling, skipped = C.ceilings(oracle, found)
+    assert ceiling[TASK]["rate"] == 0.96 and not skipped
+    rows = C.table_rows(found, [50, 100])
+    C.write_table(tmp_path / "t.md", rows, [50, 100], {}, "sarl compare", ceiling=ceiling)
+    text = (tmp_path / "t.md").read_text()
+    assert "| 96% (50 layouts, flow) | 85% (80, 90) | 89% |" in text  # 0.85 / 0.96
+    C.plot(tmp_path / "c.png", found, ["sarl"], "episode", 100, ceiling)
+    assert (tmp_path / "c.png").stat().st_size > 0
+    # another checkpoint's oracle is not this grid's ceiling
+    (oracle / TASK / "summary.json").write_text(json.dumps({**c, "vla_checkpoint": "old"}))
+    ceiling, skipped = C.ceilings(oracle, found)
+    assert ceiling == {} and "old" in skipped[TASK] and "abc" in skipped[TASK]
+    assert C.ceilings(None, found) == ({}, {})
+    assert "no " in C.ceilings(tmp_path / "nowhere", found)[1][TASK]

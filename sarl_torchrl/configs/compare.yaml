@@ -23,5 +23,6 @@ overrides:                    # per method, e.g. overrides.dsrl='[train.multi_gr
   icl_vlm: []
   zero_shot: []
 table_episodes: [25, 50, 75, 100]
+ceiling: docs/results/premise/prompt_oracle-flow   # prompt-oracle runs (make premise) drawn per panel; null: none
 dry_run: false                # print the runs it would start, start none
 aggregate_only: false         # only rebuild figure/table from the runs on disk

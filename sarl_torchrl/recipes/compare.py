@@ -13,6 +13,11 @@ Then, from all summaries found: ``curves.png`` (eval success vs training episode
 error over seeds, one panel per task; methods that do not learn are flat lines),
 ``curves_env_steps.png`` (the same against environment steps), ``compare.md`` (table) and
 ``summary.json`` (everything in the table, machine-readable).
+
+``ceiling``: a directory of ``sarl eval method=prompt_oracle`` runs (``<dir>/<task>/summary.json``,
+``make premise`` writes ``docs/results/premise/prompt_oracle-flow``): what the prompt space holds,
+drawn in each task's panel and set beside SARL in the table. A ceiling made with another VLA or
+VLA checkpoint than the task's runs is left out, with the reason in ``summary.json``.
 """
 
 from __future__ import annotations
@@ -177,6 +182,26 @@ def left_out(out: Path, tasks: list[str], methods: list[str], seeds: list[int]) 
                   if tuple(p.parent.relative_to(out).parts) not in asked)
 
 
+def ceilings(directory: str | Path | None, found: dict) -> tuple[dict, dict]:
+    """``({task: {rate, episodes, vla, vla_checkpoint}}, {task: why left out})`` from prompt-oracle runs."""
+    if not directory:
+        return {}, {}
+    ok, skipped = {}, {}
+    for task, per in found.items():
+        p = Path(directory) / task / "summary.json"
+        if not p.exists():
+            skipped[task] = f"no {p}"
+            continue
+        c = read_json(p)
+        made = {(r.get("vla"), r.get("vla_checkpoint")) for runs in per.values() for r in runs if r.get("vla_checkpoint")}
+        if made and made != {(c.get("vla"), c.get("vla_checkpoint"))}:
+            skipped[task] = f"{p} was made with VLA {c.get('vla')} {c.get('vla_checkpoint')}, the runs with {sorted(made)}"
+            continue
+        ok[task] = {"rate": float(c["final_success_rate"]), "episodes": int(c.get("episodes", 0)), "vla": c.get("vla"),
+                    "vla_checkpoint": c.get("vla_checkpoint"), "source": str(p)}
+    return ok, skipped
+
+
 def curve(runs: list[dict], x: str = "episode") -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """x, mean and standard error of eval success over the seeds, and how many seeds.
 
@@ -258,7 +283,7 @@ def _steps(v: float | None) -> str:
 
 
 def write_table(path: Path, rows: list[dict], checkpoints: list[int], marg: dict, command: str, settings: str = "",
-                made_by: str = "Made by") -> None:
+                made_by: str = "Made by", ceiling: dict | None = None) -> None:
     head = ("| task | kind | method | seeds | " + " | ".join(f"ep {c}" for c in checkpoints)
             + f" | ep {checkpoints[-1]}, greedy | env steps / run | wall time / run |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
@@ -276,13 +301,21 @@ def write_table(path: Path, rows: list[dict], checkpoints: list[int], marg: dict
             lines.append(f"| `{task}` | {100 * m['sarl']:.0f}% | {LABELS[m['best_other']]} {100 * m['best_other_success']:.0f}%"
                          f"{'' if m['complete'] else ' (not all baselines run yet)'} | {100 * m['margin']:+.0f} |")
         lines.append("")
+    if ceiling:
+        sarl = {r["task"]: r[f"ep{checkpoints[-1]}"] for r in rows if r["method"] == "sarl"}
+        lines += [f"| task | prompt-oracle ceiling | SARL at episode {checkpoints[-1]} | share of the ceiling |", "|---|---|---|---|"]
+        for task, c in ceiling.items():
+            got = sarl.get(task)
+            share = f"{100 * np.mean(got) / c['rate']:.0f}%" if got and c["rate"] > 0 else "–"
+            lines.append(f"| `{task}` | {100 * c['rate']:.0f}% ({c['episodes']} layouts, {c['vla']}) | {_fmt(got or [])} | {share} |")
+        lines += ["", "Ceiling: the closed-loop prompt oracle with the same VLA checkpoint (`sarl eval method=prompt_oracle`).", ""]
     if settings:
         lines += [settings, ""]
     lines += [f"{made_by}: `{command}`", ""]
     path.write_text("\n".join(lines))
 
 
-def plot(path: Path, found: dict, methods: list[str], x: str, num_episodes: int) -> None:
+def plot(path: Path, found: dict, methods: list[str], x: str, num_episodes: int, ceiling: dict | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -312,6 +345,9 @@ def plot(path: Path, found: dict, methods: list[str], x: str, num_episodes: int)
             se = float(np.std(vals, ddof=1) / np.sqrt(len(vals))) if len(vals) > 1 else 0.0
             ax.plot([0, xmax], [m, m], "--", color=COLOURS.get(method), label=f"{LABELS.get(method, method)} (n={len(vals)})")
             ax.fill_between([0, xmax], [m - se] * 2, [m + se] * 2, color=COLOURS.get(method), alpha=0.12)
+        c = (ceiling or {}).get(task)
+        if c:
+            ax.plot([0, xmax], [c["rate"]] * 2, ":", color="k", lw=1.2, label=f"prompt oracle ({c['rate']:.0%})")
         ax.set_title(f"{task}\n{TASK_KIND.get(task, '')}", fontsize=8)
         ax.set_ylim(-0.03, 1.03)
         ax.set_xlabel("training episodes" if x == "episode" else "environment steps (training)", fontsize=8)
@@ -342,21 +378,25 @@ def run(cfg: DictConfig) -> dict:
     checkpoints = [int(c) for c in cfg.table_episodes]
     rows = table_rows(found, checkpoints)
     marg = margins(rows, checkpoints[-1])
+    ceiling, ceiling_skipped = ceilings(cfg.get("ceiling"), found)
+    for task, why in ceiling_skipped.items():
+        print(f"sarl compare: no prompt-oracle ceiling for {task}: {why}", file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
     if found:
-        plot(out / "curves.png", found, list(cfg.methods), "episode", int(cfg.num_episodes))
+        plot(out / "curves.png", found, list(cfg.methods), "episode", int(cfg.num_episodes), ceiling)
         plot(out / "curves_env_steps.png", found, list(cfg.methods), "env_steps", int(cfg.num_episodes))
     argv = sys.argv[1:] if sys.argv[1:2] == ["compare"] else ["compare"]
     per = {m: list(v) for m, v in (cfg.overrides or {}).items() if v and m in cfg.methods}
     settings = (f"Every run: `{' '.join(cfg.common)}`" + "".join(f"; {m}: `{' '.join(v)}`" for m, v in per.items())
                 + ". Training episodes use seeds `seed * 100003 + episode`, evaluations the layouts `7000000 + i`.")
     made_by = "Table rebuilt from the runs on disk by (the runs: `make compare-results`)" if bool(cfg.aggregate_only) else "Made by"
-    write_table(out / "compare.md", rows, checkpoints, marg, shlex.join(["sarl", *argv]), settings, made_by)
+    write_table(out / "compare.md", rows, checkpoints, marg, shlex.join(["sarl", *argv]), settings, made_by, ceiling)
     final = {f"{r['task']}/{r['method']}": (float(np.mean(r[f'ep{checkpoints[-1]}'])) if r[f"ep{checkpoints[-1]}"] else None)
              for r in rows}
     summary = {"command": "compare", "task": cfg.task, "method": "compare", "seed": [int(s) for s in cfg.seeds],
                "episodes": int(cfg.num_episodes), "evals": [], "final_success_rate": final,
-               "rows": rows, "sarl_margin_at_last_episode": marg, "failures": failures,
+               "rows": rows, "sarl_margin_at_last_episode": marg, "ceiling": ceiling, "ceiling_skipped": ceiling_skipped,
+               "failures": failures,
                "missing": [f"{t}/{m}/seed{s}" for t in tasks for m in cfg.methods for s in cfg.seeds
                            if not (run_dir(out, t, m, int(s)) / "summary.json").exists()],
                "left_out": left_out(out, tasks, list(cfg.methods), [int(s) for s in cfg.seeds]),

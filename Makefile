@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results many-envs-rounds many-envs-eval-workers compare-results clean
+.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-prompt-embedding-results compare-sparse-results clean
 
 setup: $(STAMP) vulkan
 
@@ -101,16 +101,24 @@ many-envs-eval-workers: setup
 	$(BIN)/sarl train $(MANY_ARGS) seed=0 env.num_workers=1 eval.num_workers=2 out=$(MANY)/eval_workers/w1e2-s0 resume=true
 	rm -rf $(MANY)/eval_workers/*/checkpoint $(MANY)/eval_workers/*/logs
 
-# The paper's comparison (issue 5): every method x SARL-Bench task x 3 seeds, 100 training
-# episodes, one process per core. Resumable: re-run until docs/results/compare/summary.json lists
-# no missing run. DSRL / Residual RL run 4 gradient steps per transition instead of the paper's 20
-# (CPU budget: 24 decisions per episode make UTD 20 ~30 min per run here; 4 gives them ~1.5x SARL's
-# gradient steps). SARL also evaluates greedily (eval.greedy_also; it leaves training unchanged).
+# The paper's comparison: every method x SARL-Bench task x 3 seeds, 100 training episodes, one
+# process per core, every method at its paper settings (DSRL / Residual RL at 20 gradient steps per
+# transition). Resumable: re-run until docs/results/compare/summary.json lists no missing run.
+# SARL also evaluates greedily and VLM-free (eval.greedy_also, eval.vlm_free: extra evaluation
+# passes that leave training unchanged). curves.png draws the prompt-oracle ceiling (make premise).
 COMPARE := docs/results/compare
-COMPARE_ARGS := 'overrides.sarl=["eval.greedy_also=true"]' 'overrides.dsrl=["train.multi_grad_step=4"]' 'overrides.residual=["train.multi_grad_step=4"]'
+COMPARE_ARGS := 'overrides.sarl=["eval.greedy_also=true","eval.vlm_free=true"]'
 compare-results: setup
 	$(BIN)/sarl compare task=all 'methods=[sarl,dsrl,residual,icl_vlm,zero_shot]' seeds=[0,1,2] jobs=2 $(COMPARE_ARGS) out=$(COMPARE)
 	rm -rf $(COMPARE)/*/*/*/checkpoint $(COMPARE)/*/*/*/logs
+
+# SARL beside the grid: the prompt-embedding Q head, and the paper's sparse success reward.
+compare-prompt-embedding-results: setup
+	$(BIN)/sarl compare task=all 'methods=[sarl]' seeds=[0,1,2] jobs=2 'overrides.sarl=["outer_policy.q_head=prompt_embedding","eval.vlm_free=true"]' out=$(COMPARE)_prompt_embedding
+	rm -rf $(COMPARE)_prompt_embedding/*/*/*/checkpoint $(COMPARE)_prompt_embedding/*/*/*/logs
+compare-sparse-results: setup
+	$(BIN)/sarl compare task=all 'methods=[sarl]' seeds=[0,1,2] jobs=2 'common=["train.num_episodes=100","env.reward_mode=sparse","eval.eval_every=25","eval.num_evaluations=20"]' 'overrides.sarl=["eval.vlm_free=true"]' out=$(COMPARE)_sparse
+	rm -rf $(COMPARE)_sparse/*/*/*/checkpoint $(COMPARE)_sparse/*/*/*/logs
 
 clean:
 	rm -rf $(VENV) outputs .pytest_cache

@@ -15,17 +15,14 @@ mc=B (target (1 - B) * soft TD(0) + B * the transition's observed discounted ret
 Writes RUN_DIR/../q_generalization_probe.json beside printing the table.
 """
 import argparse
-import copy
 import json
 import sys
-import tempfile
 from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
 
 from sarl_torchrl.modules.q_network import make_semantic_q
-from sarl_torchrl.recipes.critic_check import episode_starts, returns_to_go
+from sarl_torchrl.recipes.critic_check import episode_starts, loaded_run, returns_to_go
 from sarl_torchrl.recipes.learners import SoftQLearner
 from sarl_torchrl.objectives import SemanticSoftQLoss
 from sarl_torchrl.recipes.sarl import SARLRun
@@ -47,22 +44,14 @@ ap.add_argument("--variants", nargs="+", default=["base", "dropout=0.1", "wd=0.0
 ap.add_argument("--seed", type=int, default=0)
 args = ap.parse_args()
 
-summary = json.loads((args.run_dir / "summary.json").read_text())
-cfg = OmegaConf.create(summary["config"])
-with tempfile.TemporaryDirectory() as scratch:
-    cfg.out, cfg.resume, cfg.video.enabled = scratch, False, False
-    run = SARLRun(cfg)
-    run.load(args.run_dir / "checkpoint" / "state.pt")
-    data = run.rb[:].clone()
-    cache = list(run.cache)
-    kw = run.network_kwargs()
-    run.env.close()
+with loaded_run(args.run_dir, SARLRun) as run:
+    data, cache, kw, cfg, gamma = run.rb[:].clone(), list(run.cache), run.network_kwargs(), run.cfg, float(run.gamma)
 
 n = data.shape[0]
 done = data["next", "done"].reshape(n)
 first = episode_starts(done)
 episode = torch.cumsum(first.long(), 0) - 1
-rtg = returns_to_go(data["next", "reward"], done, float(run.gamma)).reshape(n)
+rtg = returns_to_go(data["next", "reward"], done, gamma).reshape(n)
 data.set("rtg", rtg)
 held = episode % 5 == 4
 train_idx = torch.nonzero(~held).reshape(-1)
@@ -88,7 +77,7 @@ def train(variant: str) -> dict:
     elif variant != "base":
         raise ValueError(variant)
     encoder, head = make_semantic_q(len(cache), **k)
-    learner = SoftQLearner(encoder, head, num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp), gamma=float(run.gamma),
+    learner = SoftQLearner(encoder, head, num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp), gamma=gamma,
                            critic_reduction=str(sac.critic_reduction), tau=float(sac.tau), lr=float(sac.critic_lr))
     if variant.startswith("mc="):
         learner.loss.__class__ = MCMixLoss

@@ -4,18 +4,12 @@
 episode, the prompt taken, its discounted return and Q(green) / Q(blue), then how often Q prefers
 blue, by the ensemble mean, min and mean - std.
 """
-import json, tempfile, sys, torch
+import sys, torch
 from pathlib import Path
-from omegaconf import OmegaConf
 from sarl_torchrl.recipes.sarl import SARLRun
-from sarl_torchrl.recipes.critic_check import episode_starts, returns_to_go
+from sarl_torchrl.recipes.critic_check import episode_starts, loaded_run, returns_to_go
 run_dir = Path(sys.argv[1])
-summary = json.loads((run_dir / "summary.json").read_text())
-cfg = OmegaConf.create(summary["config"])
-with tempfile.TemporaryDirectory() as scratch:
-    cfg.out, cfg.resume, cfg.video.enabled = scratch, False, False
-    run = SARLRun(cfg)
-    run.load(run_dir / "checkpoint" / "state.pt")
+with loaded_run(run_dir, SARLRun) as run:
     data = run.rb[:]
     n = data.shape[0]
     cache = list(run.cache)
@@ -50,4 +44,3 @@ with tempfile.TemporaryDirectory() as scratch:
     print("share with min-Q(blue) > min-Q(green): %.2f" % float((qmin[:, b] > qmin[:, g]).float().mean()))
     lcb = qa[:, idx].mean(0) - qa[:, idx].std(0)
     print("share with LCB(blue) > LCB(green): %.2f" % float((lcb[:, b] > lcb[:, g]).float().mean()))
-    run.env.close()

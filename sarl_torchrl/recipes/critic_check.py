@@ -16,6 +16,7 @@ the L2 distance from the stored actions to the neutral one says whether they eve
 
 from __future__ import annotations
 
+import contextlib
 import json
 import tempfile
 from pathlib import Path
@@ -107,6 +108,27 @@ def _mode_vs_neutral(loss, data: TensorDictBase, mode: torch.Tensor, neutral: fl
             "actor_mode_distance_to_neutral_mean": float((mode - neutral).norm(dim=-1).mean())}
 
 
+@contextlib.contextmanager
+def loaded_run(run_dir: Path, run_cls):
+    """A finished run rebuilt from its ``summary.json`` with its last checkpoint loaded (its env closed after).
+
+    The rebuilt run writes into a scratch directory: its own outputs are not wanted."""
+    run_dir = Path(run_dir)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    ckpt = run_dir / "checkpoint" / "state.pt"
+    if not ckpt.exists():
+        raise FileNotFoundError(f"{ckpt} is missing: this reads the run's last checkpoint (kept out of git)")
+    cfg = OmegaConf.create(summary["config"])
+    with tempfile.TemporaryDirectory() as scratch:
+        cfg.out, cfg.resume, cfg.video.enabled = scratch, False, False
+        run = run_cls(cfg)
+        try:
+            run.load(ckpt)  # weights_only: nothing in run_dir can execute code
+            yield run
+        finally:
+            run.env.close()
+
+
 def check_run(run_dir: Path) -> dict:
     """Rebuild a finished steering run from its summary, load its checkpoint, write critic_check.json."""
     from .steering import METHODS, SteeringRun
@@ -115,20 +137,9 @@ def check_run(run_dir: Path) -> dict:
     summary = json.loads((run_dir / "summary.json").read_text())
     if summary.get("method") not in METHODS:
         raise ValueError(f"{run_dir} is a {summary.get('method')!r} run; the critic check reads dsrl / residual runs")
-    ckpt = run_dir / "checkpoint" / "state.pt"
-    if not ckpt.exists():
-        raise FileNotFoundError(f"{ckpt} is missing: the check needs the run's last checkpoint (kept out of git)")
-    cfg = OmegaConf.create(summary["config"])
-    with tempfile.TemporaryDirectory() as scratch:  # the rebuilt run's own outputs are not wanted
-        cfg.out, cfg.resume, cfg.video.enabled = scratch, False, False
-        run = SteeringRun(cfg)
-        try:
-            run.load(ckpt)  # weights_only: nothing in run_dir can execute code
-            report = {"run": str(run_dir), "task": summary["task"], "method": summary["method"], "seed": summary["seed"],
-                      "final_success_rate": summary["final_success_rate"],
-                      **check(run.loss, run.actor, run.rb[:], float(run.gamma),
-                              neutral=neutral_action(cfg.sac.action_range))}
-        finally:
-            run.env.close()
+    with loaded_run(run_dir, SteeringRun) as run:
+        report = {"run": str(run_dir), "task": summary["task"], "method": summary["method"], "seed": summary["seed"],
+                  "final_success_rate": summary["final_success_rate"],
+                  **check(run.loss, run.actor, run.rb[:], float(run.gamma), neutral=neutral_action(run.cfg.sac.action_range))}
     atomic_write_json(run_dir / "critic_check.json", report)
     return report

@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-prompt-embedding-results compare-sparse-results clean
+.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-prompt-embedding-results compare-sparse-results sarl-variants-table clean
 
 setup: $(STAMP) vulkan
 
@@ -119,6 +119,11 @@ compare-prompt-embedding-results: setup
 compare-sparse-results: setup
 	$(BIN)/sarl compare task=all 'methods=[sarl]' seeds=[0,1,2] jobs=2 'common=["train.num_episodes=100","env.reward_mode=sparse","eval.eval_every=25","eval.num_evaluations=20"]' 'overrides.sarl=["eval.vlm_free=true"]' out=$(COMPARE)_sparse
 	rm -rf $(COMPARE)_sparse/*/*/*/checkpoint $(COMPARE)_sparse/*/*/*/logs
+
+# The three SARL grids side by side: success, episodes to 80%, VLM-gated vs VLM-free deployment.
+sarl-variants-table: setup
+	$(BIN)/python scripts/sarl_variants_table.py docs/results/sarl_variants "one-hot=$(COMPARE)" \
+	  "prompt embedding=$(COMPARE)_prompt_embedding" "one-hot, sparse reward=$(COMPARE)_sparse"
 
 clean:
 	rm -rf $(VENV) outputs .pytest_cache

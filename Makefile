@@ -104,10 +104,11 @@ many-envs-eval-workers: setup
 # The paper's comparison: every method x SARL-Bench task x 3 seeds, 100 training episodes, one
 # process per core, every method at its paper settings (DSRL / Residual RL at 20 gradient steps per
 # transition). Resumable: re-run until docs/results/compare/summary.json lists no missing run.
-# SARL also evaluates greedily and VLM-free (eval.greedy_also, eval.vlm_free: extra evaluation
-# passes that leave training unchanged). curves.png draws the prompt-oracle ceiling (make premise).
+# SARL also evaluates VLM-free (eval.vlm_free: an extra evaluation pass that leaves training
+# unchanged; the v1 grid's greedy pass is left out: it cost about a fifth of each SARL run).
+# curves.png draws the prompt-oracle ceiling (make premise).
 COMPARE := docs/results/compare
-COMPARE_ARGS := 'overrides.sarl=["eval.greedy_also=true","eval.vlm_free=true"]'
+COMPARE_ARGS := 'overrides.sarl=["eval.vlm_free=true"]'
 compare-results: setup
 	$(BIN)/sarl compare task=all 'methods=[sarl,dsrl,residual,icl_vlm,zero_shot]' seeds=[0,1,2] jobs=2 $(COMPARE_ARGS) out=$(COMPARE)
 	rm -rf $(COMPARE)/*/*/*/checkpoint $(COMPARE)/*/*/*/logs

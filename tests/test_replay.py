@@ -48,8 +48,12 @@ def test_sample_and_dumps_loads_roundtrip(tmp_path, storage):
         assert ("next", "prompt") not in rb2[:].keys(True)
         return
     assert rb2[:].get(("next", "prompt")).tolist() == [f"prompt {i}" for i in range(10)]
-    b = rb2.sample()
-    assert b.get(("next", "prompt")).tolist() == [f"prompt {int(r)}" for r in b["next", "reward"].flatten()]
+    # Sampled batches (what a loss gets) leave the text out; the rows they come from keep it.
+    b, info = rb2.sample(return_info=True)
+    assert ("next", "prompt") not in b.keys(True)
+    stored = rb2[:]
+    assert (b == stored.exclude(("next", "prompt"))[info["index"]]).all()
+    assert [stored.get(("next", "prompt")).tolist()[i] for i in info["index"].tolist()] == [f"prompt {int(r)}" for r in b["next", "reward"].flatten()]
 
 
 def test_bad_buffer_arguments():

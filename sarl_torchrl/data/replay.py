@@ -21,7 +21,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDictBase, is_tensor_collection
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
 
@@ -47,12 +47,28 @@ def transition(step: TensorDictBase, collected_by: str, text: bool = True) -> Te
     return out
 
 
+class TextAsideStorage(LazyTensorStorage):
+    """``LazyTensorStorage`` whose sampled batches leave out the string entries (:data:`TEXT_KEYS`).
+
+    A sampler draws a tensor of row indices; indexing a string column with it builds one
+    ``NonTensorData`` per row, and every clone a loss makes of the batch pays that again (batch 256:
+    7.8 ms to sample with the prompt text against 0.45 ms without, and as much per clone; a DSRL
+    ``SACLoss`` step clones its batch several times). No loss reads the text, so tensor indices get
+    the tensors only; slices and integers (``rb[:]``, ``rb.storage[:n]``) still return the text.
+    """
+
+    def get(self, index):
+        if isinstance(index, torch.Tensor) and self.initialized and is_tensor_collection(self._storage):
+            return self._storage.exclude(*TEXT_KEYS)[: self._len_along_dim0][index]
+        return super().get(index)
+
+
 def make_replay_buffer(capacity: int, batch_size: int, storage: str = "memory", scratch_dir: str | Path | None = None) -> TensorDictReplayBuffer:
     """A uniform-sampling buffer (with replacement) over ``capacity`` decisions."""
     if capacity < 1 or batch_size < 1:
         raise ValueError(f"capacity and batch_size must be >= 1, got {capacity}, {batch_size}")
     if storage == "memory":
-        store = LazyTensorStorage(capacity)
+        store = TextAsideStorage(capacity)
     elif storage == "memmap":
         store = LazyMemmapStorage(capacity, scratch_dir=None if scratch_dir is None else str(scratch_dir))
     else:

@@ -13,7 +13,9 @@ proprio [256, 8], object rows [256, 4, 12] (SARL-PlaceCubeOnPlate-v2's 4 objects
 task class), DSRL's 7-d noise action, Residual RL's 70-d correction plus the VLA's 70-d proposal
 in its observation, SARL's 32-slot cache with 4-candidate masks.
 
-Also timed: ``rb.sample()`` of the recipes' replay buffer (1,800 DSRL transitions, batch 256).
+Also timed: ``rb.sample()`` of the recipes' replay buffer (1,800 DSRL transitions, batch 256), and
+a DSRL update as a run makes it (``learn(rb.sample())`` from a buffer holding each transition's
+prompt text) with the recipes' ``TextAsideStorage`` against a stock ``LazyTensorStorage``.
 Also timed, as "before": the plain set-up (``fast=False``: per-tensor Adam, stock ``SoftUpdate``).
 Prints a table (ratio = project / hand-written, all measured interleaved in this process) and
 writes ``docs/results/benchmarks/learner.json``. Not a test: the numbers depend on the machine.
@@ -282,13 +284,42 @@ def sample_ms(steps: int) -> float:
     return _time(rb.sample, steps)
 
 
+def run_step_ms(steps: int, repeats: int) -> dict:
+    """One DSRL update as a run makes it, ``learner.learn(rb.sample())``, from a buffer that holds the
+    prompt text with every transition (what the recipes store): the recipes' buffer (``TextAsideStorage``:
+    samples leave the text out) against a stock ``LazyTensorStorage`` (samples carry 256 strings)."""
+    from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+    from torchrl.data.replay_buffers.samplers import RandomSampler
+
+    from sarl_torchrl.vla.base import set_strings
+
+    dim = 7
+    actor, qvalue = make_sac_modules(dim, num_objects=NUM_OBJECTS, hidden_dims=HIDDEN)
+    learner = SACLearner(actor, qvalue, action_spec=Bounded(-1.0, 1.0, (dim,)), num_qs=NUM_QS, target_entropy=-dim / 2, **SAC)
+    data = sac_batch(1800, dim, False)
+    set_strings(data, ("next", "prompt"), ["stack the red, green and blue cubes, red at the bottom"] * 1800)
+    now = make_replay_buffer(10_000, BATCH)
+    before = TensorDictReplayBuffer(storage=LazyTensorStorage(10_000), sampler=RandomSampler(), batch_size=BATCH)
+    for rb in (now, before):
+        rb.extend(data)
+    fns = {"now": lambda: learner.learn(now.sample()), "before": lambda: learner.learn(before.sample())}
+    for fn in fns.values():
+        _time(fn, 5)
+    blocks = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            blocks[k].append(_time(fn, steps))
+    ms = {k: min(v) for k, v in blocks.items()}
+    return {"project_ms": ms["now"], "before_ms": ms["before"], "ratio_before_over_now": ms["before"] / ms["now"], "blocks_ms": blocks}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--steps", type=int, default=40, help="steps per timed block")
     ap.add_argument("--repeats", type=int, default=5, help="interleaved blocks per side")
     ap.add_argument("--warmup", type=int, default=10)
-    ap.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
 
@@ -305,9 +336,16 @@ def main() -> None:
             print(f"{name:38s} threads={threads}  project {r['project_ms']:7.2f} ms (plain set-up {r['plain_ms']:7.2f})  "
                   f"hand-written {r['hand_ms']:7.2f} ms  ratio {r['ratio']:.2f} (plain {r['plain_ratio']:.2f})", flush=True)
         rows.append({"method": "rb.sample() (batch 256 of 1800)", "threads": threads, "project_ms": sample_ms(200)})
+        r = run_step_ms(args.steps, args.repeats)
+        rows.append({"method": "dsrl run step: learn(rb.sample()), buffer with prompt texts", "threads": threads, **r})
+        print(f"dsrl run step (sample + learn)  threads={threads}  now {r['project_ms']:7.2f} ms  "
+              f"stock LazyTensorStorage {r['before_ms']:7.2f} ms  ({r['ratio_before_over_now']:.2f}x)", flush=True)
 
     print("\n| method | threads | project ms | hand-written ms | ratio | before (plain set-up) ms, ratio |\n|---|---|---|---|---|---|")
     for r in rows:
+        if "before_ms" in r:
+            print(f"| {r['method']} | {r['threads']} | {r['project_ms']:.1f} | | | {r['before_ms']:.1f} (stock storage) |")
+            continue
         if "hand_ms" not in r:
             print(f"| {r['method']} | {r['threads']} | {r['project_ms']:.2f} | | | |")
             continue

@@ -1,7 +1,7 @@
 """Learner speed: one gradient step of the project's learners against a hand-written PyTorch step.
 
 The project's steps are :class:`~sarl_torchrl.recipes.learners.SACLearner` (DSRL / Residual RL:
-TorchRL's stock ``SACLoss``, three Adams, ``SoftUpdate``) and
+TorchRL's stock ``SACLoss``, one fused Adam, ``SoftUpdate``) and
 :class:`~sarl_torchrl.recipes.learners.SoftQLearner` (SARL: ``SemanticSoftQLoss``), built exactly
 as the recipes build them (``make_sac_modules`` / ``make_semantic_q``, the paper's sizes:
 ``sac.num_qs`` 10 critics, ``sac.hidden_dims`` [128, 128, 128] with LayerNorm, ``sac.batch_size``

@@ -9,6 +9,7 @@ steps), ``"done"``/``"terminated"``/``"truncated"`` and the next ``"action_mask"
 ``"collected_by"`` (0 random, 1 policy, 2 demo) for bookkeeping, and ``("next", "prompt")``, the
 prompt *text* the VLA was sent (so a buffer is readable without the cache it was filled under; in
 memory storage only: TorchRL's memory-mapped storage keeps one string per key, not one per row).
+The text stays in storage (``rb[:]``); sampled batches leave it out (:class:`TextAsideStorage`).
 
 Storage is TorchRL's: in memory (``LazyTensorStorage``) or memory-mapped on disk
 (``LazyMemmapStorage``, for image buffers that outgrow RAM). :func:`buffer_state` /

@@ -262,16 +262,22 @@ def _time(fn, steps: int) -> float:
     return (time.perf_counter() - t) / steps * 1e3
 
 
-def compare(fns: dict, steps: int, repeats: int, warmup: int) -> dict:
-    """Best of ``repeats`` interleaved rounds (each side ``steps`` steps per round): ms per step.
-
-    The best round, not the median: the 2 cores are shared, and other load only ever adds time."""
+def interleaved(fns: dict, steps: int, repeats: int, warmup: int) -> dict[str, list[float]]:
+    """ms per step of each function, ``repeats`` rounds of ``steps`` steps, the functions taking turns."""
     for fn in fns.values():
         _time(fn, warmup)
     blocks = {k: [] for k in fns}
     for _ in range(repeats):
         for k, fn in fns.items():
             blocks[k].append(_time(fn, steps))
+    return blocks
+
+
+def compare(fns: dict, steps: int, repeats: int, warmup: int) -> dict:
+    """Best of ``repeats`` interleaved rounds (each side ``steps`` steps per round): ms per step.
+
+    The best round, not the median: the 2 cores are shared, and other load only ever adds time."""
+    blocks = interleaved(fns, steps, repeats, warmup)
     ms = {k: min(v) for k, v in blocks.items()}
     return {"project_ms": ms["project"], "plain_ms": ms["plain"], "hand_ms": ms["hand"], "ratio": ms["project"] / ms["hand"],
             "plain_ratio": ms["plain"] / ms["hand"],
@@ -303,12 +309,7 @@ def run_step_ms(steps: int, repeats: int) -> dict:
     for rb in (now, before):
         rb.extend(data)
     fns = {"now": lambda: learner.learn(now.sample()), "before": lambda: learner.learn(before.sample())}
-    for fn in fns.values():
-        _time(fn, 5)
-    blocks = {k: [] for k in fns}
-    for _ in range(repeats):
-        for k, fn in fns.items():
-            blocks[k].append(_time(fn, steps))
+    blocks = interleaved(fns, steps, repeats, warmup=5)
     ms = {k: min(v) for k, v in blocks.items()}
     return {"project_ms": ms["now"], "before_ms": ms["before"], "ratio_before_over_now": ms["before"] / ms["now"], "blocks_ms": blocks}
 

@@ -18,20 +18,20 @@ from pathlib import Path
 
 import numpy as np
 
+from sarl_torchrl.recipes.compare import collect, curve
+
 THRESHOLD = 0.8
 
 
 def load(grid: Path) -> dict[str, list[dict]]:
-    """task -> SARL run summaries (sorted by seed) of one grid."""
-    runs: dict[str, list[dict]] = {}
-    for p in sorted(grid.glob("*/sarl/seed*/summary.json")):
-        s = json.loads(p.read_text())
-        if s.get("episodes") != s.get("config", {}).get("train", {}).get("num_episodes", s.get("episodes")):
-            continue  # unfinished
-        runs.setdefault(s["task"], []).append(s)
-    for rs in runs.values():
-        rs.sort(key=lambda s: s["seed"])
-    return runs
+    """task -> the finished SARL run summaries of one grid (``sarl compare``'s layout, read by its ``collect``)."""
+    found = list(grid.glob("*/sarl/seed*/summary.json"))
+    tasks = sorted({p.parts[-4] for p in found})
+    seeds = sorted({int(p.parent.name.removeprefix("seed")) for p in found})
+    runs = {t: per["sarl"] for t, per in collect(grid, tasks, ["sarl"], seeds).items()}
+    finished = {t: [s for s in rs if s.get("episodes") == s.get("config", {}).get("train", {}).get("num_episodes", s.get("episodes"))]
+                for t, rs in runs.items()}
+    return {t: rs for t, rs in finished.items() if rs}
 
 
 def episodes_to(evals: list[dict], threshold: float = THRESHOLD) -> int | None:
@@ -39,10 +39,10 @@ def episodes_to(evals: list[dict], threshold: float = THRESHOLD) -> int | None:
     return next((e["episode"] for e in sorted(evals, key=lambda e: e["episode"]) if e["success_rate"] >= threshold), None)
 
 
-def mean_curve(runs: list[dict], key: str = "success_rate") -> dict[int, float]:
-    """Evaluation episode -> mean of ``key`` over the runs that all have it."""
-    eps = sorted(set.intersection(*[{e["episode"] for e in r["evals"]} for r in runs]))
-    return {c: float(np.mean([e[key] for r in runs for e in r["evals"] if e["episode"] == c])) for c in eps}
+def mean_curve(runs: list[dict]) -> dict[int, float]:
+    """Evaluation episode -> mean success over the seeds (``sarl compare``'s curve)."""
+    xs, mean, _, _ = curve(runs)
+    return {int(x): float(m) for x, m in zip(xs, mean)}
 
 
 def summarise(runs: list[dict]) -> dict:

@@ -125,6 +125,16 @@ def test_compare_runs_the_missing_runs_then_aggregates(tmp_path):
     assert (C.run_dir(tmp_path, TASK, "zero_shot", 0) / "summary.json").stat().st_mtime == mtime
 
 
+def test_no_run_starts_after_start_until_min_and_the_rest_are_reported(tmp_path, capsys):
+    args = ["compare", f"task={TASK}", "methods=[zero_shot,icl_vlm]", "seeds=[0]", "video_seed=-1", "jobs=1",
+            'common=["vla=skill","eval.num_evaluations=1"]', "start_until_min=0", f"out={tmp_path}"]
+    assert main(args) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["missing"] == [f"{TASK}/zero_shot/seed0", f"{TASK}/icl_vlm/seed0"] and s["failures"] == []
+    assert "2 run(s) not started (start_until_min=0)" in capsys.readouterr().err
+    assert not C.run_dir(tmp_path, TASK, "zero_shot", 0).exists()  # nothing was launched, nothing to resume
+
+
 def test_the_prompt_oracle_ceiling_is_drawn_only_for_the_runs_vla_checkpoint(tmp_path):
     out, oracle = tmp_path / "grid", tmp_path / "oracle"
     for seed, rate in ((0, 0.8), (1, 0.9)):

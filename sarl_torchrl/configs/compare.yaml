@@ -6,6 +6,7 @@ seeds: [0, 1, 2]
 out: outputs/compare
 num_episodes: 100             # training episodes per learning run
 jobs: 2                       # runs in parallel processes (one per core here)
+start_until_min: null         # no run starts later than this many minutes after the compare (a held machine's limit); null: no limit
 threads: 1                    # torch threads per run
 video_seed: 0                 # runs of this seed record an eval video
 env:

@@ -5,6 +5,10 @@ seed-major order), written to ``out/<task>/<method>/seed<s>/`` with ``resume=tru
 run (its ``summary.json``, written atomically, exists) is kept, an interrupted one continues from
 its checkpoint, so ``sarl compare`` can be re-run until the grid is complete; a run whose training
 process is alive (it holds ``run.lock``) is left to it, so several compares can share a grid.
+``start_until_min``: on a machine held for a limited time (a cluster job, a work session), no run
+starts later than that many minutes after the compare did; the runs already going finish, the
+rest are listed as not started and the next ``sarl compare`` starts them (a run cut off mid-way
+resumes from its checkpoint, but only where the checkpoint survives the machine).
 A kept or continued run must have been made with the settings and artefacts asked for now (its
 ``run.json`` manifest is compared before anything is launched; else it is an error naming each
 differing key, never a silent mix). Every run gets ``common`` plus ``overrides[<method>]``.
@@ -26,6 +30,7 @@ import json
 import shlex
 import subprocess
 import sys
+import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -108,8 +113,12 @@ def _check_manifest(d: Path, overrides: list[str]) -> None:
                           + "\nmove it away or change the overrides")
 
 
-def _launch(cmd: list[str], d: Path) -> int | None:
-    """Run one training process unless a live process writes that run; None = skipped.
+NOT_STARTED = "not started"
+
+
+def _launch(cmd: list[str], d: Path, deadline: float | None = None) -> int | str | None:
+    """Run one training process unless a live process writes that run; None = skipped,
+    :data:`NOT_STARTED` = its turn came after ``deadline`` (``time.monotonic()``).
 
     The training process itself holds ``run.lock`` (an flock: it goes when that process dies), so
     a compare killed meanwhile leaves no lock that looks stale while its child still writes.
@@ -118,6 +127,8 @@ def _launch(cmd: list[str], d: Path) -> int | None:
 
     if RunLock.held(d) or (d / "summary.json").exists():  # another compare runs or finished it
         return None
+    if deadline is not None and time.monotonic() > deadline:
+        return NOT_STARTED
     d.mkdir(parents=True, exist_ok=True)
     with (d / "run.log").open("a") as f:
         return subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT).returncode
@@ -143,15 +154,22 @@ def run_grid(cfg: DictConfig, out: Path, tasks: list[str]) -> list[str]:
         for _, cmd in todo:
             print(shlex.join(cmd[2:]))
         return []
-    failures = []
+    failures, not_started = [], []
+    limit = cfg.get("start_until_min")
+    deadline = None if limit is None else time.monotonic() + 60.0 * float(limit)
     with ThreadPoolExecutor(max_workers=max(1, int(cfg.jobs))) as pool, tqdm(total=len(todo), desc="compare runs", unit="run") as bar:
-        futures = {pool.submit(_launch, cmd, d): d for d, cmd in todo}
+        futures = {pool.submit(_launch, cmd, d, deadline): d for d, cmd in todo}
         for fut, d in futures.items():
             rc = fut.result()
-            if rc not in (0, None):
+            if rc == NOT_STARTED:
+                not_started.append(str(d))
+            elif rc not in (0, None):
                 failures.append(f"{d}: exit {rc}, see {d / 'run.log'}")
             bar.update(1)
-            bar.set_postfix(failed=len(failures))
+            bar.set_postfix(failed=len(failures), not_started=len(not_started))
+    if not_started:
+        print(f"sarl compare: {len(not_started)} run(s) not started (start_until_min={limit}), e.g. {not_started[0]}; "
+              "run the same sarl compare again to start them", file=sys.stderr)
     return failures
 
 

@@ -45,7 +45,7 @@ from torchrl.data import Bounded
 from sarl_torchrl.data import make_replay_buffer
 from sarl_torchrl.envs.tasks.place_cube_on_plate import PlaceCubeOnPlateEnv
 from sarl_torchrl.modules.q_network import make_semantic_q
-from sarl_torchrl.modules.sac import make_sac_modules
+from sarl_torchrl.modules.sac import FlatMLP, make_sac_modules
 from sarl_torchrl.recipes.learners import SACLearner, SoftQLearner
 from sarl_torchrl.vla.base import CHUNK_KEY
 
@@ -84,10 +84,12 @@ def soft_q_batch(b: int) -> TensorDict:
 
 
 # ---------------------------------------------------------------------------- hand-written steps
-def _mlp_layers(seq: nn.Sequential) -> list[str]:
-    """``mlp()``'s layer kinds in order: 'linear', 'ln', 'relu'."""
+def _mlp_layers(net: nn.Module) -> list[str]:
+    """``mlp()``'s layer kinds in order: 'linear', 'ln', 'relu' (an ``nn.Sequential`` or a ``FlatMLP``)."""
+    if isinstance(net, FlatMLP):
+        return [k[0] for k in net.kinds]
     kinds = {nn.Linear: "linear", nn.LayerNorm: "ln", nn.ReLU: "relu"}
-    return [kinds[type(m)] for m in seq]
+    return [kinds[type(m)] for m in net]
 
 
 def _mlp(kinds: list[str], params: list[torch.Tensor], x: torch.Tensor) -> torch.Tensor:
@@ -104,11 +106,15 @@ def _mlp(kinds: list[str], params: list[torch.Tensor], x: torch.Tensor) -> torch
     return x
 
 
-def _stacked(params_td, prefix: str) -> list[torch.Tensor]:
-    """The ensemble's stacked weights ``[E, ...]`` from a loss module's params, in layer order."""
+def _stacked(params_td, prefix: str, names: list[str] | None = None) -> list[torch.Tensor]:
+    """The ensemble's stacked weights ``[E, ...]`` from a loss module's params, in layer order
+    (``names``: a ``FlatMLP``'s ``parameter_names()``; else ``nn.Sequential`` indices after ``prefix``)."""
     flat = params_td.flatten_keys(".")
-    keys = [k for k in flat.keys() if prefix in k]
-    keys.sort(key=lambda k: (int(k.split(prefix)[1].split(".")[0]), k.endswith("bias")))
+    if names is not None:
+        keys = [next(k for k in flat.keys() if k.endswith(prefix + n)) for n in names]
+    else:
+        keys = [k for k in flat.keys() if prefix in k]
+        keys.sort(key=lambda k: (int(k.split(prefix)[1].split(".")[0]), k.endswith("bias")))
     return [flat[k].detach().clone().requires_grad_() for k in keys]
 
 
@@ -121,7 +127,7 @@ class HandSAC:
         self.policy = nn.Sequential(copy.deepcopy(net.net), copy.deepcopy(net.params))  # mlp + NormalParamExtractor
         head = qvalue.module.net
         self.kinds = _mlp_layers(head)
-        self.q = _stacked(learner.loss.qvalue_network_params, "net.")
+        self.q = _stacked(learner.loss.qvalue_network_params, "net.", head.parameter_names())
         self.q_target = [p.detach().clone() for p in self.q]
         self.log_alpha = learner.loss.log_alpha.detach().clone().requires_grad_()
         self.gamma, self.tau, self.target_entropy = SAC["gamma"], SAC["tau"], float(target_entropy)

@@ -9,8 +9,8 @@ the paper's ``outer_policy.state_dim`` 78 = 8 + 70).
 The actor is TorchRL's ``ProbabilisticActor`` with a ``TanhNormal`` in ``[-1, 1]`` (SAC always
 acts there; the transforms scale to ``sac.action_range``); the critic is a ``ValueOperator`` over
 ``(observation, action)`` that ``SACLoss`` turns into its ``num_qvalue_nets`` ensemble. Each is
-one ``TensorDictModule`` with its encoder inside (``benchmarks/learner.py``: fewer module calls
-per step).
+one ``TensorDictModule`` with its encoder inside, and each MLP one :class:`FlatMLP`
+(``benchmarks/learner.py``: fewer module calls per step).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from __future__ import annotations
 from typing import Sequence
 
 import torch
+import torch.nn.functional as F
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from tensordict.utils import NestedKey
 from torch import nn
@@ -26,6 +27,50 @@ from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 from ..envs.maniskill import OBJECTS_KEY
 from .encoders import PixelEncoder, StateEncoder
 from .q_network import IMAGE_KEY, STATE_KEY, mlp
+
+class FlatMLP(nn.Module):
+    """:func:`~sarl_torchrl.modules.q_network.mlp`'s layers as one module: the same parameters (taken
+    from an ``mlp()``, so the same initialisation) and the same operations in the same order.
+
+    Why: ``SACLoss`` runs the critic 3 times and the actor twice per gradient step, functionally
+    (``to_module``, under ``vmap`` for the critics), and every submodule costs a module call and a
+    ``to_module`` visit each time. An ``nn.Sequential`` of 10 layers made that about 3 ms of Python
+    per DSRL step; this is one call (``benchmarks/learner.py``).
+    """
+
+    def __init__(self, layers: nn.Sequential):
+        super().__init__()
+        self.kinds: list[tuple] = []  # ("linear" | "ln", name) | ("relu",) | ("dropout", p)
+        for m in layers:
+            if isinstance(m, (nn.Linear, nn.LayerNorm)):
+                name = f"l{len(self.kinds)}"
+                setattr(self, f"{name}_weight", m.weight)
+                setattr(self, f"{name}_bias", m.bias)
+                self.kinds.append(("linear" if isinstance(m, nn.Linear) else "ln", name))
+            elif isinstance(m, nn.ReLU):
+                self.kinds.append(("relu",))
+            elif isinstance(m, nn.Dropout):
+                self.kinds.append(("dropout", float(m.p)))
+            else:
+                raise TypeError(f"FlatMLP takes Linear, LayerNorm, ReLU and Dropout layers, got {type(m).__name__}")
+
+    def parameter_names(self) -> list[str]:
+        """Weight and bias names, layer by layer (the order the forward pass reads them)."""
+        return [f"{k[1]}_{w}" for k in self.kinds if k[0] in ("linear", "ln") for w in ("weight", "bias")]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for kind in self.kinds:
+            if kind[0] == "linear":
+                x = F.linear(x, getattr(self, f"{kind[1]}_weight"), getattr(self, f"{kind[1]}_bias"))
+            elif kind[0] == "ln":
+                w = getattr(self, f"{kind[1]}_weight")
+                x = F.layer_norm(x, (w.shape[-1],), w, getattr(self, f"{kind[1]}_bias"))
+            elif kind[0] == "relu":
+                x = torch.relu(x)
+            else:
+                x = F.dropout(x, kind[1], self.training)
+        return x
+
 
 class ObservationFeatures(nn.Module):
     """Encoder output, then each extra input flattened after its batch dims and appended."""
@@ -48,7 +93,7 @@ class GaussianPolicyNet(nn.Module):
     def __init__(self, features: ObservationFeatures, action_dim: int, hidden: Sequence[int], layer_norm: bool, dropout: float):
         super().__init__()
         self.features = features
-        self.net = mlp(features.out_dim, hidden, 2 * action_dim, layer_norm, dropout)
+        self.net = FlatMLP(mlp(features.out_dim, hidden, 2 * action_dim, layer_norm, dropout))
         self.params = NormalParamExtractor(scale_mapping="biased_softplus_1.0")
 
     def forward(self, *obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -61,7 +106,7 @@ class CriticNet(nn.Module):
     def __init__(self, features: ObservationFeatures, action_dim: int, hidden: Sequence[int], layer_norm: bool, dropout: float):
         super().__init__()
         self.features = features
-        self.net = mlp(features.out_dim + action_dim, hidden, 1, layer_norm, dropout)
+        self.net = FlatMLP(mlp(features.out_dim + action_dim, hidden, 1, layer_norm, dropout))
 
     def forward(self, *obs_and_action: torch.Tensor) -> torch.Tensor:
         *obs, action = obs_and_action

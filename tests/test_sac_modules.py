@@ -6,7 +6,11 @@ from torchrl.data import Bounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from sarl_torchrl.modules.sac import make_sac_modules
+import pytest
+from torch import nn
+
+from sarl_torchrl.modules.q_network import mlp
+from sarl_torchrl.modules.sac import FlatMLP, make_sac_modules
 from sarl_torchrl.vla.base import CHUNK_KEY
 
 
@@ -19,6 +23,24 @@ def _obs(b, extra=False):
     if extra:
         d[CHUNK_KEY] = torch.randn(b, 10, 7)
     return d
+
+
+def test_flat_mlp_is_the_sequential_it_was_made_from():
+    torch.manual_seed(0)
+    seq = mlp(11, (16, 16), 3, layer_norm=True, dropout=0.2)
+    flat = FlatMLP(seq)
+    assert [n for n, _ in flat.named_parameters()] == flat.parameter_names() and len(flat.parameter_names()) == 10
+    assert all(p is q for p, q in zip(flat.parameters(), seq.parameters()))  # the same tensors, the same init
+    x = torch.randn(7, 11)
+    seq.eval(), flat.eval()
+    assert torch.equal(flat(x), seq(x))
+    seq.train(), flat.train()
+    torch.manual_seed(1)
+    a = seq(x)
+    torch.manual_seed(1)
+    assert torch.equal(flat(x), a)  # dropout draws the same mask
+    with pytest.raises(TypeError, match="Tanh"):
+        FlatMLP(nn.Sequential(nn.Linear(2, 2), nn.Tanh()))
 
 
 def test_shapes_and_extra_inputs():

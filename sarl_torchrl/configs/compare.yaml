@@ -17,7 +17,7 @@ common:                       # overrides every run gets
   - env.reward_mode=stage_progress
   - eval.eval_every=25
   - eval.num_evaluations=20
-overrides:                    # per method, e.g. overrides.dsrl='[train.multi_grad_step=4]'
+overrides:                    # per method, e.g. overrides.dsrl='[outer_policy.noise_mode=full]'
   sarl: []
   dsrl: []
   residual: []

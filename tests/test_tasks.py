@@ -227,3 +227,30 @@ def test_a_cube_resting_on_a_cube_in_the_bin_is_in_the_bin():
         assert not info["red_cube_in_bin"].item() and not info["yellow_cube_in_bin"].item()
     finally:
         u.close()
+
+
+@pytest.mark.parametrize("task, objects", [("SARL-PlaceCubeOnPlate-v2", ["red_cube"]),
+                                           ("SARL-LeftmostCubeToLargestPlate-v2", ["red_cube", "green_cube", "blue_cube"])])
+def test_evaluate_asks_the_robot_once_per_object_and_step(task, objects):
+    """The stages ask "grasped" and "released" of the same cube; evaluate() computes each once per step,
+    afresh at every step, with the robot's own answer."""
+    u = _make(task)
+    real, asked = u.agent.is_grasping, []
+
+    def counting(actor, *a, **kw):
+        asked.append(actor.name)
+        return real(actor, *a, **kw)
+
+    try:
+        u.reset(seed=0)
+        u.agent.is_grasping = counting
+        for _ in range(2):
+            asked.clear()
+            info = u.step(torch.zeros(1, 7))[-1]
+            assert sorted(asked) == sorted(objects)
+            assert u._grasp_memo is None  # nothing carried to the next step
+        grasped = [k for k in info if k.endswith("_grasped")]
+        assert grasped and not any(info[k].item() for k in grasped)
+        assert not any(real(u.actors[o]).item() for o in objects)
+    finally:
+        u.close()

@@ -240,10 +240,25 @@ class SARLBenchEnv(BaseEnv):
         return (d[:, 0] <= inner) & (d[:, 1] <= inner), po[:, 2] <= top
 
     def is_grasped(self, obj: str):
-        return self.agent.is_grasping(self.actors[obj])
+        return self._grasping(obj)
 
     def is_released(self, obj: str):
-        return ~self.agent.is_grasping(self.actors[obj])
+        return ~self._grasping(obj)
+
+    def _grasping(self, obj: str) -> torch.Tensor:
+        """``agent.is_grasping(obj)``, computed once per :meth:`evaluate` call and object.
+
+        Why: stages ask it again for "released" (PlaceCube twice per step, Leftmost six times
+        for three cubes); each call reads both fingers' contact forces and angles, about 2 ms
+        of a ~10 ms base step here. The memo lives only inside one ``evaluate()``: the state is
+        the same throughout it, and the next step recomputes.
+        """
+        memo = getattr(self, "_grasp_memo", None)
+        if memo is None:
+            return self.agent.is_grasping(self.actors[obj])
+        if obj not in memo:
+            memo[obj] = self.agent.is_grasping(self.actors[obj])
+        return memo[obj]
 
     def is_static(self, obj: str):
         """``obj`` barely moved over the last STATIC_WINDOW control steps (see STATIC_DISPLACEMENT).
@@ -266,7 +281,11 @@ class SARLBenchEnv(BaseEnv):
         raise NotImplementedError
 
     def evaluate(self) -> dict[str, torch.Tensor]:
-        stages, success = self._evaluate_stages()
+        self._grasp_memo = {}
+        try:
+            stages, success = self._evaluate_stages()
+        finally:
+            self._grasp_memo = None
         if tuple(stages) != self.STAGES:
             raise RuntimeError(f"{type(self).__name__} evaluated stages {tuple(stages)} != STAGES {self.STAGES}")
         return {**{k: v.bool() for k, v in stages.items()}, "success": success.bool()}

@@ -230,10 +230,10 @@ def test_a_cube_resting_on_a_cube_in_the_bin_is_in_the_bin():
 
 
 @pytest.mark.parametrize("task, objects", [("SARL-PlaceCubeOnPlate-v2", ["red_cube"]),
-                                           ("SARL-LeftmostCubeToLargestPlate-v2", ["red_cube", "green_cube", "blue_cube"])])
+                                           ("SARL-LeftmostCubeToLargestPlate-v2", None)])
 def test_evaluate_asks_the_robot_once_per_object_and_step(task, objects):
     """The stages ask "grasped" and "released" of the same cube; evaluate() computes each once per step,
-    afresh at every step, with the robot's own answer."""
+    afresh at every step, with the robot's own answer (Leftmost, one env: only the target cube)."""
     u = _make(task)
     real, asked = u.agent.is_grasping, []
 
@@ -243,6 +243,8 @@ def test_evaluate_asks_the_robot_once_per_object_and_step(task, objects):
 
     try:
         u.reset(seed=0)
+        if objects is None:
+            objects = [("red_cube", "green_cube", "blue_cube")[int(u.target_cube[0])]]
         u.agent.is_grasping = counting
         for _ in range(2):
             asked.clear()

@@ -51,13 +51,20 @@ class LeftmostCubeToLargestPlateEnv(SARLBenchEnv):
         y = torch.stack([self.pos(c)[env_idx, 1] for c in CUBES], dim=-1)
         self.target_cube[env_idx] = y.argmin(-1).to(self.device)
 
-    def _select(self, flags: list[torch.Tensor]) -> torch.Tensor:
-        stacked = torch.stack(flags, dim=-1)
+    def _select(self, flag) -> torch.Tensor:
+        """``flag(cube)`` of each env's target cube ``[B]``.
+
+        With one env (the CPU sim) only the target cube is asked: "grasped" reads the fingers'
+        contacts, about 1 ms per cube and step. A batched sim asks every cube and picks per env.
+        """
+        if self.num_envs == 1:
+            return flag(CUBES[int(self.target_cube[0])])
+        stacked = torch.stack([flag(c) for c in CUBES], dim=-1)
         return stacked.gather(-1, self.target_cube[:, None]).squeeze(-1)
 
     def _evaluate_stages(self):
-        grasped = self._select([self.is_grasped(c) for c in CUBES])
-        on = self._select([self.is_on(c, "large_plate") for c in CUBES])
-        settled = self._select([self.is_released(c) & self.is_static(c) for c in CUBES])
+        grasped = self._select(self.is_grasped)
+        on = self._select(lambda c: self.is_on(c, "large_plate"))
+        settled = self._select(lambda c: self.is_released(c) & self.is_static(c))
         stages = {"target_cube_grasped": grasped, "target_cube_on_largest_plate": on}
         return stages, on & settled

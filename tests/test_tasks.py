@@ -256,3 +256,21 @@ def test_evaluate_asks_the_robot_once_per_object_and_step(task, objects):
         assert not any(real(u.actors[o]).item() for o in objects)
     finally:
         u.close()
+
+
+def test_all_of_is_the_conjunction_and_stops_asking_once_false():
+    u = _make("SARL-PlaceCubeOnPlate-v2")
+    try:
+        t, f = torch.tensor([True]), torch.tensor([False])
+        asked = []
+
+        def ask(v):
+            return lambda: (asked.append(v), v)[1]
+
+        assert u.all_of(t, ask(t), ask(t)).item() and len(asked) == 2
+        asked.clear()
+        assert not u.all_of(t, ask(f), ask(t)).item() and len(asked) == 1  # the last is never asked
+        asked.clear()
+        assert not u.all_of(f, ask(t)).item() and asked == []
+    finally:
+        u.close()

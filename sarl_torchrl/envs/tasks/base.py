@@ -272,6 +272,20 @@ class SARLBenchEnv(BaseEnv):
         turned = (2 * torch.acos(cos_half)).amax(-1)
         return (moved <= STATIC_DISPLACEMENT) & (turned <= STATIC_ROTATION)
 
+    def all_of(self, first: torch.Tensor, *rest) -> torch.Tensor:
+        """``first & rest[0]() & rest[1]() ...``, asking a later predicate only while some env is still true.
+
+        Why: success needs every condition and is false on most steps, while "released" reads the
+        fingers' contacts (about 1 ms a cube and step on the CPU sim). The value is the same as
+        computing all of them. A batched sim (``num_envs > 1``) asks all: no host sync per term.
+        """
+        ok = first
+        for predicate in rest:
+            if self.num_envs == 1 and not bool(ok.any()):
+                break
+            ok = ok & predicate()
+        return ok
+
     def is_lifted(self, obj: str, height: float = 0.03):
         return self.pos(obj)[:, 2] >= self.specs[obj].rest_z + height
 

@@ -34,7 +34,7 @@ class BothCubesInBinEnv(SARLBenchEnv):
     def _evaluate_stages(self):
         red = self.is_in_bin("red_cube", "bin")
         yellow = self.is_in_bin("yellow_cube", "bin")
-        settled = self.is_released("red_cube") & self.is_released("yellow_cube")
-        settled &= self.is_static("red_cube") & self.is_static("yellow_cube")
-        settled &= ~self.is_in_bin("green_cube", "bin")
-        return {"red_cube_in_bin": red, "yellow_cube_in_bin": yellow}, red & yellow & settled
+        success = self.all_of(red & yellow, lambda: self.is_released("red_cube") & self.is_released("yellow_cube"),
+                              lambda: self.is_static("red_cube") & self.is_static("yellow_cube"),
+                              lambda: ~self.is_in_bin("green_cube", "bin"))
+        return {"red_cube_in_bin": red, "yellow_cube_in_bin": yellow}, success

@@ -33,7 +33,7 @@ class HammerToPlateThenGraspEnv(SARLBenchEnv):
     STAGES = ("hammer_on_plate", "ball_grasped")
 
     def _evaluate_stages(self):
-        hammer_on = self.is_on("hammer", "white_plate") & self.is_released("hammer")
+        hammer_on = self.all_of(self.is_on("hammer", "white_plate"), lambda: self.is_released("hammer"))
         ball = self.is_grasped("purple_ball")
         stages = {"hammer_on_plate": hammer_on, "ball_grasped": ball}
-        return stages, hammer_on & ball & self.is_lifted("purple_ball", 0.03)
+        return stages, self.all_of(hammer_on & ball, lambda: self.is_lifted("purple_ball", 0.03))

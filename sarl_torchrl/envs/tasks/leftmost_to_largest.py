@@ -65,6 +65,5 @@ class LeftmostCubeToLargestPlateEnv(SARLBenchEnv):
     def _evaluate_stages(self):
         grasped = self._select(self.is_grasped)
         on = self._select(lambda c: self.is_on(c, "large_plate"))
-        settled = self._select(lambda c: self.is_released(c) & self.is_static(c))
         stages = {"target_cube_grasped": grasped, "target_cube_on_largest_plate": on}
-        return stages, on & settled
+        return stages, self.all_of(on, lambda: self._select(lambda c: self.is_released(c) & self.is_static(c)))

@@ -34,4 +34,4 @@ class PlaceCubeOnPlateEnv(SARLBenchEnv):
     def _evaluate_stages(self):
         on = self.is_on("red_cube", "green_plate")
         stages = {"red_cube_grasped": self.is_grasped("red_cube"), "red_cube_on_green_plate": on}
-        return stages, on & self.is_released("red_cube") & self.is_static("red_cube")
+        return stages, self.all_of(on, lambda: self.is_released("red_cube"), lambda: self.is_static("red_cube"))

@@ -45,6 +45,6 @@ class RightPlateAndBinEnv(SARLBenchEnv):
     def _evaluate_stages(self):
         red = self.is_on("red_cube", "right_plate")
         blue = self.is_in_bin("blue_cube", "bin")
-        settled = self.is_released("red_cube") & self.is_released("blue_cube")
-        settled &= self.is_static("red_cube") & self.is_static("blue_cube")
-        return {"red_cube_on_right_plate": red, "blue_cube_in_bin": blue}, red & blue & settled
+        success = self.all_of(red & blue, lambda: self.is_released("red_cube") & self.is_released("blue_cube"),
+                              lambda: self.is_static("red_cube") & self.is_static("blue_cube"))
+        return {"red_cube_on_right_plate": red, "blue_cube_in_bin": blue}, success

@@ -33,7 +33,6 @@ class StackTowerEnv(SARLBenchEnv):
     def _evaluate_stages(self):
         g = self.is_on("green_cube", "red_cube")
         b = self.is_on("blue_cube", "green_cube")
-        settled = self.is_released("green_cube") & self.is_released("blue_cube")
-        for c in ("red_cube", "green_cube", "blue_cube"):
-            settled &= self.is_static(c)
-        return {"green_on_red": g, "blue_on_green": b}, g & b & settled
+        success = self.all_of(g & b, lambda: self.is_released("green_cube") & self.is_released("blue_cube"),
+                              *[lambda c=c: self.is_static(c) for c in ("red_cube", "green_cube", "blue_cube")])
+        return {"green_on_red": g, "blue_on_green": b}, success

@@ -96,7 +96,9 @@ def test_same_noise_same_flow_chunk_and_rollout():
     state, objects = torch.zeros(2, 8), torch.zeros(2, 2, 12)
     n1, n2 = torch.randn(1, 10, 7).expand(2, 10, 7), torch.randn(2, 10, 7)
     c = flow.act(state, objects, ["lift up"] * 2, noise=n1)
-    assert torch.equal(c[0], c[1])
+    # Equal up to float rounding: BLAS need not round two rows of one batch alike (on this AVX2
+    # EPYC they differ by ~2e-7); different noise moves the chunk by orders of magnitude more.
+    torch.testing.assert_close(c[0], c[1], rtol=0, atol=1e-5)
     assert not torch.allclose(flow.act(state, objects, ["lift up"] * 2, noise=n2)[0], flow.act(state, objects, ["lift up"] * 2, noise=n2)[1])
 
 

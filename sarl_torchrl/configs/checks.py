@@ -123,6 +123,7 @@ RULES: tuple[Rule, ...] = (
     Rule("video.fps", "an integer >= 1", _int(1), "0", RUNS),
     Rule("jobs", "an integer >= 1", _int(1), "0", ("compare",)),
     Rule("num_episodes", "an integer >= 1", _int(1), "0", ("compare",)),
+    Rule("start_until_min", "null (no limit) or a number >= 0", lambda v: v is None or _nonneg_float(v), "-1", ("compare",)),
 )
 #: Checks that read more than one key or the task registry (README table rows too).
 CROSS_CHECKS = (

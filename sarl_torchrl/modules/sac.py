@@ -40,13 +40,13 @@ class FlatMLP(nn.Module):
 
     def __init__(self, layers: nn.Sequential):
         super().__init__()
-        self.kinds: list[tuple] = []  # ("linear" | "ln", name) | ("relu",) | ("dropout", p)
+        self.kinds: list[tuple] = []  # ("linear" | "ln", weight name, bias name) | ("relu",) | ("dropout", p)
         for m in layers:
             if isinstance(m, (nn.Linear, nn.LayerNorm)):
                 name = f"l{len(self.kinds)}"
                 setattr(self, f"{name}_weight", m.weight)
                 setattr(self, f"{name}_bias", m.bias)
-                self.kinds.append(("linear" if isinstance(m, nn.Linear) else "ln", name))
+                self.kinds.append(("linear" if isinstance(m, nn.Linear) else "ln", f"{name}_weight", f"{name}_bias"))
             elif isinstance(m, nn.ReLU):
                 self.kinds.append(("relu",))
             elif isinstance(m, nn.Dropout):
@@ -56,15 +56,15 @@ class FlatMLP(nn.Module):
 
     def parameter_names(self) -> list[str]:
         """Weight and bias names, layer by layer (the order the forward pass reads them)."""
-        return [f"{k[1]}_{w}" for k in self.kinds if k[0] in ("linear", "ln") for w in ("weight", "bias")]
+        return [n for k in self.kinds if k[0] in ("linear", "ln") for n in k[1:]]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for kind in self.kinds:
             if kind[0] == "linear":
-                x = F.linear(x, getattr(self, f"{kind[1]}_weight"), getattr(self, f"{kind[1]}_bias"))
+                x = F.linear(x, getattr(self, kind[1]), getattr(self, kind[2]))
             elif kind[0] == "ln":
-                w = getattr(self, f"{kind[1]}_weight")
-                x = F.layer_norm(x, (w.shape[-1],), w, getattr(self, f"{kind[1]}_bias"))
+                w = getattr(self, kind[1])
+                x = F.layer_norm(x, (w.shape[-1],), w, getattr(self, kind[2]))
             elif kind[0] == "relu":
                 x = torch.relu(x)
             else:

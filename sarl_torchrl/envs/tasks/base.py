@@ -239,6 +239,9 @@ class SARLBenchEnv(BaseEnv):
         top = pb[:, 2] + self.specs[bin_name].half_size[2]
         return (d[:, 0] <= inner) & (d[:, 1] <= inner), po[:, 2] <= top
 
+    #: this evaluate() call's is_grasping per object (None outside evaluate(): no memo)
+    _grasp_memo: dict[str, torch.Tensor] | None = None
+
     def is_grasped(self, obj: str):
         return self._grasping(obj)
 
@@ -253,7 +256,7 @@ class SARLBenchEnv(BaseEnv):
         of a ~10 ms base step here. The memo lives only inside one ``evaluate()``: the state is
         the same throughout it, and the next step recomputes.
         """
-        memo = getattr(self, "_grasp_memo", None)
+        memo = self._grasp_memo
         if memo is None:
             return self.agent.is_grasping(self.actors[obj])
         if obj not in memo:

@@ -34,5 +34,5 @@ class StackTowerEnv(SARLBenchEnv):
         g = self.is_on("green_cube", "red_cube")
         b = self.is_on("blue_cube", "green_cube")
         success = self.all_of(g & b, lambda: self.is_released("green_cube") & self.is_released("blue_cube"),
-                              *[lambda c=c: self.is_static(c) for c in ("red_cube", "green_cube", "blue_cube")])
+                              lambda: self.is_static("red_cube") & self.is_static("green_cube") & self.is_static("blue_cube"))
         return {"green_on_red": g, "blue_on_green": b}, success

@@ -69,6 +69,32 @@ def test_a_task_code_change_shows_in_the_diff():
     assert manifest_diff(a, b) == ['  task_code: run has "aa", now "bb"']
 
 
+def test_listed_equivalent_task_code_is_the_same_task_and_nothing_else_is(monkeypatch):
+    from sarl_torchrl.envs import task_code
+
+    monkeypatch.setitem(task_code.EQUIVALENT_TASK_CODE, "T", [("c0", "aa"), ("c1", "bb")])
+    a = {"config": {"task": "T"}, "digests": {"task_code": "aa"}}
+    assert manifest_diff(a, {"config": {"task": "T"}, "digests": {"task_code": "bb"}}) == []
+    assert manifest_diff(a, {"config": {"task": "T"}, "digests": {"task_code": "cc"}}) == \
+        ['  task_code: run has "aa", now "cc"']
+    # the same digests under another task name are not covered by T's list
+    other = manifest_diff({"config": {"task": "U"}, "digests": {"task_code": "aa"}},
+                          {"config": {"task": "U"}, "digests": {"task_code": "bb"}})
+    assert other == ['  task_code: run has "aa", now "bb"']
+
+
+def test_every_listed_task_lists_its_current_code_last():
+    """A list whose newest entry is not today's code was not updated with the last task edit."""
+    from sarl_torchrl.envs.task_code import EQUIVALENT_TASK_CODE
+    from sarl_torchrl.utils.run_dir import task_digest
+
+    for task, versions in EQUIVALENT_TASK_CODE.items():
+        assert versions[-1][1] == task_digest(task), (
+            f"{task}: its code changed since the last listed version: list the new digest if "
+            "scripts/task_code_equivalence.py finds the same episodes, else drop the task's list")
+        assert len({d for _, d in versions}) == len(versions)
+
+
 def test_a_directory_that_holds_a_run_is_never_overwritten(finished, tmp_path, capsys):
     d = _copy(finished, tmp_path)
     before = {p.name: p.stat().st_mtime_ns for p in d.iterdir()}

@@ -140,12 +140,24 @@ def manifest_diff(saved: dict, now: dict) -> list[str]:
          **{f"digest.{k}": v for k, v in (saved.get("digests") or {}).items()}}
     b = {**{f"config.{k}": v for k, v in flatten(now.get("config", {})).items() if not _free(k)},
          **{f"digest.{k}": v for k, v in (now.get("digests") or {}).items()}}
+    same = {"digest.task_code": _same_task_code(saved, now)}
     lines = []
     for k in sorted(set(a) | set(b)):
-        if a.get(k, "<absent>") != b.get(k, "<absent>"):
+        if a.get(k, "<absent>") != b.get(k, "<absent>") and not same.get(k):
             name = k.split(".", 1)[1]
             lines.append(f"  {name}: run has {json.dumps(a.get(k, '<absent>'))}, now {json.dumps(b.get(k, '<absent>'))}")
     return lines
+
+
+def _same_task_code(saved: dict, now: dict) -> bool:
+    """Both runs' task sources are one listed version (:mod:`sarl_torchrl.envs.task_code`)."""
+    from ..envs.task_code import canonical_task_code
+
+    task = (saved.get("config") or {}).get("task")
+    if task != (now.get("config") or {}).get("task"):
+        return False
+    code = [canonical_task_code(task, (m.get("digests") or {}).get("task_code")) for m in (saved, now)]
+    return code[0] is not None and code[0] == code[1]
 
 
 def _sha256_file(path: Path) -> str:

@@ -44,8 +44,10 @@ def tree_at(dest: Path, tasks_from: str) -> Path:
 def run(tree: Path, task: str, episodes: int, out: Path) -> dict:
     env = {**os.environ, "PYTHONPATH": str(tree)}
     cmd = [sys.executable, "-m", "sarl_torchrl.cli", "eval", "method=prompt_oracle", f"task={task}",
-           f"eval.num_evaluations={episodes}", "env.reward_mode=stage_progress", f"out={out}"]
-    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+           f"eval.num_evaluations={episodes}", f"out={out}"]
+    done = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    if done.returncode:
+        sys.exit(f"{' '.join(cmd)} (PYTHONPATH={tree}) failed:\n{done.stderr[-3000:]}")
     digest = subprocess.check_output(
         [sys.executable, "-c", f"from sarl_torchrl.utils.run_dir import task_digest; print(task_digest({task!r}))"],
         env=env, text=True, cwd=tree).strip().splitlines()[-1]
@@ -79,7 +81,7 @@ def main() -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({"command": " ".join(["python", "scripts/task_code_equivalence.py", *sys.argv[1:]]),
                                "old": old, "new": new, "episodes": args.episodes, "method": "prompt_oracle",
-                               "reward_mode": "stage_progress", "tasks": rows}, indent=1) + "\n")
+                               "tasks": rows}, indent=1) + "\n")
     print(f"wrote {out}")
     sys.exit(0 if all(r["identical"] for r in rows) else 1)
 

@@ -3,9 +3,9 @@
 The evidence behind an entry of ``sarl_torchrl/envs/task_code.py``: the package at HEAD is run twice,
 once as it is and once with ``sarl_torchrl/envs/tasks/`` taken from ``--old``, and each task's
 prompt oracle (FlowVLA executing the task's atomic prompts, closed loop, so it reads the stage
-flags) is evaluated on the same layouts with the shaped ``stage_progress`` reward. The two
-``episodes.csv`` files (success, decisions, base steps, return, prompts, every stage flag) must be
-identical, byte for byte.
+flags) is evaluated on the same layouts. The two ``episodes.csv`` files (success, decisions, base
+steps, return, prompts, and every stage flag, which is what the ``stage_progress`` reward reads)
+must be identical, byte for byte.
 
     .venv/bin/python scripts/task_code_equivalence.py --old 4924814 --episodes 4
 

@@ -5,10 +5,10 @@ and a run is resumed or aggregated only beside runs of the same code. An edit th
 ``evaluate()`` faster changes that digest without changing a single episode; listing the old and new
 digests here, each with the commit that made it, lets the runs made before and after be compared.
 
-An entry is added only with evidence: ``scripts/task_code_equivalence.sh <old commit>`` runs the prompt
-oracle with the old and the current task sources and must find identical ``episodes.csv`` files
-(``docs/results/task_code_equivalence/``). A user's task can be listed the same way; unlisted digests
-stay strict.
+An entry is added only with evidence: ``scripts/task_code_equivalence.py --old <commit>`` runs the
+prompt oracle with the old and the current task sources and must find identical ``episodes.csv``
+files (``docs/results/task_code_equivalence/``). Unlisted tasks and digests (a user's task included)
+stay strict: any edit is a different task.
 """
 from __future__ import annotations
 

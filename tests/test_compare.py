@@ -157,3 +157,15 @@ def test_the_prompt_oracle_ceiling_is_drawn_only_for_the_runs_vla_checkpoint(tmp
     assert ceiling == {} and "old" in skipped[TASK] and "abc" in skipped[TASK]
     assert C.ceilings(None, found) == ({}, {})
     assert "no " in C.ceilings(tmp_path / "nowhere", found)[1][TASK]
+
+
+def test_runs_made_with_listed_equivalent_task_sources_are_kept_and_named(grid, monkeypatch):
+    from sarl_torchrl.envs import task_code
+
+    monkeypatch.setitem(task_code.EQUIVALENT_TASK_CODE, TASK, [("c0ffee0", "a" * 64), ("beef001", "b" * 64)])
+    for (method, seed), digest in {("sarl", 0): "a" * 64, ("sarl", 1): "b" * 64, ("dsrl", 0): "c" * 64}.items():
+        (C.run_dir(grid, TASK, method, seed) / "run.json").write_text(json.dumps({"digests": {"task_code": digest}}))
+    found = C.collect(grid, [TASK], ["sarl", "dsrl"], [0, 1])
+    assert C.task_code_versions(grid, found, [0, 1]) == {TASK: ["beef001", "c0ffee0", "cccccccccccc"]}
+    assert C.task_code_versions(grid, {TASK: {"sarl": found[TASK]["sarl"]}}, [0, 1]) == {TASK: ["beef001", "c0ffee0"]}
+    assert C.task_code_versions(grid, {TASK: {"sarl": found[TASK]["sarl"]}}, [0]) == {}

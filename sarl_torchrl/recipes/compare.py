@@ -189,6 +189,26 @@ def collect(out: Path, tasks: list[str], methods: list[str], seeds: list[int]) -
     return found
 
 
+def task_code_versions(out: Path, found: dict, seeds: list[int]) -> dict[str, list[str]]:
+    """{task: the task-source versions its finished runs were made with}, where there is more than one.
+
+    Each version is named by its commit in :mod:`sarl_torchrl.envs.task_code` (the digest's first 12
+    characters if unlisted); only listed versions pass :func:`run_grid`'s manifest check together.
+    """
+    from ..envs.task_code import EQUIVALENT_TASK_CODE
+    from ..utils.run_dir import MANIFEST
+
+    versions = {}
+    for task, per in found.items():
+        names = {d: c for c, d in EQUIVALENT_TASK_CODE.get(task, [])}
+        made = {((read_json(p).get("digests") or {}).get("task_code") or "?")
+                for m in per for s in seeds if (p := run_dir(out, task, m, int(s)) / MANIFEST).exists()
+                and (run_dir(out, task, m, int(s)) / "summary.json").exists()}
+        if len(made) > 1:
+            versions[task] = sorted(names.get(d, d[:12]) for d in made)
+    return versions
+
+
 def left_out(out: Path, tasks: list[str], methods: list[str], seeds: list[int]) -> list[str]:
     """Finished runs under `out` that this table does not cover (another method, task or seed).
 
@@ -407,13 +427,18 @@ def run(cfg: DictConfig) -> dict:
     per = {m: list(v) for m, v in (cfg.overrides or {}).items() if v and m in cfg.methods}
     settings = (f"Every run: `{' '.join(cfg.common)}`" + "".join(f"; {m}: `{' '.join(v)}`" for m, v in per.items())
                 + ". Training episodes use seeds `seed * 100003 + episode`, evaluations the layouts `7000000 + i`.")
+    versions = task_code_versions(out, found, [int(s) for s in cfg.seeds])
+    if versions:
+        settings += (" Task sources: " + "; ".join(f"`{t}` {len(v)} versions ({', '.join(v)})" for t, v in versions.items())
+                     + ", each set listed in `sarl_torchrl/envs/task_code.py` as giving identical episodes"
+                     " (`docs/results/task_code_equivalence/`).")
     made_by = "Table rebuilt from the runs on disk by (the runs: `make compare-results`)" if bool(cfg.aggregate_only) else "Made by"
     write_table(out / "compare.md", rows, checkpoints, marg, shlex.join(["sarl", *argv]), settings, made_by, ceiling)
     final = {f"{r['task']}/{r['method']}": (float(np.mean(r[f'ep{checkpoints[-1]}'])) if r[f"ep{checkpoints[-1]}"] else None)
              for r in rows}
     summary = {"command": "compare", "task": cfg.task, "method": "compare", "seed": [int(s) for s in cfg.seeds],
                "episodes": int(cfg.num_episodes), "evals": [], "final_success_rate": final,
-               "rows": rows, "sarl_margin_at_last_episode": marg, "ceiling": ceiling, "ceiling_skipped": ceiling_skipped,
+               "rows": rows, "task_code_versions": versions, "sarl_margin_at_last_episode": marg, "ceiling": ceiling, "ceiling_skipped": ceiling_skipped,
                "failures": failures,
                "missing": [f"{t}/{m}/seed{s}" for t in tasks for m in cfg.methods for s in cfg.seeds
                            if not (run_dir(out, t, m, int(s)) / "summary.json").exists()],

@@ -201,9 +201,12 @@ def task_code_versions(out: Path, found: dict, seeds: list[int]) -> dict[str, li
     versions = {}
     for task, per in found.items():
         names = {d: c for c, d in EQUIVALENT_TASK_CODE.get(task, [])}
-        made = {((read_json(p).get("digests") or {}).get("task_code") or "?")
-                for m in per for s in seeds if (p := run_dir(out, task, m, int(s)) / MANIFEST).exists()
-                and (run_dir(out, task, m, int(s)) / "summary.json").exists()}
+        made = set()
+        for method in per:
+            for seed in seeds:
+                d = run_dir(out, task, method, int(seed))
+                if (d / "summary.json").exists() and (d / MANIFEST).exists():
+                    made.add((read_json(d / MANIFEST).get("digests") or {}).get("task_code") or "?")
         if len(made) > 1:
             versions[task] = sorted(names.get(d, d[:12]) for d in made)
     return versions

@@ -166,6 +166,6 @@ def test_runs_made_with_listed_equivalent_task_sources_are_kept_and_named(grid, 
     for (method, seed), digest in {("sarl", 0): "a" * 64, ("sarl", 1): "b" * 64, ("dsrl", 0): "c" * 64}.items():
         (C.run_dir(grid, TASK, method, seed) / "run.json").write_text(json.dumps({"digests": {"task_code": digest}}))
     found = C.collect(grid, [TASK], ["sarl", "dsrl"], [0, 1])
-    assert C.task_code_versions(grid, found, [0, 1]) == {TASK: ["beef001", "c0ffee0", "cccccccccccc"]}
-    assert C.task_code_versions(grid, {TASK: {"sarl": found[TASK]["sarl"]}}, [0, 1]) == {TASK: ["beef001", "c0ffee0"]}
+    assert C.task_code_versions(grid, found, [0, 1]) == {TASK: ["c0ffee0", "beef001", "cccccccccccc"]}
+    assert C.task_code_versions(grid, {TASK: {"sarl": found[TASK]["sarl"]}}, [0, 1]) == {TASK: ["c0ffee0", "beef001"]}
     assert C.task_code_versions(grid, {TASK: {"sarl": found[TASK]["sarl"]}}, [0]) == {}

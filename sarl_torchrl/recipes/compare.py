@@ -190,7 +190,7 @@ def collect(out: Path, tasks: list[str], methods: list[str], seeds: list[int]) -
 
 
 def task_code_versions(out: Path, found: dict, seeds: list[int]) -> dict[str, list[str]]:
-    """{task: the task-source versions its finished runs were made with}, where there is more than one.
+    """{task: the task-source versions its finished runs were made with, oldest first}, where there is more than one.
 
     Each version is named by its commit in :mod:`sarl_torchrl.envs.task_code` (the digest's first 12
     characters if unlisted); only listed versions pass :func:`run_grid`'s manifest check together.
@@ -200,7 +200,8 @@ def task_code_versions(out: Path, found: dict, seeds: list[int]) -> dict[str, li
 
     versions = {}
     for task, per in found.items():
-        names = {d: c for c, d in EQUIVALENT_TASK_CODE.get(task, [])}
+        listed = EQUIVALENT_TASK_CODE.get(task, [])
+        names, order = {d: c for c, d in listed}, {d: i for i, (_, d) in enumerate(listed)}
         made = set()
         for method in per:
             for seed in seeds:
@@ -208,7 +209,7 @@ def task_code_versions(out: Path, found: dict, seeds: list[int]) -> dict[str, li
                 if (d / "summary.json").exists() and (d / MANIFEST).exists():
                     made.add((read_json(d / MANIFEST).get("digests") or {}).get("task_code") or "?")
         if len(made) > 1:
-            versions[task] = sorted(names.get(d, d[:12]) for d in made)
+            versions[task] = [names.get(d, d[:12]) for d in sorted(made, key=lambda d: (order.get(d, len(order)), d))]
     return versions
 
 

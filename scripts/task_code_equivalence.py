@@ -24,9 +24,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from sarl_torchrl.envs.tasks import TASKS
+
 ROOT = Path(__file__).resolve().parents[1]
-TASKS = ["SARL-PlaceCubeOnPlate-v2", "SARL-HammerToPlateThenGrasp-v2", "SARL-RightPlateAndBin-v2",
-         "SARL-LeftmostCubeToLargestPlate-v2", "SARL-StackTower-v2", "SARL-BothCubesInBin-v2"]
 
 
 def git(*args: str) -> str:
@@ -48,9 +48,7 @@ def run(tree: Path, task: str, episodes: int, out: Path) -> dict:
     done = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     if done.returncode:
         sys.exit(f"{' '.join(cmd)} (PYTHONPATH={tree}) failed:\n{done.stderr[-3000:]}")
-    digest = subprocess.check_output(
-        [sys.executable, "-c", f"from sarl_torchrl.utils.run_dir import task_digest; print(task_digest({task!r}))"],
-        env=env, text=True, cwd=tree).strip().splitlines()[-1]
+    digest = json.loads((out / "run.json").read_text())["digests"]["task_code"]  # the eval's own manifest
     return {"episodes_csv": (out / "episodes.csv").read_text(), "task_code": digest}
 
 
@@ -58,7 +56,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--old", required=True, help="commit whose sarl_torchrl/envs/tasks/ is compared with HEAD's")
     ap.add_argument("--episodes", type=int, default=4)
-    ap.add_argument("--tasks", nargs="*", default=TASKS)
+    ap.add_argument("--tasks", nargs="*", default=list(TASKS))
     args = ap.parse_args()
     if git("status", "--porcelain", "sarl_torchrl"):
         sys.exit("sarl_torchrl/ has uncommitted changes: commit them first (the check compares commits)")
@@ -71,11 +69,11 @@ def main() -> None:
             trees[side] = tree_at(Path(tmp) / side, rev)
         for task in tqdm(args.tasks, desc=f"prompt oracle, tasks of {old} vs {new}"):
             got = {side: run(tree, task, args.episodes, Path(tmp) / f"{side}-{task}") for side, tree in trees.items()}
-            rows.append({"task": task, "identical": got["old"]["episodes_csv"] == got["new"]["episodes_csv"],
+            same = got["old"]["episodes_csv"] == got["new"]["episodes_csv"]
+            rows.append({"task": task, "identical": same,
                          "task_code_old": got["old"]["task_code"], "task_code_new": got["new"]["task_code"],
                          "episodes_csv_old": got["old"]["episodes_csv"],
-                         **({} if got["old"]["episodes_csv"] == got["new"]["episodes_csv"]
-                            else {"episodes_csv_new": got["new"]["episodes_csv"]})})
+                         **({} if same else {"episodes_csv_new": got["new"]["episodes_csv"]})})
             tqdm.write(f"{task}: {'identical' if rows[-1]['identical'] else 'DIFFERENT'}")
     out = ROOT / "docs/results/task_code_equivalence" / f"{old}..{new}.json"
     out.parent.mkdir(parents=True, exist_ok=True)

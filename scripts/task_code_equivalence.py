@@ -44,8 +44,9 @@ def tree_at(dest: Path, tasks_from: str) -> Path:
 def run(tree: Path, task: str, episodes: int, out: Path) -> dict:
     env = {**os.environ, "PYTHONPATH": str(tree)}
     cmd = [sys.executable, "-m", "sarl_torchrl.cli", "eval", "method=prompt_oracle", f"task={task}",
-           f"eval.num_evaluations={episodes}", f"out={out}"]
-    done = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+           f"eval.num_evaluations={episodes}", f"out={out.resolve()}"]
+    # cwd=tree: `python -m` puts the working directory first on sys.path, ahead of PYTHONPATH
+    done = subprocess.run(cmd, env=env, cwd=tree, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     if done.returncode:
         sys.exit(f"{' '.join(cmd)} (PYTHONPATH={tree}) failed:\n{done.stderr[-3000:]}")
     digest = json.loads((out / "run.json").read_text())["digests"]["task_code"]  # the eval's own manifest

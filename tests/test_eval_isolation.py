@@ -114,3 +114,45 @@ def test_evaluation_workers_leave_training_untouched_with_a_vla_that_draws_at_co
     assert one == two and any(r["mode"] == "policy" for r in one)
     a, b = (_state(tmp_path / n)["learner"]["loss"] for n in ("one", "two"))
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def _audit_script():
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("sarl_decision_audit", Path(__file__).parents[1] / "scripts" / "sarl_decision_audit.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("vlm_free", [False, True])
+def test_the_last_evaluation_replays_from_the_checkpoint(runs, vlm_free):
+    """scripts/sarl_decision_audit.py: rebuilt from its checkpoint, a run plays its last evaluation pass again,
+    episode for episode (its own check against evals.csv raises otherwise), with the oracle's prompt at every decision."""
+    audit = _audit_script()
+    from sarl_torchrl.recipes.critic_check import loaded_run
+
+    run_dir = runs["often_greedy"]
+    with loaded_run(run_dir, audit.AuditRun) as run:
+        rows = audit.replay_last_evaluation(run, vlm_free)
+    audit.check_against_evals_csv(run_dir, rows, 5, "vlm_free" if vlm_free else "primary")
+    assert {r["eval_episode"] for r in rows} == {0, 1}
+    assert all(r["oracle_prompt"] in ("pick up the red cube", "place it on the green plate") for r in rows)
+    if vlm_free:  # every cached prompt is a candidate
+        assert all(len(r["candidates"].split(" | ")) > 4 for r in rows)
+    rows[-1]["chosen"] = "wave at the camera"  # a replay that differs from the run is refused
+    with pytest.raises(RuntimeError, match="replays as"):
+        audit.check_against_evals_csv(run_dir, rows, 5, "vlm_free" if vlm_free else "primary")
+
+
+def test_a_failed_episode_is_charged_to_its_first_stuck_decision():
+    audit = _audit_script()
+    d = dict(oracle_offered=True, chose_oracle=True, advanced=True, success=False)
+    rows = [{**d, "eval_episode": 0, "advanced": True}, {**d, "eval_episode": 0, "oracle_offered": False, "chose_oracle": False, "advanced": False},
+            {**d, "eval_episode": 0, "chose_oracle": True, "advanced": False},
+            {**d, "eval_episode": 1, "chose_oracle": False, "advanced": False},
+            {**d, "eval_episode": 2, "advanced": False},
+            {**d, "eval_episode": 3}, {**d, "eval_episode": 3},
+            {**d, "eval_episode": 4, "advanced": False}, {**d, "eval_episode": 4, "success": True}]
+    assert audit.charge(rows) == {0: "not offered", 1: "offered, not chosen", 2: "chosen, VLA failed", 3: "every decision advanced"}

@@ -1,0 +1,219 @@
+"""Where a finished SARL run loses its evaluation episodes: the candidates, the Q-function's choice, or the VLA.
+
+    python scripts/sarl_decision_audit.py OUT RUN_DIR [RUN_DIR ...] [--vlm-free]
+
+Each RUN_DIR must keep its ``checkpoint/`` (the run's state after its last evaluation). The
+script rebuilds the run, loads that state and replays its last evaluation pass: the same
+layouts, the same random streams (``OuterLoopRun.isolated_evaluation`` seeds them from the run's
+seed and episode), so the episodes are the ones in the run's ``evals.csv``, which it checks
+prompt for prompt. The one addition is the task's closed-loop prompt oracle, read in the worker
+(``OraclePrompt``, which draws no random number), so every decision is logged with the prompt
+the oracle would send in that state.
+
+A decision *advances* when the oracle's next prompt differs from its prompt before (a pick or a
+place the oracle counts as done), or the episode succeeds. A failed episode is charged to its
+first decision that did not advance:
+
+- ``not offered``: the oracle's prompt was not among the candidates (the VLM's proposals);
+- ``offered, not chosen``: it was, and the policy sent another prompt (``p_oracle``: the
+  probability softmax(Q/T) gave the oracle's prompt there, so a low value is the Q-function's
+  ranking and a high one the sampling);
+- ``chosen, VLA failed``: the policy sent the oracle's prompt and the VLA did not carry it out;
+- ``every decision advanced``: the episode ran out of decisions (or failed its final check).
+
+Writes ``OUT/<task>/<variant>/seed<S>.csv`` (one row per decision) and ``OUT/audit.json`` (the
+counts per run and per task); prints the table. ``--vlm-free`` audits the VLM-free pass
+(candidates = every cached prompt) instead.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from collections import Counter
+from pathlib import Path
+
+import torch
+from torchrl.envs.utils import ExplorationType
+
+from sarl_torchrl.episodes import EpisodeCollector
+from sarl_torchrl.recipes.critic_check import loaded_run
+from sarl_torchrl.recipes.sarl import EVAL_SEED_BASE, TRAIN_SEED_STRIDE, SARLRun
+from sarl_torchrl.transforms.oracle_prompt import ORACLE_PROMPT_KEY
+from sarl_torchrl.transforms.prompt_space import CANDIDATE_SEPARATOR
+from sarl_torchrl.vla.base import prompts_from
+
+CAUSES = ("not offered", "offered, not chosen", "chosen, VLA failed", "every decision advanced")
+
+
+class AuditRun(SARLRun):
+    """A SARL run whose evaluation workers also carry the prompt oracle (training's workers always do)."""
+
+    @staticmethod
+    def worker_transforms(cfg, base, vla, evaluation, on_base_step=None):
+        return SARLRun.worker_transforms(cfg, base, vla, False, on_base_step)
+
+
+def _text(value) -> str:
+    return prompts_from(value, 1)[0]
+
+
+def catch_up_training_reset(run: SARLRun) -> None:
+    """Put the training VLM where it was when the run evaluated.
+
+    A checkpoint keeps the prompt space as it was *before* the reset that started the next
+    training episode (a resumed run's collector makes that reset again), but the run evaluated
+    after it, with a fork of the VLM as that reset left it. Building a collector over the
+    training env makes the same reset (same episode, same seed), and so the same VLM call.
+    """
+    before = run.vlm.num_calls
+    stream = EpisodeCollector(run.env, run.acting_policy(), base_seed=run.seed * TRAIN_SEED_STRIDE, next_index=run.next_index)
+    stream.shutdown()
+    if run.vlm.num_calls == before:
+        raise RuntimeError("the training reset made no VLM call: the replay would not start where the run's evaluation did")
+
+
+def replay_last_evaluation(run: SARLRun, vlm_free: bool) -> list[dict]:
+    """The run's last evaluation pass again, one dict per decision."""
+    catch_up_training_reset(run)
+    n = int(run.cfg.eval.num_evaluations)
+    greedy = bool(run.cfg.eval.deterministic)
+    rows: list[dict] = []
+    # The primary pass is isolated as primary; the VLM-free pass as the second pass it was.
+    with run.isolated_evaluation(primary=not vlm_free) as env:
+        space = run.eval_space
+        space.every_cached_prompt = vlm_free
+        cache = space.cache
+        stream = EpisodeCollector(env, run.acting_policy(), base_seed=EVAL_SEED_BASE,
+                                  exploration=ExplorationType.DETERMINISTIC if greedy else ExplorationType.RANDOM)
+        t_of: dict[int, int] = {}
+        done_eps: set[int] = set()
+        try:
+            while len(done_eps) < n:
+                with torch.no_grad():
+                    batch, finished = stream.step()
+                row = batch[0]
+                ep = int(row.get("episode_index"))
+                nxt = row.get("next")
+                t = t_of.get(ep, 0)
+                t_of[ep] = t + 1
+                oracle, after = _text(row.get(ORACLE_PROMPT_KEY)), _text(nxt.get(ORACLE_PROMPT_KEY))
+                offered = _text(row.get("candidates")).split(CANDIDATE_SEPARATOR)
+                probs = row.get("action_probs").reshape(-1)
+                chosen = _text(nxt.get("prompt"))
+                success = bool(nxt.get("success").all())
+                if ep < n:
+                    rows.append({
+                        "eval_episode": ep, "decision": t, "oracle_prompt": oracle, "chosen": chosen,
+                        "oracle_offered": oracle in offered, "chose_oracle": chosen == oracle,
+                        "p_chosen": round(float(probs[int(row.get("action"))]), 4),
+                        "p_oracle": round(float(probs[cache.index(oracle)]), 4) if oracle in cache else 0.0,
+                        "advanced": after != oracle or success, "reward": float(nxt.get("reward").sum()),
+                        "success": success, "done": bool(nxt.get("done").all()),
+                        "candidates": " | ".join(offered),
+                    })
+                done_eps.update(f["episode_index"] for f in finished if f["episode_index"] < n)
+        finally:
+            stream.shutdown()
+            space.every_cached_prompt = False
+    return rows
+
+
+def charge(rows: list[dict]) -> dict[int, str]:
+    """Per failed episode, the cause of its first decision that did not advance (the module docstring)."""
+    by_ep: dict[int, list[dict]] = {}
+    for r in rows:
+        by_ep.setdefault(r["eval_episode"], []).append(r)
+    causes = {}
+    for ep, decisions in by_ep.items():
+        if decisions[-1]["success"]:
+            continue
+        stuck = next((d for d in decisions if not d["advanced"]), None)
+        if stuck is None:
+            causes[ep] = CAUSES[3]
+        elif not stuck["oracle_offered"]:
+            causes[ep] = CAUSES[0]
+        elif not stuck["chose_oracle"]:
+            causes[ep] = CAUSES[1]
+        else:
+            causes[ep] = CAUSES[2]
+    return causes
+
+
+def check_against_evals_csv(run_dir: Path, rows: list[dict], after: int, label: str) -> None:
+    """The replayed episodes must be the run's own: same prompts, same outcome, episode for episode."""
+    mine: dict[int, list[dict]] = {}
+    for r in rows:
+        mine.setdefault(r["eval_episode"], []).append(r)
+    with open(run_dir / "evals.csv", newline="") as f:
+        logged = [r for r in csv.DictReader(f) if int(r["after_episode"]) == after and r.get("pass", "primary") == label]
+    if len(logged) != len(mine):
+        raise RuntimeError(f"{run_dir}: evals.csv has {len(logged)} {label} episodes after episode {after}, the replay {len(mine)}")
+    for r in logged:
+        d = mine[int(r["eval_episode"])]
+        prompts = [x["chosen"] for x in d]
+        shown = " | ".join(prompts if len(set(prompts)) > 1 else prompts[:1])
+        if shown != r["prompts"] or str(d[-1]["success"]) != r["success"]:
+            raise RuntimeError(f"{run_dir}: eval episode {r['eval_episode']} replays as {shown!r} ({d[-1]['success']}), "
+                               f"evals.csv has {r['prompts']!r} ({r['success']})")
+
+
+def variant_of(summary: dict) -> str:
+    cfg = summary["config"]
+    return f"{cfg['outer_policy'].get('q_head', 'one_hot')}+{cfg['env']['reward_mode']}"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("out", type=Path)
+    ap.add_argument("runs", type=Path, nargs="+")
+    ap.add_argument("--vlm-free", action="store_true", help="audit the VLM-free pass (eval.vlm_free) instead")
+    args = ap.parse_args()
+    label = "vlm_free" if args.vlm_free else "primary"
+    report_path = args.out / ("audit_vlm_free.json" if args.vlm_free else "audit.json")
+    report = json.loads(report_path.read_text()) if report_path.exists() else {"runs": {}}
+    for run_dir in args.runs:
+        summary = json.loads((run_dir / "summary.json").read_text())
+        if summary.get("method") != "sarl":
+            raise SystemExit(f"{run_dir} is a {summary.get('method')!r} run; this audits SARL runs")
+        with loaded_run(run_dir, AuditRun) as run:
+            after = run.episode
+            rows = replay_last_evaluation(run, args.vlm_free)
+        check_against_evals_csv(run_dir, rows, after, label)
+        causes = charge(rows)
+        key = f"{summary['task']}/{variant_of(summary)}/seed{summary['seed']}"
+        dest = args.out / f"{key}{'_vlm_free' if args.vlm_free else ''}.csv"
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        with open(dest, "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+        eps = len({r["eval_episode"] for r in rows})
+        not_chosen = [r for r in rows if r["oracle_offered"] and not r["chose_oracle"] and not r["advanced"]]
+        report["runs"][key] = {
+            "run": str(run_dir), "after_episode": after, "pass": label, "episodes": eps,
+            "successes": eps - len(causes), "failures_by_cause": {c: sum(v == c for v in causes.values()) for c in CAUSES},
+            "oracle_offered_share": round(sum(r["oracle_offered"] for r in rows) / len(rows), 3),
+            "median_p_oracle_where_not_chosen": (sorted(r["p_oracle"] for r in not_chosen)[len(not_chosen) // 2]
+                                                 if not_chosen else None),
+            "stuck_decisions": dict(Counter(f"{r['decision']}: {r['oracle_prompt']} -> {r['chosen']}"
+                                            for r in rows if not r["advanced"]).most_common(8)),
+        }
+        print(key, report["runs"][key]["successes"], "/", eps, report["runs"][key]["failures_by_cause"], flush=True)
+    by_task: dict[str, Counter] = {}
+    for key, r in report["runs"].items():
+        task_variant = key.rsplit("/", 1)[0]
+        by_task.setdefault(task_variant, Counter()).update({"episodes": r["episodes"], "successes": r["successes"],
+                                                            **r["failures_by_cause"]})
+    report["by_task"] = {k: dict(v) for k, v in sorted(by_task.items())}
+    report["command"] = "python scripts/sarl_decision_audit.py OUT RUN_DIR ..." + (" --vlm-free" if args.vlm_free else "")
+    args.out.mkdir(parents=True, exist_ok=True)
+    report_path.write_text(json.dumps(report, indent=1) + "\n")
+    print("| task / head + reward | episodes | successes | " + " | ".join(CAUSES) + " |")
+    print("|---|---|---|" + "---|" * len(CAUSES))
+    for k, v in report["by_task"].items():
+        print(f"| {k} | {v['episodes']} | {v['successes']} | " + " | ".join(str(v.get(c, 0)) for c in CAUSES) + " |")
+
+
+if __name__ == "__main__":
+    main()

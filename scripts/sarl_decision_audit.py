@@ -1,6 +1,6 @@
 """Where a finished SARL run loses its evaluation episodes: the candidates, the Q-function's choice, or the VLA.
 
-    python scripts/sarl_decision_audit.py OUT RUN_DIR [RUN_DIR ...] [--vlm-free]
+    python scripts/sarl_decision_audit.py OUT RUN_DIR [RUN_DIR ...] [--vlm-free] [--greedy]
 
 Each RUN_DIR must keep its ``checkpoint/`` (the run's state after its last evaluation). The
 script rebuilds the run, loads that state and replays its last evaluation pass: the same
@@ -23,7 +23,9 @@ first decision that did not advance:
 
 Writes ``OUT/<task>/<variant>/seed<S>.csv`` (one row per decision) and ``OUT/audit.json`` (the
 counts per run and per task); prints the table. ``--vlm-free`` audits the VLM-free pass
-(candidates = every cached prompt) instead.
+(candidates = every cached prompt) instead; ``--greedy`` acts greedily over the mask (the pass
+``eval.greedy_also`` adds, on the same layouts from the same random state: it is checked
+against ``evals.csv`` where the run made that pass, and is a new measurement where it did not).
 """
 from __future__ import annotations
 
@@ -73,14 +75,14 @@ def catch_up_training_reset(run: SARLRun) -> None:
         raise RuntimeError("the training reset made no VLM call: the replay would not start where the run's evaluation did")
 
 
-def replay_last_evaluation(run: SARLRun, vlm_free: bool) -> list[dict]:
-    """The run's last evaluation pass again, one dict per decision."""
+def replay_last_evaluation(run: SARLRun, vlm_free: bool, greedy: bool = False) -> list[dict]:
+    """The run's last evaluation pass again (or its greedy twin), one dict per decision."""
     catch_up_training_reset(run)
     n = int(run.cfg.eval.num_evaluations)
-    greedy = bool(run.cfg.eval.deterministic)
+    greedy = greedy or bool(run.cfg.eval.deterministic)
     rows: list[dict] = []
-    # The primary pass is isolated as primary; the VLM-free pass as the second pass it was.
-    with run.isolated_evaluation(primary=not vlm_free) as env:
+    # The primary pass is isolated as primary; the others as the later passes they are.
+    with run.isolated_evaluation(primary=not vlm_free and greedy == bool(run.cfg.eval.deterministic)) as env:
         space = run.eval_space
         space.every_cached_prompt = vlm_free
         cache = space.cache
@@ -140,13 +142,17 @@ def charge(rows: list[dict]) -> dict[int, str]:
     return causes
 
 
-def check_against_evals_csv(run_dir: Path, rows: list[dict], after: int, label: str) -> None:
-    """The replayed episodes must be the run's own: same prompts, same outcome, episode for episode."""
+def check_against_evals_csv(run_dir: Path, rows: list[dict], after: int, label: str, missing_ok: bool = False) -> bool:
+    """The replayed episodes must be the run's own: same prompts, same outcome, episode for episode.
+
+    ``missing_ok``: a pass the run never made (a greedy replay of a run without ``eval.greedy_also``) is not checked (False)."""
     mine: dict[int, list[dict]] = {}
     for r in rows:
         mine.setdefault(r["eval_episode"], []).append(r)
     with open(run_dir / "evals.csv", newline="") as f:
         logged = [r for r in csv.DictReader(f) if int(r["after_episode"]) == after and r.get("pass", "primary") == label]
+    if not logged and missing_ok:
+        return False
     if len(logged) != len(mine):
         raise RuntimeError(f"{run_dir}: evals.csv has {len(logged)} {label} episodes after episode {after}, the replay {len(mine)}")
     for r in logged:
@@ -156,6 +162,7 @@ def check_against_evals_csv(run_dir: Path, rows: list[dict], after: int, label: 
         if shown != r["prompts"] or str(d[-1]["success"]) != r["success"]:
             raise RuntimeError(f"{run_dir}: eval episode {r['eval_episode']} replays as {shown!r} ({d[-1]['success']}), "
                                f"evals.csv has {r['prompts']!r} ({r['success']})")
+    return True
 
 
 def variant_of(summary: dict) -> str:
@@ -168,9 +175,12 @@ def main() -> None:
     ap.add_argument("out", type=Path)
     ap.add_argument("runs", type=Path, nargs="+")
     ap.add_argument("--vlm-free", action="store_true", help="audit the VLM-free pass (eval.vlm_free) instead")
+    ap.add_argument("--greedy", action="store_true", help="act greedily over the mask (eval.greedy_also's pass)")
     args = ap.parse_args()
-    label = "vlm_free" if args.vlm_free else "primary"
-    report_path = args.out / ("audit_vlm_free.json" if args.vlm_free else "audit.json")
+    suffix = ("_vlm_free" if args.vlm_free else "") + ("_greedy" if args.greedy else "")
+    label = {(False, False): "primary", (True, False): "vlm_free", (False, True): "greedy",
+             (True, True): "vlm_free_greedy"}[(args.vlm_free, args.greedy)]  # the last: a pass no run makes
+    report_path = args.out / f"audit{suffix}.json"
     report = json.loads(report_path.read_text()) if report_path.exists() else {"runs": {}}
     for run_dir in args.runs:
         summary = json.loads((run_dir / "summary.json").read_text())
@@ -178,11 +188,11 @@ def main() -> None:
             raise SystemExit(f"{run_dir} is a {summary.get('method')!r} run; this audits SARL runs")
         with loaded_run(run_dir, AuditRun) as run:
             after = run.episode
-            rows = replay_last_evaluation(run, args.vlm_free)
-        check_against_evals_csv(run_dir, rows, after, label)
+            rows = replay_last_evaluation(run, args.vlm_free, args.greedy)
+        checked = check_against_evals_csv(run_dir, rows, after, label, missing_ok=args.greedy)
         causes = charge(rows)
         key = f"{summary['task']}/{variant_of(summary)}/seed{summary['seed']}"
-        dest = args.out / f"{key}{'_vlm_free' if args.vlm_free else ''}.csv"
+        dest = args.out / f"{key}{suffix}.csv"
         dest.parent.mkdir(parents=True, exist_ok=True)
         with open(dest, "w", newline="") as f:
             w = csv.DictWriter(f, fieldnames=list(rows[0]))
@@ -191,7 +201,7 @@ def main() -> None:
         eps = len({r["eval_episode"] for r in rows})
         not_chosen = [r for r in rows if r["oracle_offered"] and not r["chose_oracle"] and not r["advanced"]]
         report["runs"][key] = {
-            "run": str(run_dir), "after_episode": after, "pass": label, "episodes": eps,
+            "run": str(run_dir), "after_episode": after, "pass": label, "episodes": eps, "checked_against_evals_csv": checked,
             "successes": eps - len(causes), "failures_by_cause": {c: sum(v == c for v in causes.values()) for c in CAUSES},
             "oracle_offered_share": round(sum(r["oracle_offered"] for r in rows) / len(rows), 3),
             "median_p_oracle_where_not_chosen": (sorted(r["p_oracle"] for r in not_chosen)[len(not_chosen) // 2]
@@ -206,7 +216,8 @@ def main() -> None:
         by_task.setdefault(task_variant, Counter()).update({"episodes": r["episodes"], "successes": r["successes"],
                                                             **r["failures_by_cause"]})
     report["by_task"] = {k: dict(v) for k, v in sorted(by_task.items())}
-    report["command"] = "python scripts/sarl_decision_audit.py OUT RUN_DIR ..." + (" --vlm-free" if args.vlm_free else "")
+    report["command"] = ("python scripts/sarl_decision_audit.py OUT RUN_DIR ..." + (" --vlm-free" if args.vlm_free else "")
+                         + (" --greedy" if args.greedy else ""))
     args.out.mkdir(parents=True, exist_ok=True)
     report_path.write_text(json.dumps(report, indent=1) + "\n")
     print("| task / head + reward | episodes | successes | " + " | ".join(CAUSES) + " |")

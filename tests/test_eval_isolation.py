@@ -126,8 +126,8 @@ def _audit_script():
     return mod
 
 
-@pytest.mark.parametrize("vlm_free", [False, True])
-def test_the_last_evaluation_replays_from_the_checkpoint(runs, vlm_free):
+@pytest.mark.parametrize("vlm_free, greedy", [(False, False), (True, False), (False, True)])
+def test_the_last_evaluation_replays_from_the_checkpoint(runs, vlm_free, greedy):
     """scripts/sarl_decision_audit.py: rebuilt from its checkpoint, a run plays its last evaluation pass again,
     episode for episode (its own check against evals.csv raises otherwise), with the oracle's prompt at every decision."""
     audit = _audit_script()
@@ -135,15 +135,16 @@ def test_the_last_evaluation_replays_from_the_checkpoint(runs, vlm_free):
 
     run_dir = runs["often_greedy"]
     with loaded_run(run_dir, audit.AuditRun) as run:
-        rows = audit.replay_last_evaluation(run, vlm_free)
-    audit.check_against_evals_csv(run_dir, rows, 5, "vlm_free" if vlm_free else "primary")
+        rows = audit.replay_last_evaluation(run, vlm_free, greedy)
+    label = "vlm_free" if vlm_free else ("greedy" if greedy else "primary")
+    assert audit.check_against_evals_csv(run_dir, rows, 5, label)
     assert {r["eval_episode"] for r in rows} == {0, 1}
     assert all(r["oracle_prompt"] in ("pick up the red cube", "place it on the green plate") for r in rows)
     if vlm_free:  # every cached prompt is a candidate
         assert all(len(r["candidates"].split(" | ")) > 4 for r in rows)
     rows[-1]["chosen"] = "wave at the camera"  # a replay that differs from the run is refused
     with pytest.raises(RuntimeError, match="replays as"):
-        audit.check_against_evals_csv(run_dir, rows, 5, "vlm_free" if vlm_free else "primary")
+        audit.check_against_evals_csv(run_dir, rows, 5, label)
 
 
 def test_a_failed_episode_is_charged_to_its_first_stuck_decision():

@@ -26,6 +26,7 @@ counts per run and per task); prints the table. ``--vlm-free`` audits the VLM-fr
 (candidates = every cached prompt) instead; ``--greedy`` acts greedily over the mask (the pass
 ``eval.greedy_also`` adds, on the same layouts from the same random state: it is checked
 against ``evals.csv`` where the run made that pass, and is a new measurement where it did not).
+``--episodes N`` plays N layouts (files ``..._nN``); the run's own first ones are still checked.
 """
 from __future__ import annotations
 
@@ -153,9 +154,9 @@ def check_against_evals_csv(run_dir: Path, rows: list[dict], after: int, label: 
         logged = [r for r in csv.DictReader(f) if int(r["after_episode"]) == after and r.get("pass", "primary") == label]
     if not logged and missing_ok:
         return False
-    if len(logged) != len(mine):
+    if len(logged) > len(mine):
         raise RuntimeError(f"{run_dir}: evals.csv has {len(logged)} {label} episodes after episode {after}, the replay {len(mine)}")
-    for r in logged:
+    for r in logged:  # with --episodes above the run's, the first ones are the run's (one env plays them in order)
         d = mine[int(r["eval_episode"])]
         prompts = [x["chosen"] for x in d]
         shown = " | ".join(prompts if len(set(prompts)) > 1 else prompts[:1])
@@ -176,8 +177,10 @@ def main() -> None:
     ap.add_argument("runs", type=Path, nargs="+")
     ap.add_argument("--vlm-free", action="store_true", help="audit the VLM-free pass (eval.vlm_free) instead")
     ap.add_argument("--greedy", action="store_true", help="act greedily over the mask (eval.greedy_also's pass)")
+    ap.add_argument("--episodes", type=int, default=None,
+                    help="evaluation layouts (default: the run's eval.num_evaluations; the run's own are checked)")
     args = ap.parse_args()
-    suffix = ("_vlm_free" if args.vlm_free else "") + ("_greedy" if args.greedy else "")
+    suffix = ("_vlm_free" if args.vlm_free else "") + ("_greedy" if args.greedy else "") + (f"_n{args.episodes}" if args.episodes else "")
     label = {(False, False): "primary", (True, False): "vlm_free", (False, True): "greedy",
              (True, True): "vlm_free_greedy"}[(args.vlm_free, args.greedy)]  # the last: a pass no run makes
     report_path = args.out / f"audit{suffix}.json"
@@ -188,6 +191,8 @@ def main() -> None:
             raise SystemExit(f"{run_dir} is a {summary.get('method')!r} run; this audits SARL runs")
         with loaded_run(run_dir, AuditRun) as run:
             after = run.episode
+            if args.episodes:
+                run.cfg.eval.num_evaluations = args.episodes
             rows = replay_last_evaluation(run, args.vlm_free, args.greedy)
         checked = check_against_evals_csv(run_dir, rows, after, label, missing_ok=args.greedy)
         causes = charge(rows)
@@ -217,7 +222,7 @@ def main() -> None:
                                                             **r["failures_by_cause"]})
     report["by_task"] = {k: dict(v) for k, v in sorted(by_task.items())}
     report["command"] = ("python scripts/sarl_decision_audit.py OUT RUN_DIR ..." + (" --vlm-free" if args.vlm_free else "")
-                         + (" --greedy" if args.greedy else ""))
+                         + (" --greedy" if args.greedy else "") + (f" --episodes {args.episodes}" if args.episodes else ""))
     args.out.mkdir(parents=True, exist_ok=True)
     report_path.write_text(json.dumps(report, indent=1) + "\n")
     print("| task / head + reward | episodes | successes | " + " | ".join(CAUSES) + " |")

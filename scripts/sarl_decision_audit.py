@@ -10,9 +10,11 @@ prompt for prompt. The one addition is the task's closed-loop prompt oracle, rea
 (``OraclePrompt``, which draws no random number), so every decision is logged with the prompt
 the oracle would send in that state.
 
-A decision *advances* when the oracle's next prompt differs from its prompt before (a pick or a
-place the oracle counts as done), or the episode succeeds. A failed episode is charged to its
-first decision that did not advance:
+A decision *advances* when the oracle's plan moves forward: the index of its first step not yet
+done (a pick: the object is held; a place: its stage flag is set) is higher after the decision
+than before, or the episode succeeds. A place that drops the cube beside its target sends the
+plan back to the pick: that does not advance. A failed episode is charged to its first decision
+that did not advance:
 
 - ``not offered``: the oracle's prompt was not among the candidates (the VLM's proposals);
 - ``offered, not chosen``: it was, and the policy sent another prompt (``p_oracle``: the
@@ -39,22 +41,48 @@ from pathlib import Path
 import torch
 from torchrl.envs.utils import ExplorationType
 
+from sarl_torchrl.envs.oracle import PromptStep
 from sarl_torchrl.episodes import EpisodeCollector
 from sarl_torchrl.recipes.critic_check import loaded_run
 from sarl_torchrl.recipes.sarl import EVAL_SEED_BASE, TRAIN_SEED_STRIDE, SARLRun
-from sarl_torchrl.transforms.oracle_prompt import ORACLE_PROMPT_KEY
+from sarl_torchrl.transforms.oracle_prompt import ORACLE_PROMPT_KEY, OraclePrompt
 from sarl_torchrl.transforms.prompt_space import CANDIDATE_SEPARATOR
+from sarl_torchrl.transforms.vla import base_env_of
 from sarl_torchrl.vla.base import prompts_from
 
 CAUSES = ("not offered", "offered, not chosen", "chosen, VLA failed", "every decision advanced")
+ORACLE_STEP_KEY = "oracle_step"
+
+
+class OracleStep(OraclePrompt):
+    """``OraclePrompt`` that also writes the index of the plan's step it sends (``"oracle_step"``)."""
+
+    def _write(self, td):
+        td = super()._write(td)
+        steps, u = self._sequence, base_env_of(self).unwrapped
+        if all(isinstance(x, PromptStep) for x in steps):
+            i = next((k for k, x in enumerate(steps) if not x.done(u)), len(steps))
+        else:
+            i = min(self._t, len(steps))
+        td.set(ORACLE_STEP_KEY, torch.tensor([i]))
+        return td
+
+    def transform_observation_spec(self, observation_spec):
+        from torchrl.data import Unbounded
+
+        observation_spec = super().transform_observation_spec(observation_spec)
+        observation_spec[ORACLE_STEP_KEY] = Unbounded(shape=(*observation_spec.shape, 1), dtype=torch.int64,
+                                                      device=observation_spec.device)
+        return observation_spec
 
 
 class AuditRun(SARLRun):
-    """A SARL run whose evaluation workers also carry the prompt oracle (training's workers always do)."""
+    """A SARL run whose evaluation workers also carry the prompt oracle, with its step index."""
 
     @staticmethod
     def worker_transforms(cfg, base, vla, evaluation, on_base_step=None):
-        return SARLRun.worker_transforms(cfg, base, vla, False, on_base_step)
+        ts = SARLRun.worker_transforms(cfg, base, vla, False, on_base_step)
+        return [OracleStep(t.sequence_of) if isinstance(t, OraclePrompt) else t for t in ts]
 
 
 def _text(value) -> str:
@@ -100,18 +128,20 @@ def replay_last_evaluation(run: SARLRun, vlm_free: bool, greedy: bool = False) -
                 nxt = row.get("next")
                 t = t_of.get(ep, 0)
                 t_of[ep] = t + 1
-                oracle, after = _text(row.get(ORACLE_PROMPT_KEY)), _text(nxt.get(ORACLE_PROMPT_KEY))
+                oracle = _text(row.get(ORACLE_PROMPT_KEY))
+                step, step_after = int(row.get(ORACLE_STEP_KEY)), int(nxt.get(ORACLE_STEP_KEY))
                 offered = _text(row.get("candidates")).split(CANDIDATE_SEPARATOR)
                 probs = row.get("action_probs").reshape(-1)
                 chosen = _text(nxt.get("prompt"))
                 success = bool(nxt.get("success").all())
                 if ep < n:
                     rows.append({
-                        "eval_episode": ep, "decision": t, "oracle_prompt": oracle, "chosen": chosen,
+                        "eval_episode": ep, "decision": t, "oracle_step": step, "oracle_prompt": oracle, "chosen": chosen,
                         "oracle_offered": oracle in offered, "chose_oracle": chosen == oracle,
                         "p_chosen": round(float(probs[int(row.get("action"))]), 4),
                         "p_oracle": round(float(probs[cache.index(oracle)]), 4) if oracle in cache else 0.0,
-                        "advanced": after != oracle or success, "reward": float(nxt.get("reward").sum()),
+                        "advanced": step_after > step or success, "oracle_step_after": step_after,
+                        "reward": float(nxt.get("reward").sum()),
                         "success": success, "done": bool(nxt.get("done").all()),
                         "candidates": " | ".join(offered),
                     })

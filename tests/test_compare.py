@@ -169,3 +169,9 @@ def test_runs_made_with_listed_equivalent_task_sources_are_kept_and_named(grid, 
     assert C.task_code_versions(grid, found, [0, 1]) == {TASK: ["c0ffee0", "beef001", "cccccccccccc"]}
     assert C.task_code_versions(grid, {TASK: {"sarl": found[TASK]["sarl"]}}, [0, 1]) == {TASK: ["c0ffee0", "beef001"]}
     assert C.task_code_versions(grid, {TASK: {"sarl": found[TASK]["sarl"]}}, [0]) == {}
+
+
+def test_a_task_list_from_the_command_line_is_written_to_the_summary(grid):
+    # task=[a,b] reaches the recipe as an OmegaConf ListConfig, which json cannot write.
+    assert main(["compare", f"task=[{TASK}]", "methods=[sarl,dsrl,icl_vlm]", "seeds=[0,1]", "aggregate_only=true", f"out={grid}"]) == 0
+    assert json.loads((grid / "summary.json").read_text())["task"] == [TASK]

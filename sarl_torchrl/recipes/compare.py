@@ -408,13 +408,14 @@ def run(cfg: DictConfig) -> dict:
 
     out = Path(cfg.out)
     tasks = list(TASKS) if cfg.task == "all" else ([cfg.task] if isinstance(cfg.task, str) else list(cfg.task))
+    task_arg = cfg.task if isinstance(cfg.task, str) else list(tasks)  # a list from the command line is a ListConfig
     unknown = [t for t in tasks if t not in TASKS]
     bad_methods = [m for m in cfg.methods if m not in METHODS]
     if unknown or bad_methods:
         raise ValueError(f"unknown task(s) {unknown} / method(s) {bad_methods}; tasks: {list(TASKS)}, methods: {list(METHODS)}")
     failures = [] if bool(cfg.aggregate_only) else run_grid(cfg, out, tasks)
     if bool(cfg.dry_run):
-        return {"command": "compare", "task": cfg.task, "method": "compare", "seed": list(cfg.seeds), "episodes": 0,
+        return {"command": "compare", "task": task_arg, "method": "compare", "seed": list(cfg.seeds), "episodes": 0,
                 "evals": [], "final_success_rate": None}
     found = collect(out, tasks, list(cfg.methods), [int(s) for s in cfg.seeds])
     checkpoints = [int(c) for c in cfg.table_episodes]
@@ -440,7 +441,7 @@ def run(cfg: DictConfig) -> dict:
     write_table(out / "compare.md", rows, checkpoints, marg, shlex.join(["sarl", *argv]), settings, made_by, ceiling)
     final = {f"{r['task']}/{r['method']}": (float(np.mean(r[f'ep{checkpoints[-1]}'])) if r[f"ep{checkpoints[-1]}"] else None)
              for r in rows}
-    summary = {"command": "compare", "task": cfg.task, "method": "compare", "seed": [int(s) for s in cfg.seeds],
+    summary = {"command": "compare", "task": task_arg, "method": "compare", "seed": [int(s) for s in cfg.seeds],
                "episodes": int(cfg.num_episodes), "evals": [], "final_success_rate": final,
                "rows": rows, "task_code_versions": versions, "sarl_margin_at_last_episode": marg, "ceiling": ceiling, "ceiling_skipped": ceiling_skipped,
                "failures": failures,

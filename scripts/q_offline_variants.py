@@ -99,7 +99,7 @@ def train_variant(run, spec: dict, seed: int) -> None:
     gen = torch.Generator().manual_seed(seed)
     t0 = time.perf_counter()
     for step in range(spec["steps"]):
-        batch = data[torch.randint(n, (bs,), generator=gen)].clone()
+        batch = data[torch.randint(n, (bs,), generator=gen)]  # indexing with a tensor already copies
         learner.learn(jitter(batch, spec["noise"], gen))
         if (step + 1) % 2000 == 0:
             print(f"  {spec['name']}: {step + 1}/{spec['steps']} steps, {time.perf_counter() - t0:.0f} s", flush=True)

@@ -41,7 +41,7 @@ from pathlib import Path
 import torch
 from torchrl.envs.utils import ExplorationType
 
-from sarl_torchrl.envs.oracle import PromptStep
+from sarl_torchrl.envs.oracle import plan_step
 from sarl_torchrl.episodes import EpisodeCollector
 from sarl_torchrl.recipes.critic_check import loaded_run
 from sarl_torchrl.recipes.sarl import EVAL_SEED_BASE, TRAIN_SEED_STRIDE, SARLRun
@@ -59,12 +59,7 @@ class OracleStep(OraclePrompt):
 
     def _write(self, td):
         td = super()._write(td)
-        steps, u = self._sequence, base_env_of(self).unwrapped
-        if all(isinstance(x, PromptStep) for x in steps):
-            i = next((k for k, x in enumerate(steps) if not x.done(u)), len(steps))
-        else:
-            i = min(self._t, len(steps))
-        td.set(ORACLE_STEP_KEY, torch.tensor([i]))
+        td.set(ORACLE_STEP_KEY, torch.tensor([plan_step(self._sequence, base_env_of(self).unwrapped, self._t)]))
         return td
 
     def transform_observation_spec(self, observation_spec):
@@ -152,13 +147,18 @@ def replay_last_evaluation(run: SARLRun, vlm_free: bool, greedy: bool = False) -
     return rows
 
 
+def by_episode(rows: list[dict]) -> dict[int, list[dict]]:
+    """The decision rows of each evaluation episode, in order."""
+    out: dict[int, list[dict]] = {}
+    for r in rows:
+        out.setdefault(r["eval_episode"], []).append(r)
+    return out
+
+
 def charge(rows: list[dict]) -> dict[int, str]:
     """Per failed episode, the cause of its first decision that did not advance (the module docstring)."""
-    by_ep: dict[int, list[dict]] = {}
-    for r in rows:
-        by_ep.setdefault(r["eval_episode"], []).append(r)
     causes = {}
-    for ep, decisions in by_ep.items():
+    for ep, decisions in by_episode(rows).items():
         if decisions[-1]["success"]:
             continue
         stuck = next((d for d in decisions if not d["advanced"]), None)
@@ -177,9 +177,7 @@ def check_against_evals_csv(run_dir: Path, rows: list[dict], after: int, label: 
     """The replayed episodes must be the run's own: same prompts, same outcome, episode for episode.
 
     ``missing_ok``: a pass the run never made (a greedy replay of a run without ``eval.greedy_also``) is not checked (False)."""
-    mine: dict[int, list[dict]] = {}
-    for r in rows:
-        mine.setdefault(r["eval_episode"], []).append(r)
+    mine = by_episode(rows)
     with open(run_dir / "evals.csv", newline="") as f:
         logged = [r for r in csv.DictReader(f) if int(r["after_episode"]) == after and r.get("pass", "primary") == label]
     if not logged and missing_ok:

@@ -160,13 +160,23 @@ def pick_and_place(obj: str, pick: str, place: str, placed: str) -> list[PromptS
             PromptStep(place, lambda u: _flag(u, placed))]
 
 
-def next_prompt(steps: list, u, t: int) -> str:
-    """The prompt an oracle (open-loop strings or closed-loop :class:`PromptStep` s) sends at decision ``t``."""
+def plan_step(steps: list, u, t: int) -> int:
+    """Where an oracle's plan stands at decision ``t``: the index of its step to send, ``len(steps)`` once all are done.
+
+    Open loop (strings): ``t``. Closed loop (:class:`PromptStep` s): the first step not done in
+    ``u``'s current state, so a place that drops the cube sends the plan back to its pick.
+    """
     if all(isinstance(x, str) for x in steps):
-        return steps[min(t, len(steps) - 1)]
+        return min(t, len(steps))
     if not all(isinstance(x, PromptStep) for x in steps):
         raise TypeError("a prompt oracle returns prompts (str) or PromptSteps, not a mix")
-    return next((x.prompt for x in steps if not x.done(u)), steps[-1].prompt)
+    return next((i for i, x in enumerate(steps) if not x.done(u)), len(steps))
+
+
+def next_prompt(steps: list, u, t: int) -> str:
+    """The prompt an oracle (open-loop strings or closed-loop :class:`PromptStep` s) sends at decision ``t`` (the last repeats)."""
+    x = steps[min(plan_step(steps, u, t), len(steps) - 1)]
+    return x if isinstance(x, str) else x.prompt
 
 
 def oracle_prompts(steps: list) -> list[str]:

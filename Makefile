@@ -31,7 +31,7 @@ test-fast: setup
 # outputs/demo/curve.png (success vs episodes), summary.json, video.mp4 (chosen prompt on frames).
 SARL_ARGS := env.reward_mode=stage_progress eval.eval_every=25 eval.num_evaluations=20
 demo: setup
-	$(BIN)/sarl train task=SARL-RightPlateAndBin-v2 seed=0 $(SARL_ARGS) out=outputs/demo
+	$(BIN)/sarl train task=SARL-RightPlateAndBin-v3 seed=0 $(SARL_ARGS) out=outputs/demo
 	@echo "curve: outputs/demo/curve.png   video: outputs/demo/video.mp4"
 
 oracle-all: setup
@@ -59,27 +59,27 @@ pretrain-vla: setup
 # Hammer seed 0: what the session's time allowed); pixels/ = one pixel-Q run, which takes 2
 # (not 20) gradient steps per transition because a pixel update costs ~0.8 s on CPU.
 SARL_RESULTS := docs/results/sarl
-SARL_TASKS := SARL-RightPlateAndBin-v2 SARL-HammerToPlateThenGrasp-v2 SARL-LeftmostCubeToLargestPlate-v2
+SARL_TASKS := SARL-RightPlateAndBin-v3 SARL-HammerToPlateThenGrasp-v3 SARL-LeftmostCubeToLargestPlate-v2
 SARL_EVAL := eval.eval_every=25 eval.num_evaluations=20 logger.wandb=false
 sarl-results: setup
 	for t in $(SARL_TASKS); do for s in 0 1 2; do \
 	  $(BIN)/sarl train task=$$t seed=$$s env.reward_mode=stage_progress $(SARL_EVAL) video.enabled=$$([ $$s = 0 ] && echo true || echo false) \
 	    out=$(SARL_RESULTS)/state/$$t/seed$$s || exit 1; \
 	done; done
-	for ts in SARL-RightPlateAndBin-v2:0 SARL-RightPlateAndBin-v2:1 SARL-HammerToPlateThenGrasp-v2:0; do \
+	for ts in SARL-RightPlateAndBin-v3:0 SARL-RightPlateAndBin-v3:1 SARL-HammerToPlateThenGrasp-v3:0; do \
 	  t=$${ts%:*}; s=$${ts#*:}; \
 	  $(BIN)/sarl train task=$$t seed=$$s env.reward_mode=sparse $(SARL_EVAL) video.enabled=false \
 	    out=$(SARL_RESULTS)/sparse/$$t/seed$$s || exit 1; \
 	done
-	$(BIN)/sarl train task=SARL-RightPlateAndBin-v2 seed=0 outer_policy.obs=pixels train.multi_grad_step=2 train.offline_multi_grad_step=1 \
-	  env.reward_mode=stage_progress $(SARL_EVAL) out=$(SARL_RESULTS)/pixels/SARL-RightPlateAndBin-v2/seed0
+	$(BIN)/sarl train task=SARL-RightPlateAndBin-v3 seed=0 outer_policy.obs=pixels train.multi_grad_step=2 train.offline_multi_grad_step=1 \
+	  env.reward_mode=stage_progress $(SARL_EVAL) out=$(SARL_RESULTS)/pixels/SARL-RightPlateAndBin-v3/seed0
 	rm -rf $(SARL_RESULTS)/*/*/*/checkpoint $(SARL_RESULTS)/*/*/*/logs
 	$(BIN)/python scripts/sarl_table.py $(SARL_RESULTS)
 
 # SARL with 1 and 2 env workers (issue 18): the same run, RightPlateAndBin, 4 seeds each. The
 # seed-0 pair runs alone (its wall times are the comparison); the rest two at a time.
 MANY := docs/results/many_envs
-MANY_ARGS := task=SARL-RightPlateAndBin-v2 env.reward_mode=stage_progress $(SARL_EVAL) video.enabled=false
+MANY_ARGS := task=SARL-RightPlateAndBin-v3 env.reward_mode=stage_progress $(SARL_EVAL) video.enabled=false
 many-envs-results: setup
 	for w in 1 2; do $(BIN)/sarl train $(MANY_ARGS) seed=0 env.num_workers=$$w out=$(MANY)/w$$w-s0 resume=true || exit 1; done
 	$(BIN)/sarl train $(MANY_ARGS) seed=1 env.num_workers=1 out=$(MANY)/w1-s1 resume=true & \

@@ -81,7 +81,7 @@ def run(env: TransformedEnv, decisions: int) -> tuple[int, float]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--task", default="SARL-RightPlateAndBin-v2")
+    ap.add_argument("--task", default="SARL-RightPlateAndBin-v3")
     ap.add_argument("--vla", default="flow", choices=["flow", "skill"])
     ap.add_argument("--decisions", type=int, default=24, help="timed decisions per worker")
     ap.add_argument("--warmup", type=int, default=4, help="untimed decisions per worker first")

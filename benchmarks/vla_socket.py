@@ -34,7 +34,7 @@ def _free_port() -> int:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--queries", type=int, default=100)
-    ap.add_argument("--task", default="SARL-RightPlateAndBin-v2")
+    ap.add_argument("--task", default="SARL-RightPlateAndBin-v3")
     args = ap.parse_args()
     torch.set_num_threads(1)
     from sarl_torchrl.envs.maniskill import ManiSkillEnv

@@ -4,7 +4,7 @@
 cd "$(dirname "$0")/.."
 OUT=${1:-docs/results/chat_vlm}
 mkdir -p $OUT
-ARGS="task=SARL-RightPlateAndBin-v2 env.reward_mode=stage_progress eval.eval_every=25 eval.num_evaluations=20 logger.wandb=false video.enabled=false seed=0"
+ARGS="task=SARL-RightPlateAndBin-v3 env.reward_mode=stage_progress eval.eval_every=25 eval.num_evaluations=20 logger.wandb=false video.enabled=false seed=0"
 .venv/bin/sarl serve-vlm port=8801 out=$OUT/server-clean > $OUT/server-clean.log 2>&1 &
 A=$!
 .venv/bin/sarl serve-vlm port=8802 out=$OUT/server-faults faults.rate=0.2 "faults.kinds=[timeout,500,429,malformed,empty,huge,not_in_cache,injection]" faults.timeout_s=3 > $OUT/server-faults.log 2>&1 &

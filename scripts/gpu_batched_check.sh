@@ -7,7 +7,7 @@ set -euo pipefail
 OUT=${1:-${OUT:-outputs}/gpu_batched}
 N=64
 .venv/bin/python -c "import torch; assert torch.cuda.is_available(), 'no CUDA device'; print(torch.cuda.get_device_name(0))"
-timeout 480 .venv/bin/sarl train task=SARL-RightPlateAndBin-v2 env.sim_backend=gpu env.num_envs=$N \
+timeout 480 .venv/bin/sarl train task=SARL-RightPlateAndBin-v3 env.sim_backend=gpu env.num_envs=$N \
   train.num_episodes=$((2 * N)) train.learning_starts=$N train.multi_grad_step=1 train.checkpoint_every=$N \
   eval.eval_every=$((2 * N)) eval.num_evaluations=$N logger.wandb=false video.enabled=false out="$OUT"
 .venv/bin/python - "$OUT" <<'PY'

@@ -11,7 +11,7 @@ mkdir -p $OUT
 S=$!
 sleep 10
 COMMON="env.reward_mode=stage_progress eval.eval_every=25 eval.num_evaluations=20 logger.wandb=false video.enabled=false seed=0 resume=true"
-SARL="method=sarl task=SARL-RightPlateAndBin-v2 $COMMON"
+SARL="method=sarl task=SARL-RightPlateAndBin-v3 $COMMON"
 # DSRL at 4 gradient steps per transition (the paper's 20 is issue 23's): this run shows the protocol changes nothing.
 DSRL="method=dsrl task=SARL-PlaceCubeOnPlate-v2 train.multi_grad_step=4 $COMMON"
 .venv/bin/sarl train $SARL vla=flow out=$OUT/sarl-in-process > $OUT/sarl-in-process.log 2>&1 &

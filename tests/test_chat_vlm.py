@@ -23,7 +23,7 @@ from servers import free_port, sarl_server
 
 SECRET = "sk-test-0123456789-DO-NOT-LEAK"
 INSTR = "put the red cube on the plate on the right, then put the blue cube in the bin"
-TASK = "SARL-RightPlateAndBin-v2"
+TASK = "SARL-RightPlateAndBin-v3"
 
 
 @contextmanager

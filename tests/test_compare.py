@@ -9,7 +9,7 @@ from sarl_torchrl.cli import load_config, main
 from sarl_torchrl.recipes import compare as C
 from sarl_torchrl.utils.run_dir import RunDirError
 
-TASK = "SARL-RightPlateAndBin-v2"
+TASK = "SARL-RightPlateAndBin-v3"
 
 
 def _summary(method, seed, evals, learns=True, **extra):

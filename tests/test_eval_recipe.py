@@ -6,7 +6,7 @@ import pytest
 
 from sarl_torchrl.cli import main
 from sarl_torchrl.envs.oracle import PROMPT_ORACLES, oracle_prompts
-from sarl_torchrl.envs.tasks import TASKS
+from sarl_torchrl.envs.tasks import TASKS, selected_tasks
 from sarl_torchrl.vla import grammar as G
 
 REQUIRED = {"command", "task", "method", "seed", "episodes", "evals", "final_success_rate"}
@@ -30,6 +30,28 @@ def test_zero_shot_sends_the_instruction(tmp_path):
     s = json.loads((tmp_path / "summary.json").read_text())
     assert set(s["prompt_sequence_example"].split(" | ")) == {"stack the red, green and blue cubes, red at the bottom"}
     assert s["final_success_rate"] == 0.0  # the compound instruction falls into a wrong mode
+
+
+def test_a_task_list_runs_each_task_into_its_own_directory(tmp_path):
+    # task=[a,b] reaches the recipe as an OmegaConf ListConfig (it was once taken for one task id).
+    tasks = ["SARL-PlaceCubeOnPlate-v2", "SARL-StackTower-v2"]
+    rc = main(["eval", "method=prompt_oracle", "vla=skill", f"task=[{','.join(tasks)}]", "eval.num_evaluations=1",
+               f"out={tmp_path}"])
+    assert rc == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["task"] == tasks and list(s["per_task"]) == tasks and s["episodes"] == 2
+    for t in tasks:
+        assert json.loads((tmp_path / t / "summary.json").read_text())["task"] == t
+
+
+def test_selected_tasks_reads_an_id_a_list_or_all():
+    from omegaconf import OmegaConf
+
+    assert selected_tasks("all") == list(TASKS)
+    assert selected_tasks("SARL-StackTower-v2") == ["SARL-StackTower-v2"]
+    assert selected_tasks(OmegaConf.create({"t": ["a", "b"]}).t) == ["a", "b"]
+    with pytest.raises(ValueError, match="non-empty list"):
+        selected_tasks([])
 
 
 def test_bad_method_is_an_error(tmp_path):

@@ -12,7 +12,7 @@ from sarl_torchrl.vlm.base import Scene, Turn
 from sarl_torchrl.vlm.image import Camera, ImageVLM
 from sarl_torchrl.vlm.scripted import SceneVLM
 
-TASKS = ("SARL-RightPlateAndBin-v2", "SARL-HammerToPlateThenGrasp-v2", "SARL-LeftmostCubeToLargestPlate-v2",
+TASKS = ("SARL-RightPlateAndBin-v3", "SARL-HammerToPlateThenGrasp-v3", "SARL-LeftmostCubeToLargestPlate-v2",
          "SARL-PlaceCubeOnPlate-v2")
 
 
@@ -89,7 +89,7 @@ def test_perceives_colours_shapes_and_left_right_from_pixels(renders):
 
 def test_two_white_plates_are_ordered_left_to_right(renders):
     vlm = ImageVLM(noise=0.0)
-    for image, objects, _, _ in renders["SARL-RightPlateAndBin-v2"][:2]:
+    for image, objects, _, _ in renders["SARL-RightPlateAndBin-v3"][:2]:
         plates = sorted((d for d in vlm.perceive(image).detections if d.shape == "plate"), key=lambda d: d.centroid[0])
         truth = sorted(float(r[1]) for r in objects if O.SHAPES[int(r[O.SHAPE])] == "plate")
         assert len(plates) == 2
@@ -139,7 +139,7 @@ def test_proposals_name_only_visible_objects(renders):
 
 
 def test_select_returns_cache_entries_and_is_deterministic(renders):
-    image, objects, state, instr = renders["SARL-HammerToPlateThenGrasp-v2"][0]
+    image, objects, state, instr = renders["SARL-HammerToPlateThenGrasp-v3"][0]
     cache = ["pick up the gray bar", "place it on the white plate", "grasp the purple ball", "a demo prompt", "lift up"]
     a, b = ImageVLM(noise=0.5, seed=7), ImageVLM(noise=0.5, seed=7)
     for _ in range(10):
@@ -150,7 +150,7 @@ def test_select_returns_cache_entries_and_is_deterministic(renders):
 
 
 def test_never_reads_the_scene(renders):
-    image, objects, state, instr = renders["SARL-RightPlateAndBin-v2"][0]
+    image, objects, state, instr = renders["SARL-RightPlateAndBin-v3"][0]
     wrong = Scene(torch.zeros(1, 12), torch.zeros(8))  # a lie about the scene changes nothing
     a, b = ImageVLM(noise=0.4, seed=1), ImageVLM(noise=0.4, seed=1)
     assert a.propose(image, instr, 6) == b.propose(image, instr, 6, scene=wrong)
@@ -162,7 +162,7 @@ def test_never_reads_the_scene(renders):
 
 
 def test_agrees_with_scene_vlm_on_clear_scenes(renders):
-    image, objects, state, instr = renders["SARL-RightPlateAndBin-v2"][0]
+    image, objects, state, instr = renders["SARL-RightPlateAndBin-v3"][0]
     mine = ImageVLM(noise=0.0).propose(image, instr, 4)
     theirs = SceneVLM(noise=0.0).propose(None, instr, 4, scene=Scene(objects, state))
     assert len(set(mine) & set(theirs)) >= 3, (mine, theirs)

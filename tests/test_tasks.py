@@ -48,7 +48,7 @@ def test_layouts_are_collision_free_and_on_the_table(task):
 
 
 def test_object_features_rows():
-    u = _make("SARL-HammerToPlateThenGrasp-v2")
+    u = _make("SARL-HammerToPlateThenGrasp-v3")
     try:
         u.reset(seed=0)
         f = u.object_features()[0]
@@ -62,7 +62,7 @@ def test_object_features_rows():
 
 
 def test_spatial_referents():
-    u = _make("SARL-RightPlateAndBin-v2")
+    u = _make("SARL-RightPlateAndBin-v3")
     try:
         for seed in range(5):
             u.reset(seed=seed)
@@ -161,7 +161,7 @@ def test_tower_needs_the_right_order():
 
 
 def test_hammer_task_needs_the_ball_lifted_after_the_hammer():
-    u = _make("SARL-HammerToPlateThenGrasp-v2")
+    u = _make("SARL-HammerToPlateThenGrasp-v3")
     try:
         u.reset(seed=0)
         p = u.pos("white_plate")[0]

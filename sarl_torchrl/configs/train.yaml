@@ -11,7 +11,7 @@ defaults:
   - _self_
   - method: sarl
 command: train
-task: SARL-RightPlateAndBin-v2
+task: SARL-RightPlateAndBin-v3
 seed: 0
 out: outputs/train
 threads: 1                  # torch intra-op threads (runs side by side thrash with more)

@@ -41,9 +41,9 @@ def _leftmost_plan(u) -> list[S.Skill]:
 
 ORACLE_PLANS: dict[str, PlanFn] = {
     "SARL-PlaceCubeOnPlate-v2": lambda u: _pick_place(u, "red_cube", "green_plate"),
-    "SARL-HammerToPlateThenGrasp-v2": lambda u: _pick_place(u, "hammer", "white_plate")
+    "SARL-HammerToPlateThenGrasp-v3": lambda u: _pick_place(u, "hammer", "white_plate")
     + [S.Pick(_ix(u, "purple_ball"), lift=0.08)],
-    "SARL-RightPlateAndBin-v2": lambda u: _pick_place(u, "red_cube", "right_plate") + _pick_place(u, "blue_cube", "bin"),
+    "SARL-RightPlateAndBin-v3": lambda u: _pick_place(u, "red_cube", "right_plate") + _pick_place(u, "blue_cube", "bin"),
     "SARL-LeftmostCubeToLargestPlate-v2": _leftmost_plan,
     "SARL-StackTower-v2": lambda u: _pick_place(u, "green_cube", "red_cube") + _pick_place(u, "blue_cube", "green_cube"),
     "SARL-BothCubesInBin-v2": lambda u: _pick_place(u, "red_cube", "bin") + _pick_place(u, "yellow_cube", "bin"),
@@ -200,10 +200,10 @@ def _leftmost_prompts(u) -> list[PromptStep]:
 PROMPT_ORACLES: dict[str, Callable[[object], list]] = {
     "SARL-PlaceCubeOnPlate-v2": lambda u: pick_and_place("red_cube", "pick up the red cube", "place it on the green plate",
                                                          "red_cube_on_green_plate"),
-    "SARL-HammerToPlateThenGrasp-v2": lambda u: pick_and_place("hammer", "pick up the gray bar", "place it on the white plate",
+    "SARL-HammerToPlateThenGrasp-v3": lambda u: pick_and_place("hammer", "pick up the gray bar", "place it on the white plate",
                                                                "hammer_on_plate")
     + [PromptStep("pick up the purple ball", lambda u: _flag(u, "ball_grasped"))],
-    "SARL-RightPlateAndBin-v2": lambda u: pick_and_place("red_cube", "pick up the red cube", "place it on the right plate",
+    "SARL-RightPlateAndBin-v3": lambda u: pick_and_place("red_cube", "pick up the red cube", "place it on the right plate",
                                                          "red_cube_on_right_plate")
     + pick_and_place("blue_cube", "pick up the blue cube", "put it in the bin", "blue_cube_in_bin"),
     "SARL-LeftmostCubeToLargestPlate-v2": _leftmost_prompts,

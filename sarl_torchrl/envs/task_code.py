@@ -21,18 +21,6 @@ EQUIVALENT_TASK_CODE: dict[str, list[tuple[str, str]]] = {
         ("8634aa2", "79ca255cd252503299c76dadc0b07aeba928aa2fe9899ee3bce8fa9a81b4d77d"),
         ("0c201da", "4f8f61ff0588f1b6b384e3552d0f17185c076dccd2042e3744324e326b7014d2"),
     ],
-    "SARL-HammerToPlateThenGrasp-v2": [
-        ("4924814", "f11f74fbbf10deb6a9c5e8e42137855bd0749c093f4669be270caebd4010a0db"),
-        ("2e3edd7", "29b78aad32251c45c48d2c00e583b66cd5872a1f334b84446537126c3b6a2bf2"),
-        ("8634aa2", "70700fe60fc832d5934bbdfd71655f3d93f17ee6e9cd58d4159d5cec5851aa53"),
-        ("0c201da", "e194dc9381a688820d61299d8474f1b9e242bef2b3845ea4be0b4102e6196ab6"),
-    ],
-    "SARL-RightPlateAndBin-v2": [
-        ("4924814", "13d241eb0d5d5988637bf1ed4f25e369d6b1db3ec8bfc49f9b0438adc324d866"),
-        ("2e3edd7", "7d86ff7447a7044de74769df6d3e82f1d8c7b49a067bf62afdc60f1953b9e080"),
-        ("8634aa2", "664384f952ff2569540084adfb766d118180a1d35e744f34dd64d83debb9b132"),
-        ("0c201da", "87cae9b1cce6aad380d1fd5f91f12fb5321dd5e705be1bfc15e24e4fd1b92b24"),
-    ],
     "SARL-LeftmostCubeToLargestPlate-v2": [
         ("4924814", "f98103bba8c04f8b6e1ee26280979261ce490a608bfeae7e4e6b3b7f79e36a36"),
         ("2e3edd7", "5eec5ceb566f2ede3c254108fbf29f4551b35c66bf309740d700a37993eda7bc"),

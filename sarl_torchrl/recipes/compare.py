@@ -47,8 +47,8 @@ COLOURS = {"sarl": "C0", "dsrl": "C1", "residual": "C2", "icl_vlm": "C3", "zero_
 #: What each SARL-Bench task tests (DESIGN.md section 4); the must-show margin is over multi-stage ones.
 TASK_KIND = {
     "SARL-PlaceCubeOnPlate-v2": "single-stage",
-    "SARL-HammerToPlateThenGrasp-v2": "multi-stage (unknown noun)",
-    "SARL-RightPlateAndBin-v2": "multi-stage",
+    "SARL-HammerToPlateThenGrasp-v3": "multi-stage (unknown noun)",
+    "SARL-RightPlateAndBin-v3": "multi-stage",
     "SARL-LeftmostCubeToLargestPlate-v2": "referring expression",
     "SARL-StackTower-v2": "multi-stage",
     "SARL-BothCubesInBin-v2": "multi-stage",
@@ -404,10 +404,10 @@ def plot(path: Path, found: dict, methods: list[str], x: str, num_episodes: int,
 
 
 def run(cfg: DictConfig) -> dict:
-    from ..envs.tasks import TASKS
+    from ..envs.tasks import TASKS, selected_tasks
 
     out = Path(cfg.out)
-    tasks = list(TASKS) if cfg.task == "all" else ([cfg.task] if isinstance(cfg.task, str) else list(cfg.task))
+    tasks = selected_tasks(cfg.task)
     task_arg = cfg.task if isinstance(cfg.task, str) else list(tasks)  # a list from the command line is a ListConfig
     unknown = [t for t in tasks if t not in TASKS]
     bad_methods = [m for m in cfg.methods if m not in METHODS]

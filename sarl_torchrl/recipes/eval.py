@@ -172,16 +172,16 @@ def run(cfg: DictConfig) -> dict:
 
 
 def _run(cfg: DictConfig) -> dict:
-    from sarl_torchrl.envs.tasks import TASKS
+    from sarl_torchrl.envs.tasks import selected_tasks
 
     out = Path(cfg.out)
-    if cfg.task != "all":
+    if isinstance(cfg.task, str) and cfg.task != "all":
         return run_task(cfg.task, cfg, out)
-    per_task = {t: run_task(t, cfg, out / t) for t in TASKS}
+    per_task = {t: run_task(t, cfg, out / t) for t in selected_tasks(cfg.task)}  # one directory per task, as for all
     n = int(cfg.eval.num_evaluations)
     mean = float(np.mean([s["final_success_rate"] for s in per_task.values()]))
     summary = {
-        "command": "eval", "task": "all", "method": cfg.method, "seed": int(cfg.seed), "episodes": n * len(per_task),
+        "command": "eval", "task": cfg.task if isinstance(cfg.task, str) else list(per_task), "method": cfg.method, "seed": int(cfg.seed), "episodes": n * len(per_task),
         "evals": [{"episode": 0, "success_rate": mean, "num_evaluations": n * len(per_task)}],
         "final_success_rate": mean, "vla": cfg.vla.name,
         "per_task": {t: {k: s[k] for k in ("final_success_rate", "stage_rates_at_decision_ends", "mean_decisions", "high_level_step", "wall_time_s")}

@@ -106,17 +106,17 @@ def run(cfg: DictConfig) -> dict:
 
 
 def _run(cfg: DictConfig) -> dict:
-    from sarl_torchrl.envs.tasks import TASKS
+    from sarl_torchrl.envs.tasks import TASKS, selected_tasks
 
     import_user_modules(cfg)
     out = Path(cfg.out)
-    if cfg.task == "all":
-        per_task = {t: run_oracle_task(t, cfg, out / t) for t in TASKS}
+    if not isinstance(cfg.task, str) or cfg.task == "all":
+        per_task = {t: run_oracle_task(t, cfg, out / t) for t in selected_tasks(cfg.task)}  # one directory per task
         rates = [s["final_success_rate"] for s in per_task.values()]
         n = int(cfg.eval.num_evaluations)
         summary = {
             "command": "oracle",
-            "task": "all",
+            "task": cfg.task if isinstance(cfg.task, str) else list(per_task),
             "method": "oracle",
             "seed": int(cfg.seed),
             "episodes": n * len(per_task),

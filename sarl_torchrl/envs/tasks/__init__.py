@@ -2,8 +2,10 @@
 
 Importing this package registers the tasks with ManiSkill (``gym.make("SARL-...-v2")``).
 ``TASKS`` maps each env id to its class; ``PRETRAIN_SCENES`` are the VLA's pretraining scenes
-(not benchmark tasks).
+(not benchmark tasks); :func:`selected_tasks` reads a ``task=`` value (an id, a list of ids or ``all``).
 """
+
+from collections.abc import Sequence
 
 from .base import SARLBenchEnv
 from .both_in_bin import BothCubesInBinEnv
@@ -16,11 +18,23 @@ from .stack_tower import StackTowerEnv
 
 TASKS: dict[str, type[SARLBenchEnv]] = {
     "SARL-PlaceCubeOnPlate-v2": PlaceCubeOnPlateEnv,
-    "SARL-HammerToPlateThenGrasp-v2": HammerToPlateThenGraspEnv,
-    "SARL-RightPlateAndBin-v2": RightPlateAndBinEnv,
+    "SARL-HammerToPlateThenGrasp-v3": HammerToPlateThenGraspEnv,
+    "SARL-RightPlateAndBin-v3": RightPlateAndBinEnv,
     "SARL-LeftmostCubeToLargestPlate-v2": LeftmostCubeToLargestPlateEnv,
     "SARL-StackTower-v2": StackTowerEnv,
     "SARL-BothCubesInBin-v2": BothCubesInBinEnv,
 }
 
-__all__ = ["SARLBenchEnv", "TASKS", "PRETRAIN_SCENES", *[c.__name__ for c in TASKS.values()]]
+
+
+def selected_tasks(task) -> list[str]:
+    """The env ids a ``task=`` value names: ``all`` = every SARL-Bench task, an id, or a list of ids
+    (a list from the command line arrives as an OmegaConf ``ListConfig``)."""
+    if isinstance(task, str):
+        return list(TASKS) if task == "all" else [task]
+    if isinstance(task, Sequence) and task:
+        return [str(t) for t in task]
+    raise ValueError(f"task must be an env id, a non-empty list of ids or 'all', got {task!r}")
+
+
+__all__ = ["SARLBenchEnv", "TASKS", "selected_tasks", "PRETRAIN_SCENES", *[c.__name__ for c in TASKS.values()]]

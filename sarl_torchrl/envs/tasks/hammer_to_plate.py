@@ -4,7 +4,7 @@ from . import objects as O
 from .base import SARLBenchEnv
 
 
-@register_env("SARL-HammerToPlateThenGrasp-v2", max_episode_steps=220)
+@register_env("SARL-HammerToPlateThenGrasp-v3", max_episode_steps=350)
 class HammerToPlateThenGraspEnv(SARLBenchEnv):
     """
     **Task Description:**
@@ -24,7 +24,7 @@ class HammerToPlateThenGraspEnv(SARLBenchEnv):
 
     **Stages:** ``hammer_on_plate``, ``ball_grasped``.
 
-    **Horizon:** 220 base steps.
+    **Horizon:** 350 base steps (5 decisions: the oracle's 3 and one retried pick-and-place; v2: 220, 3 decisions and 10 steps).
     """
 
     OBJECTS = (O.bar("gray", name="hammer"), O.ball("purple"), O.plate("white", radius=0.08), O.cube("orange"))

@@ -4,7 +4,7 @@ from . import objects as O
 from .base import SARLBenchEnv
 
 
-@register_env("SARL-RightPlateAndBin-v2", max_episode_steps=240)
+@register_env("SARL-RightPlateAndBin-v3", max_episode_steps=360)
 class RightPlateAndBinEnv(SARLBenchEnv):
     """
     **Task Description:**
@@ -24,7 +24,7 @@ class RightPlateAndBinEnv(SARLBenchEnv):
 
     **Stages:** ``red_cube_on_right_plate``, ``blue_cube_in_bin``.
 
-    **Horizon:** 240 base steps.
+    **Horizon:** 360 base steps (6 decisions: the oracle's 4 and one retried pick-and-place; v2: 240).
     """
 
     OBJECTS = (

@@ -19,8 +19,13 @@ Variants (join several with ``+``, e.g. ``head=one_hot+relational``):
   dropout=P        ``sac.dropout_rate``
   noise=S          Gaussian noise of S metres on every position the Q-function reads (TCP, objects), per sample
   steps=N          N gradient steps instead of ``--steps``
+  cql=A            a conservative term (discrete CQL): + A * mean over critics and batch of
+                   ``T logsumexp_{l in mask(s)} Q(s, l)/T - Q(s, a)``, which pushes down the values of
+                   the prompts offered in a stored state but not sent there (T = ``sac.softmax_temp``)
+  pessimism=B      act on ``mean - B * std`` of the critics' Q instead of their mean (ensemble
+                   pessimism; with ``run`` it re-scores the run's own critics, no retraining)
 
-Writes ``OUT/<task>/<source variant>/seed<S>.json`` and prints the table.
+Writes ``OUT/<task>/<source variant>/seed<S>.json`` (one row per variant, with the command that made it) and prints the table.
 """
 from __future__ import annotations
 
@@ -36,6 +41,7 @@ from tensordict import TensorDictBase
 from sarl_torchrl.modules.actor import BoltzmannActor
 from sarl_torchrl.modules.q_network import make_semantic_q
 from sarl_torchrl.recipes.critic_check import loaded_run
+from sarl_torchrl.objectives import SemanticSoftQLoss
 from sarl_torchrl.recipes.learners import SoftQLearner
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -46,19 +52,23 @@ POSITION_KEYS = ((("observation", "state"), ("next", "observation", "state")),
 
 
 def parse(variant: str, default_steps: int) -> dict:
+    parts = variant.split("+")
     spec = {"name": variant, "head": None, "state_features": None, "dropout": None, "noise": 0.0, "steps": default_steps,
-            "retrain": variant != "run"}
-    if variant == "run":
-        return spec
-    for part in variant.split("+"):
+            "cql": 0.0, "pessimism": 0.0, "retrain": "run" not in parts}
+    for part in parts:
         key, _, value = part.partition("=")
-        if key == "base":
+        if key in ("base", "run") and not value:
             continue
+        if key == "pessimism" and value:
+            spec["pessimism"] = float(value)
+            continue
+        if not spec["retrain"]:
+            raise SystemExit(f"{part!r} changes training; 'run' takes only pessimism=B")
         if key == "head" and value in ("one_hot", "prompt_embedding"):
             spec["head"] = value
         elif key == "relational" and not value:
             spec["state_features"] = "relational"
-        elif key in ("dropout", "noise") and value:
+        elif key in ("dropout", "noise", "cql") and value:
             spec[key] = float(value)
         elif key == "steps" and value:
             spec["steps"] = int(value)
@@ -81,6 +91,46 @@ def jitter(batch: TensorDictBase, sigma: float, gen: torch.Generator) -> TensorD
     return batch
 
 
+class ConservativeSoftQLoss(SemanticSoftQLoss):
+    """SARL's loss plus the ``cql=A`` term (see the module docstring); the TD part is unchanged."""
+
+    def __init__(self, *args, cql_weight: float, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.cql_weight = float(cql_weight)
+
+    def forward(self, tensordict):
+        out = super().forward(tensordict)
+        q = self.action_values(tensordict)                                          # [E, B, k] (a second pass)
+        mask = tensordict.get(self.tensor_keys.action_mask).bool().unsqueeze(0).expand_as(q)
+        t = self.softmax_temp
+        lse = t * torch.logsumexp(torch.where(mask, q / t, torch.full_like(q, -torch.inf)), -1)
+        a = tensordict.get(self.tensor_keys.action).long().reshape(1, -1, 1).expand(q.shape[0], -1, 1)
+        gap = (lse - q.gather(-1, a).squeeze(-1)).mean()
+        out["loss_qvalue"] = out["loss_qvalue"] + self.cql_weight * gap
+        out["cql_gap"] = gap.detach()
+        return out
+
+
+def acting_values(loss: SemanticSoftQLoss, pessimism: float):
+    """What the actor samples from: the critics' mean, or ``mean - B * std`` (in eval mode, as ``policy_values``)."""
+    if pessimism == 0:
+        return loss.policy_values
+
+    @torch.no_grad()
+    def values(td):
+        nets = [loss.qvalue_network, loss.encoder]
+        was = [m.training for m in nets]
+        for m in nets:
+            m.train(False)
+        try:
+            q = loss.action_values(td)
+            return q.mean(0) - pessimism * q.std(0)
+        finally:
+            for m, w in zip(nets, was):
+                m.train(w)
+    return values
+
+
 def train_variant(run, spec: dict, seed: int) -> None:
     """A fresh Q-function trained on the run's buffer; the run then acts with it."""
     torch.manual_seed(seed)
@@ -92,8 +142,11 @@ def train_variant(run, spec: dict, seed: int) -> None:
         kw["dropout"] = spec["dropout"]
     head = spec["head"] or str(cfg.outer_policy.get("q_head", "one_hot"))
     encoder, qnet = make_semantic_q(int(cfg.outer_policy.action_dim), **kw, q_head=head, prompts=lambda: run._q_prompts)
-    learner = SoftQLearner(encoder, qnet, num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp), gamma=float(run.gamma),
-                           critic_reduction=str(sac.critic_reduction), tau=float(sac.tau), lr=float(sac.critic_lr))
+    kw_learn = dict(num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp), gamma=float(run.gamma),
+                    critic_reduction=str(sac.critic_reduction), tau=float(sac.tau), lr=float(sac.critic_lr))
+    if spec["cql"]:
+        kw_learn.update(loss_cls=ConservativeSoftQLoss, loss_kwargs={"cql_weight": spec["cql"]})
+    learner = SoftQLearner(encoder, qnet, **kw_learn)
     data = run.rb[:].clone()
     n, bs = data.shape[0], int(sac.batch_size)
     gen = torch.Generator().manual_seed(seed)
@@ -103,7 +156,7 @@ def train_variant(run, spec: dict, seed: int) -> None:
         learner.learn(jitter(batch, spec["noise"], gen))
         if (step + 1) % 2000 == 0:
             print(f"  {spec['name']}: {step + 1}/{spec['steps']} steps, {time.perf_counter() - t0:.0f} s", flush=True)
-    run.actor = BoltzmannActor(learner.loss.policy_values, float(sac.softmax_temp))
+    run.actor = BoltzmannActor(acting_values(learner.loss, spec["pessimism"]), float(sac.softmax_temp))
 
 
 def main() -> None:
@@ -125,15 +178,19 @@ def main() -> None:
             run.cfg.eval.num_evaluations = args.episodes
             if spec["retrain"]:
                 train_variant(run, spec, args.seed)
+            elif spec["pessimism"]:
+                run.actor = BoltzmannActor(acting_values(run.learner.loss, spec["pessimism"]), float(run.cfg.sac.softmax_temp))
             rows = replay_last_evaluation(run, vlm_free=False)
         causes = charge(rows)
         eps = len({r["eval_episode"] for r in rows})
         report["rows"][variant] = {"steps": spec["steps"] if spec["retrain"] else int(summary["grad_steps"]),
                                    "episodes": eps, "success_rate": (eps - len(causes)) / eps,
                                    "failures_by_cause": {c: sum(v == c for v in causes.values()) for c in CAUSES},
-                                   "seed": args.seed}
+                                   "seed": args.seed,
+                                   "command": " ".join(["python", "scripts/q_offline_variants.py", str(args.out), str(args.run_dir),
+                                                        "--variants", variant, "--episodes", str(args.episodes),
+                                                        *(["--steps", str(args.steps)] if args.steps else [])])}
         print(variant, json.dumps(report["rows"][variant]), flush=True)
-        report["command"] = " ".join(["python", "scripts/q_offline_variants.py", *sys.argv[1:]])
         dest.parent.mkdir(parents=True, exist_ok=True)
         dest.write_text(json.dumps(report, indent=1) + "\n")
     print(f"\n{summary['task']}, buffer of {args.run_dir} ({summary['transitions']} transitions), {args.episodes} layouts")

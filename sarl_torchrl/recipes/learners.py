@@ -85,12 +85,14 @@ class SACLearner:
 
 
 class SoftQLearner:
-    """SARL's ``SemanticSoftQLoss`` + one Adam + ``SoftUpdate`` (see the module docstring; ``fast`` as for :class:`SACLearner`)."""
+    """SARL's ``SemanticSoftQLoss`` + one Adam + ``SoftUpdate`` (see the module docstring; ``fast`` as for :class:`SACLearner`).
+
+    ``loss_cls`` / ``loss_kwargs``: a subclass of the loss and its extra arguments (an offline variant's)."""
 
     def __init__(self, encoder, head, *, num_qs: int, softmax_temp: float, gamma: float, critic_reduction: str,
-                 tau: float, lr: float, fast: bool = True):
-        self.loss = SemanticSoftQLoss(encoder, head, num_qs=int(num_qs), softmax_temp=float(softmax_temp), gamma=float(gamma),
-                                      critic_reduction=str(critic_reduction))
+                 tau: float, lr: float, fast: bool = True, loss_cls: type = SemanticSoftQLoss, loss_kwargs: dict | None = None):
+        self.loss = loss_cls(encoder, head, num_qs=int(num_qs), softmax_temp=float(softmax_temp), gamma=float(gamma),
+                             critic_reduction=str(critic_reduction), **(loss_kwargs or {}))
         self.updater = (ForeachSoftUpdate if fast else SoftUpdate)(self.loss, tau=float(tau))
         self.optim = torch.optim.Adam(self.loss.parameters(), lr=float(lr), **({"fused": True} if fast else {}))
 

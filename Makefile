@@ -40,10 +40,15 @@ oracle-all: setup
 	rm -f docs/results/oracle/run.lock
 
 # The VLA layer's premise table: zero-shot vs prompt-oracle, SkillVLA vs FlowVLA, 50 episodes each.
+# One run per cell (method-vla/task); a cell already made is kept, so a task whose version
+# changes is re-run alone (delete its old cells, or all of them for a new VLA checkpoint).
 PREMISE := docs/results/premise
 premise: setup
 	for m in zero_shot prompt_oracle; do for v in skill flow; do \
-	  $(BIN)/sarl eval method=$$m vla=$$v task=all eval.num_evaluations=50 seed=0 out=$(PREMISE)/$$m-$$v || exit 1; \
+	  for t in $$($(BIN)/python -c "from sarl_torchrl.envs.tasks import TASKS; print(*TASKS)"); do \
+	    [ -f $(PREMISE)/$$m-$$v/$$t/summary.json ] && continue; \
+	    $(BIN)/sarl eval method=$$m vla=$$v task=$$t eval.num_evaluations=50 seed=0 out=$(PREMISE)/$$m-$$v/$$t || exit 1; \
+	  done; \
 	done; done
 	$(BIN)/python scripts/premise_table.py $(PREMISE) docs/results/compare
 

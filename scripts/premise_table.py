@@ -1,7 +1,7 @@
 """Build the premise table (task x {zero-shot, prompt oracle} x {SkillVLA, FlowVLA}) from runs.
 
-Usage: python scripts/premise_table.py DIR [COMPARE_DIR]  -- DIR holds <method>-<vla>/summary.json
-from `sarl eval task=all` (see `make premise`); writes DIR/premise.md and DIR/premise.json.
+Usage: python scripts/premise_table.py DIR [COMPARE_DIR]  -- DIR holds <method>-<vla>/<task>/summary.json,
+one `sarl eval` run per cell (see `make premise`); writes DIR/premise.md and DIR/premise.json.
 
 With COMPARE_DIR (a `sarl compare` grid), the table also checks that zero-shot is one number:
 per task, FlowVLA zero-shot on the premise's first n layouts (n = the grid's
@@ -24,7 +24,9 @@ def same_layouts_check(root: Path, grid: Path) -> list[str]:
     """Lines comparing the premise's zero-shot (FlowVLA) with the grid's on the same layouts."""
     lines = ["", f"Zero-shot is one number: FlowVLA zero-shot here, on the grid's layouts, against `{grid}`:", "",
              "| task | here (first n layouts) | the grid's zero-shot seeds | n | same |", "|---|---|---|---|---|"]
-    for task_dir in sorted((root / "zero_shot-flow").iterdir()):
+    from sarl_torchrl.envs.tasks import TASKS
+
+    for task_dir in [root / "zero_shot-flow" / t for t in TASKS]:
         mine = task_dir / "summary.json"
         theirs = sorted((grid / task_dir.name / "zero_shot").glob("seed*/summary.json"))
         if not mine.exists() or not theirs:
@@ -47,30 +49,40 @@ def same_layouts_check(root: Path, grid: Path) -> list[str]:
 
 
 def main(root: Path, grid: Path | None = None) -> str:
-    runs = {}
+    from sarl_torchrl.envs.tasks import TASKS
+
+    # One run per cell: DIR/<method>-<vla>/<task>/summary.json (a `sarl eval task=all` run leaves
+    # the same per-task layout), read for the registered task ids only, so a task whose version
+    # changed is re-run alone and an old version's directory is never read.
+    runs: dict[tuple[str, str], dict[str, dict]] = {}
     for method, vla in COLUMNS:
-        path = root / f"{method}-{vla}" / "summary.json"
-        if path.exists():
-            runs[(method, vla)] = json.loads(path.read_text())
+        for t in TASKS:
+            path = root / f"{method}-{vla}" / t / "summary.json"
+            if path.exists():
+                runs.setdefault((method, vla), {})[t] = json.loads(path.read_text())
     if not runs:
         raise SystemExit(f"no runs under {root}")
-    tasks = list(next(iter(runs.values()))["per_task"])
-    n = {k: s["episodes"] // max(len(s["per_task"]), 1) for k, s in runs.items()}
+    for (method, vla), per in runs.items():
+        ckpts = {s.get("vla_checkpoint") for s in per.values()}
+        if len(ckpts) > 1:
+            raise SystemExit(f"{method}-{vla}: the cells were made with different {vla} checkpoints {sorted(map(str, ckpts))}")
+    tasks = [t for t in TASKS if any(t in per for per in runs.values())]
+    n = {(k, t): s["episodes"] for k, per in runs.items() for t, s in per.items()}
+    seeds = sorted({s["seed"] for per in runs.values() for s in per.values()})
     lines = ["| task | " + " | ".join(f"{HEAD[m]}, {HEAD[v]}" for m, v in COLUMNS) + " |",
              "|---|" + "---|" * len(COLUMNS)]
     table = {}
     for t in tasks:
         cells = []
         for key in COLUMNS:
-            s = runs.get(key)
-            rate = None if s is None else s["per_task"][t]["final_success_rate"]
+            s = runs.get(key, {}).get(t)
+            rate = None if s is None else s["final_success_rate"]
             table.setdefault(t, {})[f"{key[0]}/{key[1]}"] = rate
             cells.append("–" if rate is None else f"{rate:.0%}")
         lines.append(f"| `{t}` | " + " | ".join(cells) + " |")
     eps = sorted(set(n.values()))
     lines.append("")
-    lines.append(f"Success rate over {', '.join(map(str, eps))} episodes per cell (seed "
-                 f"{next(iter(runs.values()))['seed']}).")
+    lines.append(f"Success rate over {', '.join(map(str, eps))} episodes per cell (seed {', '.join(map(str, seeds))}).")
     if grid is not None:
         lines += same_layouts_check(root, grid)
     md = "\n".join(lines) + "\n"

@@ -16,6 +16,8 @@ import json
 import sys
 from pathlib import Path
 
+from sarl_torchrl.envs.tasks import TASKS
+
 COLUMNS = [("zero_shot", "skill"), ("zero_shot", "flow"), ("prompt_oracle", "skill"), ("prompt_oracle", "flow")]
 HEAD = {"zero_shot": "zero-shot", "prompt_oracle": "prompt oracle", "skill": "SkillVLA", "flow": "FlowVLA"}
 
@@ -24,8 +26,6 @@ def same_layouts_check(root: Path, grid: Path) -> list[str]:
     """Lines comparing the premise's zero-shot (FlowVLA) with the grid's on the same layouts."""
     lines = ["", f"Zero-shot is one number: FlowVLA zero-shot here, on the grid's layouts, against `{grid}`:", "",
              "| task | here (first n layouts) | the grid's zero-shot seeds | n | same |", "|---|---|---|---|---|"]
-    from sarl_torchrl.envs.tasks import TASKS
-
     for task_dir in [root / "zero_shot-flow" / t for t in TASKS]:
         mine = task_dir / "summary.json"
         theirs = sorted((grid / task_dir.name / "zero_shot").glob("seed*/summary.json"))
@@ -49,8 +49,6 @@ def same_layouts_check(root: Path, grid: Path) -> list[str]:
 
 
 def main(root: Path, grid: Path | None = None) -> str:
-    from sarl_torchrl.envs.tasks import TASKS
-
     # One run per cell: DIR/<method>-<vla>/<task>/summary.json (a `sarl eval task=all` run leaves
     # the same per-task layout), read for the registered task ids only, so a task whose version
     # changed is re-run alone and an old version's directory is never read.

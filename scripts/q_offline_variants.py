@@ -118,21 +118,14 @@ def acting_values(loss: SemanticSoftQLoss, pessimism: float):
 
     @torch.no_grad()
     def values(td):
-        nets = [loss.qvalue_network, loss.encoder]
-        was = [m.training for m in nets]
-        for m in nets:
-            m.train(False)
-        try:
+        with loss.eval_mode():
             q = loss.action_values(td)
-            return q.mean(0) - pessimism * q.std(0)
-        finally:
-            for m, w in zip(nets, was):
-                m.train(w)
+        return q.mean(0) - pessimism * q.std(0)
     return values
 
 
-def train_variant(run, spec: dict, seed: int) -> None:
-    """A fresh Q-function trained on the run's buffer; the run then acts with it."""
+def train_variant(run, spec: dict, seed: int) -> SemanticSoftQLoss:
+    """A fresh Q-function trained on the run's buffer (its loss module, which holds the critics)."""
     torch.manual_seed(seed)
     cfg, sac = run.cfg, run.cfg.sac
     kw = run.network_kwargs()
@@ -156,7 +149,7 @@ def train_variant(run, spec: dict, seed: int) -> None:
         learner.learn(jitter(batch, spec["noise"], gen))
         if (step + 1) % 2000 == 0:
             print(f"  {spec['name']}: {step + 1}/{spec['steps']} steps, {time.perf_counter() - t0:.0f} s", flush=True)
-    run.actor = BoltzmannActor(acting_values(learner.loss, spec["pessimism"]), float(sac.softmax_temp))
+    return learner.loss
 
 
 def main() -> None:
@@ -176,10 +169,8 @@ def main() -> None:
         spec = parse(variant, steps)
         with loaded_run(args.run_dir, AuditRun) as run:
             run.cfg.eval.num_evaluations = args.episodes
-            if spec["retrain"]:
-                train_variant(run, spec, args.seed)
-            elif spec["pessimism"]:
-                run.actor = BoltzmannActor(acting_values(run.learner.loss, spec["pessimism"]), float(run.cfg.sac.softmax_temp))
+            loss = train_variant(run, spec, args.seed) if spec["retrain"] else run.learner.loss
+            run.actor = BoltzmannActor(acting_values(loss, spec["pessimism"]), float(run.cfg.sac.softmax_temp))
             rows = replay_last_evaluation(run, vlm_free=False)
         causes = charge(rows)
         eps = len({r["eval_episode"] for r in rows})

@@ -18,6 +18,7 @@ at ``terminated`` only: a horizon cut (``truncated``) still bootstraps from s'.
 
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import torch
@@ -123,13 +124,20 @@ class SemanticSoftQLoss(LossModule):
 
         Read in eval mode: with ``sac.dropout_rate`` > 0 the dropout regularises the critics'
         training; it does not add noise to the decisions."""
-        # (the functional networks are not registered children: self.train() does not reach them)
+        with self.eval_mode():
+            return self.action_values(td).mean(0)
+
+    @contextmanager
+    def eval_mode(self):
+        """The encoder and heads in eval mode (no dropout) inside the block, as they were after it.
+
+        The functional networks are not registered children: ``self.train()`` does not reach them."""
         nets = [self.qvalue_network, self.encoder]
         was = [m.training for m in nets]
         for m in nets:
             m.train(False)
         try:
-            return self.action_values(td).mean(0)
+            yield
         finally:
             for m, w in zip(nets, was):
                 m.train(w)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import sys
+from collections import Counter
 from pathlib import Path
 
 GREEN, BLUE = "pick up the green cube", "pick up the blue cube"
@@ -31,18 +32,20 @@ def failure_patterns(prompts: list[str]) -> dict[str, bool]:
 
 
 def run_counts(run: Path) -> dict:
-    episodes = list(csv.DictReader(open(run / "episodes.csv")))[-25:]
-    returns = [float(r["return"]) for r in episodes]
-    evals = [r for r in csv.DictReader(open(run / "evals.csv")) if r["pass"] == "primary"]
+    with open(run / "episodes.csv") as f:
+        episodes = list(csv.DictReader(f))[-25:]
+    with open(run / "evals.csv") as f:
+        evals = [r for r in csv.DictReader(f) if r["pass"] == "primary"]
     last = max(int(r["after_episode"]) for r in evals)
     failed = [r["prompts"].split(" | ") for r in evals if int(r["after_episode"]) == last and r["success"] != "True"]
-    patterns = [failure_patterns(p) for p in failed]
+    counts = Counter({"failed": len(failed)})
+    for prompts in failed:
+        counts.update(failure_patterns(prompts))  # True counts 1
     return {
         "run": str(run),
-        "last_25_training": {"stage1_reached": sum(x >= 1 for x in returns),
+        "last_25_training": {"stage1_reached": sum(float(r["return"]) >= 1 for r in episodes),
                              "tower": sum(r["success"] == "True" for r in episodes)},
-        "last_eval": {"after_episode": last, "failed": len(failed),
-                      **{k: sum(p[k] for p in patterns) for k in (patterns[0] if patterns else {})}},
+        "last_eval": {"after_episode": last, **counts},
     }
 
 
@@ -50,13 +53,11 @@ def main() -> None:
     grid = Path(sys.argv[1])
     runs = sorted((grid / "SARL-StackTower-v2" / "sarl").glob("seed*"))
     res = [run_counts(r) for r in runs if (r / "summary.json").exists()]
-    totals = {}
-    for r in res:
-        for k, v in r["last_eval"].items():
-            if k != "after_episode":
-                totals[k] = totals.get(k, 0) + v
+    totals = Counter()
+    for r in res:  # update() keeps a pattern that totals 0; adding Counters would drop it
+        totals.update({k: v for k, v in r["last_eval"].items() if k != "after_episode"})
     out = {"command": "python scripts/stack_tower_grid_failures.py " + " ".join(sys.argv[1:]), "runs": res,
-           "last_eval_totals": totals}
+           "last_eval_totals": dict(totals)}
     print(json.dumps(out, indent=1))
     if len(sys.argv) > 2:
         Path(sys.argv[2]).write_text(json.dumps(out, indent=1) + "\n")

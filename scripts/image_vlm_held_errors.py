@@ -1,0 +1,60 @@
+"""Where ImageVLM's "what is in the gripper" goes wrong, state by state, with the gripper opening beside it.
+
+    python scripts/image_vlm_held_errors.py docs/results/image_vlm/held_errors.json
+
+The same rendered states as ``image_vlm_accuracy.py`` (10 resets per task, and in 5 oracle episodes
+per task the state with an object lifted and the state just after its release). For each state:
+the held object by the privileged rows, ImageVLM's (from pixels), and the gripper opening from
+proprio (``observation.state[7]``, metres), which an image-only VLM does not read. Counts per kind
+of state and every disagreement go to the JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from image_vlm_accuracy import _gt, collect  # noqa: E402
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("out", type=Path)
+    p.add_argument("--resets", type=int, default=10)
+    p.add_argument("--episodes", type=int, default=5)
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    from sarl_torchrl.vlm.image import ImageVLM
+
+    states, _ = collect(args.resets, args.episodes, 256, log=lambda m: print(m, flush=True))
+    vlm = ImageVLM(noise=0.0)
+    counts = collections.Counter()
+    errors, widths = [], collections.defaultdict(list)
+    for task, kind, image, objects, state in states:
+        rows, held = _gt(objects, state)
+        seen = vlm.perceive(image)
+        truth = None if held is None else "%s %s" % rows[held][:2]
+        pred = None if seen.held is None else "%s %s" % (seen.detections[seen.held].colour, seen.detections[seen.held].shape)
+        width = round(float(state[7]), 4)
+        verdict = ("right" if truth == pred else "false held" if truth is None else
+                   "missed" if pred is None else "wrong object or shape")
+        counts[f"{kind}: {verdict}"] += 1
+        widths[f"{kind}, truth {'held' if truth else 'empty'}"].append(width)
+        if truth != pred:
+            errors.append({"task": task, "kind": kind, "truth": truth, "imagevlm": pred, "gripper_opening_m": width})
+    out = {"command": "python scripts/image_vlm_held_errors.py " + " ".join(sys.argv[1:]),
+           "states": len(states), "counts": dict(sorted(counts.items())),
+           "gripper_opening_m": {k: {"min": min(v), "max": max(v), "n": len(v)} for k, v in sorted(widths.items())},
+           "errors": errors}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(out, indent=2) + "\n")
+    print(json.dumps({k: out[k] for k in ("counts", "gripper_opening_m")}, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -29,17 +29,16 @@ def main(argv=None):
     p.add_argument("--episodes", type=int, default=5)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    from sarl_torchrl.vlm.image import ImageVLM
+    from sarl_torchrl.vlm.image import perceive
 
     states, _ = collect(args.resets, args.episodes, 256, log=lambda m: print(m, flush=True))
-    vlm = ImageVLM(noise=0.0)
     counts = collections.Counter()
     errors, widths = [], collections.defaultdict(list)
     for task, kind, image, objects, state in states:
         rows, held = _gt(objects, state)
-        seen = vlm.perceive(image)
+        dets, seen_held = perceive(image)  # what ImageVLM perceives, without building the VLM around it
         truth = None if held is None else "%s %s" % rows[held][:2]
-        pred = None if seen.held is None else "%s %s" % (seen.detections[seen.held].colour, seen.detections[seen.held].shape)
+        pred = None if seen_held is None else "%s %s" % (dets[seen_held].colour, dets[seen_held].shape)
         width = round(float(state[7]), 4)
         verdict = ("right" if truth == pred else "false held" if truth is None else
                    "missed" if pred is None else "wrong object or shape")

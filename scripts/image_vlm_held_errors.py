@@ -1,12 +1,13 @@
-"""Where ImageVLM's "what is in the gripper" goes wrong, state by state, with the gripper opening beside it.
+"""Where ImageVLM's "what is in the gripper" goes wrong, state by state: from pixels only, and with the gripper reading.
 
     python scripts/image_vlm_held_errors.py docs/results/image_vlm/held_errors.json
 
 The same rendered states as ``image_vlm_accuracy.py`` (10 resets per task, and in 5 oracle episodes
 per task the state with an object lifted and the state just after its release). For each state:
-the held object by the privileged rows, ImageVLM's (from pixels), and the gripper opening from
-proprio (``observation.state[7]``, metres), which an image-only VLM does not read. Counts per kind
-of state and every disagreement go to the JSON.
+the held object by the privileged rows, ImageVLM's from pixels only (``gripper_reading=false``)
+and with the gripper opening from proprio (``observation.state[7]``, metres; the line of text a
+request carries, ImageVLM's default). Counts per kind of state and every disagreement of either
+go to the JSON.
 """
 from __future__ import annotations
 
@@ -29,25 +30,29 @@ def main(argv=None):
     p.add_argument("--episodes", type=int, default=5)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
+    from sarl_torchrl.vlm.base import Scene, gripper_reading_m
     from sarl_torchrl.vlm.image import perceive
 
     states, _ = collect(args.resets, args.episodes, 256, log=lambda m: print(m, flush=True))
-    counts = collections.Counter()
+    counts = {"pixels only": collections.Counter(), "with the gripper reading": collections.Counter()}
     errors, widths = [], collections.defaultdict(list)
     for task, kind, image, objects, state in states:
         rows, held = _gt(objects, state)
-        dets, seen_held = perceive(image)  # what ImageVLM perceives, without building the VLM around it
         truth = None if held is None else "%s %s" % rows[held][:2]
-        pred = None if seen_held is None else "%s %s" % (dets[seen_held].colour, dets[seen_held].shape)
         width = round(float(state[7]), 4)
-        verdict = ("right" if truth == pred else "false held" if truth is None else
-                   "missed" if pred is None else "wrong object or shape")
-        counts[f"{kind}: {verdict}"] += 1
+        preds = {}
+        for how, grip in (("pixels only", None), ("with the gripper reading", gripper_reading_m(Scene(objects, state)))):
+            dets, seen_held = perceive(image, grip)  # what ImageVLM perceives, without building the VLM around it
+            pred = preds[how] = None if seen_held is None else "%s %s" % (dets[seen_held].colour, dets[seen_held].shape)
+            verdict = ("right" if truth == pred else "false held" if truth is None else
+                       "missed" if pred is None else "wrong object or shape")
+            counts[how][f"{kind}: {verdict}"] += 1
         widths[f"{kind}, truth {'held' if truth else 'empty'}"].append(width)
-        if truth != pred:
-            errors.append({"task": task, "kind": kind, "truth": truth, "imagevlm": pred, "gripper_opening_m": width})
+        if any(truth != p for p in preds.values()):
+            errors.append({"task": task, "kind": kind, "truth": truth, "pixels_only": preds["pixels only"],
+                           "with_gripper_reading": preds["with the gripper reading"], "gripper_opening_m": width})
     out = {"command": "python scripts/image_vlm_held_errors.py " + " ".join(sys.argv[1:]),
-           "states": len(states), "counts": dict(sorted(counts.items())),
+           "states": len(states), "counts": {k: dict(sorted(v.items())) for k, v in counts.items()},
            "gripper_opening_m": {k: {"min": min(v), "max": max(v), "n": len(v)} for k, v in sorted(widths.items())},
            "errors": errors}
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -17,7 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from sarl_torchrl.vlm.base import FAULT_KINDS, Turn, VLMFault
+import torch
+
+from sarl_torchrl.vlm.base import FAULT_KINDS, Scene, Turn, VLMFault
 
 from servers import free_port, sarl_server
 
@@ -97,6 +99,16 @@ def test_served_answers_equal_the_in_process_ones_at_the_same_size(tmp_path, fra
         for _ in range(3):
             assert chat.propose(a, INSTR, 4) == local.propose(a, INSTR, 4)
             assert chat.select(b, INSTR, cache, 3) == local.select(b, INSTR, cache, 3)
+        # The gripper reading travels as a line of the request text and the server reads it back:
+        # over HTTP as in-process, for an open hand and for one closed on something.
+        for width in (0.08, 0.0351):
+            state = torch.zeros(8)
+            state[7] = width
+            scene = Scene(torch.zeros(0, 12), state)
+            assert chat.propose(a, INSTR, 4, scene=scene) == local.propose(a, INSTR, 4, scene=scene)
+            assert chat.select(b, INSTR, cache, 3, scene=scene) == local.select(b, INSTR, cache, 3, scene=scene)
+            assert chat.next_prompt(b, INSTR, [Turn("pick up the red cube", a)], scene=scene) == \
+                local.next_prompt(b, INSTR, [Turn("pick up the red cube", a)], scene=scene)
 
 
 def test_every_injected_fault_kind_is_survived_and_counted(tmp_path, frames):

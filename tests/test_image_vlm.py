@@ -126,6 +126,23 @@ def test_sees_the_cube_in_the_gripper_and_prefers_placing(renders):
     assert any(p.startswith("pick") for p in before), before
 
 
+def test_the_gripper_reading_tells_a_grasp_from_an_open_hand(renders):
+    image, objects, state, instr = renders["SARL-PlaceCubeOnPlate-v2"][2]  # the oracle holds the red cube up
+    vlm = ImageVLM(noise=0.0)
+    closed = vlm._perceive(image, Scene(objects, state))
+    assert closed.held is not None and closed.detections[closed.held].shape == "cube"
+    for width in (0.08, 0.0703, 0.001):  # open, just released, closed on nothing: nothing is held
+        s = state.clone()
+        s[7] = width
+        assert vlm._perceive(image, Scene(objects, s)).held is None, width
+        assert vlm.perceive(image).held is not None  # pixels alone still see the grasp
+    pixels_only = ImageVLM(noise=0.0, gripper_reading=False)
+    s = state.clone()
+    s[7] = 0.08
+    assert pixels_only._perceive(image, Scene(objects, s)).held is not None
+    assert vlm.propose(image, instr, 2, scene=Scene(objects, s)) != vlm.propose(image, instr, 2, scene=Scene(objects, state))
+
+
 def test_proposals_name_only_visible_objects(renders):
     vlm = ImageVLM(noise=1.0, seed=2)
     words = set(O.COLOUR_NAMES)
@@ -151,7 +168,9 @@ def test_select_returns_cache_entries_and_is_deterministic(renders):
 
 def test_never_reads_the_scene(renders):
     image, objects, state, instr = renders["SARL-RightPlateAndBin-v3"][0]
-    wrong = Scene(torch.zeros(1, 12), torch.zeros(8))  # a lie about the scene changes nothing
+    lie = torch.zeros(8)
+    lie[7] = state[7]  # of the scene it reads the gripper reading only: a lie about the rest changes nothing
+    wrong = Scene(torch.zeros(1, 12), lie)
     a, b = ImageVLM(noise=0.4, seed=1), ImageVLM(noise=0.4, seed=1)
     assert a.propose(image, instr, 6) == b.propose(image, instr, 6, scene=wrong)
     assert a.propose(image.permute(1, 2, 0).numpy(), instr, 6) == b.propose(image, instr, 6, scene=Scene(objects, state))

@@ -124,9 +124,15 @@ def test_an_object_already_where_the_instruction_sends_it_is_rarely_picked_again
 def test_real_vlm_prompt_templates_fill_in():
     from sarl_torchrl.vlm.prompts import fields, render
 
-    assert fields("open_ended") == {"instruction", "n"} and fields("from_cache") == {"instruction", "n", "cache"}
+    from sarl_torchrl.vlm.prompts import read_gripper_m
+
+    assert fields("open_ended") == {"instruction", "n", "gripper"} and fields("from_cache") == {"instruction", "n", "cache", "gripper"}
     text = render("from_cache", INSTR, 2, ["pick up the gray bar", "reset to home"])
     assert INSTR in text and "1. reset to home" in text and '"choices": [<2 numbers' in text
+    assert "gripper's fingers" not in text and read_gripper_m(text) is None  # no proprio: no line
+    for name in ("open_ended", "from_cache", "icl"):
+        text = render(name, INSTR, 2, ["lift up"], ["lift up"], gripper_m=0.0351)
+        assert "The gripper's fingers are 35.1 mm apart" in text and read_gripper_m(text) == pytest.approx(0.0351)
     with pytest.raises(ValueError):
         render("from_cache", INSTR, 2)
 

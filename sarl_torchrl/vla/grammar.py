@@ -186,9 +186,15 @@ def parse(prompt: str) -> Parse:
 
 
 # ----------------------------------------------------------------------------- grounding
+def closed_on_something(width: float) -> bool:
+    """Whether a gripper opening (m) can have an object between the fingers: neither (nearly)
+    open nor closed on nothing."""
+    return 0.004 <= float(width) <= S.OPEN_WIDTH - 0.01
+
+
 def held_object(state: torch.Tensor, objects: torch.Tensor) -> int | None:
     """Row of the movable object between the fingers (one env: state [8], objects [N, 12])."""
-    if state[7] > S.OPEN_WIDTH - 0.01 or state[7] < 0.004:
+    if not closed_on_something(state[7]):
         return None
     movable = _movable(objects)
     d = (objects[:, :3] - state[:3]).norm(dim=-1)

@@ -11,9 +11,11 @@ backups).
 
 ``scene`` is an optional, structured view of the same observation: the object rows
 ``("observation", "objects")`` ``[N, 12]`` and proprio ``("observation", "state")`` ``[8]``.
-A real VLM reads the image and ignores it; the offline :class:`~sarl_torchrl.vlm.scripted.SceneVLM`
-perceives the scene from it (colours, shapes, rough positions, what is in the gripper). Neither
-may read success predicates or oracle plans.
+The offline :class:`~sarl_torchrl.vlm.scripted.SceneVLM` perceives the scene from it (colours,
+shapes, rough positions, what is in the gripper). A VLM that sees pixels reads one number of it at
+most: the robot's own gripper-opening reading (:func:`gripper_reading_m`), which a request to a
+real VLM carries as a line of text, because an open hand hanging over a cube looks like a grasp in
+the image. None may read success predicates or oracle plans.
 """
 
 from __future__ import annotations
@@ -56,6 +58,15 @@ class Scene:
 
     objects: torch.Tensor
     state: torch.Tensor
+
+
+def gripper_reading_m(scene: "Scene | None") -> float | None:
+    """The gripper opening of proprio ``state[7]`` (m), rounded to 0.1 mm as a request's text
+    carries it (so a served VLM reads the number the in-process one reads); None without proprio."""
+    if scene is None or scene.state is None or scene.state.numel() < 8:
+        return None
+    w = float(scene.state.reshape(-1)[7])
+    return None if w != w else float(f"{w * 1000:.1f}") / 1000  # NaN: no reading; else what the text says
 
 
 @dataclass

@@ -1,8 +1,9 @@
 """ChatVLM: any OpenAI-compatible chat-completions endpoint as SARL's proposer (Gemini, vLLM, Ollama...).
 
 Each ``propose`` / ``select`` / ``next_prompt`` is one chat request: the filled template of
-``vlm/prompts/`` and the scene image as a base64 PNG data URL (``image_url``), resized to
-``image_resolution``; ``response_format`` asks for the answer's JSON schema
+``vlm/prompts/`` (with the robot's gripper-opening reading as one line of text when
+``gripper_reading`` and the run has proprio) and the scene image as a base64 PNG data URL
+(``image_url``), resized to ``image_resolution``; ``response_format`` asks for the answer's JSON schema
 (:func:`~sarl_torchrl.vlm.replies.schema`), and every reply is validated all the same
 (:mod:`~sarl_torchrl.vlm.replies`). The ``openai`` client does timeouts and retries (backoff on
 408/429/5xx, ``Retry-After``); what still fails is a :class:`~sarl_torchrl.vlm.base.VLMFault`,
@@ -33,7 +34,7 @@ import numpy as np
 import torch
 
 from . import replies
-from .base import VLM, VLMFault, _distinct, call_seed
+from .base import VLM, VLMFault, _distinct, call_seed, gripper_reading_m
 from .prompts import render
 from .transcript import TranscriptStreams, TranscriptWriter
 
@@ -73,6 +74,7 @@ class ChatVLM(TranscriptStreams, VLM):
         record_to: the transcript file (``None``: none).
         concurrency: requests in flight at once for a batch of envs.
         extra_body: provider-specific request fields (e.g. Gemini's thinking budget).
+        gripper_reading: add the gripper opening (proprio ``state[7]``) to each request's text.
     """
 
     needs_image = True
@@ -80,7 +82,7 @@ class ChatVLM(TranscriptStreams, VLM):
     def __init__(self, model: str, base_url: str, api_key_env: str | None = "OPENAI_API_KEY", timeout_s: float = 60.0,
                  max_retries: int = 3, seed: int = 0, temperature: float | None = None, max_tokens: int | None = None,
                  image_resolution: Sequence[int] = (256, 256), record_to: str | Path | None = None, concurrency: int = 8,
-                 extra_body: dict | None = None, stream: str = "train"):
+                 extra_body: dict | None = None, stream: str = "train", gripper_reading: bool = True):
         super().__init__()
         from openai import OpenAI
 
@@ -98,6 +100,7 @@ class ChatVLM(TranscriptStreams, VLM):
         self.temperature, self.max_tokens = temperature, max_tokens
         self.image_resolution = None if image_resolution is None else [int(v) for v in image_resolution]
         self.concurrency, self.extra_body, self.stream = int(concurrency), dict(extra_body or {}), stream
+        self.gripper_reading = bool(gripper_reading)
         self.retries: dict[str, int] = {}  # the client's retries, by reason
         kwargs = dict(api_key=key, base_url=self.base_url, timeout=float(timeout_s), max_retries=int(max_retries))
         if "on_retry" in inspect.signature(OpenAI.__init__).parameters:
@@ -185,14 +188,17 @@ class ChatVLM(TranscriptStreams, VLM):
         return out
 
     # ------------------------------------------------------------------ the VLM interface
+    def _grip(self, scene) -> float | None:
+        return gripper_reading_m(scene) if self.gripper_reading else None
+
     def _propose(self, image, instruction, n, scene):
-        return self._one("propose", render("open_ended", instruction, n), [image], n)
+        return self._one("propose", render("open_ended", instruction, n, gripper_m=self._grip(scene)), [image], n)
 
     def _select(self, image, instruction, cache, n, scene):
-        return self._one("select", render("from_cache", instruction, n, cache), [image], n, cache)
+        return self._one("select", render("from_cache", instruction, n, cache, gripper_m=self._grip(scene)), [image], n, cache)
 
     def _next_prompt(self, image, instruction, history, scene):
-        text = render("icl", instruction, history=[t.prompt for t in history])
+        text = render("icl", instruction, history=[t.prompt for t in history], gripper_m=self._grip(scene))
         images = [t.image for t in history] + [image] if history else [image]
         return self._one("next", text, images)
 
@@ -209,16 +215,18 @@ class ChatVLM(TranscriptStreams, VLM):
         return ks
 
     def propose_batch(self, images, instruction, n, scenes=None):
-        text = render("open_ended", instruction, n)
-        out = self._batch([(k, ("propose", text, [img], n)) for k, img in zip(self._ks(len(images)), images)])
+        scenes = [None] * len(images) if scenes is None else list(scenes)
+        texts = [render("open_ended", instruction, n, gripper_m=self._grip(sc)) for sc in scenes]
+        out = self._batch([(k, ("propose", t, [img], n)) for k, img, t in zip(self._ks(len(images)), images, texts)])
         return [o if isinstance(o, VLMFault) else _distinct(o)[:n] for o in out]
 
     def select_batch(self, images, instruction, cache, n, scenes=None):
         cache = [c for c in cache if c]
         if not cache:
             raise ValueError("select needs a non-empty cache")
-        text = render("from_cache", instruction, n, cache)
-        out = self._batch([(k, ("select", text, [img], n, cache)) for k, img in zip(self._ks(len(images)), images)])
+        scenes = [None] * len(images) if scenes is None else list(scenes)
+        texts = [render("from_cache", instruction, n, cache, gripper_m=self._grip(sc)) for sc in scenes]
+        out = self._batch([(k, ("select", t, [img], n, cache)) for k, img, t in zip(self._ks(len(images)), images, texts)])
         return [o if isinstance(o, VLMFault) else _distinct(o)[:n] for o in out]
 
     def _forked(self) -> None:

@@ -1,11 +1,14 @@
-"""ImageVLM: the offline stand-in for a real VLM that sees only pixels.
+"""ImageVLM: the offline stand-in for a real VLM that sees only pixels (and the gripper reading).
 
 :class:`~sarl_torchrl.vlm.scripted.SceneVLM` reads privileged object rows; a real VLM (Gemini...)
 gets the rendered image and the request text only. ImageVLM is the honest offline version of the
-latter: it never reads ``scene``. It perceives the scene from the image with OpenCV, writes what
-it sees as pseudo object rows in SceneVLM's format (plus what it sees in the gripper), and then
-proposes and selects with SceneVLM's vocabulary and scoring, so the two differ only in what they
-perceive.
+latter: it never reads the object rows. It perceives the scene from the image with OpenCV, writes
+what it sees as pseudo object rows in SceneVLM's format (plus what it sees in the gripper), and
+then proposes and selects with SceneVLM's vocabulary and scoring, so the two differ only in what
+they perceive. Of the proprio it reads one number, the gripper opening (``gripper_reading``), the
+line of text :class:`~sarl_torchrl.vlm.chat.ChatVLM` puts in each request: pixels alone cannot tell
+an open hand hanging over a cube from a grasp (``docs/results/image_vlm/held_errors.json``: 19
+false holds in 120 states, every one with the fingers 70-80 mm apart).
 
 Perception (SARL-Bench scene camera "global", any square size; 256x256 by default):
 
@@ -20,7 +23,9 @@ Perception (SARL-Bench scene camera "global", any square size; 256x256 by defaul
   square -> bin, round -> plate; otherwise ball when its shading is smooth, cube when it is made of
   flat faces;
 - **in the gripper**: the movable blob mostly surrounded by robot pixels (gray/white/black,
-  no palette colour), i.e. occluded by the hand and fingers;
+  no palette colour), i.e. occluded by the hand and fingers; with the gripper reading, only when
+  the fingers are closed on something (SceneVLM's own test); a held "bar" with the fingers
+  wider apart than a bar's 30 mm is a cube cut by the fingers;
 - **on/in a receptacle**: the blob's table position falls inside the receptacle's footprint
   (SceneVLM's own ``_resting_on`` on the pseudo rows).
 
@@ -37,7 +42,8 @@ import numpy as np
 import torch
 
 from ..envs.tasks import objects as O
-from .base import Scene, Turn
+from ..vla.grammar import closed_on_something
+from .base import Scene, Turn, gripper_reading_m
 from .scripted import RECEPTACLES, SceneVLM
 
 #: Vertical field of view of SARL-Bench's "global" camera (tasks/base.py builds it with 60 degrees).
@@ -59,6 +65,8 @@ _HELD_RIM = 0.6
 _HELD_BELOW = 0.35
 #: Fewest visible pixels (at 256 px) of a held object: the hand hides part of it, never most.
 _HELD_MIN_PX = 60
+#: Finger gap (m) above which what is held cannot be a SARL-Bench bar (30 mm thick; it closes to ~27 mm).
+_BAR_GRASP_MAX = 0.032
 
 
 def _palette_hs() -> dict[str, tuple[int, int]]:
@@ -142,8 +150,9 @@ def as_hwc(image) -> np.ndarray:
     return np.ascontiguousarray(a)
 
 
-def perceive(image) -> tuple[list[Detection], int | None]:
-    """Objects in ``image`` and the index of the one in the gripper (see the module docstring)."""
+def perceive(image, gripper_m: float | None = None) -> tuple[list[Detection], int | None]:
+    """Objects in ``image`` and the index of the one in the gripper (see the module docstring);
+    ``gripper_m``: the gripper opening (m), None when only pixels are read."""
     import cv2
 
     rgb = as_hwc(image)
@@ -174,7 +183,14 @@ def perceive(image) -> tuple[list[Detection], int | None]:
                 continue  # an upward-facing patch of the white/gray arm, not an object
             dets.append(d)
             claimed |= comp
-    return dets, _held(dets, robot & ~claimed, claimed, scale)
+    if gripper_m is not None and not closed_on_something(gripper_m):
+        return dets, None  # open, or closed on nothing: whatever the hand hangs over is not held
+    held = _held(dets, robot & ~claimed, claimed, scale)
+    if held is not None and gripper_m is not None and dets[held].shape == "bar" and gripper_m > _BAR_GRASP_MAX:
+        d = dets[held]
+        s = max(d.half[1], 0.02)
+        dets[held] = Detection(d.colour, "cube", d.pixels, d.centroid, d.xy, (s, s, s), d.mask)
+    return dets, held
 
 
 def _robot_mask(S: np.ndarray) -> np.ndarray:
@@ -310,6 +326,8 @@ class ImageVLM(SceneVLM):
         primitives: offer motion/gripper primitives and "reset to home".
         image_resolution: the square image a run renders for it (``vlm.image_resolution``);
             perception is tuned on 256x256 renders of the "global" camera.
+        gripper_reading: read the gripper opening (``scene.state[7]``, what a request's text
+            carries) to tell a grasp from an open hand; false: pixels only.
     """
 
     needs_image = True
@@ -320,9 +338,10 @@ class ImageVLM(SceneVLM):
     MOVED_PIXELS = 0.002
 
     def __init__(self, noise: float = 0.3, seed: int = 0, primitives: bool = True,
-                 image_resolution: tuple[int, int] | list[int] = (256, 256)):
+                 image_resolution: tuple[int, int] | list[int] = (256, 256), gripper_reading: bool = True):
         super().__init__(noise=noise, seed=seed, primitives=primitives)
         self.seed = int(seed)
+        self.gripper_reading = bool(gripper_reading)
         self.image_resolution = tuple(int(x) for x in image_resolution)  # what the run renders for it
 
     def state_dict(self) -> dict:
@@ -336,17 +355,19 @@ class ImageVLM(SceneVLM):
         """Draw from ``seed`` from now on (``sarl serve-vlm`` answers each request from its seed)."""
         self.rng = np.random.default_rng(int(seed))
 
-    def perceive(self, image) -> PerceivedScene:
-        """What it sees: pseudo object rows, the held row and the detections."""
+    def perceive(self, image, gripper_m: float | None = None) -> PerceivedScene:
+        """What it sees: pseudo object rows, the held row and the detections (``gripper_m``: the
+        gripper reading, m, or None)."""
         if image is None:
             raise ValueError("ImageVLM perceives the scene from the rendered image only and got image=None: "
                              "render it (outer_policy.obs=pixels, or the VLM-image rendering of the VLA "
                              "transform) and pass image=")
-        dets, held = perceive(image)
+        dets, held = perceive(image, gripper_m)
         return PerceivedScene(objects=pseudo_rows(dets), state=torch.zeros(8), held=held, detections=dets)
 
     def _perceive(self, image, scene):
-        return self.perceive(image)  # ``scene`` is ignored on purpose: a real VLM does not get it
+        # Of ``scene`` only the gripper reading, what a real VLM's request text carries; never the object rows.
+        return self.perceive(image, gripper_reading_m(scene) if self.gripper_reading else None)
 
     def _held(self, scene):
         return scene.held

@@ -12,17 +12,19 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .base import VLM, VLMFault
+from .base import VLM, VLMFault, gripper_reading_m
 from .prompts import render
 from .transcript import TranscriptStreams, load_transcript
 
 
 class ReplayVLM(TranscriptStreams, VLM):
-    """See the module docstring. ``transcript``: a ``vlm_transcript.jsonl`` of an earlier run."""
+    """See the module docstring. ``transcript``: a ``vlm_transcript.jsonl`` of an earlier run;
+    ``gripper_reading``: the recording's ChatVLM sent the gripper reading (as it does by default)."""
 
     needs_image = True
 
-    def __init__(self, transcript: str | Path, seed: int = 0, stream: str = "train", **_ignored):
+    def __init__(self, transcript: str | Path, seed: int = 0, stream: str = "train", gripper_reading: bool = True,
+                 **_ignored):
         super().__init__()
         if not transcript:
             raise ValueError("vlm=replay needs vlm.transcript=PATH (a vlm_transcript.jsonl of an earlier run)")
@@ -30,6 +32,7 @@ class ReplayVLM(TranscriptStreams, VLM):
         self._entries = load_transcript(self.path)
         self.stream = stream
         self.seed = int(seed)
+        self.gripper_reading = bool(gripper_reading)
 
     def _answer(self, k: int, kind: str, text: str):
         entry = self._entries.get((self.stream, k))
@@ -49,11 +52,15 @@ class ReplayVLM(TranscriptStreams, VLM):
             raise out
         return out
 
+    def _grip(self, scene) -> float | None:
+        return gripper_reading_m(scene) if self.gripper_reading else None
+
     def _propose(self, image, instruction, n, scene):
-        return self._one("propose", render("open_ended", instruction, n))
+        return self._one("propose", render("open_ended", instruction, n, gripper_m=self._grip(scene)))
 
     def _select(self, image, instruction, cache, n, scene):
-        return self._one("select", render("from_cache", instruction, n, cache))
+        return self._one("select", render("from_cache", instruction, n, cache, gripper_m=self._grip(scene)))
 
     def _next_prompt(self, image, instruction, history, scene):
-        return self._one("next", render("icl", instruction, history=[t.prompt for t in history]))
+        return self._one("next", render("icl", instruction, history=[t.prompt for t in history],
+                                        gripper_m=self._grip(scene)))

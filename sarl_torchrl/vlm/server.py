@@ -4,7 +4,8 @@ It serves any VLM of the project that needs only the image and the request text 
 :class:`~sarl_torchrl.vlm.image.ImageVLM`), so SARL's chat client (:class:`~sarl_torchrl.vlm.chat.ChatVLM`)
 and every test of it talk to a real HTTP server process on 127.0.0.1. A request is one of our
 templates (``vlm/prompts/``): the server reads the kind, the instruction, ``n``, the numbered
-cache or the ICL history from its text, decodes the ``image_url`` data URLs, and answers:
+cache, the ICL history and the gripper reading (the one line of proprio a request may carry) from
+its text, decodes the ``image_url`` data URLs, and answers:
 
 - ``seed`` is honoured: the VLM's randomness for the request is drawn from it, so the same
   request gets the same answer, and a served VLM answers as it would in-process;
@@ -34,6 +35,7 @@ import torch
 from omegaconf import DictConfig
 
 from ..configs.checks import SERVER_FAULT_KINDS as FAULT_KINDS  # one list: the config checks name it too
+from .prompts import read_gripper_m
 _TASK = re.compile(r'The overall task is: "(.*)"')
 _PROPOSE_N = re.compile(r"Propose (\d+) different")
 _SELECT_N = re.compile(r"Choose the (\d+) commands")
@@ -59,7 +61,7 @@ def decode_image(url: str) -> torch.Tensor:
 
 
 def read_request(body: dict) -> dict:
-    """The VLM call a chat request asks for: kind, instruction, n, cache, history, images."""
+    """The VLM call a chat request asks for: kind, instruction, n, cache, history, gripper reading, images."""
     messages = body.get("messages")
     if not isinstance(messages, list) or not messages:
         raise BadRequest("messages must be a non-empty list")
@@ -70,7 +72,7 @@ def read_request(body: dict) -> dict:
     m = _TASK.search(text)
     if m is None:
         raise BadRequest("not a SARL request: no 'The overall task is: \"...\"' line")
-    out = {"instruction": m.group(1), "images": images, "text": text}
+    out = {"instruction": m.group(1), "images": images, "text": text, "gripper_m": read_gripper_m(text)}
     if m := _PROPOSE_N.search(text):
         out.update(kind="propose", n=int(m.group(1)))
     elif m := _SELECT_N.search(text):
@@ -114,18 +116,25 @@ class Faults:
 
 
 def answer(vlm, req: dict, seed: int) -> dict:
-    """The VLM's answer to a read request, its randomness drawn from ``seed``."""
+    """The VLM's answer to a read request, its randomness drawn from ``seed``. Its ``scene`` holds
+    only what the text said: the gripper reading at ``state[7]``, NaN elsewhere, no object rows."""
+    from ..envs.tasks.objects import OBJECT_FEATURES
+    from .base import Scene, Turn
+
     vlm.reseed(seed)
     image = req["images"][-1]
+    scene = None
+    if req.get("gripper_m") is not None:
+        state = torch.full((8,), float("nan"))
+        state[7] = req["gripper_m"]
+        scene = Scene(objects=torch.zeros(0, OBJECT_FEATURES), state=state)
     if req["kind"] == "propose":
-        return {"commands": vlm.propose(image, req["instruction"], req["n"])}
+        return {"commands": vlm.propose(image, req["instruction"], req["n"], scene=scene)}
     if req["kind"] == "select":
-        chosen = vlm.select(image, req["instruction"], req["cache"], req["n"])
+        chosen = vlm.select(image, req["instruction"], req["cache"], req["n"], scene=scene)
         return {"choices": [req["cache"].index(p) for p in chosen]}
-    from .base import Turn
-
     history = [Turn(p, img) for p, img in zip(req["history"], req["images"][:-1])]
-    return {"command": vlm.next_prompt(image, req["instruction"], history)}
+    return {"command": vlm.next_prompt(image, req["instruction"], history, scene=scene)}
 
 
 def make_app(vlm, faults: Faults | None = None, model: str = "sarl-vlm"):

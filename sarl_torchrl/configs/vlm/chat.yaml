@@ -13,3 +13,4 @@ image_resolution: [256, 256]     # the image sent (the paper's env.image_resolut
 concurrency: 8                   # requests in flight at once for several envs
 record_to: null                  # null: <out>/vlm_transcript.jsonl
 extra_body: {}
+gripper_reading: true            # one line of text per request with the gripper opening (proprio state[7], mm)

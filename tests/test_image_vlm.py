@@ -141,6 +141,14 @@ def test_the_gripper_reading_tells_a_grasp_from_an_open_hand(renders):
     s[7] = 0.08
     assert pixels_only._perceive(image, Scene(objects, s)).held is not None
     assert vlm.propose(image, instr, 2, scene=Scene(objects, s)) != vlm.propose(image, instr, 2, scene=Scene(objects, state))
+    # Closed on something it cannot see (a reset image, nothing under the hand): places, not picks.
+    image0, objects0, state0, _ = renders["SARL-PlaceCubeOnPlate-v2"][0]
+    s = state0.clone()
+    s[7] = 0.03
+    unseen = vlm._perceive(image0, Scene(objects0, s))
+    assert unseen.held is None and unseen.closed_on_something
+    assert all(p.startswith(("place", "put")) for p in vlm.propose(image0, instr, 2, scene=Scene(objects0, s)))
+    assert any(p.startswith("pick") for p in vlm.propose(image0, instr, 2, scene=Scene(objects0, state0)))
 
 
 def test_proposals_name_only_visible_objects(renders):

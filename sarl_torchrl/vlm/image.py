@@ -25,7 +25,9 @@ Perception (SARL-Bench scene camera "global", any square size; 256x256 by defaul
 - **in the gripper**: the movable blob mostly surrounded by robot pixels (gray/white/black,
   no palette colour), i.e. occluded by the hand and fingers; with the gripper reading, only when
   the fingers are closed on something (SceneVLM's own test); a held "bar" with the fingers
-  wider apart than a bar's 30 mm is a cube cut by the fingers;
+  wider apart than a bar's 30 mm is a cube cut by the fingers; fingers closed on something with
+  no blob under the hand (the gray bar against the gray hand) is an object held but not seen:
+  places are plausible, picks not, as with a seen one;
 - **on/in a receptacle**: the blob's table position falls inside the receptacle's footprint
   (SceneVLM's own ``_resting_on`` on the pseudo rows).
 
@@ -101,6 +103,7 @@ class PerceivedScene(Scene):
 
     held: int | None = None
     detections: list[Detection] = field(default_factory=list)
+    closed_on_something: bool = False  # the gripper reading says the fingers hold something
 
 
 class Camera:
@@ -363,7 +366,9 @@ class ImageVLM(SceneVLM):
                              "render it (outer_policy.obs=pixels, or the VLM-image rendering of the VLA "
                              "transform) and pass image=")
         dets, held = perceive(image, gripper_m)
-        return PerceivedScene(objects=pseudo_rows(dets), state=torch.zeros(8), held=held, detections=dets)
+        closed = gripper_m is not None and closed_on_something(gripper_m)
+        return PerceivedScene(objects=pseudo_rows(dets), state=torch.zeros(8), held=held, detections=dets,
+                              closed_on_something=closed)
 
     def _perceive(self, image, scene):
         # Of ``scene`` only the gripper reading, what a real VLM's request text carries; never the object rows.
@@ -371,6 +376,9 @@ class ImageVLM(SceneVLM):
 
     def _held(self, scene):
         return scene.held
+
+    def _holding(self, scene):
+        return scene.held is not None or scene.closed_on_something
 
     def _moved(self, first: Turn, image, scene):
         if first.image is None or image is None:

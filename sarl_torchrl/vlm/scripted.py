@@ -74,8 +74,7 @@ class SceneVLM(VLM):
         scene = self._perceive(image, scene)
         known = self.vocabulary(instruction, scene)
         words = set(_words(instruction))
-        held = self._held(scene) is not None
-        scores = {p: known.get(p, _overlap_score(p, words, held)) for p in cache}
+        scores = {p: known.get(p, _overlap_score(p, words, self._holding(scene))) for p in cache}
         return self._draw(scores, n)
 
     def _next_prompt(self, image, instruction, history, scene):
@@ -122,6 +121,10 @@ class SceneVLM(VLM):
         """Row of the object it sees in the gripper, if any."""
         return G.held_object(scene.state, scene.objects)
 
+    def _holding(self, scene: Scene) -> bool:
+        """Whether something is in the gripper, seen or not (picks vs places)."""
+        return self._held(scene) is not None
+
     def _moved(self, first: "Turn", image, scene: Scene) -> bool | None:
         """Did the scene visibly change since ``first`` was sent (None: cannot tell)?"""
         return None if first.scene is None else _scene_moved(first.scene, scene)
@@ -137,7 +140,7 @@ class SceneVLM(VLM):
         """Every prompt it could say in this scene, with its plausibility score."""
         scene = self._need(scene)
         objs = scene.objects
-        held = self._held(scene)
+        held, holding = self._held(scene), self._holding(scene)
         words = set(_words(instruction))
         things = [_describe(objs, i) for i in range(objs.shape[0])]
         movable = [t for t in things if t["shape"] in O.MOVABLE_SHAPES]
@@ -147,9 +150,9 @@ class SceneVLM(VLM):
 
         def add(prompt: str, score: float, kind: str):
             if kind == "pick":
-                score += 0.6 if held is None else -0.6
+                score += -0.6 if holding else 0.6
             elif kind == "place":
-                score += 0.6 if held is not None else -0.6
+                score += 0.6 if holding else -0.6
             out[prompt] = max(out.get(prompt, -math.inf), score)
             kinds[prompt] = kind
 

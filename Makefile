@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-prompt-embedding-results compare-sparse-results sarl-variants-table clean
+.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-prompt-embedding-results compare-sparse-results compare-image-vlm-results sarl-variants-table clean
 
 setup: $(STAMP) vulkan
 
@@ -125,6 +125,14 @@ compare-prompt-embedding-results: setup
 compare-sparse-results: setup
 	$(BIN)/sarl compare task=all 'methods=[sarl]' seeds=[0,1,2] jobs=2 'common=["train.num_episodes=100","env.reward_mode=sparse","eval.eval_every=25","eval.num_evaluations=20"]' 'overrides.sarl=["eval.vlm_free=true"]' out=$(COMPARE)_sparse
 	rm -rf $(COMPARE)_sparse/*/*/*/checkpoint $(COMPARE)_sparse/*/*/*/logs
+
+# ImageVLM (pixels and the gripper reading) as the proposer, beside SceneVLM's grid: ICL-VLM on every
+# task, SARL on RightPlate-v3 seed 0 (docs/results/compare_image_vlm_gripper/README.md).
+compare-image-vlm-results: setup
+	$(BIN)/sarl compare task=all 'methods=[icl_vlm]' seeds=[0,1,2] jobs=2 'overrides.icl_vlm=["vlm=image"]' out=$(COMPARE)_image_vlm_gripper
+	$(BIN)/sarl compare task=SARL-RightPlateAndBin-v3 'methods=[sarl]' seeds=[0] jobs=1 'overrides.sarl=["vlm=image","eval.vlm_free=true"]' out=$(COMPARE)_image_vlm_gripper
+	$(BIN)/sarl compare task=all 'methods=[sarl,icl_vlm]' seeds=[0,1,2] aggregate_only=true out=$(COMPARE)_image_vlm_gripper
+	rm -rf $(COMPARE)_image_vlm_gripper/*/*/*/checkpoint $(COMPARE)_image_vlm_gripper/*/*/*/logs
 
 # The three SARL grids side by side: success, episodes to 80%, VLM-gated vs VLM-free deployment.
 sarl-variants-table: setup

@@ -127,10 +127,10 @@ compare-sparse-results: setup
 	rm -rf $(COMPARE)_sparse/*/*/*/checkpoint $(COMPARE)_sparse/*/*/*/logs
 
 # ImageVLM (pixels and the gripper reading) as the proposer, beside SceneVLM's grid: ICL-VLM on every
-# task, SARL on RightPlate-v3 seed 0 (docs/results/compare_image_vlm_gripper/README.md).
+# task, 3 seeds; SARL seed 0 on every task (docs/results/compare_image_vlm_gripper/README.md).
 compare-image-vlm-results: setup
 	$(BIN)/sarl compare task=all 'methods=[icl_vlm]' seeds=[0,1,2] jobs=2 'overrides.icl_vlm=["vlm=image"]' out=$(COMPARE)_image_vlm_gripper
-	$(BIN)/sarl compare task=SARL-RightPlateAndBin-v3 'methods=[sarl]' seeds=[0] jobs=1 'overrides.sarl=["vlm=image","eval.vlm_free=true"]' out=$(COMPARE)_image_vlm_gripper
+	$(BIN)/sarl compare task=all 'methods=[sarl]' seeds=[0] jobs=2 'overrides.sarl=["vlm=image","eval.vlm_free=true"]' out=$(COMPARE)_image_vlm_gripper
 	$(BIN)/sarl compare task=all 'methods=[sarl,icl_vlm]' seeds=[0,1,2] aggregate_only=true out=$(COMPARE)_image_vlm_gripper
 	rm -rf $(COMPARE)_image_vlm_gripper/*/*/*/checkpoint $(COMPARE)_image_vlm_gripper/*/*/*/logs
 

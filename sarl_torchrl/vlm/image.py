@@ -191,7 +191,7 @@ def perceive(image, gripper_m: float | None = None) -> tuple[list[Detection], in
     held = _held(dets, robot & ~claimed, claimed, scale)
     if held is not None and gripper_m is not None and dets[held].shape == "bar" and gripper_m > _BAR_GRASP_MAX:
         d = dets[held]
-        s = max(d.half[1], 0.02)
+        s = max(d.half[1], 0.02)  # at least a SARL-Bench cube's half side (objects.cube: 2 cm)
         dets[held] = Detection(d.colour, "cube", d.pixels, d.centroid, d.xy, (s, s, s), d.mask)
     return dets, held
 

@@ -14,7 +14,7 @@ layouts instead of the run's 20). Each failure is charged as in that script.
 Variants (join several with ``+``, e.g. ``head=one_hot+relational``):
   run              the run's own final Q-function (no retraining; with the run's 20 layouts it is its last evaluation)
   base             the run's settings
-  head=H           one_hot | prompt_embedding
+  head=H           one_hot | prompt_embedding | prompt_grounded
   relational       object-object offsets as extra inputs (``outer_policy.state_features=relational``)
   dropout=P        ``sac.dropout_rate``
   noise=S          Gaussian noise of S metres on every position the Q-function reads (TCP, objects), per sample
@@ -64,7 +64,7 @@ def parse(variant: str, default_steps: int) -> dict:
             continue
         if not spec["retrain"]:
             raise SystemExit(f"{part!r} changes training; 'run' takes only pessimism=B")
-        if key == "head" and value in ("one_hot", "prompt_embedding"):
+        if key == "head" and value in ("one_hot", "prompt_embedding", "prompt_grounded"):
             spec["head"] = value
         elif key == "relational" and not value:
             spec["state_features"] = "relational"
@@ -134,7 +134,8 @@ def train_variant(run, spec: dict, seed: int) -> SemanticSoftQLoss:
     if spec["dropout"] is not None:
         kw["dropout"] = spec["dropout"]
     head = spec["head"] or str(cfg.outer_policy.get("q_head", "one_hot"))
-    encoder, qnet = make_semantic_q(int(cfg.outer_policy.action_dim), **kw, q_head=head, prompts=lambda: run._q_prompts)
+    encoder, qnet = make_semantic_q(int(cfg.outer_policy.action_dim), **kw, q_head=head, prompts=lambda: run._q_prompts,
+                                   object_names=run.base.object_names)
     kw_learn = dict(num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp), gamma=float(run.gamma),
                     critic_reduction=str(sac.critic_reduction), tau=float(sac.tau), lr=float(sac.critic_lr))
     if spec["cql"]:

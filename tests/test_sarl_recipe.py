@@ -61,14 +61,16 @@ def _csv(path):
         return list(csv.DictReader(f))
 
 
-def test_prompt_embedding_head_trains_and_resumes_exactly(tmp_path):
-    """outer_policy.q_head=prompt_embedding end to end; its prompt table is rebuilt from the cache
-    on resume, so a run killed (SIGKILL) mid-learning and resumed equals the uninterrupted one."""
+@pytest.mark.parametrize("q_head", ["prompt_embedding", "prompt_grounded"])
+def test_prompt_reading_heads_train_and_resume_exactly(tmp_path, q_head):
+    """outer_policy.q_head=prompt_embedding / prompt_grounded end to end; their prompt table (and
+    grounding) is rebuilt from the cache on resume, so a run killed (SIGKILL) mid-learning and
+    resumed equals the uninterrupted one."""
     import os
     import subprocess
     import sys
 
-    args = ["train", *TINY, "outer_policy.q_head=prompt_embedding", "train.num_episodes=4", "eval.eval_every=4",
+    args = ["train", *TINY, f"outer_policy.q_head={q_head}", "train.num_episodes=4", "eval.eval_every=4",
             "eval.num_evaluations=1", "video.enabled=false", "train.checkpoint_every=1"]
     assert main([*args, f"out={tmp_path / 'whole'}"]) == 0
     cmd = [sys.executable, "-m", "sarl_torchrl.cli", *args, f"out={tmp_path / 'split'}"]
@@ -76,6 +78,6 @@ def test_prompt_embedding_head_trains_and_resumes_exactly(tmp_path):
     assert killed.returncode == -9
     assert subprocess.run([*cmd, "resume=true"], capture_output=True).returncode == 0
     whole, split = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("whole", "split"))
-    assert whole["config"]["outer_policy"]["q_head"] == "prompt_embedding" and split["resumed"]
+    assert whole["config"]["outer_policy"]["q_head"] == q_head and split["resumed"]
     assert (tmp_path / "whole" / "episodes.csv").read_text() == (tmp_path / "split" / "episodes.csv").read_text()
     assert whole["evals"] == split["evals"] and whole["grad_steps"] == split["grad_steps"] > 8

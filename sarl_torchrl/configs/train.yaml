@@ -30,6 +30,7 @@ outer_policy:
   state_features: geometry  # obs=state: geometry (positions, TCP offsets, in dm) | relational (+ object-object offsets) | raw (proprio + whole rows)
   q_head: one_hot           # sarl: one_hot (the paper's: one Q output per cache slot) | prompt_embedding (Q(s, e(l)) over the
                             # prompt's frozen MiniLM embedding: what is learned carries to paraphrases and late prompts)
+                            # | prompt_grounded (+ a term over the objects the prompt names, shared by every prompt)
   image_resolution: [64, 64]
   camera_names: [global]
 sac:

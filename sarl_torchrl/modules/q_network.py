@@ -92,15 +92,99 @@ class PromptEmbeddingHead(nn.Module):
         return self.bias(torch.relu(g)) + g @ u.T / math.sqrt(self.width)
 
 
+class PromptGroundedHead(PromptEmbeddingHead):
+    """``Q(s, l) = [prompt-embedding head] + h(o_l(s), v(e(l)))`` (``outer_policy.q_head=prompt_grounded``).
+
+    Beyond the paper and the embedding head: the decision audit found SARL's wrong choices on
+    Leftmost and StackTower to be a prompt valued by the *colour* it names where the answer
+    depends on *where that object is* (which cube is leftmost, whether the green cube already
+    sits on the red one), and 100 episodes try each colour only a third of the time. Here each
+    prompt is grounded, frozen, to the scene objects its words name: weights
+    ``softmax_i(cos(e(l), e(name_i)) / T)`` over the task's object names, with a "no object"
+    entry at a fixed score for prompts such as "move left". ``o_l(s)`` is the weighted sum of
+    the objects' features (position and TCP offset, and the smallest and largest offset to the
+    other objects of its kind: "leftmost", "stacked" in one input), and ``h`` one small MLP
+    shared by every prompt. What ``h`` learns about "the named cube is leftmost" while
+    "pick up the red cube" is sent carries to "pick up the blue cube" in a layout where blue is.
+    ``v`` is a small learned projection of the embedding, so "pick" and "place" can differ.
+
+    Reads the geometry layout of :class:`~sarl_torchrl.modules.encoders.StateEncoder`
+    (``state_features`` geometry or relational: TCP, width, positions, TCP offsets first).
+    """
+
+    NONE_SCORE = 0.5      # cosine a prompt must beat to name an object ("put it in the bin": 0.58; "move left": 0.21)
+    GROUND_TEMP = 0.05    # "pick up the red cube": 0.95 of its weight on the red cube (cosines 0.86 / 0.68 / 0.67)
+    PROMPT_DIM = 8
+
+    def __init__(self, in_dim: int, hidden_dims: Sequence[int], slots: int, prompts: Callable[[], Sequence[str]],
+                 object_names: Sequence[str], layer_norm: bool = True, dropout: float = 0.0, embed_dim: int = 384,
+                 grounded_hidden: Sequence[int] = (64, 64)):
+        super().__init__(in_dim, hidden_dims, slots, prompts, layer_norm, dropout, embed_dim)
+        names = [str(n) for n in object_names]
+        n = self.num_objects = len(names)
+        if n < 1:
+            raise ValueError("q_head='prompt_grounded' needs the task's object names")
+        if in_dim < 4 + 6 * n:
+            raise ValueError(f"q_head='prompt_grounded' reads geometry features (4 + 6 x {n} objects), got {in_dim}")
+        self.names = [nm.replace("_", " ") for nm in names]
+        kinds = [nm.split("_")[-1] for nm in names]  # red_cube -> cube, large_plate -> plate
+        same = torch.tensor([[kinds[i] == kinds[j] and i != j for j in range(n)] for i in range(n)])
+        self.same_kind, self.has_kin = same, same.any(-1)  # not parameters: constant, shared by every member
+        self.project = nn.Linear(embed_dim, self.PROMPT_DIM)                                             # v(e)
+        self.grounded = mlp(4 * 3 + 1 + self.PROMPT_DIM, grounded_hidden, 1, layer_norm, dropout)         # h
+        self.weights = torch.zeros(self.slots, n + 1)  # [k, objects + "none"], from prepare()
+        self._names_emb: torch.Tensor | None = None
+        self._ground_signature: tuple[str, ...] | None = None
+
+    def prepare(self) -> None:
+        super().prepare()
+        if self._ground_signature == self._signature:
+            return
+        if self._names_emb is None:
+            self._names_emb = torch.stack([self._encoder([nm])[0] for nm in self.names])
+        scores = self.table @ self._names_emb.T                                        # [k, n] cosines (unit-norm embeddings)
+        scores = torch.cat([scores, torch.full((self.slots, 1), self.NONE_SCORE)], -1)
+        weights = torch.softmax(scores / self.GROUND_TEMP, -1)
+        empty = torch.tensor([not p for p in self._signature])
+        self.weights = torch.where(empty.unsqueeze(-1), torch.zeros_like(weights), weights)
+        self._ground_signature = self._signature
+
+    def object_features(self, features: torch.Tensor) -> torch.Tensor:
+        """``[*B, n + 1, 13]``: per object its position, TCP offset, min and max offset to its kin
+        (0 with none), a 0 indicator; the last row is "no object" (zeros, indicator 1)."""
+        n = self.num_objects
+        pos = features[..., 4:4 + 3 * n].unflatten(-1, (n, 3))
+        rel = features[..., 4 + 3 * n:4 + 6 * n].unflatten(-1, (n, 3))
+        diff = pos.unsqueeze(-2) - pos.unsqueeze(-3)                                   # [*B, n, n, 3]: pos_i - pos_j
+        mask = self.same_kind.to(features.device).unsqueeze(-1)
+        big = torch.finfo(features.dtype).max
+        lo = torch.where(mask, diff, big).amin(-2)
+        hi = torch.where(mask, diff, -big).amax(-2)
+        kin = self.has_kin.to(features.device).unsqueeze(-1)
+        lo, hi = torch.where(kin, lo, 0.0), torch.where(kin, hi, 0.0)
+        rows = torch.cat([pos, rel, lo, hi, torch.zeros_like(pos[..., :1])], -1)     # [*B, n, 13]
+        none = torch.zeros_like(rows[..., :1, :])
+        none[..., -1] = 1.0
+        return torch.cat([rows, none], -2)
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        base = super().forward(features)                                               # [*B, k]
+        o = torch.einsum("kn,...nf->...kf", self.weights.to(features.device), self.object_features(features))
+        v = self.project(self.table.to(features.device)).expand(*o.shape[:-1], self.PROMPT_DIM)
+        return base + self.grounded(torch.cat([o, v], -1)).squeeze(-1)
+
+
 def make_semantic_q(action_dim: int, *, obs: str = "state", num_objects: int | None = None, image_size: int = 64,
                     hidden_dims: Sequence[int] = (128, 128, 128), cnn_features: Sequence[int] = (32, 32, 32, 32),
                     cnn_strides: Sequence[int] = (2, 2, 2, 2), cnn_padding: str = "VALID", cnn_latent_dim: int = 50,
                     state_dim: int = 8, layer_norm: bool = True, dropout: float = 0.0,
                     state_features: str = "geometry", q_head: str = "one_hot",
-                    prompts: Callable[[], Sequence[str]] | None = None) -> tuple[TensorDictModule, TensorDictModule]:
+                    prompts: Callable[[], Sequence[str]] | None = None,
+                    object_names: Sequence[str] | None = None) -> tuple[TensorDictModule, TensorDictModule]:
     """(encoder, head) for ``obs="state"`` (proprio + objects) or ``obs="pixels"`` (image + proprio);
-    ``q_head="one_hot"`` (the paper's: one output per slot) or ``"prompt_embedding"``
-    (:class:`PromptEmbeddingHead`, reading the active cache through ``prompts()``)."""
+    ``q_head="one_hot"`` (the paper's: one output per slot), ``"prompt_embedding"``
+    (:class:`PromptEmbeddingHead`, reading the active cache through ``prompts()``) or
+    ``"prompt_grounded"`` (:class:`PromptGroundedHead`, also given the task's ``object_names``)."""
     if obs == "state":
         if num_objects is None:
             raise ValueError("obs='state' needs num_objects")
@@ -117,7 +201,13 @@ def make_semantic_q(action_dim: int, *, obs: str = "state", num_objects: int | N
         if prompts is None:
             raise ValueError("q_head='prompt_embedding' needs prompts (a callable returning the active cache)")
         net = PromptEmbeddingHead(enc.out_dim, hidden_dims, action_dim, prompts, layer_norm, dropout)
+    elif q_head == "prompt_grounded":
+        if prompts is None or not object_names:
+            raise ValueError("q_head='prompt_grounded' needs prompts (a callable returning the active cache) and object_names")
+        if obs != "state" or state_features == "raw":
+            raise ValueError("q_head='prompt_grounded' reads object positions: it needs obs=state with geometry or relational features")
+        net = PromptGroundedHead(enc.out_dim, hidden_dims, action_dim, prompts, object_names, layer_norm, dropout)
     else:
-        raise ValueError(f"q_head must be 'one_hot' or 'prompt_embedding', got {q_head!r}")
+        raise ValueError(f"q_head must be 'one_hot', 'prompt_embedding' or 'prompt_grounded', got {q_head!r}")
     head = TensorDictModule(net, in_keys=[FEATURES_KEY], out_keys=["action_value"])
     return encoder, head

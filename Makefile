@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-prompt-embedding-results compare-sparse-results compare-image-vlm-results sarl-variants-table clean
+.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-prompt-embedding-results compare-prompt-grounded-results compare-sparse-results compare-image-vlm-results sarl-variants-table clean
 
 setup: $(STAMP) vulkan
 
@@ -122,6 +122,10 @@ compare-results: setup
 compare-prompt-embedding-results: setup
 	$(BIN)/sarl compare task=all 'methods=[sarl]' seeds=[0,1,2] jobs=2 'overrides.sarl=["outer_policy.q_head=prompt_embedding","eval.vlm_free=true"]' out=$(COMPARE)_prompt_embedding
 	rm -rf $(COMPARE)_prompt_embedding/*/*/*/checkpoint $(COMPARE)_prompt_embedding/*/*/*/logs
+# The prompt-grounded Q head on the two tasks where SARL stays below its bars (README "Comparison results").
+compare-prompt-grounded-results: setup
+	$(BIN)/sarl compare 'task=[SARL-LeftmostCubeToLargestPlate-v2,SARL-StackTower-v2]' 'methods=[sarl]' seeds=[0,1,2] jobs=2 'overrides.sarl=["outer_policy.q_head=prompt_grounded","eval.vlm_free=true"]' out=$(COMPARE)_prompt_grounded
+	rm -rf $(COMPARE)_prompt_grounded/*/*/*/checkpoint $(COMPARE)_prompt_grounded/*/*/*/logs
 compare-sparse-results: setup
 	$(BIN)/sarl compare task=all 'methods=[sarl]' seeds=[0,1,2] jobs=2 'common=["train.num_episodes=100","env.reward_mode=sparse","eval.eval_every=25","eval.num_evaluations=20"]' 'overrides.sarl=["eval.vlm_free=true"]' out=$(COMPARE)_sparse
 	rm -rf $(COMPARE)_sparse/*/*/*/checkpoint $(COMPARE)_sparse/*/*/*/logs

@@ -135,7 +135,7 @@ def train_variant(run, spec: dict, seed: int) -> SemanticSoftQLoss:
         kw["dropout"] = spec["dropout"]
     head = spec["head"] or str(cfg.outer_policy.get("q_head", "one_hot"))
     encoder, qnet = make_semantic_q(int(cfg.outer_policy.action_dim), **kw, q_head=head, prompts=lambda: run._q_prompts,
-                                   object_names=run.base.object_names)
+                                   object_names=getattr(run.base, "object_names", ()))
     kw_learn = dict(num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp), gamma=float(run.gamma),
                     critic_reduction=str(sac.critic_reduction), tau=float(sac.tau), lr=float(sac.critic_lr))
     if spec["cql"]:

@@ -103,7 +103,7 @@ def test_what_one_colour_learns_carries_to_the_others(seed):
     grounded = _held_out_accuracy("prompt_grounded", train, test_pos, test_leftmost)
     one_hot = _held_out_accuracy("one_hot", train, test_pos, test_leftmost)
     assert grounded > 0.85, (grounded, one_hot)
-    assert grounded > one_hot + 0.07, (grounded, one_hot)  # measured: 0.957 vs 0.840, 0.960 vs 0.857
+    assert grounded > one_hot + 0.07, (grounded, one_hot)  # measured: 0.957 vs 0.840, 0.947 vs 0.857
 
 
 def test_bad_settings_are_refused():

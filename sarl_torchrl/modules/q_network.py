@@ -115,10 +115,11 @@ class PromptGroundedHead(PromptEmbeddingHead):
     NONE_SCORE = 0.5      # cosine a prompt must beat to name an object ("put it in the bin": 0.58; "move left": 0.21)
     GROUND_TEMP = 0.05    # "pick up the red cube": 0.95 of its weight on the red cube (cosines 0.86 / 0.68 / 0.67)
     PROMPT_DIM = 8
+    OBJECT_FEATURES = 13  # position, TCP offset, min and max offset to kin (3 each), "no object" indicator
 
     def __init__(self, in_dim: int, hidden_dims: Sequence[int], slots: int, prompts: Callable[[], Sequence[str]],
                  object_names: Sequence[str], layer_norm: bool = True, dropout: float = 0.0, embed_dim: int = 384,
-                 grounded_hidden: Sequence[int] = (64, 64)):
+                 grounded_hidden: Sequence[int] = (32, 32)):
         super().__init__(in_dim, hidden_dims, slots, prompts, layer_norm, dropout, embed_dim)
         names = [str(n) for n in object_names]
         n = self.num_objects = len(names)
@@ -131,7 +132,15 @@ class PromptGroundedHead(PromptEmbeddingHead):
         same = torch.tensor([[kinds[i] == kinds[j] and i != j for j in range(n)] for i in range(n)])
         self.same_kind, self.has_kin = same, same.any(-1)  # not parameters: constant, shared by every member
         self.project = nn.Linear(embed_dim, self.PROMPT_DIM)                                             # v(e)
-        self.grounded = mlp(4 * 3 + 1 + self.PROMPT_DIM, grounded_hidden, 1, layer_norm, dropout)         # h
+        # h: [32, 32] with LayerNorm, no dropout. It runs once per slot (k = 32): at [64, 64] with
+        # dropout a gradient step took 10x the one-hot head's (2.5 s against 0.25 s, 10 critics, batch
+        # 256, under load); [32, 32] takes ~3.5x (0.31 s against 0.09 s). Without LayerNorm, or with
+        # one layer, the Leftmost bandit of tests/test_prompt_grounded_q.py fell from 0.95-0.97 to 0.85-0.94.
+        first, *rest = [int(h) for h in grounded_hidden]
+        self.object_in = nn.Linear(self.OBJECT_FEATURES, first)
+        self.prompt_in = nn.Linear(self.PROMPT_DIM, first, bias=False)
+        self.first_norm = nn.LayerNorm(first) if layer_norm else nn.Identity()
+        self.out = mlp(first, rest, 1, layer_norm)
         self.weights = torch.zeros(self.slots, n + 1)  # [k, objects + "none"], from prepare()
         self._names_emb: torch.Tensor | None = None
         self._ground_signature: tuple[str, ...] | None = None
@@ -169,9 +178,9 @@ class PromptGroundedHead(PromptEmbeddingHead):
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
         base = super().forward(features)                                               # [*B, k]
-        o = torch.einsum("kn,...nf->...kf", self.weights.to(features.device), self.object_features(features))
-        v = self.project(self.table.to(features.device)).expand(*o.shape[:-1], self.PROMPT_DIM)
-        return base + self.grounded(torch.cat([o, v], -1)).squeeze(-1)
+        o = torch.einsum("kn,...nf->...kf", self.weights.to(features.device), self.object_features(features))  # [*B, k, 13]
+        hidden = torch.relu(self.first_norm(self.object_in(o) + self.prompt_in(self.project(self.table.to(features.device)))))
+        return base + self.out(hidden).squeeze(-1)
 
 
 def make_semantic_q(action_dim: int, *, obs: str = "state", num_objects: int | None = None, image_size: int = 64,

@@ -58,7 +58,7 @@ class SARLRun(OuterLoopRun):
         # The prompts a prompt-embedding head reads: the training cache, or an evaluation pass's own copy.
         self._q_prompts = self.cache
         encoder, head = make_semantic_q(int(op.action_dim), **self.network_kwargs(), q_head=str(op.get("q_head", "one_hot")),
-                                        prompts=lambda: self._q_prompts, object_names=self.base.object_names)
+                                        prompts=lambda: self._q_prompts, object_names=getattr(self.base, "object_names", ()))
         self.learner = SoftQLearner(encoder, head, num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp), gamma=self.gamma,
                                     critic_reduction=str(sac.critic_reduction), tau=float(sac.tau), lr=float(sac.critic_lr))
         self.loss, self.updater, self.optim = self.learner.loss, self.learner.updater, self.learner.optim

@@ -95,10 +95,11 @@ class PromptEmbeddingHead(nn.Module):
 class PromptGroundedHead(PromptEmbeddingHead):
     """``Q(s, l) = [prompt-embedding head] + h(o_l(s), v(e(l)))`` (``outer_policy.q_head=prompt_grounded``).
 
-    Beyond the paper and the embedding head: the decision audit found SARL's wrong choices on
-    Leftmost and StackTower to be a prompt valued by the *colour* it names where the answer
-    depends on *where that object is* (which cube is leftmost, whether the green cube already
-    sits on the red one), and 100 episodes try each colour only a third of the time. Here each
+    Beyond the paper and the embedding head: the decision audit charged most lost Leftmost
+    episodes to a confident wrong first pick, a prompt valued by the *colour* it names where the
+    answer depends on *where that cube is*, and 100 episodes try each colour only a third of the
+    time; StackTower's choices also turn on where objects are (whether the green cube already
+    sits on the red one). Here each
     prompt is grounded, frozen, to the scene objects its words name: weights
     ``softmax_i(cos(e(l), e(name_i)) / T)`` over the task's object names, with a "no object"
     entry at a fixed score for prompts such as "move left". ``o_l(s)`` is the weighted sum of

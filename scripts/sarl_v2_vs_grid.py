@@ -1,0 +1,79 @@
+"""One SARL variant of `scripts/sarl_v2_runs.sh` against the comparison grid's SARL runs of the same seeds.
+
+Usage: python scripts/sarl_v2_vs_grid.py VARIANT_DIR GRID_DIR
+  e.g. python scripts/sarl_v2_vs_grid.py docs/results/sarl_v2/stage_progress/one_hot+train.learning_starts-5 docs/results/compare
+
+VARIANT_DIR holds TASK/seedS/ (`sarl_v2_runs.sh`), GRID_DIR TASK/sarl/seedS/ (`sarl compare`). Per task, for
+the seeds the variant has: evaluation success at each evaluation (mean, and per seed at the last), the grid's
+same seeds, the grid's full mean, and training successes over all episodes. A seed the grid lacks, or runs of
+another VLA checkpoint, stop the script rather than mix. Writes VARIANT_DIR/vs_grid.md and vs_grid.json.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def run(d: Path) -> dict:
+    s = json.loads((d / "summary.json").read_text())
+    with (d / "episodes.csv").open() as f:
+        train = [r["success"] == "True" for r in csv.DictReader(f)]
+    return {"evals": {e["episode"]: e["success_rate"] for e in s["evals"]}, "train_successes": sum(train),
+            "train_episodes": len(train), "vla": s.get("vla_checkpoint")}
+
+
+def block(runs: list[dict]) -> dict:
+    eps = sorted(set.intersection(*[set(r["evals"]) for r in runs]))
+    return {"mean": {e: float(np.mean([r["evals"][e] for r in runs])) for e in eps},
+            "per_seed_last": [r["evals"][eps[-1]] for r in runs],
+            "train_successes": sum(r["train_successes"] for r in runs),
+            "train_episodes": sum(r["train_episodes"] for r in runs)}
+
+
+def fmt(b: dict) -> str:
+    return (" / ".join(f"{100 * v:.0f}" for v in b["mean"].values()) + "% ("
+            + ", ".join(f"{100 * v:.0f}" for v in b["per_seed_last"]) + ")")
+
+
+def main(variant: Path, grid: Path) -> str:
+    rows, table = [], {}
+    for task_dir in sorted(p for p in variant.iterdir() if p.is_dir()):
+        seeds = sorted(int(p.parent.name.removeprefix("seed")) for p in task_dir.glob("seed*/summary.json"))
+        if not seeds:
+            continue
+        mine = [run(task_dir / f"seed{s}") for s in seeds]
+        theirs_dirs = [grid / task_dir.name / "sarl" / f"seed{s}" for s in seeds]
+        missing = [str(d) for d in theirs_dirs if not (d / "summary.json").exists()]
+        if missing:
+            raise SystemExit(f"the grid has no run for {missing}")
+        theirs = [run(d) for d in theirs_dirs]
+        everyone = [run(d.parent) for d in sorted((grid / task_dir.name / "sarl").glob("seed*/summary.json"))]
+        if len({r["vla"] for r in mine + theirs + everyone}) > 1:
+            raise SystemExit(f"{task_dir.name}: runs of different VLA checkpoints")
+        t = {"vla": mine[0]["vla"], "seeds": seeds, "variant": block(mine), "grid_same_seeds": block(theirs), "grid_all_seeds": block(everyone)}
+        table[task_dir.name] = t
+        rows.append(f"| {task_dir.name} | {', '.join(map(str, seeds))} | {fmt(t['variant'])} | {fmt(t['grid_same_seeds'])} | "
+                    f"{fmt(t['grid_all_seeds'])} | {t['variant']['train_successes']} / {t['grid_same_seeds']['train_successes']}"
+                    f" of {t['variant']['train_episodes']} |")
+    eps = next(iter(table.values()))["variant"]["mean"].keys() if table else []
+    at = " / ".join(map(str, eps))
+    md = "\n".join([
+        f"`python scripts/sarl_v2_vs_grid.py {variant} {grid}`: success on the 20 evaluation layouts at {at} episodes "
+        f"(mean over the seeds; at the last evaluation per seed), the variant against the grid's SARL runs "
+        f"(VLA checkpoint `{next(iter(table.values()))['vla'] if table else None}`).", "",
+        f"| task | seeds | {variant.name} | grid, same seeds | grid, all seeds | training successes, variant / grid (same seeds) |",
+        "|---|---|---|---|---|---|", *rows, ""])
+    (variant / "vs_grid.md").write_text(md)
+    (variant / "vs_grid.json").write_text(json.dumps({"variant": str(variant), "grid": str(grid), "tasks": table}, indent=1))
+    return md
+
+
+if __name__ == "__main__":
+    if len(sys.argv) != 3:
+        raise SystemExit(__doc__)
+    print(main(Path(sys.argv[1]), Path(sys.argv[2])))

@@ -1,0 +1,44 @@
+"""scripts/sarl_v2_vs_grid.py: a `sarl_v2_runs.sh` variant against the grid's SARL runs of the same seeds."""
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+_spec = importlib.util.spec_from_file_location("sarl_v2_vs_grid", Path(__file__).parents[1] / "scripts" / "sarl_v2_vs_grid.py")
+vs = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(vs)
+
+
+def _run(d: Path, rates, train, checkpoint="abc"):
+    d.mkdir(parents=True)
+    evals = [{"episode": 25 * (i + 1), "success_rate": r} for i, r in enumerate(rates)]
+    (d / "summary.json").write_text(json.dumps({"evals": evals, "vla_checkpoint": checkpoint}))
+    (d / "episodes.csv").write_text("episode,success\n" + "".join(f"{i + 1},{s}\n" for i, s in enumerate(train)))
+
+
+def test_same_seeds_all_seeds_and_training_successes(tmp_path):
+    var, grid = tmp_path / "var", tmp_path / "grid"
+    _run(var / "T" / "seed1", [0.5, 1.0], [True, True, False])
+    _run(grid / "T" / "sarl" / "seed0", [0.0, 0.2], [False, False, False])
+    _run(grid / "T" / "sarl" / "seed1", [0.1, 0.6], [False, True, False])
+    md = vs.main(var, grid)
+    got = json.loads((var / "vs_grid.json").read_text())["tasks"]["T"]
+    assert got["seeds"] == [1]
+    assert got["variant"]["mean"] == {"25": 0.5, "50": 1.0} and got["variant"]["train_successes"] == 2
+    assert got["grid_same_seeds"]["per_seed_last"] == [0.6] and got["grid_same_seeds"]["train_successes"] == 1
+    assert got["grid_all_seeds"]["mean"]["50"] == pytest.approx(0.4)
+    assert "| T | 1 | 50 / 100% (100) | 10 / 60% (60) | 5 / 40% (20, 60) | 2 / 1 of 3 |" in md
+    assert (var / "vs_grid.md").read_text() == md
+
+
+def test_refuses_a_seed_the_grid_lacks_and_mixed_checkpoints(tmp_path):
+    var, grid = tmp_path / "var", tmp_path / "grid"
+    _run(var / "T" / "seed2", [0.5], [True])
+    _run(grid / "T" / "sarl" / "seed0", [0.5], [True])
+    with pytest.raises(SystemExit, match="no run for"):
+        vs.main(var, grid)
+    _run(grid / "T" / "sarl" / "seed2", [0.5], [True], checkpoint="other")
+    with pytest.raises(SystemExit, match="different VLA checkpoints"):
+        vs.main(var, grid)

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sarl_torchrl.recipes.compare import run_dir
+
 
 def run(d: Path) -> dict:
     s = json.loads((d / "summary.json").read_text())
@@ -47,13 +49,13 @@ def main(variant: Path, grid: Path) -> str:
         if not seeds:
             continue
         mine = [run(task_dir / f"seed{s}") for s in seeds]
-        theirs_dirs = [grid / task_dir.name / "sarl" / f"seed{s}" for s in seeds]
-        missing = [str(d) for d in theirs_dirs if not (d / "summary.json").exists()]
+        grid_runs = {int(p.parent.name.removeprefix("seed")): run(p.parent)
+                     for p in sorted(run_dir(grid, task_dir.name, "sarl", 0).parent.glob("seed*/summary.json"))}
+        missing = [str(run_dir(grid, task_dir.name, "sarl", s)) for s in seeds if s not in grid_runs]
         if missing:
             raise SystemExit(f"the grid has no run for {missing}")
-        theirs = [run(d) for d in theirs_dirs]
-        everyone = [run(d.parent) for d in sorted((grid / task_dir.name / "sarl").glob("seed*/summary.json"))]
-        if len({r["vla"] for r in mine + theirs + everyone}) > 1:
+        theirs, everyone = [grid_runs[s] for s in seeds], list(grid_runs.values())
+        if len({r["vla"] for r in mine + everyone}) > 1:
             raise SystemExit(f"{task_dir.name}: runs of different VLA checkpoints")
         t = {"vla": mine[0]["vla"], "seeds": seeds, "variant": block(mine), "grid_same_seeds": block(theirs), "grid_all_seeds": block(everyone)}
         table[task_dir.name] = t

@@ -64,7 +64,7 @@ pretrain-vla: setup
 # Hammer seed 0: what the session's time allowed); pixels/ = one pixel-Q run, which takes 2
 # (not 20) gradient steps per transition because a pixel update costs ~0.8 s on CPU.
 SARL_RESULTS := docs/results/sarl
-SARL_TASKS := SARL-RightPlateAndBin-v3 SARL-HammerToPlateThenGrasp-v3 SARL-LeftmostCubeToLargestPlate-v2
+SARL_TASKS := SARL-RightPlateAndBin-v3 SARL-HammerToPlateThenGrasp-v3 SARL-LeftmostCubeToLargestPlate-v3
 SARL_EVAL := eval.eval_every=25 eval.num_evaluations=20 logger.wandb=false
 sarl-results: setup
 	for t in $(SARL_TASKS); do for s in 0 1 2; do \
@@ -124,7 +124,7 @@ compare-prompt-embedding-results: setup
 	rm -rf $(COMPARE)_prompt_embedding/*/*/*/checkpoint $(COMPARE)_prompt_embedding/*/*/*/logs
 # The prompt-grounded Q head on the two tasks where SARL stays below its bars (README "Comparison results").
 compare-prompt-grounded-results: setup
-	$(BIN)/sarl compare 'task=[SARL-LeftmostCubeToLargestPlate-v2,SARL-StackTower-v2]' 'methods=[sarl]' seeds=[0,1,2] jobs=2 'overrides.sarl=["outer_policy.q_head=prompt_grounded","eval.vlm_free=true"]' out=$(COMPARE)_prompt_grounded
+	$(BIN)/sarl compare 'task=[SARL-LeftmostCubeToLargestPlate-v3,SARL-StackTower-v2]' 'methods=[sarl]' seeds=[0,1,2] jobs=2 'overrides.sarl=["outer_policy.q_head=prompt_grounded","eval.vlm_free=true"]' out=$(COMPARE)_prompt_grounded
 	rm -rf $(COMPARE)_prompt_grounded/*/*/*/checkpoint $(COMPARE)_prompt_grounded/*/*/*/logs
 compare-sparse-results: setup
 	$(BIN)/sarl compare task=all 'methods=[sarl]' seeds=[0,1,2] jobs=2 'common=["train.num_episodes=100","env.reward_mode=sparse","eval.eval_every=25","eval.num_evaluations=20"]' 'overrides.sarl=["eval.vlm_free=true"]' out=$(COMPARE)_sparse

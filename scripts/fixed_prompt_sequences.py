@@ -8,7 +8,7 @@ from sarl_torchrl.transforms.vla import VLATransform
 from sarl_torchrl.vla.flow import FlowVLA
 from sarl_torchrl.recipes.loop import EVAL_SEED_BASE
 torch.set_num_threads(1)
-task = "SARL-LeftmostCubeToLargestPlate-v2"
+task = "SARL-LeftmostCubeToLargestPlate-v3"
 base = ManiSkillEnv(task)
 env = TransformedEnv(base, Compose(VLATransform(FlowVLA.load(noise_temperature=0.0), high_level_step=70, policy_chunk_size=5)))
 seqs = {"left": ["pick up the left cube", "place it on the large plate"],

@@ -13,7 +13,7 @@ from sarl_torchrl.recipes.loop import EVAL_SEED_BASE
 torch.set_num_threads(1)
 N = int(sys.argv[1]) if len(sys.argv) > 1 else 50
 PLACE = sys.argv[2] if len(sys.argv) > 2 else "place it on the large plate"
-base = ManiSkillEnv("SARL-LeftmostCubeToLargestPlate-v2")
+base = ManiSkillEnv("SARL-LeftmostCubeToLargestPlate-v3")
 env = TransformedEnv(base, Compose(VLATransform(FlowVLA.load(noise_temperature=0.0), high_level_step=70, policy_chunk_size=5)))
 u = base.unwrapped
 fails = []

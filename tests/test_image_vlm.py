@@ -12,7 +12,7 @@ from sarl_torchrl.vlm.base import Scene, Turn
 from sarl_torchrl.vlm.image import Camera, ImageVLM
 from sarl_torchrl.vlm.scripted import SceneVLM
 
-TASKS = ("SARL-RightPlateAndBin-v3", "SARL-HammerToPlateThenGrasp-v3", "SARL-LeftmostCubeToLargestPlate-v2",
+TASKS = ("SARL-RightPlateAndBin-v3", "SARL-HammerToPlateThenGrasp-v3", "SARL-LeftmostCubeToLargestPlate-v3",
          "SARL-PlaceCubeOnPlate-v2")
 
 
@@ -100,7 +100,7 @@ def test_two_white_plates_are_ordered_left_to_right(renders):
 def test_sizes_tell_the_largest_plate(renders):
     vlm = ImageVLM(noise=0.0)
     checked = 0
-    for image, objects, _, _ in renders["SARL-LeftmostCubeToLargestPlate-v2"][:2]:
+    for image, objects, _, _ in renders["SARL-LeftmostCubeToLargestPlate-v3"][:2]:
         plates = [d for d in vlm.perceive(image).detections if d.shape == "plate"]
         rows = [r for r in objects if O.SHAPES[int(r[O.SHAPE])] == "plate"]
         largest = max(rows, key=lambda r: float(r[O.HALF][0]))

@@ -69,7 +69,7 @@ def test_spatial_referents():
             assert u.pos("right_plate")[0, 1] > u.pos("left_plate")[0, 1]  # image right is +y
     finally:
         u.close()
-    u = _make("SARL-LeftmostCubeToLargestPlate-v2")
+    u = _make("SARL-LeftmostCubeToLargestPlate-v3")
     try:
         seen = set()
         for seed in range(8):
@@ -230,7 +230,7 @@ def test_a_cube_resting_on_a_cube_in_the_bin_is_in_the_bin():
 
 
 @pytest.mark.parametrize("task, objects", [("SARL-PlaceCubeOnPlate-v2", ["red_cube"]),
-                                           ("SARL-LeftmostCubeToLargestPlate-v2", None)])
+                                           ("SARL-LeftmostCubeToLargestPlate-v3", None)])
 def test_evaluate_asks_the_robot_once_per_object_and_step(task, objects):
     """The stages ask "grasped" and "released" of the same cube; evaluate() computes each once per step,
     afresh at every step, with the robot's own answer (Leftmost, one env: only the target cube)."""

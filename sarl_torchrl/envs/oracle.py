@@ -44,7 +44,7 @@ ORACLE_PLANS: dict[str, PlanFn] = {
     "SARL-HammerToPlateThenGrasp-v3": lambda u: _pick_place(u, "hammer", "white_plate")
     + [S.Pick(_ix(u, "purple_ball"), lift=0.08)],
     "SARL-RightPlateAndBin-v3": lambda u: _pick_place(u, "red_cube", "right_plate") + _pick_place(u, "blue_cube", "bin"),
-    "SARL-LeftmostCubeToLargestPlate-v2": _leftmost_plan,
+    "SARL-LeftmostCubeToLargestPlate-v3": _leftmost_plan,
     "SARL-StackTower-v2": lambda u: _pick_place(u, "green_cube", "red_cube") + _pick_place(u, "blue_cube", "green_cube"),
     "SARL-BothCubesInBin-v2": lambda u: _pick_place(u, "red_cube", "bin") + _pick_place(u, "yellow_cube", "bin"),
 }
@@ -206,7 +206,7 @@ PROMPT_ORACLES: dict[str, Callable[[object], list]] = {
     "SARL-RightPlateAndBin-v3": lambda u: pick_and_place("red_cube", "pick up the red cube", "place it on the right plate",
                                                          "red_cube_on_right_plate")
     + pick_and_place("blue_cube", "pick up the blue cube", "put it in the bin", "blue_cube_in_bin"),
-    "SARL-LeftmostCubeToLargestPlate-v2": _leftmost_prompts,
+    "SARL-LeftmostCubeToLargestPlate-v3": _leftmost_prompts,
     "SARL-StackTower-v2": lambda u: pick_and_place("green_cube", "pick up the green cube", "place it on the red cube", "green_on_red")
     + pick_and_place("blue_cube", "pick up the blue cube", "place it on the green cube", "blue_on_green"),
     "SARL-BothCubesInBin-v2": lambda u: pick_and_place("red_cube", "pick up the red cube", "put it in the bin", "red_cube_in_bin")

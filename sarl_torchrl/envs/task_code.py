@@ -21,13 +21,6 @@ EQUIVALENT_TASK_CODE: dict[str, list[tuple[str, str]]] = {
         ("8634aa2", "79ca255cd252503299c76dadc0b07aeba928aa2fe9899ee3bce8fa9a81b4d77d"),
         ("0c201da", "4f8f61ff0588f1b6b384e3552d0f17185c076dccd2042e3744324e326b7014d2"),
     ],
-    "SARL-LeftmostCubeToLargestPlate-v2": [
-        ("4924814", "f98103bba8c04f8b6e1ee26280979261ce490a608bfeae7e4e6b3b7f79e36a36"),
-        ("2e3edd7", "5eec5ceb566f2ede3c254108fbf29f4551b35c66bf309740d700a37993eda7bc"),
-        ("ea012d6", "90ca9141fba343afbb119f3d5e6c330298cc169b7423147426b170c34477664f"),
-        ("8634aa2", "a8d0667be13477f6439859d69a9c827e04773ec411e83e194e69223b9181c20e"),
-        ("0c201da", "576645a543021f5420d2ee8f95dcf721f47e0729a3dd3508b0da9a17566f5b7c"),
-    ],
     "SARL-StackTower-v2": [
         ("4924814", "285775efbb72fcf44570a7d533a9906ed00d9e32c15bb6958b4610a78dd28064"),
         ("2e3edd7", "c27952d8573d0602db69613b050a30680de98ee134cbb66d4dbc76cca628bfc9"),

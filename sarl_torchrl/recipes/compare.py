@@ -49,7 +49,7 @@ TASK_KIND = {
     "SARL-PlaceCubeOnPlate-v2": "single-stage",
     "SARL-HammerToPlateThenGrasp-v3": "multi-stage (unknown noun)",
     "SARL-RightPlateAndBin-v3": "multi-stage",
-    "SARL-LeftmostCubeToLargestPlate-v2": "referring expression",
+    "SARL-LeftmostCubeToLargestPlate-v3": "referring expression",
     "SARL-StackTower-v2": "multi-stage",
     "SARL-BothCubesInBin-v2": "multi-stage",
 }

@@ -20,7 +20,7 @@ TASKS: dict[str, type[SARLBenchEnv]] = {
     "SARL-PlaceCubeOnPlate-v2": PlaceCubeOnPlateEnv,
     "SARL-HammerToPlateThenGrasp-v3": HammerToPlateThenGraspEnv,
     "SARL-RightPlateAndBin-v3": RightPlateAndBinEnv,
-    "SARL-LeftmostCubeToLargestPlate-v2": LeftmostCubeToLargestPlateEnv,
+    "SARL-LeftmostCubeToLargestPlate-v3": LeftmostCubeToLargestPlateEnv,
     "SARL-StackTower-v2": StackTowerEnv,
     "SARL-BothCubesInBin-v2": BothCubesInBinEnv,
 }

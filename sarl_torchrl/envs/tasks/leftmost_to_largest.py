@@ -8,7 +8,7 @@ CUBES = ("red_cube", "green_cube", "blue_cube")
 PLATES = ("small_plate", "medium_plate", "large_plate")
 
 
-@register_env("SARL-LeftmostCubeToLargestPlate-v2", max_episode_steps=280)
+@register_env("SARL-LeftmostCubeToLargestPlate-v3", max_episode_steps=420)
 class LeftmostCubeToLargestPlateEnv(SARLBenchEnv):
     """
     **Task Description:**
@@ -27,8 +27,10 @@ class LeftmostCubeToLargestPlateEnv(SARLBenchEnv):
 
     **Stages:** ``target_cube_grasped``, ``target_cube_on_largest_plate``.
 
-    **Horizon:** 280 base steps = 4 decisions of 70: the prompt oracle's two and room
-    for one retried pick-and-place (v1: 140, exactly the oracle's two, so one miss ended the episode).
+    **Horizon:** 420 base steps = 6 decisions of 70: one pick-and-place per cube, so a policy that
+    took the wrong colour twice can still try the third (v2: 280, the oracle's two and one retry,
+    where 22 of SARL's 25 failed evaluation episodes at 100 episodes were two full pick-and-places;
+    v1: 140, exactly the oracle's two).
     """
 
     OBJECTS = (

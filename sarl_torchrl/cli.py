@@ -70,7 +70,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sarl {command}: {err}", file=sys.stderr)
         return 2
     print(json.dumps({k: summary.get(k) for k in ("command", "task", "method", "seed", "final_success_rate")}))
-    print(f"wrote {cfg.out}/summary.json")
+    if not summary.get("dry_run"):  # a dry run lists runs and writes nothing
+        print(f"wrote {cfg.out}/summary.json")
     return 0
 
 

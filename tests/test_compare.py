@@ -135,6 +135,15 @@ def test_no_run_starts_after_start_until_min_and_the_rest_are_reported(tmp_path,
     assert not C.run_dir(tmp_path, TASK, "zero_shot", 0).exists()  # nothing was launched, nothing to resume
 
 
+def test_a_dry_run_lists_the_runs_and_writes_nothing(tmp_path, capsys):
+    args = ["compare", f"task={TASK}", "methods=[zero_shot,sarl]", "seeds=[0,1]", "dry_run=true", f"out={tmp_path}"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert sum(line.startswith("sarl_torchrl.cli train") for line in out.splitlines()) == 4
+    assert f"out={C.run_dir(tmp_path, TASK, 'sarl', 1)}" in out
+    assert "wrote" not in out and list(tmp_path.iterdir()) == []
+
+
 def test_the_prompt_oracle_ceiling_is_drawn_only_for_the_runs_vla_checkpoint(tmp_path):
     out, oracle = tmp_path / "grid", tmp_path / "oracle"
     for seed, rate in ((0, 0.8), (1, 0.9)):

@@ -416,7 +416,7 @@ def run(cfg: DictConfig) -> dict:
     failures = [] if bool(cfg.aggregate_only) else run_grid(cfg, out, tasks)
     if bool(cfg.dry_run):
         return {"command": "compare", "task": task_arg, "method": "compare", "seed": list(cfg.seeds), "episodes": 0,
-                "evals": [], "final_success_rate": None}
+                "evals": [], "final_success_rate": None, "dry_run": True}
     found = collect(out, tasks, list(cfg.methods), [int(s) for s in cfg.seeds])
     checkpoints = [int(c) for c in cfg.table_episodes]
     rows = table_rows(found, checkpoints)

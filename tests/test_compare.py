@@ -110,6 +110,8 @@ def test_runs_outside_the_asked_grid_are_reported_not_dropped_silently(grid, cap
     s = json.loads((grid / "summary.json").read_text())
     assert s["left_out"] == [f"{TASK}/dsrl/seed0", f"{TASK}/icl_vlm/seed0"]
     assert "2 finished run(s)" in capsys.readouterr().err
+    made_by = (grid / "compare.md").read_text().splitlines()[-1]  # no other grid's make target for these runs
+    assert made_by.startswith("Table rebuilt from the runs on disk") and "make compare-results" not in made_by
 
 
 def test_compare_runs_the_missing_runs_then_aggregates(tmp_path):

@@ -437,7 +437,8 @@ def run(cfg: DictConfig) -> dict:
         settings += (" Task sources: " + "; ".join(f"`{t}` {len(v)} versions ({', '.join(v)})" for t, v in versions.items())
                      + ", each set listed in `sarl_torchrl/envs/task_code.py` as giving identical episodes"
                      " (`docs/results/task_code_equivalence/`).")
-    made_by = "Table rebuilt from the runs on disk by (the runs: `make compare-results`)" if bool(cfg.aggregate_only) else "Made by"
+    made_by = ("Table rebuilt from the runs on disk (the same command without `aggregate_only=true` makes them) by"
+               if bool(cfg.aggregate_only) else "Made by")
     write_table(out / "compare.md", rows, checkpoints, marg, shlex.join(["sarl", *argv]), settings, made_by, ceiling)
     final = {f"{r['task']}/{r['method']}": (float(np.mean(r[f'ep{checkpoints[-1]}'])) if r[f"ep{checkpoints[-1]}"] else None)
              for r in rows}

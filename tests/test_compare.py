@@ -54,11 +54,15 @@ def test_table_margin_and_figures(grid, tmp_path):
     by = {r["method"]: r for r in rows}
     assert by["sarl"]["ep100"] == [0.8, 0.9] and by["dsrl"]["ep100"] == [0.1]
     assert by["icl_vlm"]["ep50"] == [0.3] and by["icl_vlm"]["learns"] is False  # flat: one evaluation
-    m = C.margins(rows, 100)[TASK]
+    m = C.margins(rows, 100, seeds=2)[TASK]
     assert m["best_other"] == "icl_vlm" and m["margin"] == pytest.approx(0.85 - 0.3) and m["complete"] is False
+    # the grid asked for 2 seeds: DSRL and ICL-VLM have one each, Residual RL none
+    assert m["missing"] == ["DSRL 1 of 2 seeds", "Residual RL 0 of 2 seeds", "ICL-VLM 1 of 2 seeds"]
+    assert C.margins(rows, 100, seeds=1)[TASK]["missing"] == ["Residual RL 0 of 1 seed"]
     C.write_table(tmp_path / "t.md", rows, [50, 100], {TASK: m}, "sarl compare")
     text = (tmp_path / "t.md").read_text()
     assert "85% (80, 90)" in text and "+55" in text
+    assert "(not all run yet: DSRL 1 of 2 seeds; Residual RL 0 of 2 seeds; ICL-VLM 1 of 2 seeds)" in text
     C.plot(tmp_path / "c.png", found, ["sarl", "dsrl", "icl_vlm"], "episode", 100)
     C.plot(tmp_path / "s.png", found, ["sarl", "dsrl", "icl_vlm"], "env_steps", 100)
     assert (tmp_path / "c.png").stat().st_size > 0 and (tmp_path / "s.png").stat().st_size > 0

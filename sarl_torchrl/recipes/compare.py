@@ -296,8 +296,12 @@ def table_rows(found: dict, checkpoints: list[int]) -> list[dict]:
     return rows
 
 
-def margins(rows: list[dict], final: int) -> dict:
-    """Per task: SARL's mean success at ``final`` minus the best other learner/ICL-VLM's."""
+def margins(rows: list[dict], final: int, seeds: int | None = None) -> dict:
+    """Per task: SARL's mean success at ``final`` minus the best other learner/ICL-VLM's.
+
+    ``missing`` names each baseline with fewer than ``seeds`` runs at ``final`` (the grid asks for
+    ``seeds``): a margin over one seed of a baseline is not the grid's margin yet.
+    """
     out = {}
     by_task: dict = {}
     for r in rows:
@@ -308,8 +312,11 @@ def margins(rows: list[dict], final: int) -> dict:
         if not sarl or not others:
             continue
         best = max(others, key=lambda m: np.mean(others[m]))
+        want = seeds or 1
+        missing = [f"{LABELS[m]} {len(others.get(m, []))} of {want} seed{'s' * (want != 1)}" for m in ("dsrl", "residual", "icl_vlm")
+                   if len(others.get(m, [])) < want]
         out[task] = {"sarl": float(np.mean(sarl)), "best_other": best, "best_other_success": float(np.mean(others[best])),
-                     "margin": float(np.mean(sarl) - np.mean(others[best])), "complete": len(others) == 3}
+                     "margin": float(np.mean(sarl) - np.mean(others[best])), "complete": not missing, "missing": missing}
     return out
 
 
@@ -341,7 +348,7 @@ def write_table(path: Path, rows: list[dict], checkpoints: list[int], marg: dict
         lines += ["| task | SARL at the last episode | best of DSRL / Residual / ICL-VLM | margin (points) |", "|---|---|---|---|"]
         for task, m in marg.items():
             lines.append(f"| `{task}` | {100 * m['sarl']:.0f}% | {LABELS[m['best_other']]} {100 * m['best_other_success']:.0f}%"
-                         f"{'' if m['complete'] else ' (not all baselines run yet)'} | {100 * m['margin']:+.0f} |")
+                         f"{'' if m['complete'] else ' (not all run yet: ' + '; '.join(m.get('missing', [])) + ')'} | {100 * m['margin']:+.0f} |")
         lines.append("")
     if ceiling:
         sarl = {r["task"]: r[f"ep{checkpoints[-1]}"] for r in rows if r["method"] == "sarl"}
@@ -420,7 +427,7 @@ def run(cfg: DictConfig) -> dict:
     found = collect(out, tasks, list(cfg.methods), [int(s) for s in cfg.seeds])
     checkpoints = [int(c) for c in cfg.table_episodes]
     rows = table_rows(found, checkpoints)
-    marg = margins(rows, checkpoints[-1])
+    marg = margins(rows, checkpoints[-1], seeds=len(cfg.seeds))
     ceiling, ceiling_skipped = ceilings(cfg.get("ceiling"), found)
     for task, why in ceiling_skipped.items():
         print(f"sarl compare: no prompt-oracle ceiling for {task}: {why}", file=sys.stderr)

@@ -313,8 +313,8 @@ def margins(rows: list[dict], final: int, seeds: int | None = None) -> dict:
             continue
         best = max(others, key=lambda m: np.mean(others[m]))
         want = seeds or 1
-        missing = [f"{LABELS[m]} {len(others.get(m, []))} of {want} seed{'s' * (want != 1)}" for m in ("dsrl", "residual", "icl_vlm")
-                   if len(others.get(m, [])) < want]
+        have = {m: len(others.get(m, [])) for m in ("dsrl", "residual", "icl_vlm")}
+        missing = [f"{LABELS[m]} {n} of {want} seed{'s' * (want != 1)}" for m, n in have.items() if n < want]
         out[task] = {"sarl": float(np.mean(sarl)), "best_other": best, "best_other_success": float(np.mean(others[best])),
                      "margin": float(np.mean(sarl) - np.mean(others[best])), "complete": not missing, "missing": missing}
     return out
@@ -348,7 +348,7 @@ def write_table(path: Path, rows: list[dict], checkpoints: list[int], marg: dict
         lines += ["| task | SARL at the last episode | best of DSRL / Residual / ICL-VLM | margin (points) |", "|---|---|---|---|"]
         for task, m in marg.items():
             lines.append(f"| `{task}` | {100 * m['sarl']:.0f}% | {LABELS[m['best_other']]} {100 * m['best_other_success']:.0f}%"
-                         f"{'' if m['complete'] else ' (not all run yet: ' + '; '.join(m.get('missing', [])) + ')'} | {100 * m['margin']:+.0f} |")
+                         f"{' (not all run yet: ' + '; '.join(m['missing']) + ')' if m['missing'] else ''} | {100 * m['margin']:+.0f} |")
         lines.append("")
     if ceiling:
         sarl = {r["task"]: r[f"ep{checkpoints[-1]}"] for r in rows if r["method"] == "sarl"}

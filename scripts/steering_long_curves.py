@@ -29,18 +29,23 @@ def read_run(run: Path) -> dict:
         summary = json.loads((run / "summary.json").read_text())
         out["evaluations"] = {e["episode"]: e["success_rate"] for e in summary["evals"]}
         out["grad_steps"], out["wall_time_s"] = summary["grad_steps"], summary["wall_time_s"]
+        out["_checkpoint"] = summary.get("vla_checkpoint")
     out["_success"] = success
     return out
 
 
 def main(long_dir: str, zero_shot_dir: str) -> None:
     long_dir = Path(long_dir)
-    zs = [json.loads(p.read_text())["final_success_rate"] for p in sorted(Path(zero_shot_dir).glob("seed*/summary.json"))]
-    if not zs:
+    zero_shot = [json.loads(p.read_text()) for p in sorted(Path(zero_shot_dir).glob("seed*/summary.json"))]
+    if not zero_shot:
         raise SystemExit(f"no zero-shot runs (seed*/summary.json) under {zero_shot_dir}")
+    zs = [z["final_success_rate"] for z in zero_shot]
     runs = [read_run(p) for p in sorted(long_dir.glob("*/seed*")) if (p / "episodes.csv").exists()]
     if not runs:
         raise SystemExit(f"no runs (METHOD/seedS/episodes.csv) under {long_dir}")
+    made = {z.get("vla_checkpoint") for z in zero_shot} | {r.pop("_checkpoint") for r in runs if r["finished"]}
+    if len(made) > 1:
+        raise SystemExit(f"the runs and zero-shot were made with different VLA checkpoints: {sorted(map(str, made))}")
 
     import matplotlib
 

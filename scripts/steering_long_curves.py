@@ -63,7 +63,8 @@ def main(long_dir: str, zero_shot_dir: str) -> None:
     ax.set_xlabel("training episodes")
     ax.set_ylabel("success rate")
     ax.set_ylim(-0.02, 1.02)
-    ax.set_title("SARL-PlaceCubeOnPlate-v2: action-level steering, 1,000 episodes (train.multi_grad_step=20)", fontsize=8)
+    longest = max(r["episodes"] for r in runs if r["finished"]) if any(r["finished"] for r in runs) else 0
+    ax.set_title(f"SARL-PlaceCubeOnPlate-v2: action-level steering, up to {longest:,} episodes (train.multi_grad_step=20)", fontsize=8)
     ax.legend(fontsize=6, loc="upper left")
     fig.tight_layout()
     fig.savefig(long_dir / "curves.png", dpi=120)

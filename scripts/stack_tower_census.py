@@ -11,21 +11,13 @@ flags: a deviation is what was sent, and a deviation after a failed VLA step can
 
 from __future__ import annotations
 
-import csv
 import json
 import sys
 from collections import Counter
 from pathlib import Path
 
-ORACLE = ["pick up the green cube", "place it on the red cube", "pick up the blue cube", "place it on the green cube"]
-
-
-def last_evaluation(run: Path) -> list[dict]:
-    rows = [r for r in csv.DictReader(open(run / "evals.csv")) if r.get("pass", "primary") == "primary"]
-    if not rows:
-        raise SystemExit(f"{run}: no primary evaluation rows")
-    last = max(int(float(r["after_episode"])) for r in rows)
-    return [r for r in rows if int(float(r["after_episode"])) == last]
+sys.path.insert(0, str(Path(__file__).parent))
+from stack_tower_grid_failures import ORACLE, last_evaluation  # noqa: E402  (the oracle's prompts and the last-eval reader, once)
 
 
 def census(runs: list[Path]) -> dict:

@@ -31,13 +31,22 @@ def failure_patterns(prompts: list[str]) -> dict[str, bool]:
     }
 
 
+def last_evaluation(run: Path) -> list[dict]:
+    """The primary pass of a run's last evaluation (``evals.csv``)."""
+    with open(run / "evals.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r.get("pass", "primary") == "primary"]
+    if not rows:
+        raise SystemExit(f"{run}: no primary evaluation rows")
+    last = max(int(float(r["after_episode"])) for r in rows)
+    return [r for r in rows if int(float(r["after_episode"])) == last]
+
+
 def run_counts(run: Path) -> dict:
     with open(run / "episodes.csv") as f:
         episodes = list(csv.DictReader(f))[-25:]
-    with open(run / "evals.csv") as f:
-        evals = [r for r in csv.DictReader(f) if r["pass"] == "primary"]
-    last = max(int(r["after_episode"]) for r in evals)
-    failed = [r["prompts"].split(" | ") for r in evals if int(r["after_episode"]) == last and r["success"] != "True"]
+    evals = last_evaluation(run)
+    last = int(float(evals[0]["after_episode"]))
+    failed = [r["prompts"].split(" | ") for r in evals if r["success"] != "True"]
     counts = Counter({"failed": len(failed)})
     for prompts in failed:
         counts.update(failure_patterns(prompts))  # True counts 1

@@ -12,8 +12,9 @@ def step_td(i: int) -> TensorDict:
     return TensorDict({
         "observation": {"state": torch.full((8,), float(i)), "objects": torch.zeros(2, 12)},
         "action": torch.tensor(i % 4), "action_mask": torch.tensor([True, True, False, True]), "prompt": "ignored",
+        "step_count": torch.tensor([i]),
         "next": {"observation": {"state": torch.full((8,), i + 1.0), "objects": torch.zeros(2, 12)},
-                 "reward": torch.tensor([float(i)]), "done": torch.tensor([False]), "terminated": torch.tensor([False]),
+                 "step_count": torch.tensor([i + 1]), "reward": torch.tensor([float(i)]), "done": torch.tensor([False]), "terminated": torch.tensor([False]),
                  "truncated": torch.tensor([False]), "action_mask": torch.tensor([False, True, True, False]),
                  "episode_reward": torch.tensor([1.0]), "prompt": f"prompt {i}"}}, [])
 
@@ -23,6 +24,7 @@ def test_transition_keeps_the_next_candidate_mask_and_drops_logs():
     assert t["next", "action_mask"].tolist() == [False, True, True, False]
     assert t["collected_by"].item() == 1 and "prompt" not in t.keys() and ("next", "episode_reward") not in t.keys(True)
     assert t["next", "prompt"] == "prompt 3"  # the text the VLA was sent
+    assert t["step_count"].item() == 3 and t["next", "step_count"].item() == 4  # a time-aware Q-function reads both
     with pytest.raises(KeyError, match="SemanticActionSpace"):
         transition(step_td(0).exclude(("next", "action_mask")), "policy")
     with pytest.raises(ValueError):

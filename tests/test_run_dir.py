@@ -50,6 +50,15 @@ def test_resume_with_a_changed_key_is_refused_with_a_diff(finished, tmp_path, ca
     assert main(["train", *TINY, "video.enabled=true", "resume=true", f"out={d}"]) == 0
 
 
+def test_a_manifest_from_before_an_added_key_reads_as_its_old_behaviour(finished):
+    m = json.loads((finished / "run.json").read_text())
+    old = json.loads(json.dumps(m))
+    del old["config"]["outer_policy"]["time_aware"]  # made before outer_policy.time_aware existed
+    assert manifest_diff(old, m) == []
+    m["config"]["outer_policy"]["time_aware"] = True
+    assert manifest_diff(old, m) == ["  outer_policy.time_aware: run has false, now true"]
+
+
 def test_resume_with_another_vla_checkpoint_is_refused(tmp_path):
     from sarl_torchrl.vla.flow import DEFAULT_CHECKPOINT
 

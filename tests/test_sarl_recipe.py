@@ -8,7 +8,11 @@ import json
 
 import pytest
 
-from sarl_torchrl.cli import main
+import torch
+
+from sarl_torchrl.cli import load_config, main
+from sarl_torchrl.recipes.sarl import SARLRun
+from sarl_torchrl.utils.run_dir import load_state
 
 TINY = ["vla=skill", "task=SARL-PlaceCubeOnPlate-v2", "train.learning_starts=2", "train.multi_grad_step=2",
         "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=8", "logger.wandb=false", "threads=1"]
@@ -35,6 +39,28 @@ def test_recipe_runs_a_few_episodes_and_writes_its_outputs(tmp_path):
     assert s["gamma"] == pytest.approx(1 - 1 / s["decision_horizon"]) and s["decision_horizon"] == -(-s["horizon"] // s["high_level_step"])
     for f in ("curve.png", "video.mp4", "evals.csv", "checkpoint/state.pt"):
         assert (tmp_path / f).exists(), f
+
+
+def test_a_time_aware_run_stores_the_decision_count_and_ends_backups_at_the_cut(tmp_path):
+    rc = main(["train", *TINY, "outer_policy.time_aware=true", "train.num_episodes=3", "eval.eval_every=3",
+               "eval.num_evaluations=1", "video.enabled=false", f"out={tmp_path}"])
+    assert rc == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["config"]["outer_policy"]["time_aware"] is True
+    stored = load_state(tmp_path / "checkpoint" / "state.pt")["buffer"]["state"]["_storage"]
+    n, rows = stored["_len"], stored["_storage"]
+    t, t_next = rows["step_count"][:n, 0], rows["next.step_count"][:n, 0]
+    assert torch.equal(t_next, t + 1)
+    starts = (t == 0).nonzero().flatten().tolist()
+    assert len(starts) == 3 and starts[0] == 0  # one episode each, counted from 0
+    done = rows["next.done"][:n, 0]
+    assert done.sum().item() == 3 and torch.equal(done.nonzero().flatten() + 1, torch.tensor([*starts[1:], n]))
+    cut = rows["next.truncated"][:n, 0]
+    assert torch.equal(t_next[cut], torch.full_like(t_next[cut], s["decision_horizon"]))
+    for aware, cut_key in ((True, "done"), (False, "terminated")):  # the loss's backup ends at the cut only when time-aware
+        run = SARLRun(load_config("train", [*TINY, f"outer_policy.time_aware={str(aware).lower()}", f"out={tmp_path / str(aware)}"]))
+        assert run.loss.tensor_keys.terminated == cut_key and ("step_count" in run.loss.encoder.in_keys) is aware
+        run.env.close()
 
 
 def test_demos_seed_the_buffer_and_the_cache(tmp_path):

@@ -37,6 +37,20 @@ def batch(action, reward, terminated, next_mask, b=1):
                  "action_mask": torch.tensor(next_mask)}}, [b])
 
 
+def test_a_time_aware_loss_ends_the_backup_at_the_horizon_cut():
+    # Transition 0 is cut by the horizon (done, not terminated), 1 is mid-episode.
+    td = batch([0, 1], [0.5, 0.25], [False, False], [[True, True, False], [True, True, False]], b=2)
+    td["next", "done"] = torch.tensor([[True], [False]])
+    paper, aware = linear_loss(gamma=0.5), linear_loss(gamma=0.5)
+    aware.set_keys(terminated="done")
+    for loss in (paper, aware):
+        set_biases(loss, online=[[1.0, 1.0, 0.0], [1.0, 1.0, 0.0]], target=[[2.0, 2.0, 0.0], [2.0, 2.0, 0.0]])
+    y_paper, _ = paper.target(td)
+    y_aware, _ = aware.target(td)
+    assert y_paper.tolist() == pytest.approx([0.5 + 0.5 * 2.0, 0.25 + 0.5 * 2.0])  # the paper's: bootstraps through the cut
+    assert y_aware.tolist() == pytest.approx([0.5, 0.25 + 0.5 * 2.0])             # the cut is terminal
+
+
 def test_target_equals_a_hand_computation():
     loss = linear_loss(T=1.0, gamma=0.5, reduction="min")
     set_biases(loss, online=[[1.0, 2.0, 3.0], [3.0, 2.0, 5.0]], target=[[0.0, 1.0, 2.0], [1.0, 1.0, 1.0]])

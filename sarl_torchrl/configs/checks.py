@@ -102,6 +102,7 @@ RULES: tuple[Rule, ...] = (
     Rule("outer_policy.obs", "state or pixels", _one_of("state", "pixels"), "rgb", TRAIN),
     Rule("outer_policy.q_head", "one_hot, prompt_embedding or prompt_grounded",
          _one_of("one_hot", "prompt_embedding", "prompt_grounded"), "bag_of_words", TRAIN),
+    Rule("outer_policy.time_aware", "true or false", _bool, "yes", TRAIN),
     Rule("outer_policy.state_features", "geometry, relational or raw", _one_of("geometry", "relational", "raw"), "all", TRAIN),
     Rule("outer_policy.noise_mode", "repeated or full", _one_of("repeated", "full"), "half", TRAIN),
     Rule("outer_policy.action_magnitude", "a number > 0", _pos_float, "0", TRAIN),

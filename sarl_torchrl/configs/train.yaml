@@ -31,6 +31,8 @@ outer_policy:
   q_head: one_hot           # sarl: one_hot (the paper's: one Q output per cache slot) | prompt_embedding (Q(s, e(l)) over the
                             # prompt's frozen MiniLM embedding: what is learned carries to paraphrases and late prompts)
                             # | prompt_grounded (+ a term over the objects the prompt names, shared by every prompt)
+  time_aware: false         # sarl: the Q-function also reads the share of decisions left and the horizon cut ends
+                            # its backup (beyond the paper, whose Q reads no time and bootstraps through the cut)
   image_resolution: [64, 64]
   camera_names: [global]
 sac:

@@ -6,7 +6,8 @@ decision, reduced to tensors: the observation (proprio, object rows and, for pix
 64x64 image), ``"action"`` (the cache slot), ``"action_mask"`` (the candidates it was chosen
 from) and under ``"next"`` the next observation, ``"reward"`` (summed over the decision's base
 steps), ``"done"``/``"terminated"``/``"truncated"`` and the next ``"action_mask"``. Plus
-``"collected_by"`` (0 random, 1 policy, 2 demo) for bookkeeping, and ``("next", "prompt")``, the
+``"collected_by"`` (0 random, 1 policy, 2 demo) for bookkeeping, ``"step_count"`` at s and s'
+(decisions taken, TorchRL's ``StepCounter``: a time-aware Q-function reads it), and ``("next", "prompt")``, the
 prompt *text* the VLA was sent (so a buffer is readable without the cache it was filled under; in
 memory storage only: TorchRL's memory-mapped storage keeps one string per key, not one per row).
 The text stays in storage (``rb[:]``); sampled batches leave it out (:class:`TextAsideStorage`).
@@ -27,8 +28,8 @@ from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayB
 from torchrl.data.replay_buffers.samplers import RandomSampler
 
 OBS_KEYS = (("observation", "state"), ("observation", "objects"), ("observation", "image"))
-TRANSITION_KEYS = (*OBS_KEYS, "action", "action_mask", "collected_by",
-                   *[("next", k) for k in OBS_KEYS],
+TRANSITION_KEYS = (*OBS_KEYS, "step_count", "action", "action_mask", "collected_by",
+                   *[("next", k) for k in (*OBS_KEYS, "step_count")],
                    ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"), ("next", "action_mask"),
                    ("next", "prompt"))
 TEXT_KEYS = (("next", "prompt"),)

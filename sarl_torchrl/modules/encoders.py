@@ -85,3 +85,28 @@ class StateEncoder(nn.Module):
             i, j = self._pairs
             parts.append((pos[..., j, :] - pos[..., i, :]).flatten(-2))
         return self.SCALE * torch.cat(parts, -1)
+
+
+class TimeLeft(nn.Module):
+    """Any encoder's features + the share of the episode's decisions still to come, ``(H - t) / H``.
+
+    Beyond the paper (``outer_policy.time_aware``): its Q-function reads no time, so with a horizon
+    of H decisions and bootstrapping through the horizon cut, it values states as if the episode
+    never ended, and a wasted decision costs only one discount step even when too few decisions
+    are left to finish (Pardo et al., 2018, "Time Limits in Reinforcement Learning"). With the
+    time left as an input the horizon is part of the state, so the cut can end the backup.
+    ``t`` is TorchRL's ``StepCounter`` count of decisions taken (``"step_count"``, 0 at reset).
+    """
+
+    def __init__(self, encoder: nn.Module, decision_horizon: int):
+        super().__init__()
+        if int(decision_horizon) < 1:
+            raise ValueError(f"decision_horizon must be >= 1, got {decision_horizon}")
+        self.encoder, self.horizon = encoder, int(decision_horizon)
+        self.out_dim = encoder.out_dim + 1
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        *obs, step_count = inputs
+        z = self.encoder(*obs)
+        left = (self.horizon - step_count.to(z.dtype)).clamp(0, self.horizon) / self.horizon
+        return torch.cat([z, left.reshape(*z.shape[:-1], 1)], -1)

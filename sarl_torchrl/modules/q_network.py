@@ -21,11 +21,12 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from ..envs.maniskill import OBJECTS_KEY
-from .encoders import PixelEncoder, StateEncoder
+from .encoders import PixelEncoder, StateEncoder, TimeLeft
 
 FEATURES_KEY = "q_features"
 STATE_KEY = ("observation", "state")
 IMAGE_KEY = ("observation", "image")
+STEP_COUNT_KEY = "step_count"  # torchrl.envs.StepCounter's: decisions taken in the episode
 
 
 def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, layer_norm: bool = True, dropout: float = 0.0) -> nn.Sequential:
@@ -190,11 +191,14 @@ def make_semantic_q(action_dim: int, *, obs: str = "state", num_objects: int | N
                     state_dim: int = 8, layer_norm: bool = True, dropout: float = 0.0,
                     state_features: str = "geometry", q_head: str = "one_hot",
                     prompts: Callable[[], Sequence[str]] | None = None,
-                    object_names: Sequence[str] | None = None) -> tuple[TensorDictModule, TensorDictModule]:
+                    object_names: Sequence[str] | None = None,
+                    decision_horizon: int | None = None) -> tuple[TensorDictModule, TensorDictModule]:
     """(encoder, head) for ``obs="state"`` (proprio + objects) or ``obs="pixels"`` (image + proprio);
     ``q_head="one_hot"`` (the paper's: one output per slot), ``"prompt_embedding"``
     (:class:`PromptEmbeddingHead`, reading the active cache through ``prompts()``) or
-    ``"prompt_grounded"`` (:class:`PromptGroundedHead`, also given the task's ``object_names``)."""
+    ``"prompt_grounded"`` (:class:`PromptGroundedHead`, also given the task's ``object_names``).
+    ``decision_horizon`` (``outer_policy.time_aware``): the encoder also reads ``"step_count"`` and
+    appends the share of decisions left (:class:`~sarl_torchrl.modules.encoders.TimeLeft`)."""
     if obs == "state":
         if num_objects is None:
             raise ValueError("obs='state' needs num_objects")
@@ -205,6 +209,9 @@ def make_semantic_q(action_dim: int, *, obs: str = "state", num_objects: int | N
         encoder = TensorDictModule(enc, in_keys=[IMAGE_KEY, STATE_KEY], out_keys=[FEATURES_KEY])
     else:
         raise ValueError(f"obs must be 'state' or 'pixels', got {obs!r}")
+    if decision_horizon is not None:  # appended last: PromptGroundedHead reads the geometry at the front
+        enc = TimeLeft(enc, decision_horizon)
+        encoder = TensorDictModule(enc, in_keys=[*encoder.in_keys, STEP_COUNT_KEY], out_keys=[FEATURES_KEY])
     if q_head == "one_hot":
         net = mlp(enc.out_dim, hidden_dims, action_dim, layer_norm, dropout)
     elif q_head == "prompt_embedding":

@@ -13,7 +13,9 @@ Exactly DESIGN.md section 3 (paper Algorithm 2):
 - loss = mean over members and batch of ``(Q_i(s, l) - y)^2``.
 
 The next mask comes from the replay buffer, so a backup never calls the VLM. Bootstrapping is cut
-at ``terminated`` only: a horizon cut (``truncated``) still bootstraps from s'.
+at ``terminated`` only: a horizon cut (``truncated``) still bootstraps from s', as in the paper.
+A Q-function that reads the time left (``outer_policy.time_aware``) sets ``set_keys(terminated="done")``:
+the cut is then part of its state and ends the backup.
 """
 
 from __future__ import annotations

@@ -57,10 +57,14 @@ class SARLRun(OuterLoopRun):
         self.eval_faults: dict[str, dict[str, int]] = {"faults": {}, "fallbacks": {}}  # the evaluation passes' VLM faults
         # The prompts a prompt-embedding head reads: the training cache, or an evaluation pass's own copy.
         self._q_prompts = self.cache
+        time_aware = bool(op.get("time_aware", False))
         encoder, head = make_semantic_q(int(op.action_dim), **self.network_kwargs(), q_head=str(op.get("q_head", "one_hot")),
-                                        prompts=lambda: self._q_prompts, object_names=getattr(self.base, "object_names", ()))
+                                        prompts=lambda: self._q_prompts, object_names=getattr(self.base, "object_names", ()),
+                                        decision_horizon=self.decision_horizon if time_aware else None)
         self.learner = SoftQLearner(encoder, head, num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp), gamma=self.gamma,
                                     critic_reduction=str(sac.critic_reduction), tau=float(sac.tau), lr=float(sac.critic_lr))
+        if time_aware:  # the time left is in the state, so the horizon cut is terminal for the backup too
+            self.learner.loss.set_keys(terminated="done")
         self.loss, self.updater, self.optim = self.learner.loss, self.learner.updater, self.learner.optim
         self.actor = BoltzmannActor(self.loss.policy_values, float(sac.softmax_temp))
         self.random_actor = BoltzmannActor(self.loss.policy_values, float(sac.softmax_temp), uniform=True)

@@ -39,6 +39,9 @@ MANIFEST = "run.json"
 LOCK = "run.lock"
 #: Keys that change neither what a run computes nor what it reports: they may differ on resume.
 RESUME_FREE_KEYS = ("resume", "out", "video", "logger")
+# Config keys added after runs on disk were made, with the value that does what those runs did:
+# a manifest without the key reads as made with that value.
+ADDED_KEYS = {"outer_policy.time_aware": False}
 CHECKPOINT_FORMAT = 2
 
 
@@ -136,9 +139,9 @@ def _free(key: str) -> bool:
 
 def manifest_diff(saved: dict, now: dict) -> list[str]:
     """One line per key whose value differs between two manifests (resume-free keys ignored)."""
-    a = {**{f"config.{k}": v for k, v in flatten(saved.get("config", {})).items() if not _free(k)},
+    a = {**{f"config.{k}": v for k, v in {**ADDED_KEYS, **flatten(saved.get("config", {}))}.items() if not _free(k)},
          **{f"digest.{k}": v for k, v in (saved.get("digests") or {}).items()}}
-    b = {**{f"config.{k}": v for k, v in flatten(now.get("config", {})).items() if not _free(k)},
+    b = {**{f"config.{k}": v for k, v in {**ADDED_KEYS, **flatten(now.get("config", {}))}.items() if not _free(k)},
          **{f"digest.{k}": v for k, v in (now.get("digests") or {}).items()}}
     same = {"digest.task_code": _same_task_code(saved, now)}
     lines = []

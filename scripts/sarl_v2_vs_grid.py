@@ -5,8 +5,9 @@ Usage: python scripts/sarl_v2_vs_grid.py VARIANT_DIR GRID_DIR
 
 VARIANT_DIR holds TASK/seedS/ (`sarl_v2_runs.sh`), GRID_DIR TASK/sarl/seedS/ (`sarl compare`). Per task, for
 the seeds the variant has: evaluation success at each evaluation (mean, and per seed at the last), the grid's
-same seeds, the grid's full mean, and training successes over all episodes. A seed the grid lacks, or runs of
-another VLA checkpoint, stop the script rather than mix. Writes VARIANT_DIR/vs_grid.md and vs_grid.json.
+same seeds, the grid's full mean, and training successes over all episodes. The variant's seeds the grid lacks
+are shown apart (never in the same-seed comparison); a task with no seed in common, or runs of another VLA
+checkpoint, stop the script rather than mix. Writes VARIANT_DIR/vs_grid.md and vs_grid.json.
 """
 
 from __future__ import annotations
@@ -48,28 +49,32 @@ def main(variant: Path, grid: Path) -> str:
         seeds = sorted(int(p.parent.name.removeprefix("seed")) for p in task_dir.glob("seed*/summary.json"))
         if not seeds:
             continue
-        mine = [run(task_dir / f"seed{s}") for s in seeds]
         grid_runs = {int(p.parent.name.removeprefix("seed")): run(p.parent)
                      for p in sorted(run_dir(grid, task_dir.name, "sarl", 0).parent.glob("seed*/summary.json"))}
-        missing = [str(run_dir(grid, task_dir.name, "sarl", s)) for s in seeds if s not in grid_runs]
-        if missing:
-            raise SystemExit(f"the grid has no run for {missing}")
+        extra = [s for s in seeds if s not in grid_runs]
+        seeds = [s for s in seeds if s in grid_runs]
+        if not seeds:
+            raise SystemExit(f"the grid has no run for {[str(run_dir(grid, task_dir.name, 'sarl', s)) for s in extra]}")
+        mine, others = [run(task_dir / f"seed{s}") for s in seeds], [run(task_dir / f"seed{s}") for s in extra]
         theirs, everyone = [grid_runs[s] for s in seeds], list(grid_runs.values())
-        if len({r["vla"] for r in mine + everyone}) > 1:
+        if len({r["vla"] for r in mine + others + everyone}) > 1:
             raise SystemExit(f"{task_dir.name}: runs of different VLA checkpoints")
-        t = {"vla": mine[0]["vla"], "seeds": seeds, "variant": block(mine), "grid_same_seeds": block(theirs), "grid_all_seeds": block(everyone)}
+        t = {"vla": mine[0]["vla"], "seeds": seeds, "variant": block(mine), "grid_same_seeds": block(theirs), "grid_all_seeds": block(everyone),
+             "variant_seeds_the_grid_lacks": extra, "variant_other_seeds": block(others) if others else None}
         table[task_dir.name] = t
+        apart = f"{', '.join(map(str, extra))}: {fmt(t['variant_other_seeds'])}" if others else "—"
         rows.append(f"| {task_dir.name} | {', '.join(map(str, seeds))} | {fmt(t['variant'])} | {fmt(t['grid_same_seeds'])} | "
                     f"{fmt(t['grid_all_seeds'])} | {t['variant']['train_successes']} / {t['grid_same_seeds']['train_successes']}"
-                    f" of {t['variant']['train_episodes']} |")
+                    f" of {t['variant']['train_episodes']} | {apart} |")
     eps = next(iter(table.values()))["variant"]["mean"].keys() if table else []
     at = " / ".join(map(str, eps))
     md = "\n".join([
         f"`python scripts/sarl_v2_vs_grid.py {variant} {grid}`: success on the 20 evaluation layouts at {at} episodes "
         f"(mean over the seeds; at the last evaluation per seed), the variant against the grid's SARL runs "
         f"(VLA checkpoint `{next(iter(table.values()))['vla'] if table else None}`).", "",
-        f"| task | seeds | {variant.name} | grid, same seeds | grid, all seeds | training successes, variant / grid (same seeds) |",
-        "|---|---|---|---|---|---|", *rows, ""])
+        f"| task | seeds | {variant.name} | grid, same seeds | grid, all seeds | training successes, variant / grid (same seeds) "
+        f"| variant, seeds the grid lacks |",
+        "|---|---|---|---|---|---|---|", *rows, ""])
     (variant / "vs_grid.md").write_text(md)
     (variant / "vs_grid.json").write_text(json.dumps({"variant": str(variant), "grid": str(grid), "tasks": table}, indent=1))
     return md

@@ -29,11 +29,23 @@ def test_same_seeds_all_seeds_and_training_successes(tmp_path):
     assert got["variant"]["mean"] == {"25": 0.5, "50": 1.0} and got["variant"]["train_successes"] == 2
     assert got["grid_same_seeds"]["per_seed_last"] == [0.6] and got["grid_same_seeds"]["train_successes"] == 1
     assert got["grid_all_seeds"]["mean"]["50"] == pytest.approx(0.4)
-    assert "| T | 1 | 50 / 100% (100) | 10 / 60% (60) | 5 / 40% (20, 60) | 2 / 1 of 3 |" in md
+    assert "| T | 1 | 50 / 100% (100) | 10 / 60% (60) | 5 / 40% (20, 60) | 2 / 1 of 3 | — |" in md
     assert (var / "vs_grid.md").read_text() == md
 
 
-def test_refuses_a_seed_the_grid_lacks_and_mixed_checkpoints(tmp_path):
+def test_seeds_the_grid_lacks_stay_apart_from_the_comparison(tmp_path):
+    var, grid = tmp_path / "var", tmp_path / "grid"
+    _run(var / "T" / "seed0", [0.5], [True])
+    _run(var / "T" / "seed3", [0.9], [True, True])
+    _run(grid / "T" / "sarl" / "seed0", [0.25], [False])
+    md = vs.main(var, grid)
+    got = json.loads((var / "vs_grid.json").read_text())["tasks"]["T"]
+    assert got["seeds"] == [0] and got["variant"]["per_seed_last"] == [0.5] and got["variant"]["train_episodes"] == 1
+    assert got["variant_seeds_the_grid_lacks"] == [3] and got["variant_other_seeds"]["per_seed_last"] == [0.9]
+    assert "| T | 0 | 50% (50) | 25% (25) | 25% (25) | 1 / 0 of 1 | 3: 90% (90) |" in md
+
+
+def test_refuses_a_task_with_no_seed_in_common_and_mixed_checkpoints(tmp_path):
     var, grid = tmp_path / "var", tmp_path / "grid"
     _run(var / "T" / "seed2", [0.5], [True])
     _run(grid / "T" / "sarl" / "seed0", [0.5], [True])

@@ -90,7 +90,7 @@ class StateEncoder(nn.Module):
 class TimeLeft(nn.Module):
     """Any encoder's features + the share of the episode's decisions still to come, ``(H - t) / H``.
 
-    Beyond the paper (``outer_policy.time_aware``): its Q-function reads no time, so with a horizon
+    Beyond the paper (``outer_policy.time_aware``): the paper's Q-function reads no time, so with a horizon
     of H decisions and bootstrapping through the horizon cut, it values states as if the episode
     never ended, and a wasted decision costs only one discount step even when too few decisions
     are left to finish (Pardo et al., 2018, "Time Limits in Reinforcement Learning"). With the

@@ -137,12 +137,16 @@ def _free(key: str) -> bool:
     return any(key == f or key.startswith(f + ".") for f in RESUME_FREE_KEYS)
 
 
+def _comparable(manifest: dict) -> dict[str, Any]:
+    """A manifest's config (keys added since filled in, resume-free keys left out) and digests, flat."""
+    config = {**ADDED_KEYS, **flatten(manifest.get("config", {}))}
+    return {**{f"config.{k}": v for k, v in config.items() if not _free(k)},
+            **{f"digest.{k}": v for k, v in (manifest.get("digests") or {}).items()}}
+
+
 def manifest_diff(saved: dict, now: dict) -> list[str]:
     """One line per key whose value differs between two manifests (resume-free keys ignored)."""
-    a = {**{f"config.{k}": v for k, v in {**ADDED_KEYS, **flatten(saved.get("config", {}))}.items() if not _free(k)},
-         **{f"digest.{k}": v for k, v in (saved.get("digests") or {}).items()}}
-    b = {**{f"config.{k}": v for k, v in {**ADDED_KEYS, **flatten(now.get("config", {}))}.items() if not _free(k)},
-         **{f"digest.{k}": v for k, v in (now.get("digests") or {}).items()}}
+    a, b = _comparable(saved), _comparable(now)
     same = {"digest.task_code": _same_task_code(saved, now)}
     lines = []
     for k in sorted(set(a) | set(b)):

@@ -7,7 +7,10 @@ VARIANT_DIR holds TASK/seedS/ (`sarl_v2_runs.sh`), GRID_DIR TASK/sarl/seedS/ (`s
 the seeds the variant has: evaluation success at each evaluation (mean, and per seed at the last), the grid's
 same seeds, the grid's full mean, and training successes over all episodes. The variant's seeds the grid lacks
 are shown apart (never in the same-seed comparison); a task with no seed in common, or runs of another VLA
-checkpoint, stop the script rather than mix. Writes VARIANT_DIR/vs_grid.md and vs_grid.json.
+checkpoint, stop the script rather than mix. Each same-seed pair's manifests (`run.json`) are compared: the
+keys they differ in are the table's last column, and a pair with no difference (the grid already runs the
+variant's settings) or seeds that differ from the grid in different keys stop the script too.
+Writes VARIANT_DIR/vs_grid.md and vs_grid.json.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from sarl_torchrl.recipes.compare import run_dir
+from sarl_torchrl.utils.run_dir import MANIFEST, manifest_diff, read_json
 
 
 def run(d: Path) -> dict:
@@ -28,6 +32,13 @@ def run(d: Path) -> dict:
         train = [r["success"] == "True" for r in csv.DictReader(f)]
     return {"evals": {e["episode"]: e["success_rate"] for e in s["evals"]}, "train_successes": sum(train),
             "train_episodes": len(train), "vla": s.get("vla_checkpoint")}
+
+
+def differs_in(mine: Path, theirs: Path) -> list[str] | None:
+    """Config keys whose values differ between a variant run and the grid's (None: a run has no manifest)."""
+    if not (mine / MANIFEST).exists() or not (theirs / MANIFEST).exists():
+        return None
+    return sorted(line.strip().split(":", 1)[0] for line in manifest_diff(read_json(theirs / MANIFEST), read_json(mine / MANIFEST)))
 
 
 def block(runs: list[dict]) -> dict:
@@ -59,13 +70,22 @@ def main(variant: Path, grid: Path) -> str:
         theirs, everyone = [grid_runs[s] for s in seeds], list(grid_runs.values())
         if len({r["vla"] for r in mine + others + everyone}) > 1:
             raise SystemExit(f"{task_dir.name}: runs of different VLA checkpoints")
+        diffs = {s: differs_in(task_dir / f"seed{s}", run_dir(grid, task_dir.name, "sarl", s)) for s in seeds}
+        known = {s: d for s, d in diffs.items() if d is not None}
+        if any(not d for d in known.values()):
+            raise SystemExit(f"{task_dir.name}: seed(s) {[s for s, d in known.items() if not d]} have the grid's own "
+                             "settings: this grid is not the baseline of that variant")
+        if len({tuple(d) for d in known.values()}) > 1:
+            raise SystemExit(f"{task_dir.name}: the seeds differ from the grid in different keys: {known}")
+        keys = next(iter(known.values())) if known else None
         t = {"vla": mine[0]["vla"], "seeds": seeds, "variant": block(mine), "grid_same_seeds": block(theirs), "grid_all_seeds": block(everyone),
-             "variant_seeds_the_grid_lacks": extra, "variant_other_seeds": block(others) if others else None}
+             "variant_seeds_the_grid_lacks": extra, "variant_other_seeds": block(others) if others else None,
+             "differs_from_grid_in": keys}
         table[task_dir.name] = t
         apart = f"{', '.join(map(str, extra))}: {fmt(t['variant_other_seeds'])}" if others else "—"
         rows.append(f"| {task_dir.name} | {', '.join(map(str, seeds))} | {fmt(t['variant'])} | {fmt(t['grid_same_seeds'])} | "
                     f"{fmt(t['grid_all_seeds'])} | {t['variant']['train_successes']} / {t['grid_same_seeds']['train_successes']}"
-                    f" of {t['variant']['train_episodes']} | {apart} |")
+                    f" of {t['variant']['train_episodes']} | {apart} | {', '.join(keys) if keys else 'no manifest'} |")
     eps = next(iter(table.values()))["variant"]["mean"].keys() if table else []
     at = " / ".join(map(str, eps))
     md = "\n".join([
@@ -73,8 +93,8 @@ def main(variant: Path, grid: Path) -> str:
         f"(mean over the seeds; at the last evaluation per seed), the variant against the grid's SARL runs "
         f"(VLA checkpoint `{next(iter(table.values()))['vla'] if table else None}`).", "",
         f"| task | seeds | {variant.name} | grid, same seeds | grid, all seeds | training successes, variant / grid (same seeds) "
-        f"| variant, seeds the grid lacks |",
-        "|---|---|---|---|---|---|---|", *rows, ""])
+        f"| variant, seeds the grid lacks | differs from the grid in |",
+        "|---|---|---|---|---|---|---|---|", *rows, ""])
     (variant / "vs_grid.md").write_text(md)
     (variant / "vs_grid.json").write_text(json.dumps({"variant": str(variant), "grid": str(grid), "tasks": table}, indent=1))
     return md

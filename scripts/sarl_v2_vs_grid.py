@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from sarl_torchrl.recipes.compare import run_dir
-from sarl_torchrl.utils.run_dir import MANIFEST, manifest_diff, read_json
+from sarl_torchrl.utils.run_dir import MANIFEST, differing_keys, read_json
 
 
 def run(d: Path) -> dict:
@@ -38,7 +38,7 @@ def differs_in(mine: Path, theirs: Path) -> list[str] | None:
     """Config keys whose values differ between a variant run and the grid's (None: a run has no manifest)."""
     if not (mine / MANIFEST).exists() or not (theirs / MANIFEST).exists():
         return None
-    return sorted(line.strip().split(":", 1)[0] for line in manifest_diff(read_json(theirs / MANIFEST), read_json(mine / MANIFEST)))
+    return differing_keys(read_json(theirs / MANIFEST), read_json(mine / MANIFEST))
 
 
 def block(runs: list[dict]) -> dict:

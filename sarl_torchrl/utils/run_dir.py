@@ -144,16 +144,22 @@ def _comparable(manifest: dict) -> dict[str, Any]:
             **{f"digest.{k}": v for k, v in (manifest.get("digests") or {}).items()}}
 
 
-def manifest_diff(saved: dict, now: dict) -> list[str]:
-    """One line per key whose value differs between two manifests (resume-free keys ignored)."""
+def _differing(saved: dict, now: dict) -> list[tuple[str, Any, Any]]:
+    """(key, saved value, now value) per key whose value differs (resume-free keys ignored), sorted."""
     a, b = _comparable(saved), _comparable(now)
     same = {"digest.task_code": _same_task_code(saved, now)}
-    lines = []
-    for k in sorted(set(a) | set(b)):
-        if a.get(k, "<absent>") != b.get(k, "<absent>") and not same.get(k):
-            name = k.split(".", 1)[1]
-            lines.append(f"  {name}: run has {json.dumps(a.get(k, '<absent>'))}, now {json.dumps(b.get(k, '<absent>'))}")
-    return lines
+    return [(k.split(".", 1)[1], a.get(k, "<absent>"), b.get(k, "<absent>")) for k in sorted(set(a) | set(b))
+            if a.get(k, "<absent>") != b.get(k, "<absent>") and not same.get(k)]
+
+
+def differing_keys(saved: dict, now: dict) -> list[str]:
+    """The config/digest keys two manifests differ in (the keys :func:`manifest_diff` reports)."""
+    return [k for k, _, _ in _differing(saved, now)]
+
+
+def manifest_diff(saved: dict, now: dict) -> list[str]:
+    """One line per key whose value differs between two manifests (resume-free keys ignored)."""
+    return [f"  {k}: run has {json.dumps(x)}, now {json.dumps(y)}" for k, x, y in _differing(saved, now)]
 
 
 def _same_task_code(saved: dict, now: dict) -> bool:

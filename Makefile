@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-prompt-embedding-results compare-prompt-grounded-results compare-sparse-results compare-image-vlm-results sarl-variants-table clean
+.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-sarl-paper-discount-results compare-prompt-embedding-results compare-prompt-grounded-results compare-sparse-results compare-image-vlm-results sarl-variants-table clean
 
 setup: $(STAMP) vulkan
 
@@ -118,13 +118,20 @@ compare-results: setup
 	$(BIN)/sarl compare task=all 'methods=[sarl,dsrl,residual,icl_vlm,zero_shot]' seeds=[0,1,2] jobs=2 $(COMPARE_ARGS) out=$(COMPARE)
 	rm -rf $(COMPARE)/*/*/*/checkpoint $(COMPARE)/*/*/*/logs
 
-# SARL beside the grid: the prompt-embedding Q head, and the paper's sparse success reward.
+# SARL beside the grid: the prompt-embedding Q head, and the paper's sparse success reward. The
+# prompt-embedding, prompt-grounded and image-VLM grids were made at the paper's discount 1 - 1/H
+# (sac.discount=null) before SARL's stage-reward default became 0.5, and pair with the grid's SARL
+# rows at that discount, kept in $(COMPARE)_sarl_paper_discount (the sparse grid resolves to 1 - 1/H
+# by itself: configs/method/sarl.yaml).
+compare-sarl-paper-discount-results: setup
+	$(BIN)/sarl compare task=all 'methods=[sarl]' seeds=[0,1,2] jobs=2 'overrides.sarl=["eval.vlm_free=true","sac.discount=null"]' out=$(COMPARE)_sarl_paper_discount
+	rm -rf $(COMPARE)_sarl_paper_discount/*/*/*/checkpoint $(COMPARE)_sarl_paper_discount/*/*/*/logs
 compare-prompt-embedding-results: setup
-	$(BIN)/sarl compare task=all 'methods=[sarl]' seeds=[0,1,2] jobs=2 'overrides.sarl=["outer_policy.q_head=prompt_embedding","eval.vlm_free=true"]' out=$(COMPARE)_prompt_embedding
+	$(BIN)/sarl compare task=all 'methods=[sarl]' seeds=[0,1,2] jobs=2 'overrides.sarl=["outer_policy.q_head=prompt_embedding","eval.vlm_free=true","sac.discount=null"]' out=$(COMPARE)_prompt_embedding
 	rm -rf $(COMPARE)_prompt_embedding/*/*/*/checkpoint $(COMPARE)_prompt_embedding/*/*/*/logs
 # The prompt-grounded Q head on the two tasks where SARL stays below its bars (README "Comparison results").
 compare-prompt-grounded-results: setup
-	$(BIN)/sarl compare 'task=[SARL-LeftmostCubeToLargestPlate-v3,SARL-StackTower-v2]' 'methods=[sarl]' seeds=[0,1,2] jobs=2 'overrides.sarl=["outer_policy.q_head=prompt_grounded","eval.vlm_free=true"]' out=$(COMPARE)_prompt_grounded
+	$(BIN)/sarl compare 'task=[SARL-LeftmostCubeToLargestPlate-v3,SARL-StackTower-v2]' 'methods=[sarl]' seeds=[0,1,2] jobs=2 'overrides.sarl=["outer_policy.q_head=prompt_grounded","eval.vlm_free=true","sac.discount=null"]' out=$(COMPARE)_prompt_grounded
 	rm -rf $(COMPARE)_prompt_grounded/*/*/*/checkpoint $(COMPARE)_prompt_grounded/*/*/*/logs
 compare-sparse-results: setup
 	$(BIN)/sarl compare task=all 'methods=[sarl]' seeds=[0,1,2] jobs=2 'common=["train.num_episodes=100","env.reward_mode=sparse","eval.eval_every=25","eval.num_evaluations=20"]' 'overrides.sarl=["eval.vlm_free=true"]' out=$(COMPARE)_sparse
@@ -134,14 +141,15 @@ compare-sparse-results: setup
 # task, 3 seeds; SARL seed 0 on every task (docs/results/compare_image_vlm_gripper/README.md).
 compare-image-vlm-results: setup
 	$(BIN)/sarl compare task=all 'methods=[icl_vlm]' seeds=[0,1,2] jobs=2 'overrides.icl_vlm=["vlm=image"]' out=$(COMPARE)_image_vlm_gripper
-	$(BIN)/sarl compare task=all 'methods=[sarl]' seeds=[0] jobs=2 'overrides.sarl=["vlm=image","eval.vlm_free=true"]' out=$(COMPARE)_image_vlm_gripper
+	$(BIN)/sarl compare task=all 'methods=[sarl]' seeds=[0] jobs=2 'overrides.sarl=["vlm=image","eval.vlm_free=true","sac.discount=null"]' out=$(COMPARE)_image_vlm_gripper
 	$(BIN)/sarl compare task=all 'methods=[sarl,icl_vlm]' seeds=[0,1,2] aggregate_only=true out=$(COMPARE)_image_vlm_gripper
 	rm -rf $(COMPARE)_image_vlm_gripper/*/*/*/checkpoint $(COMPARE)_image_vlm_gripper/*/*/*/logs
 
-# The three SARL grids side by side: success, episodes to 80%, VLM-gated vs VLM-free deployment.
+# The SARL grids side by side: success, episodes to 80%, VLM-gated vs VLM-free deployment.
 sarl-variants-table: setup
-	$(BIN)/python scripts/sarl_variants_table.py docs/results/sarl_variants "one-hot=$(COMPARE)" \
-	  "prompt embedding=$(COMPARE)_prompt_embedding" "one-hot, sparse reward=$(COMPARE)_sparse"
+	$(BIN)/python scripts/sarl_variants_table.py docs/results/sarl_variants "one-hot, γ 0.5 (grid)=$(COMPARE)" \
+	  "one-hot, γ 1 - 1/H=$(COMPARE)_sarl_paper_discount" "prompt embedding, γ 1 - 1/H=$(COMPARE)_prompt_embedding" \
+	  "one-hot, sparse reward, γ 1 - 1/H=$(COMPARE)_sparse"
 
 clean:
 	rm -rf $(VENV) outputs .pytest_cache

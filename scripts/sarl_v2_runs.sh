@@ -11,10 +11,12 @@ run() {
   variant=$head${overrides:++$overrides}; variant=${variant//=/-}; variant=${variant//,/_}  # no "=" in a Hydra value
   dir=$OUT/$reward/$variant/$task/seed$seed
   if [ -f $dir/summary.json ] && grep -q '"episodes": 100' $dir/summary.json; then echo "done: $dir"; return; fi
+  args="method=sarl task=$task seed=$seed env.reward_mode=$reward outer_policy.q_head=$head
+    eval.eval_every=25 eval.num_evaluations=20 eval.vlm_free=true logger.wandb=false video.enabled=false ${overrides//,/ }"
+  # the other seeds of this variant and task must have been made with the same settings (a default may have moved)
+  .venv/bin/python scripts/variant_dir_check.py $dir $args || return 1
   mkdir -p $dir
-  .venv/bin/sarl train method=sarl task=$task seed=$seed env.reward_mode=$reward outer_policy.q_head=$head \
-    eval.eval_every=25 eval.num_evaluations=20 eval.vlm_free=true logger.wandb=false video.enabled=false resume=true \
-    ${overrides//,/ } out=$dir >> $dir.log 2>&1 && rm -rf $dir/checkpoint $dir/logs && echo "finished: $dir"
+  .venv/bin/sarl train $args resume=true out=$dir >> $dir.log 2>&1 && rm -rf $dir/checkpoint $dir/logs && echo "finished: $dir"
 }
 export -f run; export OUT
 printf '%s\n' "$@" | xargs -P $JOBS -I{} bash -c 'run {}'

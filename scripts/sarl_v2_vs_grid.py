@@ -1,7 +1,8 @@
 """One SARL variant of `scripts/sarl_v2_runs.sh` against the comparison grid's SARL runs of the same seeds.
 
 Usage: python scripts/sarl_v2_vs_grid.py VARIANT_DIR GRID_DIR
-  e.g. python scripts/sarl_v2_vs_grid.py docs/results/sarl_v2/stage_progress/one_hot+train.learning_starts-5 docs/results/compare
+  e.g. python scripts/sarl_v2_vs_grid.py docs/results/sarl_v2/stage_progress/one_hot+sac.critic_reduction-mean docs/results/compare_sarl_paper_discount
+  (a variant made at 1 - 1/H against the grid's SARL rows at 1 - 1/H; a variant of today's defaults: docs/results/compare)
 
 VARIANT_DIR holds TASK/seedS/ (`sarl_v2_runs.sh`), GRID_DIR TASK/sarl/seedS/ (`sarl compare`). Per task, for
 the seeds the variant has: evaluation success at each evaluation (mean, and per seed at the last), the grid's

@@ -14,13 +14,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from sarl_torchrl.cli import load_config
-from sarl_torchrl.utils.run_dir import MANIFEST, differing_keys, make_manifest, read_json
+from sarl_torchrl.recipes.compare import planned_manifest
+from sarl_torchrl.utils.run_dir import MANIFEST, differing_keys, read_json
 
 
 def conflicts(seed_dir: Path, overrides: list[str]) -> dict[str, list[str]]:
     """{sibling seed dir: the keys its manifest differs in from this run's} (empty: nothing to mix)."""
-    now = make_manifest(load_config("train", [*overrides, f"out={seed_dir}"]), "train")
+    now = planned_manifest(seed_dir, overrides)
     found = {}
     for other in sorted(seed_dir.parent.glob("seed*/" + MANIFEST)):
         if other.parent.resolve() == seed_dir.resolve():

@@ -30,5 +30,11 @@ def test_siblings_of_the_same_settings_and_the_run_itself_pass(tmp_path):
     _made(tmp_path / "seed0", [*BASE, "seed=0"])
     _made(tmp_path / "seed1", [*BASE, "seed=1", "sac.discount=null"])  # its own dir: resume=true's check, not this one
     assert vdc.conflicts(tmp_path / "seed1", [*BASE, "seed=1"]) == {}
-    assert vdc.main([str(tmp_path / "seed2"), *BASE, "seed=2"]) == 1  # seed1 differs from a seed-2 run
+    assert vdc.main([str(tmp_path / "seed1"), *BASE, "seed=1"]) == 0
+
+
+def test_a_new_seed_is_checked_against_every_sibling(tmp_path):
+    _made(tmp_path / "seed0", [*BASE, "seed=0"])
+    _made(tmp_path / "seed1", [*BASE, "seed=1", "sac.discount=null"])
+    assert vdc.conflicts(tmp_path / "seed2", [*BASE, "seed=2"]) == {str(tmp_path / "seed1"): ["sac.discount"]}
     assert vdc.conflicts(tmp_path / "seed2", [*BASE, "seed=2", "sac.discount=null"]) == {str(tmp_path / "seed0"): ["sac.discount"]}

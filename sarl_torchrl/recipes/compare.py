@@ -101,13 +101,19 @@ def _check_kept(summary: dict, overrides: list[str], where: Path) -> None:
         raise RunDirError(f"{where} was made with other settings ({'; '.join(bad)}); move it away or change the overrides")
 
 
+def planned_manifest(d: Path, overrides: list[str]) -> dict:
+    """The manifest a ``sarl train`` with these overrides would write into run dir ``d``."""
+    from ..cli import load_config
+    from ..utils.run_dir import make_manifest
+
+    return make_manifest(load_config("train", [*overrides, f"out={d}"]), "train")
+
+
 def _check_manifest(d: Path, overrides: list[str]) -> None:
     """A run on disk (finished or not) is kept only if its manifest matches what is asked now."""
-    from ..cli import load_config
-    from ..utils.run_dir import MANIFEST, RunDirError, make_manifest, manifest_diff, read_json
+    from ..utils.run_dir import MANIFEST, RunDirError, manifest_diff, read_json
 
-    cfg = load_config("train", [*overrides, f"out={d}"])
-    diff = manifest_diff(read_json(d / MANIFEST), make_manifest(cfg, "train"))
+    diff = manifest_diff(read_json(d / MANIFEST), planned_manifest(d, overrides))
     if diff:
         raise RunDirError(f"{d} was made with other settings ({len(diff)} differ):\n" + "\n".join(diff)
                           + "\nmove it away or change the overrides")

@@ -52,7 +52,11 @@ def make_workers(make_worker: Callable[[int], EnvBase], num_workers: int) -> Env
         return make_worker(0)
     # use_buffers=False: the parent then blocks on the workers' pipes; with shared buffers it
     # spin-polls and takes one of a 2-core machine's cores from the workers (benchmarks/parallel.py).
-    return ParallelEnv(num_workers, [functools.partial(make_worker, w) for w in range(num_workers)], use_buffers=False)
+    # num_threads: left None, ParallelEnv sets this process to max(1, threads - num_workers) when its
+    # workers start, so `threads=2 env.num_workers=2` would learn on one thread. Collection is
+    # synchronous (the workers wait while the learner updates), so the learner keeps what `threads` says.
+    return ParallelEnv(num_workers, [functools.partial(make_worker, w) for w in range(num_workers)], use_buffers=False,
+                       num_threads=torch.get_num_threads())
 
 
 class ModePolicy(TensorDictModuleBase):

@@ -62,6 +62,21 @@ def test_two_workers_equal_the_same_seeds_run_one_after_another():
             env.close()
 
 
+def test_starting_workers_keeps_the_learners_threads():
+    """TorchRL's ParallelEnv, left alone, drops this process to max(1, threads - workers) threads."""
+    from sarl_torchrl.episodes import make_workers
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    env = make_workers(make_worker, 2)  # worker w seeded w
+    try:
+        env.reset()
+        assert torch.get_num_threads() == 2
+    finally:
+        env.close()
+        torch.set_num_threads(before)
+
+
 # ---------------------------------------------------------------- the recipes on 2 workers
 TINY = ["task=SARL-PlaceCubeOnPlate-v2", "train.num_episodes=4", "train.learning_starts=2", "train.multi_grad_step=2",
         "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=8", "eval.eval_every=4", "eval.num_evaluations=2",

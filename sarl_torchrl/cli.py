@@ -55,20 +55,27 @@ def main(argv: list[str] | None = None) -> int:
     import importlib
 
     from .configs.checks import ConfigError, validate
+    from .factories import import_user_modules
+    from .utils.lifecycle import RunInterrupted, owned
     from .utils.run_dir import RunDirError
 
-    from .factories import import_user_modules
-
     try:
-        import_user_modules(cfg)  # env.imports: the user's tasks register before the checks look them up
-        validate(cfg, command)
-        summary = importlib.import_module(COMMANDS[command]).run(cfg)
-    except ConfigError as err:
+        # owned(): whatever the command opened (VLA/VLM clients, env workers) is closed here, on
+        # every way out (utils/lifecycle.py).
+        with owned():
+            import_user_modules(cfg)  # env.imports: the user's tasks register before the checks look them up
+            validate(cfg, command)
+            summary = importlib.import_module(COMMANDS[command]).run(cfg)
+    except (ConfigError, RunDirError) as err:
         print(f"sarl {command}: {err}", file=sys.stderr)
         return 2
-    except RunDirError as err:
+    except RunInterrupted as err:
         print(f"sarl {command}: {err}", file=sys.stderr)
-        return 2
+        return 130
+    except KeyboardInterrupt:
+        print(f"sarl {command}: stopped at once (interrupted twice, or the command has no safe point); "
+              "a training run keeps its last checkpoint", file=sys.stderr)
+        return 130
     print(json.dumps({k: summary.get(k) for k in ("command", "task", "method", "seed", "final_success_rate")}))
     if not summary.get("dry_run"):  # a dry run lists runs and writes nothing
         print(f"wrote {cfg.out}/summary.json")

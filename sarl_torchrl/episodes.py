@@ -25,6 +25,7 @@ the paper's update-after-every-transition order exactly for one worker.
 from __future__ import annotations
 
 import functools
+import os
 from dataclasses import dataclass, field
 from typing import Callable, Iterator
 
@@ -37,6 +38,7 @@ from torchrl.envs import EnvBase, ParallelEnv
 from torchrl.envs.utils import ExplorationType
 
 from .transforms.oracle_prompt import ORACLE_PROMPT_KEY
+from .utils.lifecycle import close_at_worker_exit, ignore_stop_signals, track
 from .vla.base import prompts_from
 
 
@@ -55,8 +57,19 @@ def make_workers(make_worker: Callable[[int], EnvBase], num_workers: int) -> Env
     # num_threads: left None, ParallelEnv sets this process to max(1, threads - num_workers) when its
     # workers start, so `threads=2 env.num_workers=2` would learn on one thread. Collection is
     # synchronous (the workers wait while the learner updates), so the learner keeps what `threads` says.
-    return ParallelEnv(num_workers, [functools.partial(make_worker, w) for w in range(num_workers)], use_buffers=False,
-                       num_threads=torch.get_num_threads())
+    owner = os.getpid()
+    env = ParallelEnv(num_workers, [functools.partial(_worker, make_worker, w, owner) for w in range(num_workers)],
+                      use_buffers=False, num_threads=torch.get_num_threads())
+    return track(env, close=lambda e: e.close(raise_if_closed=False))  # closed by the command if not before
+
+
+def _worker(make_worker: Callable[[int], EnvBase], w: int, owner: int) -> EnvBase:
+    """Worker ``w``'s stack. In its own process (TorchRL may also build one in the owner's, to read
+    specs) it leaves Ctrl-C to the owner and closes what it opened (its VLA's connection) as it exits."""
+    if os.getpid() != owner:
+        ignore_stop_signals()
+        close_at_worker_exit()
+    return make_worker(w)
 
 
 class ModePolicy(TensorDictModuleBase):

@@ -28,6 +28,7 @@ from typing import Callable
 from omegaconf import DictConfig, OmegaConf
 
 from .configs.checks import ConfigError
+from .utils.lifecycle import track
 
 
 def import_user_modules(cfg: DictConfig) -> None:
@@ -168,7 +169,7 @@ def make_vla(cfg: DictConfig, seed: int):
 
     snap = capture_rng()
     try:
-        return _build("vla", cfg, seed, BUILTIN_VLAS, VLA)
+        return track(_build("vla", cfg, seed, BUILTIN_VLAS, VLA))  # closed by the command (utils/lifecycle.py)
     finally:
         restore_rng(snap)
 
@@ -178,7 +179,7 @@ def make_vlm(cfg: DictConfig, seed: int, record_to: str | Path | None = None):
     (``record_to``, e.g. ChatVLM) records to ``record_to`` unless ``vlm.record_to`` says where."""
     from .vlm.base import VLM
 
-    return _build("vlm", cfg, seed, BUILTIN_VLMS, VLM, defaults={"record_to": record_to})
+    return track(_build("vlm", cfg, seed, BUILTIN_VLMS, VLM, defaults={"record_to": record_to}))
 
 
 def vlm_class(cfg: DictConfig):

@@ -21,9 +21,10 @@ def free_port() -> int:
 
 
 @contextmanager
-def sarl_server(command: str, port: int, out: Path, healthy: bytes, *overrides: str):
+def sarl_server(command: str, port: int, out: Path, healthy: bytes, *overrides: str, stop: int = signal.SIGINT):
     """`sarl <command> port=PORT out=OUT ...` as a process (cwd = the repo root), up once
-    ``GET /healthz`` answers ``healthy``; stopped with SIGINT (so it writes its summary)."""
+    ``GET /healthz`` answers ``healthy``; yields the process; stopped with ``stop`` (SIGINT: so
+    it writes its summary), and killed (an error) if it has not exited 30 s later."""
     proc = subprocess.Popen([sys.executable, "-m", "sarl_torchrl.cli", command, f"port={port}", f"out={out}", *overrides],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
@@ -37,10 +38,12 @@ def sarl_server(command: str, port: int, out: Path, healthy: bytes, *overrides: 
                 time.sleep(0.25)
         else:
             raise RuntimeError(f"{command} did not come up")
-        yield
+        yield proc
     finally:
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(stop)
         try:
             proc.wait(timeout=30)
         except subprocess.TimeoutExpired:
             proc.kill()
+            proc.wait()
+            raise RuntimeError(f"{command} did not exit within 30 s of {signal.Signals(stop).name}") from None

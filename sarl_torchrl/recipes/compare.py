@@ -12,6 +12,9 @@ resumes from its checkpoint, but only where the checkpoint survives the machine)
 A kept or continued run must have been made with the settings and artefacts asked for now (its
 ``run.json`` manifest is compared before anything is launched; else it is an error naming each
 differing key, never a silent mix). Every run gets ``common`` plus ``overrides[<method>]``.
+Ctrl-C (or SIGTERM): no new run starts, each running one gets one SIGINT (it runs in its own
+session, so a terminal's Ctrl-C reaches it only this way) and writes its checkpoint; the compare
+waits for them and exits 130, and the same command continues the grid.
 
 Then, from all summaries found: ``curves.png`` (eval success vs training episodes, mean +- standard
 error over seeds, one panel per task; methods that do not learn are flat lines),
@@ -28,8 +31,10 @@ from __future__ import annotations
 
 import json
 import shlex
+import signal
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -37,6 +42,8 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
+
+from ..utils.lifecycle import RunInterrupted, StopRequest
 
 from ..utils.outputs import write_summary
 from ..utils.run_dir import RunDirError, read_json
@@ -120,24 +127,61 @@ def _check_manifest(d: Path, overrides: list[str]) -> None:
 
 
 NOT_STARTED = "not started"
+STOPPED = "stopped"
 
 
-def _launch(cmd: list[str], d: Path, deadline: float | None = None) -> int | str | None:
+class _Children:
+    """The training processes running now; a stop request sends each one SIGINT, once."""
+
+    def __init__(self):
+        self.procs: set[subprocess.Popen] = set()
+        self.stopping = False
+        self._lock = threading.Lock()
+
+    def start(self, cmd: list[str], log) -> subprocess.Popen | None:
+        with self._lock:
+            if self.stopping:
+                return None
+            # Its own session: a terminal's Ctrl-C reaches the compare only, which passes on one SIGINT.
+            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+            self.procs.add(proc)
+            return proc
+
+    def done(self, proc: subprocess.Popen) -> None:
+        with self._lock:
+            self.procs.discard(proc)
+
+    def stop(self) -> None:
+        with self._lock:
+            self.stopping = True
+            for proc in self.procs:
+                proc.send_signal(signal.SIGINT)
+
+
+def _launch(cmd: list[str], d: Path, deadline: float | None = None, children: _Children | None = None) -> int | str | None:
     """Run one training process unless a live process writes that run; None = skipped,
-    :data:`NOT_STARTED` = its turn came after ``deadline`` (``time.monotonic()``).
+    :data:`NOT_STARTED` = its turn came after ``deadline`` (``time.monotonic()``), :data:`STOPPED`
+    = a stop was requested before its turn.
 
     The training process itself holds ``run.lock`` (an flock: it goes when that process dies), so
     a compare killed meanwhile leaves no lock that looks stale while its child still writes.
     """
     from ..utils.run_dir import RunLock
 
+    children = _Children() if children is None else children
     if RunLock.held(d) or (d / "summary.json").exists():  # another compare runs or finished it
         return None
     if deadline is not None and time.monotonic() > deadline:
         return NOT_STARTED
     d.mkdir(parents=True, exist_ok=True)
     with (d / "run.log").open("a") as f:
-        return subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT).returncode
+        proc = children.start(cmd, f)
+        if proc is None:
+            return STOPPED
+        try:
+            return proc.wait()
+        finally:
+            children.done(proc)
 
 
 def run_grid(cfg: DictConfig, out: Path, tasks: list[str]) -> list[str]:
@@ -160,19 +204,27 @@ def run_grid(cfg: DictConfig, out: Path, tasks: list[str]) -> list[str]:
         for _, cmd in todo:
             print(shlex.join(cmd[2:]))
         return []
-    failures, not_started = [], []
+    failures, not_started, stopped = [], [], []
     limit = cfg.get("start_until_min")
     deadline = None if limit is None else time.monotonic() + 60.0 * float(limit)
-    with ThreadPoolExecutor(max_workers=max(1, int(cfg.jobs))) as pool, tqdm(total=len(todo), desc="compare runs", unit="run") as bar:
-        futures = {pool.submit(_launch, cmd, d, deadline): d for d, cmd in todo}
+    children = _Children()
+    with StopRequest() as stop, ThreadPoolExecutor(max_workers=max(1, int(cfg.jobs))) as pool, \
+            tqdm(total=len(todo), desc="compare runs", unit="run") as bar:
+        stop.on_request(children.stop)
+        futures = {pool.submit(_launch, cmd, d, deadline, children): d for d, cmd in todo}
         for fut, d in futures.items():
             rc = fut.result()
             if rc == NOT_STARTED:
                 not_started.append(str(d))
+            elif rc in (STOPPED, 130):  # not started after the stop request / checkpointed and stopped
+                stopped.append(str(d))
             elif rc not in (0, None):
                 failures.append(f"{d}: exit {rc}, see {d / 'run.log'}")
             bar.update(1)
             bar.set_postfix(failed=len(failures), not_started=len(not_started))
+    if stop.requested:
+        raise RunInterrupted(f"stopped on {stop.signal_name}: {len(stopped)} run(s) checkpointed or not started "
+                             f"(e.g. {stopped[0] if stopped else '-'}), {len(failures)} failed; the same command continues the grid")
     if not_started:
         print(f"sarl compare: {len(not_started)} run(s) not started (start_until_min={limit}), e.g. {not_started[0]}; "
               "run the same sarl compare again to start them", file=sys.stderr)

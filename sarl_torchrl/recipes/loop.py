@@ -13,7 +13,11 @@ hyperparameters"), which lives here once:
   layouts (seeds ``EVAL_SEED_BASE + i``, the same for every method, so curves compare);
   evaluation never changes training (see "Evaluation in isolation" below);
 - every ``train.checkpoint_every`` episodes a crash-safe checkpoint (learner, optimizers, buffer,
-  method state, RNGs, progress); ``resume=true`` continues from it.
+  method state, RNGs, progress); ``resume=true`` continues from it;
+- on SIGINT (Ctrl-C) or SIGTERM the run stops at the next safe point, writes a checkpoint there
+  and exits (:class:`~sarl_torchrl.utils.lifecycle.RunInterrupted`, exit 130): the end of the episode
+  being played (with one env, so that ``resume=true`` then equals an uninterrupted run), within the
+  offline update phase, or at once during an evaluation, which is abandoned and made again at resume.
 
 A TorchRL collector drives every decision (:mod:`~sarl_torchrl.episodes`): ``env.num_workers`` env worker
 processes (or the one stack in this process), one decision of each env per batch, the envs
@@ -42,6 +46,7 @@ and wandb's offline run.
 
 from __future__ import annotations
 
+import copy
 import functools
 import random
 import time
@@ -60,6 +65,7 @@ from ..configs.checks import validate
 from ..data.replay import buffer_state, load_buffer_state
 from ..envs.maniskill import ManiSkillEnv
 from ..utils.failpoints import failpoint
+from ..utils.lifecycle import RunInterrupted, StopRequest
 from ..utils.outputs import caption, write_csv, write_summary, write_video
 from ..utils.rng import capture_rng, restore_rng
 from ..utils.run_dir import RunDirError, load_state, save_state
@@ -70,6 +76,12 @@ from ..factories import check_parts, high_level_step, import_user_modules, make_
 TRAIN_SEED_STRIDE = 100_003
 EVAL_SEED_BASE = 7_000_000
 DEMO_SEED_BASE = 9_000_000
+#: Offline gradient steps between two looks at a stop request.
+STOP_CHECK_STEPS = 50
+
+
+class EvaluationAbandoned(Exception):
+    """A stop was requested during an evaluation: the pass is dropped and made again at resume."""
 
 
 def make_base_env(cfg: DictConfig, worker: int = 0, image_size: int | None = None, vla=None) -> ManiSkillEnv:
@@ -135,6 +147,7 @@ class OuterLoopRun:
         self.episode = 0
         self.demos_done = False
         self.offline_done = False
+        self.offline_steps = 0  # of the offline phase, so that a stop inside it resumes where it was
         self.grad_steps = 0
         self.env_steps = 0
         self.vlm_calls_in_updates = 0
@@ -143,6 +156,7 @@ class OuterLoopRun:
         self.evals: list[dict] = []
         self.wall_before = 0.0
         self.next_index: list[int] | None = None  # per env slot, the episode it plays next
+        self._stop: StopRequest | None = None  # set while train() runs
 
     def network_kwargs(self) -> dict:
         """The encoder/MLP settings every learner's networks take (paper keys ``sac.*``, ``outer_policy.*``)."""
@@ -310,6 +324,8 @@ class OuterLoopRun:
         try:
             while len(results) < n:
                 failpoint("evaluation")
+                if self._stop is not None and self._stop.requested:
+                    raise EvaluationAbandoned
                 i = stream.running[0].index
                 self.recording.update(on=i < videos, label=f"eval ep {i}")
                 with torch.no_grad():
@@ -329,17 +345,22 @@ class OuterLoopRun:
     def ckpt_dir(self) -> Path:
         return self.out / "checkpoint"
 
-    def save(self) -> None:
-        """One file, written atomically: learner, optimizers, buffer, acting state, RNGs, progress."""
-        state = {
-            "learner": self.learner_state(), "rng": self.rng_state(), "buffer": buffer_state(self.rb),
+    def checkpoint_state(self) -> dict:
+        """Everything a checkpoint holds but the replay buffer (which evaluation never changes)."""
+        return {
+            "learner": self.learner_state(), "rng": self.rng_state(),
             "progress": {"episode": self.episode, "demos_done": self.demos_done, "offline_done": self.offline_done,
-                         "grad_steps": self.grad_steps, "env_steps": self.env_steps,
+                         "offline_steps": self.offline_steps, "grad_steps": self.grad_steps, "env_steps": self.env_steps,
                          "vlm_calls_in_updates": self.vlm_calls_in_updates, "next_index": self.next_index,
                          "episode_rows": self.episode_rows, "eval_rows": self.eval_rows, "evals": self.evals,
                          "wall": self.wall_before + (time.perf_counter() - self._t0)},
-            "buffer_len": len(self.rb),
         }
+
+    def save(self, state: dict | None = None) -> None:
+        """One file, written atomically: learner, optimizers, buffer, acting state, RNGs, progress
+        (``state``: a :meth:`checkpoint_state` taken earlier, e.g. before an abandoned evaluation)."""
+        state = {**(self.checkpoint_state() if state is None else state), "buffer": buffer_state(self.rb),
+                 "buffer_len": len(self.rb)}
         save_state(self.ckpt_dir / "state.pt", state)  # failpoint "checkpoint_write" is inside
 
     def load(self, path: Path) -> None:
@@ -353,6 +374,7 @@ class OuterLoopRun:
             raise RunDirError(f"checkpoint {path}: buffer has {len(self.rb)} transitions, expected {state['buffer_len']}")
         p = state["progress"]
         self.episode, self.demos_done, self.offline_done = p["episode"], p["demos_done"], p["offline_done"]
+        self.offline_steps = int(p.get("offline_steps", 0))  # checkpoints older than stop requests: 0
         self.grad_steps, self.env_steps, self.vlm_calls_in_updates = p["grad_steps"], p["env_steps"], p["vlm_calls_in_updates"]
         self.episode_rows, self.eval_rows, self.evals = p["episode_rows"], p["eval_rows"], p["evals"]
         self.wall_before = p["wall"]
@@ -363,7 +385,36 @@ class OuterLoopRun:
     # ------------------------------------------------------------------ the loop
     def train(self, manifest: dict) -> dict:
         """The schedule; ``manifest``: the run directory's, from :func:`~sarl_torchrl.utils.run_dir.open_run`
-        (the caller holds the run's lock and has checked a resume)."""
+        (the caller holds the run's lock and has checked a resume). A stop request (SIGINT/SIGTERM)
+        ends it with a checkpoint and :class:`~sarl_torchrl.utils.lifecycle.RunInterrupted`."""
+        with StopRequest() as self._stop:
+            try:
+                return self._train(manifest)
+            finally:
+                self._stop = None
+
+    def _stop_here(self, state: dict | None = None) -> None:
+        """Write a checkpoint of where the run is (or ``state``) and the rows so far, and stop."""
+        self.save(state)
+        write_csv(self.out / "episodes.csv", self.episode_rows)
+        raise RunInterrupted(f"stopped on {self._stop.signal_name} after {self.episode} of {int(self.cfg.train.num_episodes)} "
+                             f"episodes; checkpoint {self.ckpt_dir / 'state.pt'}; the same command with resume=true continues")
+
+    def _evaluate_or_stop(self, record: bool) -> dict:
+        """:meth:`evaluate`, or, on a stop request before or during it, a checkpoint taken before it."""
+        if self._stop.requested:
+            self._stop_here()
+        before, frames = copy.deepcopy(self.checkpoint_state()), len(self.frames)
+        try:
+            return self.evaluate(record)
+        except EvaluationAbandoned:
+            del self.frames[frames:]
+            self._stop_here(before)
+
+    def _eval_due(self, episode: int) -> bool:
+        return episode % int(self.cfg.eval.eval_every) == 0 or episode == int(self.cfg.train.num_episodes)
+
+    def _train(self, manifest: dict) -> dict:
         cfg, tr = self.cfg, self.cfg.train
         self._t0 = time.perf_counter()
         resumed = False
@@ -379,7 +430,11 @@ class OuterLoopRun:
             self.ingest_demos(int(tr.human_demos))
         self.demos_done = True
         if cfg.eval.at_start and not self.evals:
-            self.evaluate(record=False)
+            self._evaluate_or_stop(record=False)
+        if self.episode > 0 and self._eval_due(self.episode) and (not self.evals or self.evals[-1]["episode"] != self.episode):
+            # Resumed after a stop that abandoned this evaluation: make it now.
+            ev = self._evaluate_or_stop(record=bool(cfg.video.enabled) and self.episode == n_eps)
+            logger.log({"eval/success_rate": ev["success_rate"]}, step=self.episode)
         bar = tqdm(total=n_eps, initial=self.episode, desc=f"{self.method} {self.task}", unit="ep")
         policy = ModePolicy(self.acting_policy(), self.random_policy(), starts, self.env.action_spec)
         stream = EpisodeCollector(self.env, policy, base_seed=self.seed * TRAIN_SEED_STRIDE, next_index=self.next_index)
@@ -387,8 +442,15 @@ class OuterLoopRun:
         try:
             while self.episode < n_eps:
                 if self.episode >= starts and not self.offline_done:
-                    # Learning starts: offline_multi_grad_step updates per transition so far.
-                    self.update(int(tr.offline_multi_grad_step) * len(self.rb))
+                    # Learning starts: offline_multi_grad_step updates per transition so far (in
+                    # blocks, so that a stop request inside this long phase resumes where it was).
+                    total = int(tr.offline_multi_grad_step) * len(self.rb)
+                    while self.offline_steps < total:
+                        if self._stop.requested:
+                            self._stop_here()
+                        k = min(STOP_CHECK_STEPS, total - self.offline_steps)
+                        self.update(k)
+                        self.offline_steps += k
                     self.offline_done = True
                 failpoint("episode")
                 with torch.no_grad():
@@ -415,9 +477,9 @@ class OuterLoopRun:
                     self.episode_rows.append(row)
                     logger.log({k: v for k, v in row.items() if isinstance(v, (int, float, bool)) and v is not None},
                                step=self.episode)
-                    if self.episode % int(cfg.eval.eval_every) == 0 or self.episode == n_eps:
+                    if self._eval_due(self.episode):
                         if not self.evals or self.evals[-1]["episode"] != self.episode:
-                            ev = self.evaluate(record=bool(cfg.video.enabled) and self.episode == n_eps)
+                            ev = self._evaluate_or_stop(record=bool(cfg.video.enabled) and self.episode == n_eps)
                             logger.log({"eval/success_rate": ev["success_rate"]}, step=self.episode)
                     bar.update(1)
                     bar.set_postfix(success=row["success"], eval=None if not self.evals else self.evals[-1]["success_rate"],
@@ -425,6 +487,10 @@ class OuterLoopRun:
                     if self.episode % int(tr.checkpoint_every) == 0 or self.episode == n_eps:
                         self.save()
                         write_csv(self.out / "episodes.csv", self.episode_rows)  # readable while it runs
+                # A stop request is served where a checkpoint is exact: after an episode ends (one
+                # env), or after any decision with several (a resume restarts the running episodes).
+                if self._stop.requested and self.episode < n_eps and (finished or stream.slots > 1):
+                    self._stop_here()
         finally:
             stream.shutdown()
             bar.close()

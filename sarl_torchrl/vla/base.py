@@ -140,6 +140,10 @@ class VLA(VLAWrapperBase):
     def reset(self, mask: torch.Tensor | None = None) -> None:
         """Forget internal state for the masked envs (all when ``mask`` is None)."""
 
+    def close(self) -> None:
+        """Release what the VLA holds (a connection, a process); called once by the command that
+        made it (:mod:`~sarl_torchrl.utils.lifecycle`), never from ``__del__``. In-process VLAs hold nothing."""
+
     def get_rng_state(self) -> torch.Tensor | None:
         """State of the VLA's own sampling generator (``self._gen``), for resumable runs."""
         gen = getattr(self, "_gen", None)

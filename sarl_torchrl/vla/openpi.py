@@ -124,8 +124,9 @@ class OpenPIVLA(VLA):
             try:
                 # A long-lived connection: entered by hand (websockets >= 17.1 wants connect() as a
                 # context manager; older versions return the connection itself, whose __enter__ is itself).
+                # close_timeout bounds close()'s handshake: a server that does not answer it cannot hold the exit.
                 ws = connect(self.uri, compression=None, max_size=None, open_timeout=self.timeout_s,
-                             additional_headers=headers).__enter__()
+                             close_timeout=self.CLOSE_TIMEOUT_S, additional_headers=headers).__enter__()
                 metadata = wire.unpackb(ws.recv(timeout=self.timeout_s))
                 self._ws = ws
                 if not first:
@@ -146,7 +147,13 @@ class OpenPIVLA(VLA):
                 raise OpenPIError(f"cannot open an openpi session at {self.uri}: {err}") from err
         raise OpenPIError(f"no openpi policy server at {self.uri} after {self.max_reconnects + 1} attempts ({last})")
 
+    #: Seconds close() waits for the server's half of the closing handshake before dropping the socket.
+    CLOSE_TIMEOUT_S = 2.0
+
     def close(self) -> None:
+        """Close the connection (bounded by :attr:`CLOSE_TIMEOUT_S`). There is no ``__del__``: run by
+        the garbage collector, websockets' close could block forever (see :mod:`~sarl_torchrl.utils.lifecycle`);
+        the command that made this client closes it."""
         if self._ws is not None:
             try:
                 self._ws.close()
@@ -154,12 +161,6 @@ class OpenPIVLA(VLA):
                 pass
             finally:
                 self._ws = None
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:  # noqa: BLE001 - interpreter shutdown
-            pass
 
     def _exchange(self, message: dict) -> dict:
         """Send one request, return the answer; on a dropped connection reconnect and send again."""

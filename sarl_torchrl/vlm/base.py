@@ -166,6 +166,10 @@ class VLM(ABC):
         overrides it to share the client and copy only its state."""
         return copy.deepcopy(self)
 
+    def close(self) -> None:
+        """Release what the VLM holds (a client's connections); called once by the command that
+        made it (:mod:`~sarl_torchrl.utils.lifecycle`), not by its forks, which share it."""
+
     # Resumable runs save and restore the proposer's randomness with the rest of the state.
     def state_dict(self) -> dict:
         return {"num_calls": self.num_calls}

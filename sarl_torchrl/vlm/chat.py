@@ -232,5 +232,9 @@ class ChatVLM(TranscriptStreams, VLM):
     def _forked(self) -> None:
         self.retries = {}
 
+    def close(self) -> None:
+        """Close the HTTP client's connection pool (its forks share it: only the original is closed)."""
+        self._client.close()
+
     def __repr__(self) -> str:
         return f"ChatVLM(model={self.model!r}, base_url={self.base_url!r})"

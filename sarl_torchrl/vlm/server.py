@@ -211,6 +211,7 @@ def run(cfg: DictConfig) -> dict:
     import uvicorn
 
     from ..factories import make_vlm
+    from ..utils.lifecycle import stop_signals_end_the_block
     from ..utils.outputs import write_summary
 
     vlm = make_vlm(cfg, int(cfg.seed))
@@ -224,7 +225,8 @@ def run(cfg: DictConfig) -> dict:
     faults = Faults(float(f.rate), list(f.kinds), int(f.seed), float(f.timeout_s)) if float(f.rate) > 0 else None
     app = make_app(vlm, faults, model=str(cfg.model))
     print(f"sarl serve-vlm: {type(vlm).__name__} on http://{cfg.host}:{cfg.port}/v1 (faults.rate={f.rate})", flush=True)
-    uvicorn.run(app, host=str(cfg.host), port=int(cfg.port), log_level=str(cfg.log_level))
+    with stop_signals_end_the_block():  # SIGINT/SIGTERM: uvicorn shuts down, then the summary is written
+        uvicorn.run(app, host=str(cfg.host), port=int(cfg.port), log_level=str(cfg.log_level))
     summary = {"command": "serve-vlm", "task": None, "method": None, "seed": int(cfg.seed), "final_success_rate": None,
                "episodes": 0, "evals": [],
                "vlm": cfg.vlm.name, **{k: v for k, v in app.state.stats.items()},

@@ -113,9 +113,8 @@ many-envs-eval-workers: setup
 # unchanged; the v1 grid's greedy pass is left out: it cost about a fifth of each SARL run).
 # curves.png draws the prompt-oracle ceiling (make premise).
 COMPARE := docs/results/compare
-COMPARE_ARGS := 'overrides.sarl=["eval.vlm_free=true"]'
 compare-results: setup
-	$(BIN)/sarl compare task=all 'methods=[sarl,dsrl,residual,icl_vlm,zero_shot]' seeds=[0,1,2] jobs=2 $(COMPARE_ARGS) out=$(COMPARE)
+	$(BIN)/sarl compare protocol=grid task=all 'methods=[sarl,dsrl,residual,icl_vlm,zero_shot]' seeds=[0,1,2] jobs=2 out=$(COMPARE)
 	rm -rf $(COMPARE)/*/*/*/checkpoint $(COMPARE)/*/*/*/logs
 
 # SARL beside the grid: the prompt-embedding Q head, and the paper's sparse success reward. The
@@ -134,7 +133,7 @@ compare-prompt-grounded-results: setup
 	$(BIN)/sarl compare 'task=[SARL-LeftmostCubeToLargestPlate-v3,SARL-StackTower-v2]' 'methods=[sarl]' seeds=[0,1,2] jobs=2 'overrides.sarl=["outer_policy.q_head=prompt_grounded","eval.vlm_free=true","sac.discount=null"]' out=$(COMPARE)_prompt_grounded
 	rm -rf $(COMPARE)_prompt_grounded/*/*/*/checkpoint $(COMPARE)_prompt_grounded/*/*/*/logs
 compare-sparse-results: setup
-	$(BIN)/sarl compare task=all 'methods=[sarl]' seeds=[0,1,2] jobs=2 'common=["train.num_episodes=100","env.reward_mode=sparse","eval.eval_every=25","eval.num_evaluations=20"]' 'overrides.sarl=["eval.vlm_free=true"]' out=$(COMPARE)_sparse
+	$(BIN)/sarl compare protocol=grid_sparse task=all 'methods=[sarl]' seeds=[0,1,2] jobs=2 out=$(COMPARE)_sparse
 	rm -rf $(COMPARE)_sparse/*/*/*/checkpoint $(COMPARE)_sparse/*/*/*/logs
 
 # ImageVLM (pixels and the gripper reading) as the proposer, beside SceneVLM's grid: ICL-VLM on every

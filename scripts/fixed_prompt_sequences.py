@@ -1,12 +1,16 @@
 """Fixed prompt sequences on Leftmost's first 20 evaluation layouts (FlowVLA v4, temperature 0): `python scripts/fixed_prompt_sequences.py`."""
-import json, sys, warnings
+import json
+import warnings
+
 warnings.filterwarnings("ignore")
 import torch
-from torchrl.envs import TransformedEnv, Compose
+from torchrl.envs import Compose, TransformedEnv
+
 from sarl_torchrl.envs.maniskill import ManiSkillEnv
+from sarl_torchrl.recipes.loop import EVAL_SEED_BASE
 from sarl_torchrl.transforms.vla import VLATransform
 from sarl_torchrl.vla.flow import FlowVLA
-from sarl_torchrl.recipes.loop import EVAL_SEED_BASE
+
 torch.set_num_threads(1)
 task = "SARL-LeftmostCubeToLargestPlate-v3"
 base = ManiSkillEnv(task)

@@ -1,15 +1,20 @@
 """Leftmost's prompt oracle on the first N evaluation layouts: where does the target cube end when the place fails?
 
 `python scripts/leftmost_failures.py [N] [PLACE_PROMPT]` (default "place it on the large plate")."""
-import json, sys, warnings
+import json
+import sys
+import warnings
+
 warnings.filterwarnings("ignore")
 import torch
-from torchrl.envs import TransformedEnv, Compose
+from torchrl.envs import Compose, TransformedEnv
+
 from sarl_torchrl.envs.maniskill import ManiSkillEnv
 from sarl_torchrl.envs.tasks.leftmost_to_largest import CUBES, PLATES
+from sarl_torchrl.recipes.loop import EVAL_SEED_BASE
 from sarl_torchrl.transforms.vla import VLATransform
 from sarl_torchrl.vla.flow import FlowVLA
-from sarl_torchrl.recipes.loop import EVAL_SEED_BASE
+
 torch.set_num_threads(1)
 N = int(sys.argv[1]) if len(sys.argv) > 1 else 50
 PLACE = sys.argv[2] if len(sys.argv) > 2 else "place it on the large plate"

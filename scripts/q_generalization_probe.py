@@ -22,9 +22,9 @@ from pathlib import Path
 import torch
 
 from sarl_torchrl.modules.q_network import make_semantic_q
+from sarl_torchrl.objectives import SemanticSoftQLoss
 from sarl_torchrl.recipes.critic_check import episode_starts, loaded_run, returns_to_go
 from sarl_torchrl.recipes.learners import SoftQLearner
-from sarl_torchrl.objectives import SemanticSoftQLoss
 from sarl_torchrl.recipes.sarl import SARLRun
 
 

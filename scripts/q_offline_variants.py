@@ -40,8 +40,8 @@ from tensordict import TensorDictBase
 
 from sarl_torchrl.modules.actor import BoltzmannActor
 from sarl_torchrl.modules.q_network import make_semantic_q
-from sarl_torchrl.recipes.critic_check import loaded_run
 from sarl_torchrl.objectives import SemanticSoftQLoss
+from sarl_torchrl.recipes.critic_check import loaded_run
 from sarl_torchrl.recipes.learners import SoftQLearner
 
 sys.path.insert(0, str(Path(__file__).parent))

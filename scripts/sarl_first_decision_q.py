@@ -4,10 +4,14 @@
 episode, the prompt taken, its discounted return and Q(green) / Q(blue), then how often Q prefers
 blue, by the ensemble mean, min and mean - std.
 """
-import sys, torch
+import sys
 from pathlib import Path
-from sarl_torchrl.recipes.sarl import SARLRun
+
+import torch
+
 from sarl_torchrl.recipes.critic_check import episode_starts, loaded_run, returns_to_go
+from sarl_torchrl.recipes.sarl import SARLRun
+
 run_dir = Path(sys.argv[1])
 with loaded_run(run_dir, SARLRun) as run:
     data = run.rb[:]
@@ -20,7 +24,8 @@ with loaded_run(run_dir, SARLRun) as run:
         q = run.loss.action_values(data.clone()).mean(0)  # [n, k]
     mask = data["action_mask"].bool()
     idx = torch.nonzero(first).reshape(-1)
-    g = cache.index("pick up the green cube"); b = cache.index("pick up the blue cube")
+    g = cache.index("pick up the green cube")
+    b = cache.index("pick up the blue cube")
     print("gamma", run.gamma, "transitions", n, "episodes", len(idx))
     rows = []
     for i in idx.tolist():

@@ -59,7 +59,7 @@ def _plot(path: Path, groups) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6.5, 4))
-    for i, ((task, obs, reward, demos), rs) in enumerate(sorted(groups.items())):
+    for i, ((task, obs, _reward, _demos), rs) in enumerate(sorted(groups.items())):
         eps = sorted({e["episode"] for r in rs for e in r["evals"]})
         mean = [np.mean([e["success_rate"] for r in rs for e in r["evals"] if e["episode"] == c]) for c in eps]
         ax.plot(eps, mean, "o-", color=f"C{i}", label=f"{task.removeprefix('SARL-').removesuffix('-v1')} ({obs}, {len(rs)} seeds)")

@@ -1,12 +1,17 @@
 """StackTower prompt oracle on the first N evaluation layouts, then one more decision ("lift up"): where do failures come from? `python scripts/stack_tower_failures.py [N]`."""
-import json, sys, warnings
+import json
+import sys
+import warnings
+
 warnings.filterwarnings("ignore")
 import torch
-from torchrl.envs import TransformedEnv, Compose
+from torchrl.envs import Compose, TransformedEnv
+
 from sarl_torchrl.envs.maniskill import ManiSkillEnv
+from sarl_torchrl.recipes.loop import EVAL_SEED_BASE
 from sarl_torchrl.transforms.vla import VLATransform
 from sarl_torchrl.vla.flow import FlowVLA
-from sarl_torchrl.recipes.loop import EVAL_SEED_BASE
+
 torch.set_num_threads(1)
 N = int(sys.argv[1]) if len(sys.argv) > 1 else 20
 seq = ["pick up the green cube", "place it on the red cube", "pick up the blue cube", "place it on the green cube"]
@@ -19,7 +24,7 @@ for i in range(N):
     base.set_seed(EVAL_SEED_BASE + i)
     td = env.reset()
     rec = []
-    for t, p in enumerate(seq + extra):
+    for p in seq + extra:
         before = {c: u.actors[c].pose.p[0].clone() for c in ("red_cube", "green_cube", "blue_cube")}
         td.set_non_tensor("vla_prompt", p)
         td = env.step(td)["next"]

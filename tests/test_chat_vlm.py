@@ -16,12 +16,10 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
-
 import torch
+from servers import free_port, sarl_server
 
 from sarl_torchrl.vlm.base import FAULT_KINDS, Scene, Turn, VLMFault
-
-from servers import free_port, sarl_server
 
 SECRET = "sk-test-0123456789-DO-NOT-LEAK"
 INSTR = "put the red cube on the plate on the right, then put the blue cube in the bin"

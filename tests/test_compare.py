@@ -94,7 +94,7 @@ def test_a_kept_flow_run_must_come_from_the_current_checkpoint(grid):
 
 
 def test_an_unfinished_run_with_other_settings_is_refused_before_anything_runs(tmp_path):
-    from sarl_torchrl.utils.run_dir import make_manifest, atomic_write_json
+    from sarl_torchrl.utils.run_dir import atomic_write_json, make_manifest
 
     cfg = load_config("compare", [f"task={TASK}", "methods=[zero_shot]", "seeds=[0]", f"out={tmp_path}"])
     d = C.run_dir(tmp_path, TASK, "zero_shot", 0)

@@ -110,6 +110,6 @@ def test_bad_inputs_are_errors(base):
     with pytest.raises(ValueError, match="action_range"):
         DSRLNoise((10, 7), action_range=(1.0, -1.0))
     with pytest.raises(TypeError, match="one fixed prompt"):  # a prompt-choosing VLATransform
-        TransformedEnv(base, Compose(VLATransform(NoiseEcho(), high_level_step=10), DSRLNoise((10, 7)))).action_spec
+        _ = TransformedEnv(base, Compose(VLATransform(NoiseEcho(), high_level_step=10), DSRLNoise((10, 7)))).action_spec
     with pytest.raises(ValueError, match="dims"):
         DSRLNoise((10, 7)).noise(torch.zeros(5))

@@ -21,7 +21,6 @@ from pathlib import Path
 
 import pytest
 import torch
-
 from servers import ROOT, free_port, sarl_server
 
 TASK = "SARL-PlaceCubeOnPlate-v2"

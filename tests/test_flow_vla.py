@@ -82,7 +82,9 @@ def test_prompt_changes_the_chunk(vla):
     env.close()
     state, objects = td["observation", "state"][None], td["observation", "objects"][None]
     b = 16  # average over initial noises: the policy is a distribution
-    rep = lambda x: x.repeat(b, *([1] * (x.ndim - 1)))
+    def rep(x):
+        return x.repeat(b, *([1] * (x.ndim - 1)))
+
     left = vla.act(rep(state), rep(objects), ["go left"] * b)[:, :5, 1].mean()
     right = vla.act(rep(state), rep(objects), ["go right"] * b)[:, :5, 1].mean()
     up = vla.act(rep(state), rep(objects), ["lift up"] * b)[:, :5, 2].mean()

@@ -48,8 +48,10 @@ def test_compound_prompts_follow_only_the_first_clause():
 
 def test_grounding_by_colour_shape_side_size(scene):
     state, objects = scene
-    g = lambda text, role="object": G.ground(G.parse(f"pick up the {text}").obj if role == "object"
-                                             else G.parse(f"place it on the {text}").target, state, objects, role)
+    def g(text, role="object"):
+        parsed = G.parse(f"pick up the {text}").obj if role == "object" else G.parse(f"place it on the {text}").target
+        return G.ground(parsed, state, objects, role)
+
     assert g("red cube") == 0 and g("blue block") == 1 and g("purple sphere") == 2 and g("gray stick") == 5
     assert g("left plate", "target") == 3 and g("plate on the right", "target") == 4
     assert g("small plate", "target") == 3 and g("large plate", "target") == 4

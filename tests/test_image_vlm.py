@@ -69,7 +69,7 @@ def test_perceives_colours_shapes_and_left_right_from_pixels(renders):
     vlm = ImageVLM(noise=0.0)
     exact = 0
     for task in TASKS:
-        for image, objects, state, _ in renders[task][:2]:
+        for image, objects, _state, _ in renders[task][:2]:
             seen = vlm.perceive(image)
             got = sorted((d.colour, d.shape) for d in seen.detections)
             truth = _truth(objects)

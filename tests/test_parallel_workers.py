@@ -7,7 +7,6 @@ transitions as the same seeds and prompts run one after another in this process.
 import functools
 
 import pytest
-
 import torch
 from torchrl.envs import ParallelEnv, TransformedEnv
 from torchrl.envs.utils import step_mdp

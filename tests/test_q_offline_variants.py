@@ -15,7 +15,6 @@ from sarl_torchrl.objectives import SemanticSoftQLoss
 
 sys.path.insert(0, str(Path(__file__).parents[1] / "scripts"))
 from q_offline_variants import ConservativeSoftQLoss, acting_values, parse  # noqa: E402
-
 from test_soft_q_loss import batch, set_biases  # noqa: E402
 
 

@@ -13,8 +13,7 @@ from pathlib import Path
 import pytest
 
 from sarl_torchrl.cli import load_config, main
-from sarl_torchrl.utils.run_dir import (RunDirError, RunLock, load_state, manifest_diff, open_run,
-                                        save_state)
+from sarl_torchrl.utils.run_dir import RunDirError, RunLock, load_state, manifest_diff, open_run, save_state
 
 TINY = ["vla=skill", "task=SARL-PlaceCubeOnPlate-v2", "train.learning_starts=1", "train.multi_grad_step=2",
         "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=8", "logger.wandb=false", "threads=1",

@@ -1,13 +1,12 @@
 """modules/sac.py: the baselines' actor and critic, with TorchRL's SACLoss, learn a tiny problem."""
 
+import pytest
 import torch
 from tensordict import TensorDict
+from torch import nn
 from torchrl.data import Bounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SACLoss, SoftUpdate
-
-import pytest
-from torch import nn
 
 from sarl_torchrl.modules.q_network import mlp
 from sarl_torchrl.modules.sac import FlatMLP, make_sac_modules

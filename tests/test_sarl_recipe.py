@@ -7,7 +7,6 @@ tests/test_chaos_resume.py (both stricter than the tests they replace here).
 import json
 
 import pytest
-
 import torch
 
 from sarl_torchrl.cli import load_config, main

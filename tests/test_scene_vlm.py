@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from sarl_torchrl.envs.tasks import objects as O
-from sarl_torchrl.vlm.base import Scene, VLM
+from sarl_torchrl.vlm.base import VLM, Scene
 from sarl_torchrl.vlm.scripted import SceneVLM, _clauses
 
 INSTR = "move the hammer to the plate, then grasp the purple ball"
@@ -122,9 +122,7 @@ def test_an_object_already_where_the_instruction_sends_it_is_rarely_picked_again
 
 
 def test_real_vlm_prompt_templates_fill_in():
-    from sarl_torchrl.vlm.prompts import fields, render
-
-    from sarl_torchrl.vlm.prompts import read_gripper_m
+    from sarl_torchrl.vlm.prompts import fields, read_gripper_m, render
 
     assert fields("open_ended") == {"instruction", "n", "gripper"} and fields("from_cache") == {"instruction", "n", "cache", "gripper"}
     text = render("from_cache", INSTR, 2, ["pick up the gray bar", "reset to home"])

@@ -18,10 +18,9 @@ from pathlib import Path
 
 import pytest
 import torch
+from servers import ROOT, free_port, sarl_server
 
 from sarl_torchrl.vla.openpi import OpenPIError, OpenPIVLA
-
-from servers import ROOT, free_port, sarl_server
 
 PUSH_VLA = ["vla=custom", "vla._target_=examples.pixel_push_vla.PixelPushVLA"]
 JOINT_VLA = ["vla=custom", "vla._target_=helper_vlas.JointEchoVLA"]

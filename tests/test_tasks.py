@@ -36,7 +36,7 @@ def test_layouts_are_collision_free_and_on_the_table(task):
         specs = u.OBJECTS
         for seed in range(5):
             u.reset(seed=seed)
-            for (i, a), (j, b) in itertools.combinations(enumerate(specs), 2):
+            for a, b in itertools.combinations(specs, 2):
                 d = torch.linalg.norm(u.pos(a.name)[0, :2] - u.pos(b.name)[0, :2])
                 assert d >= a.footprint + b.footprint, (seed, a.name, b.name)
             for s in specs:

@@ -12,11 +12,9 @@ video_seed: 0                 # runs of this seed record an eval video
 env:
   imports: []                 # a user's task modules, imported here and by every run
   num_workers: 1              # env worker processes per run (with jobs=1 on a 2-core machine)
-common:                       # overrides every run gets
+protocol: grid                # every run gets +experiment=<protocol> (configs/experiment/<protocol>.yaml; grid: the published one); null: none
+common:                       # overrides every run gets, after the experiment's
   - train.num_episodes=${num_episodes}
-  - env.reward_mode=stage_progress
-  - eval.eval_every=25
-  - eval.num_evaluations=20
 overrides:                    # per method, e.g. overrides.dsrl='[outer_policy.noise_mode=full]'
   sarl: []
   dsrl: []

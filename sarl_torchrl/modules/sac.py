@@ -28,6 +28,7 @@ from ..envs.maniskill import OBJECTS_KEY
 from .encoders import PixelEncoder, StateEncoder
 from .q_network import IMAGE_KEY, STATE_KEY, mlp
 
+
 class FlatMLP(nn.Module):
     """:func:`~sarl_torchrl.modules.q_network.mlp`'s layers as one module: the same parameters (taken
     from an ``mlp()``, so the same initialisation) and the same operations in the same order.

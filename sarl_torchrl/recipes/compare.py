@@ -11,7 +11,9 @@ rest are listed as not started and the next ``sarl compare`` starts them (a run 
 resumes from its checkpoint, but only where the checkpoint survives the machine).
 A kept or continued run must have been made with the settings and artefacts asked for now (its
 ``run.json`` manifest is compared before anything is launched; else it is an error naming each
-differing key, never a silent mix). Every run gets ``common`` plus ``overrides[<method>]``.
+differing key, never a silent mix). Every run gets ``+experiment=<protocol>`` (the protocol's
+file, ``configs/experiment/``; default ``grid``, the published one), then ``common`` plus
+``overrides[<method>]``.
 Ctrl-C (or SIGTERM): no new run starts, each running one gets one SIGINT (it runs in its own
 session, so a terminal's Ctrl-C reaches it only this way) and writes its checkpoint; the compare
 waits for them and exits 130, and the same command continues the grid.
@@ -44,7 +46,6 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from ..utils.lifecycle import RunInterrupted, StopRequest
-
 from ..utils.outputs import write_summary
 from ..utils.run_dir import RunDirError, read_json
 from .methods import METHODS
@@ -73,8 +74,9 @@ def run_overrides(cfg: DictConfig, task: str, method: str, seed: int) -> list[st
     plug = [f"env.imports=[{','.join(str(m) for m in imports)}]"] if imports else []
     workers = int(cfg.env.get("num_workers", 1)) if "env" in cfg else 1
     plug += [f"env.num_workers={workers}"] if workers != 1 else []
-    return [f"method={method}", f"task={task}", f"seed={seed}", f"threads={int(cfg.threads)}", f"video.enabled={video}",
-            *plug, *extra, "resume=true"]
+    experiment = [f"+experiment={cfg.protocol}"] if cfg.get("protocol") else []
+    return [*experiment, f"method={method}", f"task={task}", f"seed={seed}", f"threads={int(cfg.threads)}",
+            f"video.enabled={video}", *plug, *extra, "resume=true"]
 
 
 def _check_kept(summary: dict, overrides: list[str], where: Path) -> None:
@@ -85,6 +87,9 @@ def _check_kept(summary: dict, overrides: list[str], where: Path) -> None:
     for o in overrides:
         key, _, want = o.partition("=")
         key = key.lstrip("+")
+        if key == "experiment":
+            raise RunDirError(f"{where} was made before run manifests existed, so it cannot be checked against "
+                              f"+experiment={want}; move it away")
         if key in ("resume", "threads", "video.enabled", "eval.greedy_also"):  # they change no result
             continue
         node = conf

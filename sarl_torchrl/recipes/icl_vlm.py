@@ -25,11 +25,11 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import TensorDictModuleBase
 
 from ..envs.maniskill import OBJECTS_KEY, registered_horizon
+from ..factories import high_level_step, make_vlm, vlm_image_size
 from ..transforms.vla import IMAGE_KEY, STATE_KEY, VLA_PROMPT_KEY
 from ..utils.outputs import write_run
 from ..vla.base import set_strings
 from ..vlm.base import Scene, Turn, VLMFault
-from ..factories import high_level_step, make_vlm, vlm_image_size
 from .eval import SendPrompt, run_prompting
 
 METHODS = ("icl_vlm", "zero_shot")

@@ -64,14 +64,14 @@ from tqdm import tqdm
 from ..configs.checks import validate
 from ..data.replay import buffer_state, load_buffer_state
 from ..envs.maniskill import ManiSkillEnv
+from ..episodes import EpisodeCollector, ModePolicy, make_workers
+from ..factories import check_parts, high_level_step, import_user_modules, make_vla, vla_cameras
 from ..utils.failpoints import failpoint
 from ..utils.lifecycle import RunInterrupted, StopRequest
 from ..utils.outputs import caption, write_csv, write_summary, write_video
 from ..utils.rng import capture_rng, restore_rng
 from ..utils.run_dir import RunDirError, load_state, save_state
 from ..utils.run_logging import RunLogger, plot_curve
-from ..episodes import EpisodeCollector, ModePolicy, make_workers
-from ..factories import check_parts, high_level_step, import_user_modules, make_vla, vla_cameras
 
 TRAIN_SEED_STRIDE = 100_003
 EVAL_SEED_BASE = 7_000_000

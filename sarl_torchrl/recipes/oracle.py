@@ -22,9 +22,9 @@ from tqdm import tqdm
 
 from ..envs.maniskill import ManiSkillEnv
 from ..envs.oracle import OraclePolicy
+from ..episodes import EpisodeCollector
 from ..factories import import_user_modules, oracle_plan
 from ..utils.outputs import caption, write_run, write_summary
-from ..episodes import EpisodeCollector
 from .loop import EVAL_SEED_BASE, TRAIN_SEED_STRIDE
 
 

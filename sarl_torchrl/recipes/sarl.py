@@ -21,8 +21,8 @@ from pathlib import Path
 from omegaconf import DictConfig
 from torchrl.envs import ActionMask, RewardSum, StepCounter
 
-from ..data import collect_demos, make_replay_buffer, transition
 from ..configs.checks import ConfigError
+from ..data import collect_demos, make_replay_buffer, transition
 from ..factories import high_level_step, make_vlm, prompt_oracle, vlm_image_size
 from ..modules import BoltzmannActor, make_semantic_q
 from ..transforms.oracle_prompt import OraclePrompt

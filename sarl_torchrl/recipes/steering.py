@@ -27,13 +27,13 @@ from torchrl.envs import RewardSum, StepCounter
 
 from ..data import make_replay_buffer
 from ..envs.maniskill import OBJECTS_KEY
+from ..factories import high_level_step
 from ..modules.sac import make_sac_modules
 from ..transforms.noise import DSRLNoise
 from ..transforms.residual import ResidualAction
 from ..transforms.stage_reward import StageProgressReward
 from ..transforms.vla import IMAGE_KEY, STATE_KEY, VLATransform
 from ..vla.base import CHUNK_KEY
-from ..factories import high_level_step
 from .learners import SACLearner
 from .loop import OuterLoopRun
 

@@ -30,7 +30,6 @@ are done.
 
 from __future__ import annotations
 
-
 import numpy as np
 import torch
 from tensordict import TensorDictBase
@@ -222,7 +221,7 @@ class VLATransform(Transform):
         if self.on_base_step is not None:
             self.on_base_step(self._decision["prompts"], next_tensordict)
         k = 1
-        for t in range(1, self.high_level_step):
+        for _ in range(1, self.high_level_step):
             if bool(done.all()):
                 break
             if k >= self._chunk.shape[-2]:

@@ -27,8 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 import torch.nn.functional as F
-from mani_skill.utils.geometry.rotation_conversions import (axis_angle_to_matrix, matrix_to_euler_angles,
-                                                           quaternion_to_axis_angle)
+from mani_skill.utils.geometry.rotation_conversions import axis_angle_to_matrix, matrix_to_euler_angles, quaternion_to_axis_angle
 
 #: What a state layout may list (each maps our proprio to that many numbers).
 STATE_FIELDS = {

@@ -166,7 +166,7 @@ class VLM(ABC):
         overrides it to share the client and copy only its state."""
         return copy.deepcopy(self)
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - not abstract: most VLMs hold nothing to close
         """Release what the VLM holds (a client's connections); called once by the command that
         made it (:mod:`~sarl_torchrl.utils.lifecycle`), not by its forks, which share it."""
 

@@ -158,11 +158,11 @@ class ChatVLM(TranscriptStreams, VLM):
             try:
                 resp = self._client.chat.completions.create(**request)
             except openai.APITimeoutError:
-                raise VLMFault("timeout", f"no reply within the client's timeout (after retries) from {self.base_url}")
+                raise VLMFault("timeout", f"no reply within the client's timeout (after retries) from {self.base_url}") from None
             except openai.APIStatusError as err:
-                raise VLMFault("http_error", f"HTTP {err.status_code} from {self.base_url} after retries")
+                raise VLMFault("http_error", f"HTTP {err.status_code} from {self.base_url} after retries") from err
             except openai.APIConnectionError:
-                raise VLMFault("http_error", f"cannot connect to {self.base_url}")
+                raise VLMFault("http_error", f"cannot connect to {self.base_url}") from None
             choice = resp.choices[0] if resp.choices else None
             content = None if choice is None else choice.message.content
             if resp.usage is not None:

@@ -36,6 +36,7 @@ from omegaconf import DictConfig
 
 from ..configs.checks import SERVER_FAULT_KINDS as FAULT_KINDS  # one list: the config checks name it too
 from .prompts import read_gripper_m
+
 _TASK = re.compile(r'The overall task is: "(.*)"')
 _PROPOSE_N = re.compile(r"Propose (\d+) different")
 _SELECT_N = re.compile(r"Choose the (\d+) commands")

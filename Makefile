@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup vulkan test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-sarl-paper-discount-results compare-prompt-embedding-results compare-prompt-grounded-results compare-sparse-results compare-image-vlm-results sarl-variants-table clean
+.PHONY: setup vulkan lint test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-sarl-paper-discount-results compare-prompt-embedding-results compare-prompt-grounded-results compare-sparse-results compare-image-vlm-results sarl-variants-table clean
 
 setup: $(STAMP) vulkan
 
@@ -21,7 +21,11 @@ $(STAMP): pyproject.toml
 vulkan: $(STAMP)
 	bash scripts/setup_vulkan.sh $(BIN)/python
 
-test: setup
+lint: setup
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+test: setup lint
 	$(BIN)/python -m pytest
 
 test-fast: setup

@@ -67,8 +67,14 @@ def _obs(b: int, extra: bool) -> dict:
 
 def sac_batch(b: int, action_dim: int, extra: bool) -> TensorDict:
     flags = {k: torch.rand(b, 1) < p for k, p in (("done", 0.05), ("terminated", 0.02), ("truncated", 0.03))}
-    return TensorDict({**_obs(b, extra), "action": torch.rand(b, action_dim) * 2 - 1,
-                       "next": {**_obs(b, extra), "reward": torch.randn(b, 1), **flags}}, [b])
+    return TensorDict(
+        {
+            **_obs(b, extra),
+            "action": torch.rand(b, action_dim) * 2 - 1,
+            "next": {**_obs(b, extra), "reward": torch.randn(b, 1), **flags},
+        },
+        [b],
+    )
 
 
 def soft_q_batch(b: int) -> TensorDict:
@@ -76,11 +82,24 @@ def soft_q_batch(b: int) -> TensorDict:
         m = torch.zeros(b, CACHE, dtype=torch.bool)
         m.scatter_(1, torch.rand(b, CACHE).argsort(1)[:, :CANDIDATES], True)
         return m
+
     m = mask()
     action = torch.multinomial(m.float(), 1).squeeze(1)
-    return TensorDict({**_obs(b, False), "action": action, "action_mask": m,
-                       "next": {**_obs(b, False), "action_mask": mask(), "reward": torch.randn(b, 1),
-                                "done": torch.rand(b, 1) < 0.05, "terminated": torch.rand(b, 1) < 0.02}}, [b])
+    return TensorDict(
+        {
+            **_obs(b, False),
+            "action": action,
+            "action_mask": m,
+            "next": {
+                **_obs(b, False),
+                "action_mask": mask(),
+                "reward": torch.randn(b, 1),
+                "done": torch.rand(b, 1) < 0.05,
+                "terminated": torch.rand(b, 1) < 0.02,
+            },
+        },
+        [b],
+    )
 
 
 # ---------------------------------------------------------------------------- hand-written steps
@@ -122,8 +141,8 @@ class HandSAC:
     """Plain-PyTorch SAC step on the same networks and initial weights as a :class:`SACLearner`."""
 
     def __init__(self, learner: SACLearner, actor, qvalue, target_entropy: float):
-        self.features = copy.deepcopy(qvalue.module.features)              # ObservationFeatures (no parameters)
-        net = actor.module[0].module                                       # GaussianPolicyNet
+        self.features = copy.deepcopy(qvalue.module.features)  # ObservationFeatures (no parameters)
+        net = actor.module[0].module  # GaussianPolicyNet
         self.policy = nn.Sequential(copy.deepcopy(net.net), copy.deepcopy(net.params))  # mlp + NormalParamExtractor
         head = qvalue.module.net
         self.kinds = _mlp_layers(head)
@@ -131,9 +150,14 @@ class HandSAC:
         self.q_target = [p.detach().clone() for p in self.q]
         self.log_alpha = learner.loss.log_alpha.detach().clone().requires_grad_()
         self.gamma, self.tau, self.target_entropy = SAC["gamma"], SAC["tau"], float(target_entropy)
-        self.optim = torch.optim.Adam([{"params": list(self.policy.parameters()), "lr": SAC["actor_lr"]},
-                                       {"params": self.q, "lr": SAC["critic_lr"]},
-                                       {"params": [self.log_alpha], "lr": SAC["temp_lr"]}], fused=True)
+        self.optim = torch.optim.Adam(
+            [
+                {"params": list(self.policy.parameters()), "lr": SAC["actor_lr"]},
+                {"params": self.q, "lr": SAC["critic_lr"]},
+                {"params": [self.log_alpha], "lr": SAC["temp_lr"]},
+            ],
+            fused=True,
+        )
         self.ensemble = torch.vmap(lambda p, f, a: _mlp(self.kinds, p, torch.cat([f, a], -1)), in_dims=(0, None, None))
         self.lim = 1.0 - torch.finfo(torch.float32).resolution
 
@@ -141,8 +165,12 @@ class HandSAC:
         loc, scale = self.policy(f)
         pre = loc + torch.empty_like(loc).normal_() * scale
         a = pre.tanh().clamp(-self.lim, self.lim)
-        logp = (-((pre - loc) ** 2) / (2 * scale**2) - scale.log() - math.log(math.sqrt(2 * math.pi))
-                - 2.0 * (math.log(2.0) - pre - F.softplus(-2.0 * pre))).sum(-1)
+        logp = (
+            -((pre - loc) ** 2) / (2 * scale**2)
+            - scale.log()
+            - math.log(math.sqrt(2 * math.pi))
+            - 2.0 * (math.log(2.0) - pre - F.softplus(-2.0 * pre))
+        ).sum(-1)
         return a, logp
 
     def step(self, s, o, a, r, term, s2, o2, extra=(), extra2=()):
@@ -203,23 +231,43 @@ class HandSoftQ:
 def sac_case(method: str):
     extra = method == "residual"
     dim = 70 if extra else 7
-    actor, qvalue = make_sac_modules(dim, num_objects=NUM_OBJECTS, hidden_dims=HIDDEN, extra_keys={CHUNK_KEY: 70} if extra else None)
+    actor, qvalue = make_sac_modules(
+        dim, num_objects=NUM_OBJECTS, hidden_dims=HIDDEN, extra_keys={CHUNK_KEY: 70} if extra else None
+    )
     te = -dim / 2
     learner = SACLearner(actor, qvalue, action_spec=Bounded(-1.0, 1.0, (dim,)), num_qs=NUM_QS, target_entropy=te, **SAC)
-    plain = SACLearner(copy.deepcopy(actor), copy.deepcopy(qvalue), action_spec=Bounded(-1.0, 1.0, (dim,)), num_qs=NUM_QS,
-                       target_entropy=te, fast=False, **SAC)
+    plain = SACLearner(
+        copy.deepcopy(actor),
+        copy.deepcopy(qvalue),
+        action_spec=Bounded(-1.0, 1.0, (dim,)),
+        num_qs=NUM_QS,
+        target_entropy=te,
+        fast=False,
+        **SAC,
+    )
     hand = HandSAC(learner, actor, qvalue, te)
     batch = sac_batch(BATCH, dim, extra)
 
     def args(td):
         n = td["next"]
         ex = ((td[CHUNK_KEY],), (n[CHUNK_KEY],)) if extra else ((), ())
-        return (td["observation", "state"], td["observation", "objects"], td["action"], n["reward"], n["terminated"],
-                n["observation", "state"], n["observation", "objects"], *ex)
+        return (
+            td["observation", "state"],
+            td["observation", "objects"],
+            td["action"],
+            n["reward"],
+            n["terminated"],
+            n["observation", "state"],
+            n["observation", "objects"],
+            *ex,
+        )
 
     hand_args = args(batch)
-    fns = {"project": lambda: learner.learn(batch.clone(False)),  # (the loss writes td_error into its input)
-           "plain": lambda: plain.learn(batch.clone(False)), "hand": lambda: hand.step(*hand_args)}
+    fns = {
+        "project": lambda: learner.learn(batch.clone(False)),  # (the loss writes td_error into its input)
+        "plain": lambda: plain.learn(batch.clone(False)),
+        "hand": lambda: hand.step(*hand_args),
+    }
 
     def check():
         """Two steps of each from the same weights and seeds: the second step's losses (after one Adam step)."""
@@ -228,25 +276,56 @@ def sac_case(method: str):
             out = learner.learn(batch.clone(False)).detach()
             torch.manual_seed(1)
             la, lq, lal = (x.detach() for x in hand.step(*hand_args))
-        return {"loss_actor": [float(out["loss_actor"]), float(la)], "loss_qvalue": [float(out["loss_qvalue"]), float(lq)],
-                "loss_alpha": [float(out["loss_alpha"]), float(lal)]}
+        return {
+            "loss_actor": [float(out["loss_actor"]), float(la)],
+            "loss_qvalue": [float(out["loss_qvalue"]), float(lq)],
+            "loss_alpha": [float(out["loss_alpha"]), float(lal)],
+        }
 
     return fns, check
 
 
 def soft_q_case():
     encoder, head = make_semantic_q(CACHE, num_objects=NUM_OBJECTS, hidden_dims=HIDDEN)
-    learner = SoftQLearner(encoder, head, num_qs=NUM_QS, softmax_temp=0.03, gamma=SAC["gamma"], critic_reduction="min",
-                           tau=SAC["tau"], lr=SAC["critic_lr"])
-    plain = SoftQLearner(copy.deepcopy(encoder), copy.deepcopy(head), num_qs=NUM_QS, softmax_temp=0.03, gamma=SAC["gamma"],
-                         critic_reduction="min", tau=SAC["tau"], lr=SAC["critic_lr"], fast=False)
+    learner = SoftQLearner(
+        encoder,
+        head,
+        num_qs=NUM_QS,
+        softmax_temp=0.03,
+        gamma=SAC["gamma"],
+        critic_reduction="min",
+        tau=SAC["tau"],
+        lr=SAC["critic_lr"],
+    )
+    plain = SoftQLearner(
+        copy.deepcopy(encoder),
+        copy.deepcopy(head),
+        num_qs=NUM_QS,
+        softmax_temp=0.03,
+        gamma=SAC["gamma"],
+        critic_reduction="min",
+        tau=SAC["tau"],
+        lr=SAC["critic_lr"],
+        fast=False,
+    )
     hand = HandSoftQ(learner, encoder, head)
     batch = soft_q_batch(BATCH)
     n = batch["next"]
-    hand_args = (batch["observation", "state"], batch["observation", "objects"], batch["action"], n["observation", "state"],
-                 n["observation", "objects"], n["action_mask"], n["reward"], n["terminated"])
-    fns = {"project": lambda: learner.learn(batch.clone(False)), "plain": lambda: plain.learn(batch.clone(False)),
-           "hand": lambda: hand.step(*hand_args)}
+    hand_args = (
+        batch["observation", "state"],
+        batch["observation", "objects"],
+        batch["action"],
+        n["observation", "state"],
+        n["observation", "objects"],
+        n["action_mask"],
+        n["reward"],
+        n["terminated"],
+    )
+    fns = {
+        "project": lambda: learner.learn(batch.clone(False)),
+        "plain": lambda: plain.learn(batch.clone(False)),
+        "hand": lambda: hand.step(*hand_args),
+    }
 
     def check():
         for _ in range(2):
@@ -256,8 +335,11 @@ def soft_q_case():
     return fns, check
 
 
-CASES = {"dsrl (SACLoss, 7-d)": lambda: sac_case("dsrl"), "residual (SACLoss, 70-d + 70-d obs)": lambda: sac_case("residual"),
-         "sarl (SemanticSoftQLoss, k=32)": soft_q_case}
+CASES = {
+    "dsrl (SACLoss, 7-d)": lambda: sac_case("dsrl"),
+    "residual (SACLoss, 70-d + 70-d obs)": lambda: sac_case("residual"),
+    "sarl (SemanticSoftQLoss, k=32)": soft_q_case,
+}
 
 
 # ---------------------------------------------------------------------------- timing
@@ -285,9 +367,15 @@ def compare(fns: dict, steps: int, repeats: int, warmup: int) -> dict:
     The best round, not the median: the 2 cores are shared, and other load only ever adds time."""
     blocks = interleaved(fns, steps, repeats, warmup)
     ms = {k: min(v) for k, v in blocks.items()}
-    return {"project_ms": ms["project"], "plain_ms": ms["plain"], "hand_ms": ms["hand"], "ratio": ms["project"] / ms["hand"],
-            "plain_ratio": ms["plain"] / ms["hand"],
-            "median_ms": {k: statistics.median(v) for k, v in blocks.items()}, "blocks_ms": blocks}
+    return {
+        "project_ms": ms["project"],
+        "plain_ms": ms["plain"],
+        "hand_ms": ms["hand"],
+        "ratio": ms["project"] / ms["hand"],
+        "plain_ratio": ms["plain"] / ms["hand"],
+        "median_ms": {k: statistics.median(v) for k, v in blocks.items()},
+        "blocks_ms": blocks,
+    }
 
 
 def sample_ms(steps: int) -> float:
@@ -317,7 +405,12 @@ def run_step_ms(steps: int, repeats: int) -> dict:
     fns = {"now": lambda: learner.learn(now.sample()), "before": lambda: learner.learn(before.sample())}
     blocks = interleaved(fns, steps, repeats, warmup=5)
     ms = {k: min(v) for k, v in blocks.items()}
-    return {"project_ms": ms["now"], "before_ms": ms["before"], "ratio_before_over_now": ms["before"] / ms["now"], "blocks_ms": blocks}
+    return {
+        "project_ms": ms["now"],
+        "before_ms": ms["before"],
+        "ratio_before_over_now": ms["before"] / ms["now"],
+        "blocks_ms": blocks,
+    }
 
 
 def main() -> None:
@@ -340,15 +433,23 @@ def main() -> None:
                 checks[name] = check()
             r = compare(fns, args.steps, args.repeats, args.warmup)
             rows.append({"method": name, "threads": threads, **r})
-            print(f"{name:38s} threads={threads}  project {r['project_ms']:7.2f} ms (plain set-up {r['plain_ms']:7.2f})  "
-                  f"hand-written {r['hand_ms']:7.2f} ms  ratio {r['ratio']:.2f} (plain {r['plain_ratio']:.2f})", flush=True)
+            print(
+                f"{name:38s} threads={threads}  project {r['project_ms']:7.2f} ms (plain set-up {r['plain_ms']:7.2f})  "
+                f"hand-written {r['hand_ms']:7.2f} ms  ratio {r['ratio']:.2f} (plain {r['plain_ratio']:.2f})",
+                flush=True,
+            )
         rows.append({"method": "rb.sample() (batch 256 of 1800)", "threads": threads, "project_ms": sample_ms(200)})
         r = run_step_ms(args.steps, args.repeats)
         rows.append({"method": "dsrl run step: learn(rb.sample()), buffer with prompt texts", "threads": threads, **r})
-        print(f"dsrl run step (sample + learn)  threads={threads}  now {r['project_ms']:7.2f} ms  "
-              f"stock LazyTensorStorage {r['before_ms']:7.2f} ms  ({r['ratio_before_over_now']:.2f}x)", flush=True)
+        print(
+            f"dsrl run step (sample + learn)  threads={threads}  now {r['project_ms']:7.2f} ms  "
+            f"stock LazyTensorStorage {r['before_ms']:7.2f} ms  ({r['ratio_before_over_now']:.2f}x)",
+            flush=True,
+        )
 
-    print("\n| method | threads | project ms | hand-written ms | ratio | before (plain set-up) ms, ratio |\n|---|---|---|---|---|---|")
+    print(
+        "\n| method | threads | project ms | hand-written ms | ratio | before (plain set-up) ms, ratio |\n|---|---|---|---|---|---|"
+    )
     for r in rows:
         if "before_ms" in r:
             print(f"| {r['method']} | {r['threads']} | {r['project_ms']:.1f} | | | {r['before_ms']:.1f} (stock storage) |")
@@ -356,14 +457,26 @@ def main() -> None:
         if "hand_ms" not in r:
             print(f"| {r['method']} | {r['threads']} | {r['project_ms']:.2f} | | | |")
             continue
-        print(f"| {r['method']} | {r['threads']} | {r['project_ms']:.1f} | {r['hand_ms']:.1f} | {r['ratio']:.2f}x | "
-              f"{r['plain_ms']:.1f}, {r['plain_ratio']:.2f}x |")
+        print(
+            f"| {r['method']} | {r['threads']} | {r['project_ms']:.1f} | {r['hand_ms']:.1f} | {r['ratio']:.2f}x | "
+            f"{r['plain_ms']:.1f}, {r['plain_ratio']:.2f}x |"
+        )
     print("\nsecond-step losses (project, hand-written):", json.dumps(checks))
 
-    res = {"command": " ".join(["python", "benchmarks/learner.py", *sys.argv[1:]]), "torch": torch.__version__,
-           "machine": platform.processor() or platform.machine(), "cpu_count": os.cpu_count(),
-           "batch_size": BATCH, "num_qs": NUM_QS, "hidden_dims": list(HIDDEN), "num_objects": NUM_OBJECTS,
-           "steps_per_block": args.steps, "blocks": args.repeats, "rows": rows, "second_step_losses": checks}
+    res = {
+        "command": " ".join(["python", "benchmarks/learner.py", *sys.argv[1:]]),
+        "torch": torch.__version__,
+        "machine": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "batch_size": BATCH,
+        "num_qs": NUM_QS,
+        "hidden_dims": list(HIDDEN),
+        "num_objects": NUM_OBJECTS,
+        "steps_per_block": args.steps,
+        "blocks": args.repeats,
+        "rows": rows,
+        "second_step_losses": checks,
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(res, indent=2) + "\n")
     print(f"wrote {args.out}")

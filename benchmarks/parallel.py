@@ -100,9 +100,21 @@ def main(argv=None) -> int:
     speedup = rows[1]["decisions_per_s"] / rows[0]["decisions_per_s"]
     out = Path(__file__).parent / "results" / "parallel.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"command": "python benchmarks/parallel.py " + " ".join(argv or []), "task": a.task,
-                               "vla": a.vla, "high_level_step": HLS, "rows": rows, "speedup_2_vs_1": speedup,
-                               "cpu_cores": __import__("os").cpu_count()}, indent=2) + "\n")
+    out.write_text(
+        json.dumps(
+            {
+                "command": "python benchmarks/parallel.py " + " ".join(argv or []),
+                "task": a.task,
+                "vla": a.vla,
+                "high_level_step": HLS,
+                "rows": rows,
+                "speedup_2_vs_1": speedup,
+                "cpu_cores": __import__("os").cpu_count(),
+            },
+            indent=2,
+        )
+        + "\n"
+    )
     print(f"speedup_2_vs_1 {speedup:.2f}")
     return 0
 

@@ -42,8 +42,11 @@ def main() -> None:
     from sarl_torchrl.vla.openpi import OpenPIVLA
 
     port = _free_port()
-    server = subprocess.Popen([sys.executable, "-m", "sarl_torchrl.cli", "serve-vla", f"port={port}", "out=/tmp/sarl-vla-bench"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    server = subprocess.Popen(
+        [sys.executable, "-m", "sarl_torchrl.cli", "serve-vla", f"port={port}", "out=/tmp/sarl-vla-bench"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     try:
         for _ in range(240):
             try:
@@ -73,17 +76,26 @@ def main() -> None:
             assert torch.equal(a, b), "the served FlowVLA answered differently"
             t_local.append((t1 - t0) * 1000)
             t_socket.append((t2 - t1) * 1000)
-        server_ms = float(np.mean(client.server_infer_ms[-args.queries:]))
+        server_ms = float(np.mean(client.server_infer_ms[-args.queries :]))
     finally:
         server.send_signal(signal.SIGINT)
         server.wait(timeout=30)
-    res = {"queries": args.queries, "task": args.task, "in_process_ms": float(np.mean(t_local)),
-           "socket_ms": float(np.mean(t_socket)), "socket_p95_ms": float(np.percentile(t_socket, 95)),
-           "server_infer_ms": server_ms, "socket_over_in_process": float(np.mean(t_socket) / np.mean(t_local)),
-           "threads": 1, "machine": "2 CPU cores (in-process, client and server share them)"}
-    print(f"| path | mean ms per query |\n|---|---|\n| in-process FlowVLA | {res['in_process_ms']:.2f} |\n"
-          f"| over the socket (round trip) | {res['socket_ms']:.2f} (p95 {res['socket_p95_ms']:.2f}) |\n"
-          f"| of which the server's inference | {server_ms:.2f} |")
+    res = {
+        "queries": args.queries,
+        "task": args.task,
+        "in_process_ms": float(np.mean(t_local)),
+        "socket_ms": float(np.mean(t_socket)),
+        "socket_p95_ms": float(np.percentile(t_socket, 95)),
+        "server_infer_ms": server_ms,
+        "socket_over_in_process": float(np.mean(t_socket) / np.mean(t_local)),
+        "threads": 1,
+        "machine": "2 CPU cores (in-process, client and server share them)",
+    }
+    print(
+        f"| path | mean ms per query |\n|---|---|\n| in-process FlowVLA | {res['in_process_ms']:.2f} |\n"
+        f"| over the socket (round trip) | {res['socket_ms']:.2f} (p95 {res['socket_p95_ms']:.2f}) |\n"
+        f"| of which the server's inference | {server_ms:.2f} |"
+    )
     out = Path(__file__).parent / "results" / "vla_socket.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(res, indent=2) + "\n")

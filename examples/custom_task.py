@@ -66,8 +66,17 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     task = ["env.imports=[" + __file__ + "]", "task=MyYellowCubeOnBluePlate-v1"]
     rc = sarl(["eval", *task, "method=prompt_oracle", f"eval.num_evaluations={a.episodes}", f"out={a.out}/prompt_oracle"])
-    return rc or sarl(["train", *task, f"train.num_episodes={a.episodes}", f"train.learning_starts={a.episodes // 2}",
-                       f"eval.num_evaluations={a.episodes}", "logger.wandb=false", f"out={a.out}/sarl"])
+    return rc or sarl(
+        [
+            "train",
+            *task,
+            f"train.num_episodes={a.episodes}",
+            f"train.learning_starts={a.episodes // 2}",
+            f"eval.num_evaluations={a.episodes}",
+            "logger.wandb=false",
+            f"out={a.out}/sarl",
+        ]
+    )
 
 
 if __name__ == "__main__":

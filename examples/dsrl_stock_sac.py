@@ -25,8 +25,17 @@ from sarl_torchrl.transforms.noise import DSRLNoise
 from sarl_torchrl.transforms.vla import VLATransform
 from sarl_torchrl.vla.flow import FlowVLA
 
-KEEP = [("observation", "state"), ("observation", "objects"), "action", ("next", "observation", "state"),
-        ("next", "observation", "objects"), ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated")]
+KEEP = [
+    ("observation", "state"),
+    ("observation", "objects"),
+    "action",
+    ("next", "observation", "state"),
+    ("next", "observation", "objects"),
+    ("next", "reward"),
+    ("next", "done"),
+    ("next", "terminated"),
+    ("next", "truncated"),
+]
 
 
 def main(argv=None) -> int:
@@ -41,24 +50,38 @@ def main(argv=None) -> int:
     base = ManiSkillEnv(a.task)
     base.set_seed(a.seed)
     vla = FlowVLA.load(seed=a.seed)
-    env = TransformedEnv(base, Compose(
-        VLATransform(vla, base.instruction, high_level_step=10, policy_chunk_size=5),
-        DSRLNoise(vla.noise_shape, mode="repeated"),  # one noise row repeated over the chunk (the paper's)
-        StepCounter(), RewardSum()))
+    env = TransformedEnv(
+        base,
+        Compose(
+            VLATransform(vla, base.instruction, high_level_step=10, policy_chunk_size=5),
+            DSRLNoise(vla.noise_shape, mode="repeated"),  # one noise row repeated over the chunk (the paper's)
+            StepCounter(),
+            RewardSum(),
+        ),
+    )
     dim = env.action_spec.shape[-1]
 
     actor, qvalue = make_sac_modules(dim, obs="state", num_objects=env.observation_spec[OBJECTS_KEY].shape[-2])
     loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", target_entropy=-dim / 2, action_spec=env.action_spec)
     loss.make_value_estimator(gamma=0.99)
-    optims = [torch.optim.Adam(list(p.flatten_keys().values()), lr=lr) for p, lr in
-              ((loss.actor_network_params, 1e-4), (loss.qvalue_network_params, 3e-4))]
+    optims = [
+        torch.optim.Adam(list(p.flatten_keys().values()), lr=lr)
+        for p, lr in ((loss.actor_network_params, 1e-4), (loss.qvalue_network_params, 3e-4))
+    ]
     optims.append(torch.optim.Adam([loss.log_alpha], lr=3e-4))
     target_update = SoftUpdate(loss, tau=0.005)
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10_000), batch_size=64)
 
     policy = WarmupThenActor(actor, env.action_spec)
-    collector = Collector(env, policy, frames_per_batch=1, total_frames=-1, use_buffers=False, trust_policy=True,
-                          auto_register_policy_transforms=False)
+    collector = Collector(
+        env,
+        policy,
+        frames_per_batch=1,
+        total_frames=-1,
+        use_buffers=False,
+        trust_policy=True,
+        auto_register_policy_transforms=False,
+    )
     episodes, successes = 0, []
     for batch in collector:
         step = batch.reshape(-1)[0]
@@ -75,7 +98,10 @@ def main(argv=None) -> int:
         if bool(step["next", "done"]):
             episodes += 1
             successes.append(bool(step["next", "success"]))
-            print(f"episode {episodes:3d}  success {int(successes[-1])}  alpha {float(loss.log_alpha.detach().exp()):.3f}", flush=True)
+            print(
+                f"episode {episodes:3d}  success {int(successes[-1])}  alpha {float(loss.log_alpha.detach().exp()):.3f}",
+                flush=True,
+            )
             policy.warm = episodes < a.warmup
             if episodes >= a.episodes:
                 break

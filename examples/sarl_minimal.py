@@ -37,10 +37,16 @@ def make_env(task: str, seed: int) -> TransformedEnv:
     base.set_seed(seed)
     vla = FlowVLA.load(seed=seed)  # the shipped checkpoint; any sarl_torchrl VLA works here
     space = SemanticActionSpace(SceneVLM(seed=seed), [""] * CACHE_SIZE, base.instruction, max_candidates=CANDIDATES)
-    return TransformedEnv(base, Compose(
-        VLATransform(vla, high_level_step=60, policy_chunk_size=5),  # reads the prompt text at "vla_prompt"
-        space,                                                        # slot index -> prompt text; next candidates
-        ActionMask(), StepCounter(), RewardSum()))
+    return TransformedEnv(
+        base,
+        Compose(
+            VLATransform(vla, high_level_step=60, policy_chunk_size=5),  # reads the prompt text at "vla_prompt"
+            space,  # slot index -> prompt text; next candidates
+            ActionMask(),
+            StepCounter(),
+            RewardSum(),
+        ),
+    )
 
 
 def main(argv=None) -> int:
@@ -63,8 +69,15 @@ def main(argv=None) -> int:
     actor = BoltzmannActor(loss.policy_values, TEMPERATURE)  # softmax(Q / T) over the candidate mask
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10_000), batch_size=64)
 
-    collector = Collector(env, actor, frames_per_batch=1, total_frames=-1, use_buffers=False, trust_policy=True,
-                          auto_register_policy_transforms=False)
+    collector = Collector(
+        env,
+        actor,
+        frames_per_batch=1,
+        total_frames=-1,
+        use_buffers=False,
+        trust_policy=True,
+        auto_register_policy_transforms=False,
+    )
     episodes, successes, decisions = 0, [], 0
     for batch in collector:
         step = batch.reshape(-1)[0]
@@ -81,13 +94,17 @@ def main(argv=None) -> int:
             episodes += 1
             successes.append(bool(step["next", "success"]))
             recent = successes[-10:]
-            print(f"episode {episodes:3d}  success {int(successes[-1])}  last-10 {sum(recent) / len(recent):.0%}  "
-                  f"prompt {step['next', 'prompt']!r}  cache {space_of(env).filled}/{CACHE_SIZE}", flush=True)
+            print(
+                f"episode {episodes:3d}  success {int(successes[-1])}  last-10 {sum(recent) / len(recent):.0%}  "
+                f"prompt {step['next', 'prompt']!r}  cache {space_of(env).filled}/{CACHE_SIZE}",
+                flush=True,
+            )
             if episodes >= a.episodes:
                 break
     collector.shutdown()
-    print(f"done: {episodes} episodes, {decisions} decisions, {len(rb)} transitions, "
-          f"success {sum(successes) / len(successes):.0%}")
+    print(
+        f"done: {episodes} episodes, {decisions} decisions, {len(rb)} transitions, success {sum(successes) / len(successes):.0%}"
+    )
     return 0
 
 

@@ -89,8 +89,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sarl {command}: {err}", file=sys.stderr)
         return 130
     except KeyboardInterrupt:
-        print(f"sarl {command}: stopped at once (interrupted twice, or the command has no safe point); "
-              "a training run keeps its last checkpoint", file=sys.stderr)
+        print(
+            f"sarl {command}: stopped at once (interrupted twice, or the command has no safe point); "
+            "a training run keeps its last checkpoint",
+            file=sys.stderr,
+        )
         return 130
     print(json.dumps({k: summary.get(k) for k in ("command", "task", "method", "seed", "final_success_rate")}))
     if not summary.get("dry_run"):  # a dry run lists runs and writes nothing

@@ -58,8 +58,12 @@ def make_workers(make_worker: Callable[[int], EnvBase], num_workers: int) -> Env
     # workers start, so `threads=2 env.num_workers=2` would learn on one thread. Collection is
     # synchronous (the workers wait while the learner updates), so the learner keeps what `threads` says.
     owner = os.getpid()
-    env = ParallelEnv(num_workers, [functools.partial(_worker, make_worker, w, owner) for w in range(num_workers)],
-                      use_buffers=False, num_threads=torch.get_num_threads())
+    env = ParallelEnv(
+        num_workers,
+        [functools.partial(_worker, make_worker, w, owner) for w in range(num_workers)],
+        use_buffers=False,
+        num_threads=torch.get_num_threads(),
+    )
     return track(env, close=lambda e: e.close(raise_if_closed=False))  # closed by the command if not before
 
 
@@ -125,8 +129,15 @@ class EpisodeCollector:
         exploration: the collector's exploration type (random, or deterministic for greedy evaluation).
     """
 
-    def __init__(self, env: EnvBase, policy, *, base_seed: int, next_index: list[int] | None = None,
-                 exploration: ExplorationType = ExplorationType.RANDOM):
+    def __init__(
+        self,
+        env: EnvBase,
+        policy,
+        *,
+        base_seed: int,
+        next_index: list[int] | None = None,
+        exploration: ExplorationType = ExplorationType.RANDOM,
+    ):
         self.env = env
         self.slots = max(1, int(env.batch_size.numel()))  # slot g plays episodes g, g + slots, ...
         nxt = list(range(self.slots)) if next_index is None else [int(i) for i in next_index]
@@ -134,9 +145,17 @@ class EpisodeCollector:
             raise ValueError(f"next_index has {len(nxt)} entries for {self.slots} env slots")
         _started(env).schedule_episodes(int(base_seed), nxt, self.slots)  # a ParallelEnv sends it to every worker
         self.running = [_Running(i) for i in nxt]
-        self.collector = Collector(env, policy, frames_per_batch=self.slots, total_frames=-1, exploration_type=exploration,
-                                   use_buffers=False, trust_policy=True, track_traj_ids=False,
-                                   auto_register_policy_transforms=False)
+        self.collector = Collector(
+            env,
+            policy,
+            frames_per_batch=self.slots,
+            total_frames=-1,
+            exploration_type=exploration,
+            use_buffers=False,
+            trust_policy=True,
+            track_traj_ids=False,
+            auto_register_policy_transforms=False,
+        )
         self._it: Iterator | None = None
 
     def next_index(self) -> list[int]:
@@ -168,12 +187,19 @@ class EpisodeCollector:
                     run.stages[k] = run.stages.get(k, False) or bool(v.any())
             if bool(nxt.get("done").all()):
                 shown = run.prompts if len(set(run.prompts)) > 1 else run.prompts[:1]
-                finished.append({
-                    "slot": g, "episode_index": run.index, "success": bool(nxt.get("success").all()),
-                    "return": float(nxt.get("episode_reward").sum()), "decisions": run.decisions,
-                    "base_steps": run.base_steps, "prompts": " | ".join(shown), "oracle_hits": run.oracle_hits,
-                    "stages": run.stages,
-                })
+                finished.append(
+                    {
+                        "slot": g,
+                        "episode_index": run.index,
+                        "success": bool(nxt.get("success").all()),
+                        "return": float(nxt.get("episode_reward").sum()),
+                        "decisions": run.decisions,
+                        "base_steps": run.base_steps,
+                        "prompts": " | ".join(shown),
+                        "oracle_hits": run.oracle_hits,
+                        "stages": run.stages,
+                    }
+                )
                 self.running[g] = _Running(run.index + self.slots)
         return batch, finished
 

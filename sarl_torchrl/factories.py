@@ -81,8 +81,10 @@ def high_level_step(cfg: DictConfig, task: str) -> int:
         return int(cfg.outer_policy.high_level_step)
     hls = task_high_level_step(task)
     if hls is None:
-        raise ConfigError(f"outer_policy.high_level_step=null is not allowed for task={task}: it has no decision length "
-                          "of its own (HIGH_LEVEL_STEP), so set outer_policy.high_level_step=<base steps per decision>")
+        raise ConfigError(
+            f"outer_policy.high_level_step=null is not allowed for task={task}: it has no decision length "
+            "of its own (HIGH_LEVEL_STEP), so set outer_policy.high_level_step=<base steps per decision>"
+        )
     return hls
 
 
@@ -122,8 +124,10 @@ def _target(group: str, cfg: DictConfig, builtin: dict[str, str]):
     name = cfg[group].get("name")
     target = cfg[group].get("_target_") or builtin.get(name)
     if target is None:
-        raise ConfigError(f"{group}={name} is not allowed: it must be one of {', '.join(builtin)} or a config with "
-                          f"{group}._target_=<module.Class>")
+        raise ConfigError(
+            f"{group}={name} is not allowed: it must be one of {', '.join(builtin)} or a config with "
+            f"{group}._target_=<module.Class>"
+        )
     try:
         return name, target, get_object(str(target))  # Hydra's locator: modules, classes, class methods
     except Exception as err:  # noqa: BLE001 - Hydra raises ImportError or its own errors
@@ -153,8 +157,11 @@ def _build(group: str, cfg: DictConfig, seed: int, builtin: dict[str, str], base
 
 
 BUILTIN_VLAS = {"flow": "sarl_torchrl.vla.flow.FlowVLA.load", "skill": "sarl_torchrl.vla.skill.SkillVLA"}
-BUILTIN_VLMS = {"scene": "sarl_torchrl.vlm.scripted.SceneVLM", "chat": "sarl_torchrl.vlm.chat.ChatVLM",
-                "replay": "sarl_torchrl.vlm.replay.ReplayVLM"}
+BUILTIN_VLMS = {
+    "scene": "sarl_torchrl.vlm.scripted.SceneVLM",
+    "chat": "sarl_torchrl.vlm.chat.ChatVLM",
+    "replay": "sarl_torchrl.vlm.replay.ReplayVLM",
+}
 
 
 def make_vla(cfg: DictConfig, seed: int):
@@ -208,6 +215,8 @@ def check_parts(vla, env) -> None:
     """Refuse, in one line, a VLA that needs observation entries the task does not have."""
     needs = getattr(vla, "needs_objects", True)
     if needs and not getattr(env, "has_objects", True):
-        raise ConfigError(f"vla={type(vla).__name__} is not allowed for task={env.env_id}: it reads object rows "
-                          "(observation/objects, SARL-Bench's object_features()), which this task does not have; "
-                          "use a VLA that needs no object rows (needs_objects = False), or a SARL-Bench task")
+        raise ConfigError(
+            f"vla={type(vla).__name__} is not allowed for task={env.env_id}: it reads object rows "
+            "(observation/objects, SARL-Bench's object_features()), which this task does not have; "
+            "use a VLA that needs no object rows (needs_objects = False), or a SARL-Bench task"
+        )

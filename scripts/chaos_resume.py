@@ -29,9 +29,21 @@ from pathlib import Path
 import torch
 
 PHASES = ("episode", "grad_step", "checkpoint_write", "evaluation")
-COMMON = ["task=SARL-PlaceCubeOnPlate-v2", "seed=3", "train.learning_starts=2", "train.multi_grad_step=2",
-          "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=8", "logger.wandb=false", "threads=1",
-          "video.enabled=false", "train.checkpoint_every=2", "eval.eval_every=3", "eval.num_evaluations=2"]
+COMMON = [
+    "task=SARL-PlaceCubeOnPlate-v2",
+    "seed=3",
+    "train.learning_starts=2",
+    "train.multi_grad_step=2",
+    "train.offline_multi_grad_step=1",
+    "sac.num_qs=2",
+    "sac.batch_size=8",
+    "logger.wandb=false",
+    "threads=1",
+    "video.enabled=false",
+    "train.checkpoint_every=2",
+    "eval.eval_every=3",
+    "eval.num_evaluations=2",
+]
 METHOD_ARGS = {"sarl": ["method=sarl", "vla=skill", "eval.greedy_also=true"], "dsrl": ["method=dsrl", "vla=flow"]}
 UNCOMPARED = ("wall_time_s", "resumed")
 
@@ -82,8 +94,12 @@ def compare(ref: Path, run: Path) -> dict[str, bool]:
     buf_a, buf_b = sa["buffer"]["state"]["_storage"]["_storage"], sb["buffer"]["state"]["_storage"]["_storage"]
     n = sa["buffer_len"]
     fa, fb = _leaves(buf_a), _leaves(buf_b)
-    same_buffer = (n == sb["buffer_len"] and fa.keys() == fb.keys() and all(torch.equal(fa[k][:n], fb[k][:n]) for k in fa)
-                   and sa["buffer"]["texts"] == sb["buffer"]["texts"])
+    same_buffer = (
+        n == sb["buffer_len"]
+        and fa.keys() == fb.keys()
+        and all(torch.equal(fa[k][:n], fb[k][:n]) for k in fa)
+        and sa["buffer"]["texts"] == sb["buffer"]["texts"]
+    )
     la, lb = sa["learner"]["loss"], sb["learner"]["loss"]
     return {
         "summary": strip(a) == strip(b),
@@ -111,25 +127,50 @@ def chaos(method: str, out: Path, kills: int, seed: int, episodes: int) -> dict:
         after = _checkpoint_episode(run) or 0
         left = remaining(ref, place, after, 2)
         if left < 1:
-            done.append({"place": place, "hit": None, "killed": False, "exit": None, "checkpoint_episode": after,
-                         "why": "the run passes this place no more"})
+            done.append(
+                {
+                    "place": place,
+                    "hit": None,
+                    "killed": False,
+                    "exit": None,
+                    "checkpoint_episode": after,
+                    "why": "the run passes this place no more",
+                }
+            )
             break
         # Spread the kills over the run: a hit within this kill's share of what is left.
         n = rng.randint(1, max(1, left // (kills - i)))
         rc = _train([*args, f"resume={'true' if i else 'false'}"], run, kill_at=f"{place}:{n}")
-        done.append({"place": place, "hit": n, "of": left, "killed": rc == -signal.SIGKILL, "exit": rc,
-                     "resumed_from_episode": after, "checkpoint_episode": _checkpoint_episode(run)})
-        print(f"{method}: kill {i + 1}/{kills} at {place} hit {n} of {left} (resumed from episode {after}): "
-              f"{'killed' if rc == -signal.SIGKILL else f'exit {rc}'}, checkpoint now at episode "
-              f"{done[-1]['checkpoint_episode']}", flush=True)
+        done.append(
+            {
+                "place": place,
+                "hit": n,
+                "of": left,
+                "killed": rc == -signal.SIGKILL,
+                "exit": rc,
+                "resumed_from_episode": after,
+                "checkpoint_episode": _checkpoint_episode(run),
+            }
+        )
+        print(
+            f"{method}: kill {i + 1}/{kills} at {place} hit {n} of {left} (resumed from episode {after}): "
+            f"{'killed' if rc == -signal.SIGKILL else f'exit {rc}'}, checkpoint now at episode "
+            f"{done[-1]['checkpoint_episode']}",
+            flush=True,
+        )
         if rc != -signal.SIGKILL:
             break
     rc = _train([*args, "resume=true"], run)
     if rc != 0:
         raise SystemExit(f"the final resume failed (exit {rc}): see {run}.log")
     equal = compare(ref, run)
-    return {"method": method, "args": args, "kills": done, "equal": equal,
-            "ok": all(equal.values()) and len(done) == kills and all(k["killed"] for k in done)}
+    return {
+        "method": method,
+        "args": args,
+        "kills": done,
+        "equal": equal,
+        "ok": all(equal.values()) and len(done) == kills and all(k["killed"] for k in done),
+    }
 
 
 def _leaves(d, prefix=()) -> dict:
@@ -157,13 +198,18 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     methods, kills, episodes = (["sarl"], 2, 4) if a.small else (a.methods, a.kills, a.episodes)
     reports = [chaos(m, a.out, kills, a.seed, episodes) for m in methods]
-    report = {"command": "python scripts/chaos_resume.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-              "runs": reports, "ok": all(r["ok"] for r in reports)}
+    report = {
+        "command": "python scripts/chaos_resume.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+        "runs": reports,
+        "ok": all(r["ok"] for r in reports),
+    }
     (a.out / "chaos_report.json").write_text(json.dumps(report, indent=2) + "\n")
     for r in reports:
-        print(f"{r['method']}: {len(r['kills'])} kills "
-              f"({', '.join(k['place'] + ':' + str(k['hit']) for k in r['kills'])}); equal: "
-              + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in r["equal"].items()))
+        print(
+            f"{r['method']}: {len(r['kills'])} kills "
+            f"({', '.join(k['place'] + ':' + str(k['hit']) for k in r['kills'])}); equal: "
+            + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in r["equal"].items())
+        )
     print("chaos_resume:", "identical to the uninterrupted runs" if report["ok"] else "MISMATCH")
     return 0 if report["ok"] else 1
 

@@ -29,8 +29,9 @@ def pooled(score_dirs: list[str], digest: str) -> tuple[dict, dict, list[dict], 
             raise ValueError(f"{d} scored checkpoint {scored.get('vla_checkpoint')}, not this run's {digest}")
         ev = scored["config"]["eval"]
         temps.add(ev.get("noise_temperature", 1.0))
-        how.append({"dir": str(d), "seed": scored["seed"], "per_family": ev["per_family"],
-                    "push_in_bin": ev.get("push_in_bin", True)})
+        how.append(
+            {"dir": str(d), "seed": scored["seed"], "per_family": ev["per_family"], "push_in_bin": ev.get("push_in_bin", True)}
+        )
         with open(Path(d) / "families.csv") as f:
             rows += [{"family": r["family"], "success": r["success"] == "True"} for r in csv.DictReader(f)]
     if len(temps) != 1:
@@ -39,8 +40,9 @@ def pooled(score_dirs: list[str], digest: str) -> tuple[dict, dict, list[dict], 
     return rates, {f: sum(r["family"] == f for r in rows) for f in rates}, how, temps.pop()
 
 
-def main(run_dir: str, *score_dirs: str, card: str = "sarl_torchrl/vla/checkpoints/flow_vla.json",
-         checkpoint: str | None = None) -> None:
+def main(
+    run_dir: str, *score_dirs: str, card: str = "sarl_torchrl/vla/checkpoints/flow_vla.json", checkpoint: str | None = None
+) -> None:
     run = Path(run_dir)
     s = json.loads((run / "summary.json").read_text())
     cfg = s["config"]

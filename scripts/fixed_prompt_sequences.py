@@ -1,4 +1,5 @@
 """Fixed prompt sequences on Leftmost's first 20 evaluation layouts (FlowVLA v4, temperature 0): `python scripts/fixed_prompt_sequences.py`."""
+
 import json
 import warnings
 
@@ -15,9 +16,11 @@ torch.set_num_threads(1)
 task = "SARL-LeftmostCubeToLargestPlate-v3"
 base = ManiSkillEnv(task)
 env = TransformedEnv(base, Compose(VLATransform(FlowVLA.load(noise_temperature=0.0), high_level_step=70, policy_chunk_size=5)))
-seqs = {"left": ["pick up the left cube", "place it on the large plate"],
-        "leftmost": ["pick up the leftmost cube", "place it on the large plate"],
-        "leftmost+largest": ["pick up the leftmost cube", "place it on the largest plate"]}
+seqs = {
+    "left": ["pick up the left cube", "place it on the large plate"],
+    "leftmost": ["pick up the leftmost cube", "place it on the large plate"],
+    "leftmost+largest": ["pick up the leftmost cube", "place it on the largest plate"],
+}
 out = {}
 for name, seq in seqs.items():
     ok = grasp = 0

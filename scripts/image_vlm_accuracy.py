@@ -29,8 +29,14 @@ def _gt(objects: torch.Tensor, state: torch.Tensor):
 
 def _match(gt, dets):
     """Greedy (colour, shape) matching, nearest table position first: [(gt_i, det_j)]."""
-    pairs = sorted(((np.hypot(g[2] - d.xy[0], g[3] - d.xy[1]), i, j) for i, g in enumerate(gt) for j, d in enumerate(dets)
-                    if (g[0], g[1]) == (d.colour, d.shape)))
+    pairs = sorted(
+        (
+            (np.hypot(g[2] - d.xy[0], g[3] - d.xy[1]), i, j)
+            for i, g in enumerate(gt)
+            for j, d in enumerate(dets)
+            if (g[0], g[1]) == (d.colour, d.shape)
+        )
+    )
     used_g, used_d, out = set(), set(), []
     for _, i, j in pairs:
         if i not in used_g and j not in used_d:
@@ -46,9 +52,28 @@ def evaluate(states, instruction_of):
     ivlm, svlm = ImageVLM(noise=0.0), SceneVLM(noise=0.0)
     per_task: dict[str, dict] = {}
     for task, kind, image, objects, state in states:
-        t = per_task.setdefault(task, dict(gt=0, det=0, matched=0, colour_gt=0, colour_matched=0, pairs=0, pairs_ok=0,
-                                           held_states=0, held_ok=0, held_gt_any=0, held_pred_any=0, held_tp_any=0,
-                                           states=0, top4_overlap=0.0, top4_same=0, top1_same=0, by_kind={}))
+        t = per_task.setdefault(
+            task,
+            dict(
+                gt=0,
+                det=0,
+                matched=0,
+                colour_gt=0,
+                colour_matched=0,
+                pairs=0,
+                pairs_ok=0,
+                held_states=0,
+                held_ok=0,
+                held_gt_any=0,
+                held_pred_any=0,
+                held_tp_any=0,
+                states=0,
+                top4_overlap=0.0,
+                top4_same=0,
+                top1_same=0,
+                by_kind={},
+            ),
+        )
         gt, held = _gt(objects, state)
         seen = ivlm.perceive(image)
         dets = seen.detections
@@ -125,7 +150,9 @@ def collect(resets: int, episodes: int, size: int, log=print):
         for seed in range(resets):
             env.set_seed(1000 + seed)
             td = env.reset()
-            out.append((task, "reset", env.render_image(), td["observation", "objects"].clone(), td["observation", "state"].clone()))
+            out.append(
+                (task, "reset", env.render_image(), td["observation", "objects"].clone(), td["observation", "state"].clone())
+            )
             if seed >= episodes:
                 continue
             policy = OraclePolicy(env)
@@ -160,10 +187,15 @@ def main(argv=None):
     states, instr = collect(args.resets, args.episodes, args.size, log=lambda m: print(m, flush=True))
     print(f"{len(states)} states rendered; perceiving...", flush=True)
     res = summarise(evaluate(states, instr))
-    res["config"] = {"resets_per_task": args.resets, "episodes_per_task": args.episodes, "image_size": args.size,
-                     "seeds": f"1000..{1000 + args.resets - 1}", "camera": "global",
-                     "kinds": {k: sum(1 for s in states if s[1] == k) for k in ("reset", "held", "released")},
-                     "seconds": round(time.time() - t0, 1)}
+    res["config"] = {
+        "resets_per_task": args.resets,
+        "episodes_per_task": args.episodes,
+        "image_size": args.size,
+        "seeds": f"1000..{1000 + args.resets - 1}",
+        "camera": "global",
+        "kinds": {k: sum(1 for s in states if s[1] == k) for k in ("reset", "held", "released")},
+        "seconds": round(time.time() - t0, 1),
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(res, indent=2))
     print(json.dumps(res["overall"], indent=2))

@@ -9,6 +9,7 @@ and with the gripper opening from proprio (``observation.state[7]``, metres; the
 request carries, ImageVLM's default). Counts per kind of state and every disagreement of either
 go to the JSON.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -44,17 +45,35 @@ def main(argv=None):
         for how, grip in (("pixels only", None), ("with the gripper reading", gripper_reading_m(Scene(objects, state)))):
             dets, seen_held = perceive(image, grip)  # what ImageVLM perceives, without building the VLM around it
             pred = preds[how] = None if seen_held is None else "%s %s" % (dets[seen_held].colour, dets[seen_held].shape)
-            verdict = ("right" if truth == pred else "false held" if truth is None else
-                       "missed" if pred is None else "wrong object or shape")
+            verdict = (
+                "right"
+                if truth == pred
+                else "false held"
+                if truth is None
+                else "missed"
+                if pred is None
+                else "wrong object or shape"
+            )
             counts[how][f"{kind}: {verdict}"] += 1
         widths[f"{kind}, truth {'held' if truth else 'empty'}"].append(width)
         if any(truth != p for p in preds.values()):
-            errors.append({"task": task, "kind": kind, "truth": truth, "pixels_only": preds["pixels only"],
-                           "with_gripper_reading": preds["with the gripper reading"], "gripper_opening_m": width})
-    out = {"command": "python scripts/image_vlm_held_errors.py " + " ".join(sys.argv[1:]),
-           "states": len(states), "counts": {k: dict(sorted(v.items())) for k, v in counts.items()},
-           "gripper_opening_m": {k: {"min": min(v), "max": max(v), "n": len(v)} for k, v in sorted(widths.items())},
-           "errors": errors}
+            errors.append(
+                {
+                    "task": task,
+                    "kind": kind,
+                    "truth": truth,
+                    "pixels_only": preds["pixels only"],
+                    "with_gripper_reading": preds["with the gripper reading"],
+                    "gripper_opening_m": width,
+                }
+            )
+    out = {
+        "command": "python scripts/image_vlm_held_errors.py " + " ".join(sys.argv[1:]),
+        "states": len(states),
+        "counts": {k: dict(sorted(v.items())) for k, v in counts.items()},
+        "gripper_opening_m": {k: {"min": min(v), "max": max(v), "n": len(v)} for k, v in sorted(widths.items())},
+        "errors": errors,
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=2) + "\n")
     print(json.dumps({k: out[k] for k in ("counts", "gripper_opening_m")}, indent=2))

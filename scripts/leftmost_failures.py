@@ -1,6 +1,7 @@
 """Leftmost's prompt oracle on the first N evaluation layouts: where does the target cube end when the place fails?
 
 `python scripts/leftmost_failures.py [N] [PLACE_PROMPT]` (default "place it on the large plate")."""
+
 import json
 import sys
 import warnings
@@ -34,10 +35,16 @@ for i in range(N):
         ok += 1
         continue
     c = u.pos(cube)[0]
-    row = {"layout": i, "cube": cube, "grasped": bool(u.is_grasped(cube)[0]), "cube_z_mm": round(float(c[2]) * 1000, 1),
-           "on": {pl: bool(u.is_on(cube, pl)[0]) for pl in PLATES},
-           "xy_dist_to_plate_cm": {pl: round(float((c[:2] - u.pos(pl)[0, :2]).norm()) * 100, 1) for pl in PLATES},
-           "large_plate_radius_cm": 7.5, "static": bool(u.is_static(cube)[0])}
+    row = {
+        "layout": i,
+        "cube": cube,
+        "grasped": bool(u.is_grasped(cube)[0]),
+        "cube_z_mm": round(float(c[2]) * 1000, 1),
+        "on": {pl: bool(u.is_on(cube, pl)[0]) for pl in PLATES},
+        "xy_dist_to_plate_cm": {pl: round(float((c[:2] - u.pos(pl)[0, :2]).norm()) * 100, 1) for pl in PLATES},
+        "large_plate_radius_cm": 7.5,
+        "static": bool(u.is_static(cube)[0]),
+    }
     fails.append(row)
     print(json.dumps(row), flush=True)
 print(json.dumps({"place_prompt": PLACE, "episodes": N, "success": ok / N, "failures": len(fails)}))

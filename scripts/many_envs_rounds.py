@@ -24,9 +24,15 @@ import numpy as np
 def _load(d: Path) -> dict:
     s = json.loads((d / "summary.json").read_text())
     rows = list(csv.DictReader((d / "episodes.csv").open()))
-    return {"seed": s["seed"], "workers": int(s["config"]["env"]["num_workers"]), "starts": int(s["config"]["train"]["learning_starts"]),
-            "evals": {e["episode"]: e["success_rate"] for e in s["evals"]}, "success": [r["success"] == "True" for r in rows],
-            "task": s["task"], "vla_checkpoint": s["vla_checkpoint"]}
+    return {
+        "seed": s["seed"],
+        "workers": int(s["config"]["env"]["num_workers"]),
+        "starts": int(s["config"]["train"]["learning_starts"]),
+        "evals": {e["episode"]: e["success_rate"] for e in s["evals"]},
+        "success": [r["success"] == "True" for r in rows],
+        "task": s["task"],
+        "vla_checkpoint": s["vla_checkpoint"],
+    }
 
 
 def main(root: Path, rounds_dir: Path) -> str:
@@ -39,8 +45,10 @@ def main(root: Path, rounds_dir: Path) -> str:
     starts = next(iter(runs.values()))["starts"]
     one = [r for (w, _), r in sorted(runs.items()) if w == 1]
     two = [r for (w, _), r in sorted(runs.items()) if w == 2]
-    lines = ["| policy rounds after learning starts | 1 worker: episode, success (seeds) | 2 workers: episode, success (seeds) |",
-             "|---|---|---|"]
+    lines = [
+        "| policy rounds after learning starts | 1 worker: episode, success (seeds) | 2 workers: episode, success (seeds) |",
+        "|---|---|---|",
+    ]
     table = []
     for rnd in (25, 50, 75):
         e1, e2 = starts + rnd, starts + 2 * rnd
@@ -49,8 +57,13 @@ def main(root: Path, rounds_dir: Path) -> str:
         table.append({"rounds": rnd, "episode_1w": e1, "episode_2w": e2, "success_1w": a, "success_2w": b})
         cell = lambda e, v: f"ep {e}: {100 * np.mean(v):.0f}% ({', '.join(f'{100 * x:.0f}' for x in v)})" if v else f"ep {e}: –"  # noqa: E731
         lines.append(f"| {rnd} | {cell(e1, a)} | {cell(e2, b)} |")
-    lines += ["", "Training episodes' success per window of policy rounds (mean over seeds, per-seed in brackets):", "",
-              "| policy rounds | 1 worker | 2 workers |", "|---|---|---|"]
+    lines += [
+        "",
+        "Training episodes' success per window of policy rounds (mean over seeds, per-seed in brackets):",
+        "",
+        "| policy rounds | 1 worker | 2 workers |",
+        "|---|---|---|",
+    ]
     windows = []
     for lo, hi in ((1, 12), (13, 25), (26, 37), (38, 50)):
         per = {}
@@ -67,9 +80,15 @@ def main(root: Path, rounds_dir: Path) -> str:
         lines.append(f"| {lo}–{hi} | {cell(per[1])} | {cell(per[2])} |")
     text = "\n".join(lines) + "\n"
     rounds_dir.mkdir(parents=True, exist_ok=True)
-    (rounds_dir / "rounds.md").write_text(f"Made by `python scripts/many_envs_rounds.py {root} {rounds_dir}` ({one[0]['task']}).\n\n" + text)
-    (rounds_dir / "rounds.json").write_text(json.dumps({"task": one[0]["task"], "learning_starts": starts,
-                                                        "evaluation": table, "training_windows": windows}, indent=2) + "\n")
+    (rounds_dir / "rounds.md").write_text(
+        f"Made by `python scripts/many_envs_rounds.py {root} {rounds_dir}` ({one[0]['task']}).\n\n" + text
+    )
+    (rounds_dir / "rounds.json").write_text(
+        json.dumps(
+            {"task": one[0]["task"], "learning_starts": starts, "evaluation": table, "training_windows": windows}, indent=2
+        )
+        + "\n"
+    )
     import matplotlib
 
     matplotlib.use("Agg")
@@ -81,8 +100,14 @@ def main(root: Path, rounds_dir: Path) -> str:
             for r in group:
                 xs = sorted(r["evals"])
                 x = [(e - starts) / (w if per_round else 1) + starts for e in xs]
-                ax.plot(x, [r["evals"][e] for e in xs], ".-", color=f"C{w - 1}", alpha=0.6,
-                        label=f"{w} worker(s)" if r is group[0] else None)
+                ax.plot(
+                    x,
+                    [r["evals"][e] for e in xs],
+                    ".-",
+                    color=f"C{w - 1}",
+                    alpha=0.6,
+                    label=f"{w} worker(s)" if r is group[0] else None,
+                )
         ax.set_xlabel("policy rounds + learning_starts" if per_round else "training episodes")
         ax.set_ylim(-0.02, 1.02)
         ax.legend(fontsize=7)

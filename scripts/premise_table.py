@@ -24,8 +24,13 @@ HEAD = {"zero_shot": "zero-shot", "prompt_oracle": "prompt oracle", "skill": "Sk
 
 def same_layouts_check(root: Path, grid: Path) -> list[str]:
     """Lines comparing the premise's zero-shot (FlowVLA) with the grid's on the same layouts."""
-    lines = ["", f"Zero-shot is one number: FlowVLA zero-shot here, on the grid's layouts, against `{grid}`:", "",
-             "| task | here (first n layouts) | the grid's zero-shot seeds | n | same |", "|---|---|---|---|---|"]
+    lines = [
+        "",
+        f"Zero-shot is one number: FlowVLA zero-shot here, on the grid's layouts, against `{grid}`:",
+        "",
+        "| task | here (first n layouts) | the grid's zero-shot seeds | n | same |",
+        "|---|---|---|---|---|",
+    ]
     for task_dir in [root / "zero_shot-flow" / t for t in TASKS]:
         mine = task_dir / "summary.json"
         theirs = sorted((grid / task_dir.name / "zero_shot").glob("seed*/summary.json"))
@@ -42,7 +47,9 @@ def same_layouts_check(root: Path, grid: Path) -> list[str]:
         here = sum(r["success"] == "True" for r in rows) / len(rows)
         rates = [float(r["final_success_rate"]) for r in runs]
         same = all(abs(r - here) < 1e-9 for r in rates)
-        lines.append(f"| `{task_dir.name}` | {here:.0%} | {', '.join(f'{r:.0%}' for r in rates)} | {n} | {'yes' if same else 'NO'} |")
+        lines.append(
+            f"| `{task_dir.name}` | {here:.0%} | {', '.join(f'{r:.0%}' for r in rates)} | {n} | {'yes' if same else 'NO'} |"
+        )
     if len(lines) == 5:
         lines.append(f"| (none: `{grid}` holds no zero-shot run of these task ids yet) | | | | |")
     return lines
@@ -67,8 +74,7 @@ def main(root: Path, grid: Path | None = None) -> str:
     tasks = [t for t in TASKS if any(t in per for per in runs.values())]
     n = {(k, t): s["episodes"] for k, per in runs.items() for t, s in per.items()}
     seeds = sorted({s["seed"] for per in runs.values() for s in per.values()})
-    lines = ["| task | " + " | ".join(f"{HEAD[m]}, {HEAD[v]}" for m, v in COLUMNS) + " |",
-             "|---|" + "---|" * len(COLUMNS)]
+    lines = ["| task | " + " | ".join(f"{HEAD[m]}, {HEAD[v]}" for m, v in COLUMNS) + " |", "|---|" + "---|" * len(COLUMNS)]
     table = {}
     for t in tasks:
         cells = []
@@ -90,5 +96,6 @@ def main(root: Path, grid: Path | None = None) -> str:
 
 
 if __name__ == "__main__":
-    print(main(Path(sys.argv[1] if len(sys.argv) > 1 else "docs/results/premise"),
-               Path(sys.argv[2]) if len(sys.argv) > 2 else None))
+    print(
+        main(Path(sys.argv[1] if len(sys.argv) > 1 else "docs/results/premise"), Path(sys.argv[2]) if len(sys.argv) > 2 else None)
+    )

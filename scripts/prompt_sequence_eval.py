@@ -4,6 +4,7 @@
 rate and the stage rates, as JSON (FlowVLA, temperature 0, the task's own decision length).
 Used to find which phrasing of an atomic prompt FlowVLA follows best (docs/results/sarl_ceiling/).
 """
+
 import json
 import sys
 import warnings
@@ -22,8 +23,10 @@ torch.set_num_threads(1)
 task, seq = sys.argv[1], [p.strip() for p in sys.argv[2].split("|")]
 n = int(sys.argv[3]) if len(sys.argv) > 3 else 50
 base = ManiSkillEnv(task)
-env = TransformedEnv(base, Compose(VLATransform(FlowVLA.load(noise_temperature=0.0), high_level_step=TASKS[task].HIGH_LEVEL_STEP,
-                                                policy_chunk_size=5)))
+env = TransformedEnv(
+    base,
+    Compose(VLATransform(FlowVLA.load(noise_temperature=0.0), high_level_step=TASKS[task].HIGH_LEVEL_STEP, policy_chunk_size=5)),
+)
 ok, stages, failed = 0, {k: 0 for k in TASKS[task].STAGES}, []
 for i in range(n):
     base.set_seed(EVAL_SEED_BASE + i)
@@ -38,5 +41,15 @@ for i in range(n):
         failed.append(i)
     for k in stages:
         stages[k] += bool(td["stages", k])
-print(json.dumps({"task": task, "prompts": seq, "episodes": n, "success": ok / n, "stages_at_end": {k: v / n for k, v in stages.items()},
-                  "failed_layouts": failed}))
+print(
+    json.dumps(
+        {
+            "task": task,
+            "prompts": seq,
+            "episodes": n,
+            "success": ok / n,
+            "stages_at_end": {k: v / n for k, v in stages.items()},
+            "failed_layouts": failed,
+        }
+    )
+)

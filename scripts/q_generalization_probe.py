@@ -14,6 +14,7 @@ Variants: base (the run's settings), dropout=P, wd=W (Adam L2), relational (obje
 mc=B (target (1 - B) * soft TD(0) + B * the transition's observed discounted return-to-go).
 Writes RUN_DIR/../q_generalization_probe.json beside printing the table.
 """
+
 import argparse
 import json
 import sys
@@ -36,6 +37,7 @@ class MCMixLoss(SemanticSoftQLoss):
     def target(self, td, next_online=None):
         y, v = super().target(td, next_online)
         return (1 - self.beta) * y + self.beta * td.get("rtg").reshape(y.shape), v
+
 
 ap = argparse.ArgumentParser()
 ap.add_argument("run_dir", type=Path)
@@ -77,8 +79,16 @@ def train(variant: str) -> dict:
     elif variant != "base":
         raise ValueError(variant)
     encoder, head = make_semantic_q(len(cache), **k)
-    learner = SoftQLearner(encoder, head, num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp), gamma=gamma,
-                           critic_reduction=str(sac.critic_reduction), tau=float(sac.tau), lr=float(sac.critic_lr))
+    learner = SoftQLearner(
+        encoder,
+        head,
+        num_qs=int(sac.num_qs),
+        softmax_temp=float(sac.softmax_temp),
+        gamma=gamma,
+        critic_reduction=str(sac.critic_reduction),
+        tau=float(sac.tau),
+        lr=float(sac.critic_lr),
+    )
     if variant.startswith("mc="):
         learner.loss.__class__ = MCMixLoss
         learner.loss.beta = float(variant.split("=")[1])
@@ -96,21 +106,39 @@ def train(variant: str) -> dict:
     err = (q[:, g] - rtg[starts]).abs()
     tg = ~h & took_green
     corr = torch.corrcoef(torch.stack([q[tg, g], rtg[starts][tg]]))[0, 1]
-    return {"variant": variant, "blue_over_green_train": float(blue_first[~h].float().mean()),
-            "blue_over_green_held_out": float(blue_first[h].float().mean()),
-            "abs_err_green_held_out": float(err[h & took_green].mean()), "corr_q_return_train": float(corr)}
+    return {
+        "variant": variant,
+        "blue_over_green_train": float(blue_first[~h].float().mean()),
+        "blue_over_green_held_out": float(blue_first[h].float().mean()),
+        "abs_err_green_held_out": float(err[h & took_green].mean()),
+        "corr_q_return_train": float(corr),
+    }
 
 
 rows = []
 for v in args.variants:
     rows.append(train(v))
     print(json.dumps(rows[-1]), flush=True)
-print("\n| variant | Q(blue)>Q(green), train first states | same, held-out layouts | |Q(s0,green) - return|, held-out | corr(Q, return), train |")
+print(
+    "\n| variant | Q(blue)>Q(green), train first states | same, held-out layouts | |Q(s0,green) - return|, held-out | corr(Q, return), train |"
+)
 print("|---|---|---|---|---|")
 for r in rows:
-    print(f"| {r['variant']} | {r['blue_over_green_train']:.2f} | {r['blue_over_green_held_out']:.2f} | "
-          f"{r['abs_err_green_held_out']:.2f} | {r['corr_q_return_train']:.2f} |")
+    print(
+        f"| {r['variant']} | {r['blue_over_green_train']:.2f} | {r['blue_over_green_held_out']:.2f} | "
+        f"{r['abs_err_green_held_out']:.2f} | {r['corr_q_return_train']:.2f} |"
+    )
 out = args.run_dir.parent / "q_generalization_probe.json"
-out.write_text(json.dumps({"command": " ".join(["python", "scripts/q_generalization_probe.py", *sys.argv[1:]]),
-                           "source_run": str(args.run_dir), "steps": args.steps, "rows": rows}, indent=2) + "\n")
+out.write_text(
+    json.dumps(
+        {
+            "command": " ".join(["python", "scripts/q_generalization_probe.py", *sys.argv[1:]]),
+            "source_run": str(args.run_dir),
+            "steps": args.steps,
+            "rows": rows,
+        },
+        indent=2,
+    )
+    + "\n"
+)
 print("wrote", out)

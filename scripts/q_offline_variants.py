@@ -27,6 +27,7 @@ Variants (join several with ``+``, e.g. ``head=one_hot+relational``):
 
 Writes ``OUT/<task>/<source variant>/seed<S>.json`` (one row per variant, with the command that made it) and prints the table.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,14 +48,25 @@ from sarl_torchrl.recipes.learners import SoftQLearner
 sys.path.insert(0, str(Path(__file__).parent))
 from sarl_decision_audit import CAUSES, AuditRun, charge, replay_last_evaluation, variant_of  # noqa: E402
 
-POSITION_KEYS = ((("observation", "state"), ("next", "observation", "state")),
-                 (("observation", "objects"), ("next", "observation", "objects")))
+POSITION_KEYS = (
+    (("observation", "state"), ("next", "observation", "state")),
+    (("observation", "objects"), ("next", "observation", "objects")),
+)
 
 
 def parse(variant: str, default_steps: int) -> dict:
     parts = variant.split("+")
-    spec = {"name": variant, "head": None, "state_features": None, "dropout": None, "noise": 0.0, "steps": default_steps,
-            "cql": 0.0, "pessimism": 0.0, "retrain": "run" not in parts}
+    spec = {
+        "name": variant,
+        "head": None,
+        "state_features": None,
+        "dropout": None,
+        "noise": 0.0,
+        "steps": default_steps,
+        "cql": 0.0,
+        "pessimism": 0.0,
+        "retrain": "run" not in parts,
+    }
     for part in parts:
         key, _, value = part.partition("=")
         if key in ("base", "run") and not value:
@@ -100,7 +112,7 @@ class ConservativeSoftQLoss(SemanticSoftQLoss):
 
     def forward(self, tensordict):
         out = super().forward(tensordict)
-        q = self.action_values(tensordict)                                          # [E, B, k] (a second pass)
+        q = self.action_values(tensordict)  # [E, B, k] (a second pass)
         mask = tensordict.get(self.tensor_keys.action_mask).bool().unsqueeze(0).expand_as(q)
         t = self.softmax_temp
         lse = t * torch.logsumexp(torch.where(mask, q / t, torch.full_like(q, -torch.inf)), -1)
@@ -121,6 +133,7 @@ def acting_values(loss: SemanticSoftQLoss, pessimism: float):
         with loss.eval_mode():
             q = loss.action_values(td)
         return q.mean(0) - pessimism * q.std(0)
+
     return values
 
 
@@ -134,10 +147,21 @@ def train_variant(run, spec: dict, seed: int) -> SemanticSoftQLoss:
     if spec["dropout"] is not None:
         kw["dropout"] = spec["dropout"]
     head = spec["head"] or str(cfg.outer_policy.get("q_head", "one_hot"))
-    encoder, qnet = make_semantic_q(int(cfg.outer_policy.action_dim), **kw, q_head=head, prompts=lambda: run._q_prompts,
-                                   object_names=getattr(run.base, "object_names", ()))
-    kw_learn = dict(num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp), gamma=float(run.gamma),
-                    critic_reduction=str(sac.critic_reduction), tau=float(sac.tau), lr=float(sac.critic_lr))
+    encoder, qnet = make_semantic_q(
+        int(cfg.outer_policy.action_dim),
+        **kw,
+        q_head=head,
+        prompts=lambda: run._q_prompts,
+        object_names=getattr(run.base, "object_names", ()),
+    )
+    kw_learn = dict(
+        num_qs=int(sac.num_qs),
+        softmax_temp=float(sac.softmax_temp),
+        gamma=float(run.gamma),
+        critic_reduction=str(sac.critic_reduction),
+        tau=float(sac.tau),
+        lr=float(sac.critic_lr),
+    )
     if spec["cql"]:
         kw_learn.update(loss_cls=ConservativeSoftQLoss, loss_kwargs={"cql_weight": spec["cql"]})
     learner = SoftQLearner(encoder, qnet, **kw_learn)
@@ -175,13 +199,26 @@ def main() -> None:
             rows = replay_last_evaluation(run, vlm_free=False)
         causes = charge(rows)
         eps = len({r["eval_episode"] for r in rows})
-        report["rows"][variant] = {"steps": spec["steps"] if spec["retrain"] else int(summary["grad_steps"]),
-                                   "episodes": eps, "success_rate": (eps - len(causes)) / eps,
-                                   "failures_by_cause": {c: sum(v == c for v in causes.values()) for c in CAUSES},
-                                   "seed": args.seed,
-                                   "command": " ".join(["python", "scripts/q_offline_variants.py", str(args.out), str(args.run_dir),
-                                                        "--variants", variant, "--episodes", str(args.episodes),
-                                                        *(["--steps", str(args.steps)] if args.steps else [])])}
+        report["rows"][variant] = {
+            "steps": spec["steps"] if spec["retrain"] else int(summary["grad_steps"]),
+            "episodes": eps,
+            "success_rate": (eps - len(causes)) / eps,
+            "failures_by_cause": {c: sum(v == c for v in causes.values()) for c in CAUSES},
+            "seed": args.seed,
+            "command": " ".join(
+                [
+                    "python",
+                    "scripts/q_offline_variants.py",
+                    str(args.out),
+                    str(args.run_dir),
+                    "--variants",
+                    variant,
+                    "--episodes",
+                    str(args.episodes),
+                    *(["--steps", str(args.steps)] if args.steps else []),
+                ]
+            ),
+        }
         print(variant, json.dumps(report["rows"][variant]), flush=True)
         dest.parent.mkdir(parents=True, exist_ok=True)
         dest.write_text(json.dumps(report, indent=1) + "\n")
@@ -189,7 +226,11 @@ def main() -> None:
     print("| variant | steps | success | " + " | ".join(CAUSES) + " |")
     print("|---|---|---|" + "---|" * len(CAUSES))
     for v, r in report["rows"].items():
-        print(f"| {v} | {r['steps']} | {r['success_rate']:.0%} | " + " | ".join(str(r['failures_by_cause'][c]) for c in CAUSES) + " |")
+        print(
+            f"| {v} | {r['steps']} | {r['success_rate']:.0%} | "
+            + " | ".join(str(r["failures_by_cause"][c]) for c in CAUSES)
+            + " |"
+        )
 
 
 if __name__ == "__main__":

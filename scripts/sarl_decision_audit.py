@@ -30,6 +30,7 @@ counts per run and per task); prints the table. ``--vlm-free`` audits the VLM-fr
 against ``evals.csv`` where the run made that pass, and is a new measurement where it did not).
 ``--episodes N`` plays N layouts (files ``..._nN``); the run's own first ones are still checked.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -66,8 +67,9 @@ class OracleStep(OraclePrompt):
         from torchrl.data import Unbounded
 
         observation_spec = super().transform_observation_spec(observation_spec)
-        observation_spec[ORACLE_STEP_KEY] = Unbounded(shape=(*observation_spec.shape, 1), dtype=torch.int64,
-                                                      device=observation_spec.device)
+        observation_spec[ORACLE_STEP_KEY] = Unbounded(
+            shape=(*observation_spec.shape, 1), dtype=torch.int64, device=observation_spec.device
+        )
         return observation_spec
 
 
@@ -110,8 +112,12 @@ def replay_last_evaluation(run: SARLRun, vlm_free: bool, greedy: bool = False) -
         space = run.eval_space
         space.every_cached_prompt = vlm_free
         cache = space.cache
-        stream = EpisodeCollector(env, run.acting_policy(), base_seed=EVAL_SEED_BASE,
-                                  exploration=ExplorationType.DETERMINISTIC if greedy else ExplorationType.RANDOM)
+        stream = EpisodeCollector(
+            env,
+            run.acting_policy(),
+            base_seed=EVAL_SEED_BASE,
+            exploration=ExplorationType.DETERMINISTIC if greedy else ExplorationType.RANDOM,
+        )
         t_of: dict[int, int] = {}
         done_eps: set[int] = set()
         try:
@@ -130,16 +136,25 @@ def replay_last_evaluation(run: SARLRun, vlm_free: bool, greedy: bool = False) -
                 chosen = _text(nxt.get("prompt"))
                 success = bool(nxt.get("success").all())
                 if ep < n:
-                    rows.append({
-                        "eval_episode": ep, "decision": t, "oracle_step": step, "oracle_prompt": oracle, "chosen": chosen,
-                        "oracle_offered": oracle in offered, "chose_oracle": chosen == oracle,
-                        "p_chosen": round(float(probs[int(row.get("action"))]), 4),
-                        "p_oracle": round(float(probs[cache.index(oracle)]), 4) if oracle in cache else 0.0,
-                        "advanced": step_after > step or success, "oracle_step_after": step_after,
-                        "reward": float(nxt.get("reward").sum()),
-                        "success": success, "done": bool(nxt.get("done").all()),
-                        "candidates": " | ".join(offered),
-                    })
+                    rows.append(
+                        {
+                            "eval_episode": ep,
+                            "decision": t,
+                            "oracle_step": step,
+                            "oracle_prompt": oracle,
+                            "chosen": chosen,
+                            "oracle_offered": oracle in offered,
+                            "chose_oracle": chosen == oracle,
+                            "p_chosen": round(float(probs[int(row.get("action"))]), 4),
+                            "p_oracle": round(float(probs[cache.index(oracle)]), 4) if oracle in cache else 0.0,
+                            "advanced": step_after > step or success,
+                            "oracle_step_after": step_after,
+                            "reward": float(nxt.get("reward").sum()),
+                            "success": success,
+                            "done": bool(nxt.get("done").all()),
+                            "candidates": " | ".join(offered),
+                        }
+                    )
                 done_eps.update(f["episode_index"] for f in finished if f["episode_index"] < n)
         finally:
             stream.shutdown()
@@ -183,14 +198,18 @@ def check_against_evals_csv(run_dir: Path, rows: list[dict], after: int, label: 
     if not logged and missing_ok:
         return False
     if len(logged) > len(mine):
-        raise RuntimeError(f"{run_dir}: evals.csv has {len(logged)} {label} episodes after episode {after}, the replay {len(mine)}")
+        raise RuntimeError(
+            f"{run_dir}: evals.csv has {len(logged)} {label} episodes after episode {after}, the replay {len(mine)}"
+        )
     for r in logged:  # with --episodes above the run's, the first ones are the run's (one env plays them in order)
         d = mine[int(r["eval_episode"])]
         prompts = [x["chosen"] for x in d]
         shown = " | ".join(prompts if len(set(prompts)) > 1 else prompts[:1])
         if shown != r["prompts"] or str(d[-1]["success"]) != r["success"]:
-            raise RuntimeError(f"{run_dir}: eval episode {r['eval_episode']} replays as {shown!r} ({d[-1]['success']}), "
-                               f"evals.csv has {r['prompts']!r} ({r['success']})")
+            raise RuntimeError(
+                f"{run_dir}: eval episode {r['eval_episode']} replays as {shown!r} ({d[-1]['success']}), "
+                f"evals.csv has {r['prompts']!r} ({r['success']})"
+            )
     return True
 
 
@@ -205,12 +224,21 @@ def main() -> None:
     ap.add_argument("runs", type=Path, nargs="+")
     ap.add_argument("--vlm-free", action="store_true", help="audit the VLM-free pass (eval.vlm_free) instead")
     ap.add_argument("--greedy", action="store_true", help="act greedily over the mask (eval.greedy_also's pass)")
-    ap.add_argument("--episodes", type=int, default=None,
-                    help="evaluation layouts (default: the run's eval.num_evaluations; the run's own are checked)")
+    ap.add_argument(
+        "--episodes",
+        type=int,
+        default=None,
+        help="evaluation layouts (default: the run's eval.num_evaluations; the run's own are checked)",
+    )
     args = ap.parse_args()
-    suffix = ("_vlm_free" if args.vlm_free else "") + ("_greedy" if args.greedy else "") + (f"_n{args.episodes}" if args.episodes else "")
-    label = {(False, False): "primary", (True, False): "vlm_free", (False, True): "greedy",
-             (True, True): "vlm_free_greedy"}[(args.vlm_free, args.greedy)]  # the last: a pass no run makes
+    suffix = (
+        ("_vlm_free" if args.vlm_free else "")
+        + ("_greedy" if args.greedy else "")
+        + (f"_n{args.episodes}" if args.episodes else "")
+    )
+    label = {(False, False): "primary", (True, False): "vlm_free", (False, True): "greedy", (True, True): "vlm_free_greedy"}[
+        (args.vlm_free, args.greedy)
+    ]  # the last: a pass no run makes
     report_path = args.out / f"audit{suffix}.json"
     report = json.loads(report_path.read_text()) if report_path.exists() else {"runs": {}}
     for run_dir in args.runs:
@@ -234,23 +262,37 @@ def main() -> None:
         eps = len({r["eval_episode"] for r in rows})
         not_chosen = [r for r in rows if r["oracle_offered"] and not r["chose_oracle"] and not r["advanced"]]
         report["runs"][key] = {
-            "run": str(run_dir), "after_episode": after, "pass": label, "episodes": eps, "checked_against_evals_csv": checked,
-            "successes": eps - len(causes), "failures_by_cause": {c: sum(v == c for v in causes.values()) for c in CAUSES},
+            "run": str(run_dir),
+            "after_episode": after,
+            "pass": label,
+            "episodes": eps,
+            "checked_against_evals_csv": checked,
+            "successes": eps - len(causes),
+            "failures_by_cause": {c: sum(v == c for v in causes.values()) for c in CAUSES},
             "oracle_offered_share": round(sum(r["oracle_offered"] for r in rows) / len(rows), 3),
-            "median_p_oracle_where_not_chosen": (sorted(r["p_oracle"] for r in not_chosen)[len(not_chosen) // 2]
-                                                 if not_chosen else None),
-            "stuck_decisions": dict(Counter(f"{r['decision']}: {r['oracle_prompt']} -> {r['chosen']}"
-                                            for r in rows if not r["advanced"]).most_common(8)),
+            "median_p_oracle_where_not_chosen": (
+                sorted(r["p_oracle"] for r in not_chosen)[len(not_chosen) // 2] if not_chosen else None
+            ),
+            "stuck_decisions": dict(
+                Counter(f"{r['decision']}: {r['oracle_prompt']} -> {r['chosen']}" for r in rows if not r["advanced"]).most_common(
+                    8
+                )
+            ),
         }
         print(key, report["runs"][key]["successes"], "/", eps, report["runs"][key]["failures_by_cause"], flush=True)
     by_task: dict[str, Counter] = {}
     for key, r in report["runs"].items():
         task_variant = key.rsplit("/", 1)[0]
-        by_task.setdefault(task_variant, Counter()).update({"episodes": r["episodes"], "successes": r["successes"],
-                                                            **r["failures_by_cause"]})
+        by_task.setdefault(task_variant, Counter()).update(
+            {"episodes": r["episodes"], "successes": r["successes"], **r["failures_by_cause"]}
+        )
     report["by_task"] = {k: dict(v) for k, v in sorted(by_task.items())}
-    report["command"] = ("python scripts/sarl_decision_audit.py OUT RUN_DIR ..." + (" --vlm-free" if args.vlm_free else "")
-                         + (" --greedy" if args.greedy else "") + (f" --episodes {args.episodes}" if args.episodes else ""))
+    report["command"] = (
+        "python scripts/sarl_decision_audit.py OUT RUN_DIR ..."
+        + (" --vlm-free" if args.vlm_free else "")
+        + (" --greedy" if args.greedy else "")
+        + (f" --episodes {args.episodes}" if args.episodes else "")
+    )
     args.out.mkdir(parents=True, exist_ok=True)
     report_path.write_text(json.dumps(report, indent=1) + "\n")
     print("| task / head + reward | episodes | successes | " + " | ".join(CAUSES) + " |")

@@ -4,6 +4,7 @@
 episode, the prompt taken, its discounted return and Q(green) / Q(blue), then how often Q prefers
 blue, by the ensemble mean, min and mean - std.
 """
+
 import sys
 from pathlib import Path
 
@@ -31,11 +32,24 @@ with loaded_run(run_dir, SARLRun) as run:
     for i in idx.tolist():
         a = int(data["action"][i])
         cand = [cache[j] for j in torch.nonzero(mask[i]).reshape(-1).tolist()]
-        rows.append((i, cache[a], round(float(rtg[i]), 2), round(float(q[i, g]), 2), round(float(q[i, b]), 2), bool(mask[i, g]), bool(mask[i, b])))
+        rows.append(
+            (
+                i,
+                cache[a],
+                round(float(rtg[i]), 2),
+                round(float(q[i, g]), 2),
+                round(float(q[i, b]), 2),
+                bool(mask[i, g]),
+                bool(mask[i, b]),
+            )
+        )
     for r in rows[-30:]:
         print(r)
     qg, qb = q[idx, g], q[idx, b]
-    print("mean Q(green) %.3f  Q(blue) %.3f  share of first states with Q(blue) > Q(green): %.2f" % (qg.mean(), qb.mean(), float((qb > qg).float().mean())))
+    print(
+        "mean Q(green) %.3f  Q(blue) %.3f  share of first states with Q(blue) > Q(green): %.2f"
+        % (qg.mean(), qb.mean(), float((qb > qg).float().mean()))
+    )
     for name, j in (("green", g), ("blue", b)):
         took = torch.tensor([int(data["action"][i]) == j for i in idx.tolist()])
         print(name, "taken", int(took.sum()), "mean rtg when taken %.3f" % float(rtg[idx][took].mean()) if took.any() else "")
@@ -44,7 +58,10 @@ with loaded_run(run_dir, SARLRun) as run:
         qa = run.loss.action_values(data.clone())  # [E, n, k]
     for name, j in (("green", g), ("blue", b)):
         qe = qa[:, idx, j]
-        print(name, "ensemble mean %.3f std %.3f min %.3f" % (float(qe.mean()), float(qe.std(0).mean()), float(qe.min(0).values.mean())))
+        print(
+            name,
+            "ensemble mean %.3f std %.3f min %.3f" % (float(qe.mean()), float(qe.std(0).mean()), float(qe.min(0).values.mean())),
+        )
     qmin = qa[:, idx].min(0).values
     print("share with min-Q(blue) > min-Q(green): %.2f" % float((qmin[:, b] > qmin[:, g]).float().mean()))
     lcb = qa[:, idx].mean(0) - qa[:, idx].std(0)

@@ -31,8 +31,12 @@ def run(d: Path) -> dict:
     s = json.loads((d / "summary.json").read_text())
     with (d / "episodes.csv").open() as f:
         train = [r["success"] == "True" for r in csv.DictReader(f)]
-    return {"evals": {e["episode"]: e["success_rate"] for e in s["evals"]}, "train_successes": sum(train),
-            "train_episodes": len(train), "vla": s.get("vla_checkpoint")}
+    return {
+        "evals": {e["episode"]: e["success_rate"] for e in s["evals"]},
+        "train_successes": sum(train),
+        "train_episodes": len(train),
+        "vla": s.get("vla_checkpoint"),
+    }
 
 
 def differs_in(mine: Path, theirs: Path) -> list[str] | None:
@@ -44,15 +48,21 @@ def differs_in(mine: Path, theirs: Path) -> list[str] | None:
 
 def block(runs: list[dict]) -> dict:
     eps = sorted(set.intersection(*[set(r["evals"]) for r in runs]))
-    return {"mean": {e: float(np.mean([r["evals"][e] for r in runs])) for e in eps},
-            "per_seed_last": [r["evals"][eps[-1]] for r in runs],
-            "train_successes": sum(r["train_successes"] for r in runs),
-            "train_episodes": sum(r["train_episodes"] for r in runs)}
+    return {
+        "mean": {e: float(np.mean([r["evals"][e] for r in runs])) for e in eps},
+        "per_seed_last": [r["evals"][eps[-1]] for r in runs],
+        "train_successes": sum(r["train_successes"] for r in runs),
+        "train_episodes": sum(r["train_episodes"] for r in runs),
+    }
 
 
 def fmt(b: dict) -> str:
-    return (" / ".join(f"{100 * v:.0f}" for v in b["mean"].values()) + "% ("
-            + ", ".join(f"{100 * v:.0f}" for v in b["per_seed_last"]) + ")")
+    return (
+        " / ".join(f"{100 * v:.0f}" for v in b["mean"].values())
+        + "% ("
+        + ", ".join(f"{100 * v:.0f}" for v in b["per_seed_last"])
+        + ")"
+    )
 
 
 def main(variant: Path, grid: Path) -> str:
@@ -61,8 +71,10 @@ def main(variant: Path, grid: Path) -> str:
         seeds = sorted(int(p.parent.name.removeprefix("seed")) for p in task_dir.glob("seed*/summary.json"))
         if not seeds:
             continue
-        grid_runs = {int(p.parent.name.removeprefix("seed")): run(p.parent)
-                     for p in sorted(run_dir(grid, task_dir.name, "sarl", 0).parent.glob("seed*/summary.json"))}
+        grid_runs = {
+            int(p.parent.name.removeprefix("seed")): run(p.parent)
+            for p in sorted(run_dir(grid, task_dir.name, "sarl", 0).parent.glob("seed*/summary.json"))
+        }
         extra = [s for s in seeds if s not in grid_runs]
         seeds = [s for s in seeds if s in grid_runs]
         if not seeds:
@@ -74,28 +86,45 @@ def main(variant: Path, grid: Path) -> str:
         diffs = {s: differs_in(task_dir / f"seed{s}", run_dir(grid, task_dir.name, "sarl", s)) for s in seeds}
         known = {s: d for s, d in diffs.items() if d is not None}
         if any(not d for d in known.values()):
-            raise SystemExit(f"{task_dir.name}: seed(s) {[s for s, d in known.items() if not d]} have the grid's own "
-                             "settings: this grid is not the baseline of that variant")
+            raise SystemExit(
+                f"{task_dir.name}: seed(s) {[s for s, d in known.items() if not d]} have the grid's own "
+                "settings: this grid is not the baseline of that variant"
+            )
         if len({tuple(d) for d in known.values()}) > 1:
             raise SystemExit(f"{task_dir.name}: the seeds differ from the grid in different keys: {known}")
         keys = next(iter(known.values())) if known else None
-        t = {"vla": mine[0]["vla"], "seeds": seeds, "variant": block(mine), "grid_same_seeds": block(theirs), "grid_all_seeds": block(everyone),
-             "variant_seeds_the_grid_lacks": extra, "variant_other_seeds": block(others) if others else None,
-             "differs_from_grid_in": keys}
+        t = {
+            "vla": mine[0]["vla"],
+            "seeds": seeds,
+            "variant": block(mine),
+            "grid_same_seeds": block(theirs),
+            "grid_all_seeds": block(everyone),
+            "variant_seeds_the_grid_lacks": extra,
+            "variant_other_seeds": block(others) if others else None,
+            "differs_from_grid_in": keys,
+        }
         table[task_dir.name] = t
         apart = f"{', '.join(map(str, extra))}: {fmt(t['variant_other_seeds'])}" if others else "—"
-        rows.append(f"| {task_dir.name} | {', '.join(map(str, seeds))} | {fmt(t['variant'])} | {fmt(t['grid_same_seeds'])} | "
-                    f"{fmt(t['grid_all_seeds'])} | {t['variant']['train_successes']} / {t['grid_same_seeds']['train_successes']}"
-                    f" of {t['variant']['train_episodes']} | {apart} | {', '.join(keys) if keys else 'no manifest'} |")
+        rows.append(
+            f"| {task_dir.name} | {', '.join(map(str, seeds))} | {fmt(t['variant'])} | {fmt(t['grid_same_seeds'])} | "
+            f"{fmt(t['grid_all_seeds'])} | {t['variant']['train_successes']} / {t['grid_same_seeds']['train_successes']}"
+            f" of {t['variant']['train_episodes']} | {apart} | {', '.join(keys) if keys else 'no manifest'} |"
+        )
     eps = next(iter(table.values()))["variant"]["mean"].keys() if table else []
     at = " / ".join(map(str, eps))
-    md = "\n".join([
-        f"`python scripts/sarl_v2_vs_grid.py {variant} {grid}`: success on the 20 evaluation layouts at {at} episodes "
-        f"(mean over the seeds; at the last evaluation per seed), the variant against the grid's SARL runs "
-        f"(VLA checkpoint `{next(iter(table.values()))['vla'] if table else None}`).", "",
-        f"| task | seeds | {variant.name} | grid, same seeds | grid, all seeds | training successes, variant / grid (same seeds) "
-        f"| variant, seeds the grid lacks | differs from the grid in |",
-        "|---|---|---|---|---|---|---|---|", *rows, ""])
+    md = "\n".join(
+        [
+            f"`python scripts/sarl_v2_vs_grid.py {variant} {grid}`: success on the 20 evaluation layouts at {at} episodes "
+            f"(mean over the seeds; at the last evaluation per seed), the variant against the grid's SARL runs "
+            f"(VLA checkpoint `{next(iter(table.values()))['vla'] if table else None}`).",
+            "",
+            f"| task | seeds | {variant.name} | grid, same seeds | grid, all seeds | training successes, variant / grid (same seeds) "
+            f"| variant, seeds the grid lacks | differs from the grid in |",
+            "|---|---|---|---|---|---|---|---|",
+            *rows,
+            "",
+        ]
+    )
     (variant / "vs_grid.md").write_text(md)
     (variant / "vs_grid.json").write_text(json.dumps({"variant": str(variant), "grid": str(grid), "tasks": table}, indent=1))
     return md

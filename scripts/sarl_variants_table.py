@@ -29,8 +29,10 @@ def load(grid: Path) -> dict[str, list[dict]]:
     tasks = sorted({p.parts[-4] for p in found})
     seeds = sorted({int(p.parent.name.removeprefix("seed")) for p in found})
     runs = {t: per["sarl"] for t, per in collect(grid, tasks, ["sarl"], seeds).items()}
-    finished = {t: [s for s in rs if s.get("episodes") == s.get("config", {}).get("train", {}).get("num_episodes", s.get("episodes"))]
-                for t, rs in runs.items()}
+    finished = {
+        t: [s for s in rs if s.get("episodes") == s.get("config", {}).get("train", {}).get("num_episodes", s.get("episodes"))]
+        for t, rs in runs.items()
+    }
     return {t: rs for t, rs in finished.items() if rs}
 
 
@@ -49,12 +51,19 @@ def summarise(runs: list[dict]) -> dict:
     final = max(set.intersection(*[{e["episode"] for e in r["evals"]} for r in runs]))
     last = [next(e for e in r["evals"] if e["episode"] == final) for r in runs]
     curve = mean_curve(runs)
-    out = {"seeds": [r["seed"] for r in runs], "final_episode": final,
-           "success": curve, "per_seed_final": [e["success_rate"] for e in last],
-           "episodes_to_80_mean_curve": episodes_to([{"episode": c, "success_rate": v} for c, v in curve.items()]),
-           "episodes_to_80_per_seed": [episodes_to(r["evals"]) for r in runs],
-           "vlm_calls_per_episode": (float(np.mean([e["vlm_calls_per_episode"] for e in last]))
-                                     if all("vlm_calls_per_episode" in e for e in last) else None)}
+    out = {
+        "seeds": [r["seed"] for r in runs],
+        "final_episode": final,
+        "success": curve,
+        "per_seed_final": [e["success_rate"] for e in last],
+        "episodes_to_80_mean_curve": episodes_to([{"episode": c, "success_rate": v} for c, v in curve.items()]),
+        "episodes_to_80_per_seed": [episodes_to(r["evals"]) for r in runs],
+        "vlm_calls_per_episode": (
+            float(np.mean([e["vlm_calls_per_episode"] for e in last]))
+            if all("vlm_calls_per_episode" in e for e in last)
+            else None
+        ),
+    }
     if all("vlm_free_success_rate" in e for e in last):
         out["vlm_free_success"] = float(np.mean([e["vlm_free_success_rate"] for e in last]))
         out["vlm_free_per_seed"] = [e["vlm_free_success_rate"] for e in last]
@@ -88,11 +97,16 @@ def _eps(v: int | None, final: int) -> str:
 def markdown(result: dict, command: str) -> str:
     labels = list(result["grids"])
     checkpoints = sorted({c for per in result["tasks"].values() for s in per.values() for c in s["success"]})
-    lines = [f"Made by `{command}` (VLA checkpoint `{result['vla_checkpoint']}`).", "",
-             "## Success and episodes to 80%", "",
-             "| task | variant | seeds | " + " | ".join(f"@{c}" for c in checkpoints)
-             + " | per seed, last | episodes to 80% (mean curve; per seed) |",
-             "|---|---|---|" + "---|" * len(checkpoints) + "---|---|"]
+    lines = [
+        f"Made by `{command}` (VLA checkpoint `{result['vla_checkpoint']}`).",
+        "",
+        "## Success and episodes to 80%",
+        "",
+        "| task | variant | seeds | "
+        + " | ".join(f"@{c}" for c in checkpoints)
+        + " | per seed, last | episodes to 80% (mean curve; per seed) |",
+        "|---|---|---|" + "---|" * len(checkpoints) + "---|---|",
+    ]
     for task, per in result["tasks"].items():
         for label in labels:
             if label not in per:
@@ -102,21 +116,32 @@ def markdown(result: dict, command: str) -> str:
             cells = " | ".join(_pct(s["success"].get(c)) for c in checkpoints)
             seeds = ", ".join(f"{100 * v:.0f}" for v in s["per_seed_final"])
             to80 = ", ".join(_eps(v, s["final_episode"]) for v in s["episodes_to_80_per_seed"])
-            lines.append(f"| `{task}` | {label} | {len(s['seeds'])} | {cells} | {seeds} | "
-                         f"{_eps(s['episodes_to_80_mean_curve'], s['final_episode'])}; {to80} |")
-    lines += ["", "## VLM-gated vs VLM-free deployment, after the last training episode", "",
-              "| task | variant | VLM-gated success | VLM calls / episode | VLM-free success (per seed) | VLM calls / episode |",
-              "|---|---|---|---|---|---|"]
+            lines.append(
+                f"| `{task}` | {label} | {len(s['seeds'])} | {cells} | {seeds} | "
+                f"{_eps(s['episodes_to_80_mean_curve'], s['final_episode'])}; {to80} |"
+            )
+    lines += [
+        "",
+        "## VLM-gated vs VLM-free deployment, after the last training episode",
+        "",
+        "| task | variant | VLM-gated success | VLM calls / episode | VLM-free success (per seed) | VLM calls / episode |",
+        "|---|---|---|---|---|---|",
+    ]
     for task, per in result["tasks"].items():
         for label in labels:
             s = per.get(label)
             if s is None or "vlm_free_success" not in s:
                 continue
             seeds = ", ".join(f"{100 * v:.0f}" for v in s["vlm_free_per_seed"])
-            lines.append(f"| `{task}` | {label} | {_pct(s['success'][s['final_episode']])} | {_num(s['vlm_calls_per_episode'])} | "
-                         f"{_pct(s['vlm_free_success'])} ({seeds}) | {s['vlm_free_vlm_calls_per_episode']:.1f} |")
-    lines += ["", f"Episodes to 80%: the first evaluation whose success rate is at least {100 * THRESHOLD:.0f}% "
-              "(evaluations every `eval.eval_every` episodes); \"> N\": not within the N training episodes."]
+            lines.append(
+                f"| `{task}` | {label} | {_pct(s['success'][s['final_episode']])} | {_num(s['vlm_calls_per_episode'])} | "
+                f"{_pct(s['vlm_free_success'])} ({seeds}) | {s['vlm_free_vlm_calls_per_episode']:.1f} |"
+            )
+    lines += [
+        "",
+        f"Episodes to 80%: the first evaluation whose success rate is at least {100 * THRESHOLD:.0f}% "
+        '(evaluations every `eval.eval_every` episodes); "> N": not within the N training episodes.',
+    ]
     return "\n".join(lines) + "\n"
 
 

@@ -39,10 +39,14 @@ def census(runs: list[Path]) -> dict:
             else:
                 deviation[f"decision {k + 1}"] += 1
                 sent[k + 1][prompts[k] if k < len(prompts) else "(no decision left)"] += 1
-    return {"runs": [str(r) for r in runs], "episodes": episodes, "failures": sum(per_layout.values()),
-            "failures_per_layout": {str(k): f"{per_layout[k]} of {total[k]}" for k in sorted(total)},
-            "first_deviation": dict(deviation),
-            "sent_at_first_deviation": {str(k): dict(v.most_common()) for k, v in sent.items() if v}}
+    return {
+        "runs": [str(r) for r in runs],
+        "episodes": episodes,
+        "failures": sum(per_layout.values()),
+        "failures_per_layout": {str(k): f"{per_layout[k]} of {total[k]}" for k in sorted(total)},
+        "first_deviation": dict(deviation),
+        "sent_at_first_deviation": {str(k): dict(v.most_common()) for k, v in sent.items() if v},
+    }
 
 
 def main(out: str, *runs: str) -> dict:

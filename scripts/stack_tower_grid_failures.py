@@ -26,7 +26,7 @@ def failure_patterns(prompts: list[str]) -> dict[str, bool]:
     return {
         "first_decision_not_green_pick": prompts[0] != GREEN,
         "blue_placed_on_red_or_blue": (BLUE, ON_RED) in pairs or (BLUE, ON_BLUE) in pairs,
-        "oracle_sequence_sent_in_order": any(prompts[i:i + 4] == ORACLE for i in range(len(prompts))),
+        "oracle_sequence_sent_in_order": any(prompts[i : i + 4] == ORACLE for i in range(len(prompts))),
         "green_picked_again_after_green_on_red": after_stage1 is not None and GREEN in prompts[after_stage1:],
     }
 
@@ -52,8 +52,10 @@ def run_counts(run: Path) -> dict:
         counts.update(failure_patterns(prompts))  # True counts 1
     return {
         "run": str(run),
-        "last_25_training": {"stage1_reached": sum(float(r["return"]) >= 1 for r in episodes),
-                             "tower": sum(r["success"] == "True" for r in episodes)},
+        "last_25_training": {
+            "stage1_reached": sum(float(r["return"]) >= 1 for r in episodes),
+            "tower": sum(r["success"] == "True" for r in episodes),
+        },
         "last_eval": {"after_episode": last, **counts},
     }
 
@@ -65,8 +67,11 @@ def main() -> None:
     totals = Counter()
     for r in res:  # update() keeps a pattern that totals 0; adding Counters would drop it
         totals.update({k: v for k, v in r["last_eval"].items() if k != "after_episode"})
-    out = {"command": "python scripts/stack_tower_grid_failures.py " + " ".join(sys.argv[1:]), "runs": res,
-           "last_eval_totals": dict(totals)}
+    out = {
+        "command": "python scripts/stack_tower_grid_failures.py " + " ".join(sys.argv[1:]),
+        "runs": res,
+        "last_eval_totals": dict(totals),
+    }
     print(json.dumps(out, indent=1))
     if len(sys.argv) > 2:
         Path(sys.argv[2]).write_text(json.dumps(out, indent=1) + "\n")

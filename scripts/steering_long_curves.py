@@ -23,8 +23,12 @@ import numpy as np
 def read_run(run: Path) -> dict:
     rows = list(csv.DictReader(open(run / "episodes.csv")))
     success = np.array([r["success"] in ("True", "1", "1.0") for r in rows], dtype=float)
-    out = {"run": f"{run.parent.name}/{run.name}", "episodes": len(rows), "finished": (run / "summary.json").exists(),
-           "training_successes_per_100": [int(success[i:i + 100].sum()) for i in range(0, len(success), 100)]}
+    out = {
+        "run": f"{run.parent.name}/{run.name}",
+        "episodes": len(rows),
+        "finished": (run / "summary.json").exists(),
+        "training_successes_per_100": [int(success[i : i + 100].sum()) for i in range(0, len(success), 100)],
+    }
     if out["finished"]:
         summary = json.loads((run / "summary.json").read_text())
         out["evaluations"] = {e["episode"]: e["success_rate"] for e in summary["evals"]}
@@ -64,7 +68,9 @@ def main(long_dir: str, zero_shot_dir: str) -> None:
     ax.set_ylabel("success rate")
     ax.set_ylim(-0.02, 1.02)
     longest = max(r["episodes"] for r in runs if r["finished"]) if any(r["finished"] for r in runs) else 0
-    ax.set_title(f"SARL-PlaceCubeOnPlate-v2: action-level steering, up to {longest:,} episodes (train.multi_grad_step=20)", fontsize=8)
+    ax.set_title(
+        f"SARL-PlaceCubeOnPlate-v2: action-level steering, up to {longest:,} episodes (train.multi_grad_step=20)", fontsize=8
+    )
     ax.legend(fontsize=6, loc="upper left")
     fig.tight_layout()
     fig.savefig(long_dir / "curves.png", dpi=120)
@@ -73,9 +79,17 @@ def main(long_dir: str, zero_shot_dir: str) -> None:
         del r["_success"]
         if not r["finished"]:  # its files are not kept until it finishes: only say how far it is
             del r["training_successes_per_100"]
-    (long_dir / "curves.json").write_text(json.dumps({"zero_shot": {"mean": float(np.mean(zs)), "seeds": zs}, "runs": runs}, indent=1) + "\n")
+    (long_dir / "curves.json").write_text(
+        json.dumps({"zero_shot": {"mean": float(np.mean(zs)), "seeds": zs}, "runs": runs}, indent=1) + "\n"
+    )
     for r in runs:
-        print(r["run"], r["episodes"], "episodes", "finished" if r["finished"] else "unfinished", r.get("training_successes_per_100", ""))
+        print(
+            r["run"],
+            r["episodes"],
+            "episodes",
+            "finished" if r["finished"] else "unfinished",
+            r.get("training_successes_per_100", ""),
+        )
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ must be identical, byte for byte.
 
 Writes ``docs/results/task_code_equivalence/<old>..<new>.json`` with the digests on both sides.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,8 +44,16 @@ def tree_at(dest: Path, tasks_from: str) -> Path:
 
 def run(tree: Path, task: str, episodes: int, out: Path) -> dict:
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    cmd = [sys.executable, "-m", "sarl_torchrl.cli", "eval", "method=prompt_oracle", f"task={task}",
-           f"eval.num_evaluations={episodes}", f"out={out.resolve()}"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "sarl_torchrl.cli",
+        "eval",
+        "method=prompt_oracle",
+        f"task={task}",
+        f"eval.num_evaluations={episodes}",
+        f"out={out.resolve()}",
+    ]
     # cwd=tree: `python -m` puts the working directory first on sys.path, ahead of PYTHONPATH
     done = subprocess.run(cmd, env=env, cwd=tree, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     if done.returncode:
@@ -71,16 +80,33 @@ def main() -> None:
         for task in tqdm(args.tasks, desc=f"prompt oracle, tasks of {old} vs {new}"):
             got = {side: run(tree, task, args.episodes, Path(tmp) / f"{side}-{task}") for side, tree in trees.items()}
             same = got["old"]["episodes_csv"] == got["new"]["episodes_csv"]
-            rows.append({"task": task, "identical": same,
-                         "task_code_old": got["old"]["task_code"], "task_code_new": got["new"]["task_code"],
-                         "episodes_csv_old": got["old"]["episodes_csv"],
-                         **({} if same else {"episodes_csv_new": got["new"]["episodes_csv"]})})
+            rows.append(
+                {
+                    "task": task,
+                    "identical": same,
+                    "task_code_old": got["old"]["task_code"],
+                    "task_code_new": got["new"]["task_code"],
+                    "episodes_csv_old": got["old"]["episodes_csv"],
+                    **({} if same else {"episodes_csv_new": got["new"]["episodes_csv"]}),
+                }
+            )
             tqdm.write(f"{task}: {'identical' if rows[-1]['identical'] else 'DIFFERENT'}")
     out = ROOT / "docs/results/task_code_equivalence" / f"{old}..{new}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"command": " ".join(["python", "scripts/task_code_equivalence.py", *sys.argv[1:]]),
-                               "old": old, "new": new, "episodes": args.episodes, "method": "prompt_oracle",
-                               "tasks": rows}, indent=1) + "\n")
+    out.write_text(
+        json.dumps(
+            {
+                "command": " ".join(["python", "scripts/task_code_equivalence.py", *sys.argv[1:]]),
+                "old": old,
+                "new": new,
+                "episodes": args.episodes,
+                "method": "prompt_oracle",
+                "tasks": rows,
+            },
+            indent=1,
+        )
+        + "\n"
+    )
     print(f"wrote {out}")
     sys.exit(0 if all(r["identical"] for r in rows) else 1)
 

@@ -37,8 +37,11 @@ def main(argv: list[str]) -> int:
         return 2
     found = conflicts(Path(argv[0]), argv[1:])
     for d, keys in found.items():
-        print(f"{argv[0]}: {d} was made with other settings ({', '.join(keys)}); "
-              "name the variant by its full overrides (e.g. add the changed default) or move that run away", file=sys.stderr)
+        print(
+            f"{argv[0]}: {d} was made with other settings ({', '.join(keys)}); "
+            "name the variant by its full overrides (e.g. add the changed default) or move that run away",
+            file=sys.stderr,
+        )
     return 1 if found else 0
 
 

@@ -3,6 +3,7 @@
 `python scripts/vlm_candidates_probe.py TASK "p1|p2|..."` (first 3 evaluation layouts, FlowVLA at temperature 0;
 the chance is estimated from 4000 Gumbel-top-4 draws at SceneVLM's default noise 0.3).
 """
+
 import sys
 import warnings
 
@@ -24,9 +25,14 @@ torch.set_num_threads(1)
 task = sys.argv[1]
 seq = sys.argv[2].split("|")
 base = ManiSkillEnv(task)
-env = TransformedEnv(base, Compose(VLATransform(FlowVLA.load(noise_temperature=0.0), high_level_step=TASKS[task].HIGH_LEVEL_STEP, policy_chunk_size=5)))
+env = TransformedEnv(
+    base,
+    Compose(VLATransform(FlowVLA.load(noise_temperature=0.0), high_level_step=TASKS[task].HIGH_LEVEL_STEP, policy_chunk_size=5)),
+)
 vlm = SceneVLM()
 instr = TASKS[task].INSTRUCTION
+
+
 def top(td, want):
     sc = Scene(objects=td["observation", "objects"].reshape(-1, 12), state=td["observation", "state"].reshape(-1))
     s = vlm.vocabulary(instr, sc)
@@ -40,6 +46,8 @@ def top(td, want):
         g = keys + rng.gumbel(size=len(keys))
         hits += want in [names[i] for i in np.argsort(-g)[:4]]
     return items[:8], hits / 4000
+
+
 for i in range(3):
     base.set_seed(EVAL_SEED_BASE + i)
     td = env.reset()

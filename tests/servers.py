@@ -25,8 +25,13 @@ def sarl_server(command: str, port: int, out: Path, healthy: bytes, *overrides: 
     """`sarl <command> port=PORT out=OUT ...` as a process (cwd = the repo root), up once
     ``GET /healthz`` answers ``healthy``; yields the process; stopped with ``stop`` (SIGINT: so
     it writes its summary), and killed (an error) if it has not exited 30 s later."""
-    proc = subprocess.Popen([sys.executable, "-m", "sarl_torchrl.cli", command, f"port={port}", f"out={out}", *overrides],
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sarl_torchrl.cli", command, f"port={port}", f"out={out}", *overrides],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         for _ in range(240):
             if proc.poll() is not None:

@@ -26,8 +26,9 @@ class FakeBatchedEnv(EnvBase):
 
     def __init__(self):
         super().__init__(batch_size=torch.Size([B]))
-        self.observation_spec = Composite(observation=Composite(state=Unbounded((B, 8)), objects=Unbounded((B, 2, 12))),
-                                          shape=(B,))
+        self.observation_spec = Composite(
+            observation=Composite(state=Unbounded((B, 8)), objects=Unbounded((B, 2, 12))), shape=(B,)
+        )
         self.action_spec = Bounded(-1.0, 1.0, shape=(B, 7))
         self.reward_spec = Unbounded((B, 1))
         self.state = torch.zeros(B, 8)
@@ -106,8 +107,9 @@ def make(cache_size=16, hls=6):
     base = FakeBatchedEnv()
     vla = PushVLA()
     space = SemanticActionSpace(BatchVLM(), [""] * cache_size, "do it", max_candidates=2)
-    env = TransformedEnv(base, Compose(VLATransform(vla, high_level_step=hls, policy_chunk_size=4), space, ActionMask(),
-                                       StepCounter()))
+    env = TransformedEnv(
+        base, Compose(VLATransform(vla, high_level_step=hls, policy_chunk_size=4), space, ActionMask(), StepCounter())
+    )
     return env, base, vla, space
 
 
@@ -143,7 +145,7 @@ def test_envs_that_finish_early_hold_still_while_the_others_go_on():
     out = env.step(td)["next"]
     assert out["base_steps"].flatten().tolist() == list(LENGTHS)  # each stopped at its own done
     assert out["done"].all() and out["reward"].flatten().tolist() == [1.0, 1.0, 1.0]
-    after = torch.stack(base.actions)[LENGTHS[0]:, 0]  # env 0 after its done: zero pose, gripper held
+    after = torch.stack(base.actions)[LENGTHS[0] :, 0]  # env 0 after its done: zero pose, gripper held
     assert (after[:, :6] == 0).all() and (after[:, 6] == 1.0).all()
 
 

@@ -27,8 +27,15 @@ def _check(report: dict, kills: int) -> None:
     for run in report["runs"]:
         assert len(run["kills"]) == kills and all(k["killed"] for k in run["kills"])
         assert all(run["equal"].values()), run["equal"]
-        assert set(run["equal"]) == {"summary", "evaluation_curve", "episodes_csv", "evals_csv", "replay_buffer",
-                                     "learner_parameters", "prompt_cache"}
+        assert set(run["equal"]) == {
+            "summary",
+            "evaluation_curve",
+            "episodes_csv",
+            "evals_csv",
+            "replay_buffer",
+            "learner_parameters",
+            "prompt_cache",
+        }
 
 
 def test_two_kills_of_a_sarl_run_change_nothing(tmp_path):

@@ -71,9 +71,12 @@ def test_round_trips_equal_the_in_process_vlm(tmp_path, frames):
         local = ImageVLM(seed=5)
         cache = ["pick up the red cube", "place it on the right plate", "put it in the bin", "reset to home"]
         for vlm in (chat, local):
-            vlm.out = [vlm.propose(a, INSTR, 4), vlm.select(a, INSTR, cache, 2),
-                       vlm.next_prompt(b, INSTR, [Turn("pick up the red cube", a)]),
-                       vlm.propose_batch([a, b], INSTR, 3)]
+            vlm.out = [
+                vlm.propose(a, INSTR, 4),
+                vlm.select(a, INSTR, cache, 2),
+                vlm.next_prompt(b, INSTR, [Turn("pick up the red cube", a)]),
+                vlm.propose_batch([a, b], INSTR, 3),
+            ]
         assert chat.num_calls == local.num_calls == 5
     # 128 px on the wire vs 256 px in-process: what is seen may differ only through the resolution;
     # the same image size gives the same answers (next test) -- here: shapes of the answers.
@@ -105,14 +108,18 @@ def test_served_answers_equal_the_in_process_ones_at_the_same_size(tmp_path, fra
             scene = Scene(torch.zeros(0, 12), state)
             assert chat.propose(a, INSTR, 4, scene=scene) == local.propose(a, INSTR, 4, scene=scene)
             assert chat.select(b, INSTR, cache, 3, scene=scene) == local.select(b, INSTR, cache, 3, scene=scene)
-            assert chat.next_prompt(b, INSTR, [Turn("pick up the red cube", a)], scene=scene) == \
-                local.next_prompt(b, INSTR, [Turn("pick up the red cube", a)], scene=scene)
+            assert chat.next_prompt(b, INSTR, [Turn("pick up the red cube", a)], scene=scene) == local.next_prompt(
+                b, INSTR, [Turn("pick up the red cube", a)], scene=scene
+            )
 
 
 def test_every_injected_fault_kind_is_survived_and_counted(tmp_path, frames):
     a, _ = frames
     kinds = ["timeout", "500", "429", "malformed", "empty", "huge", "not_in_cache", "injection"]
-    with serve(tmp_path, "faults.rate=0.6", f"faults.kinds=[{','.join(kinds)}]", "faults.timeout_s=1.5", "faults.seed=1") as (url, summary_path):
+    with serve(tmp_path, "faults.rate=0.6", f"faults.kinds=[{','.join(kinds)}]", "faults.timeout_s=1.5", "faults.seed=1") as (
+        url,
+        summary_path,
+    ):
         chat = _chat(url, seed=2, timeout_s=1.0, max_retries=1, record_to=tmp_path / "t.jsonl")
         cache = ["pick up the red cube", "place it on the right plate", "put it in the bin"]
         ok, faults = 0, {}
@@ -130,20 +137,37 @@ def test_every_injected_fault_kind_is_survived_and_counted(tmp_path, frames):
     assert ok > 0 and set(faults) <= set(FAULT_KINDS)
     # What the client saw, by kind: reply faults directly, transport faults through retries.
     assert {"malformed", "empty", "oversized", "not_in_cache", "invalid_prompt"} <= set(faults), faults
-    assert chat.retries and any(r.startswith("timeout") for r in chat.retries) and any(":500" in r or ":429" in r for r in chat.retries)
+    assert (
+        chat.retries
+        and any(r.startswith("timeout") for r in chat.retries)
+        and any(":500" in r or ":429" in r for r in chat.retries)
+    )
     lines = [json.loads(x) for x in (tmp_path / "t.jsonl").read_text().splitlines()]
     assert sum(1 for e in lines if e["fault"]) == sum(faults.values()) and len(lines) == 40
 
 
-TINY = [f"task={TASK}", "train.num_episodes=2", "train.learning_starts=1", "train.multi_grad_step=1",
-        "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=4", "eval.eval_every=2",
-        "eval.num_evaluations=1", "logger.wandb=false", "video.enabled=false", "vla=skill", "threads=1"]
+TINY = [
+    f"task={TASK}",
+    "train.num_episodes=2",
+    "train.learning_starts=1",
+    "train.multi_grad_step=1",
+    "train.offline_multi_grad_step=1",
+    "sac.num_qs=2",
+    "sac.batch_size=4",
+    "eval.eval_every=2",
+    "eval.num_evaluations=1",
+    "logger.wandb=false",
+    "video.enabled=false",
+    "vla=skill",
+    "threads=1",
+]
 
 
 def _train(args, cwd):
     env = {**os.environ, "SARL_TEST_KEY": SECRET}
-    r = subprocess.run([sys.executable, "-m", "sarl_torchrl.cli", "train", *args], cwd=cwd, env=env,
-                       capture_output=True, text=True, timeout=900)
+    r = subprocess.run(
+        [sys.executable, "-m", "sarl_torchrl.cli", "train", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=900
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     assert SECRET not in r.stdout + r.stderr
     return r

@@ -15,9 +15,15 @@ _spec.loader.exec_module(card)
 def _score_dir(tmp: Path, name: str, digest: str, seed: int, rows: list[tuple[str, bool]], temperature=0.0) -> str:
     d = tmp / name
     d.mkdir()
-    (d / "summary.json").write_text(json.dumps({
-        "seed": seed, "vla_checkpoint": digest,
-        "config": {"eval": {"per_family": len(rows), "noise_temperature": temperature, "push_in_bin": False}}}))
+    (d / "summary.json").write_text(
+        json.dumps(
+            {
+                "seed": seed,
+                "vla_checkpoint": digest,
+                "config": {"eval": {"per_family": len(rows), "noise_temperature": temperature, "push_in_bin": False}},
+            }
+        )
+    )
     with open(d / "families.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=["scene", "family", "prompt", "success", "steps"])
         w.writeheader()

@@ -13,11 +13,26 @@ TASK = "SARL-RightPlateAndBin-v3"
 
 
 def _summary(method, seed, evals, learns=True, **extra):
-    s = {"command": "train", "task": TASK, "method": method, "seed": seed, "episodes": 100 if learns else 0,
-         "evals": [{"episode": e, "env_steps": 240 * e, "success_rate": r, "num_evaluations": 20} for e, r in evals],
-         "final_success_rate": evals[-1][1], "wall_time_s": 60.0, "env_steps": 240 * evals[-1][0],
-         "config": {"method": method, "task": TASK, "seed": seed, "env": {"reward_mode": "stage_progress"}, "eval": {"eval_every": 25, "num_evaluations": 20},
-                    "train": {"num_episodes": 100, "multi_grad_step": 20}}, **extra}
+    s = {
+        "command": "train",
+        "task": TASK,
+        "method": method,
+        "seed": seed,
+        "episodes": 100 if learns else 0,
+        "evals": [{"episode": e, "env_steps": 240 * e, "success_rate": r, "num_evaluations": 20} for e, r in evals],
+        "final_success_rate": evals[-1][1],
+        "wall_time_s": 60.0,
+        "env_steps": 240 * evals[-1][0],
+        "config": {
+            "method": method,
+            "task": TASK,
+            "seed": seed,
+            "env": {"reward_mode": "stage_progress"},
+            "eval": {"eval_every": 25, "num_evaluations": 20},
+            "train": {"num_episodes": 100, "multi_grad_step": 20},
+        },
+        **extra,
+    }
     if not learns:
         s["learns"] = False
     return s
@@ -119,8 +134,16 @@ def test_runs_outside_the_asked_grid_are_reported_not_dropped_silently(grid, cap
 
 
 def test_compare_runs_the_missing_runs_then_aggregates(tmp_path):
-    args = ["compare", f"task={TASK}", "methods=[zero_shot,icl_vlm]", "seeds=[0]", "video_seed=-1", "jobs=2",
-            'common=["vla=skill","eval.num_evaluations=1"]', f"out={tmp_path}"]
+    args = [
+        "compare",
+        f"task={TASK}",
+        "methods=[zero_shot,icl_vlm]",
+        "seeds=[0]",
+        "video_seed=-1",
+        "jobs=2",
+        'common=["vla=skill","eval.num_evaluations=1"]',
+        f"out={tmp_path}",
+    ]
     assert main(args) == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["missing"] == [] and s["failures"] == []
@@ -132,8 +155,17 @@ def test_compare_runs_the_missing_runs_then_aggregates(tmp_path):
 
 
 def test_no_run_starts_after_start_until_min_and_the_rest_are_reported(tmp_path, capsys):
-    args = ["compare", f"task={TASK}", "methods=[zero_shot,icl_vlm]", "seeds=[0]", "video_seed=-1", "jobs=1",
-            'common=["vla=skill","eval.num_evaluations=1"]', "start_until_min=0", f"out={tmp_path}"]
+    args = [
+        "compare",
+        f"task={TASK}",
+        "methods=[zero_shot,icl_vlm]",
+        "seeds=[0]",
+        "video_seed=-1",
+        "jobs=1",
+        'common=["vla=skill","eval.num_evaluations=1"]',
+        "start_until_min=0",
+        f"out={tmp_path}",
+    ]
     assert main(args) == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["missing"] == [f"{TASK}/zero_shot/seed0", f"{TASK}/icl_vlm/seed0"] and s["failures"] == []
@@ -155,7 +187,14 @@ def test_the_prompt_oracle_ceiling_is_drawn_only_for_the_runs_vla_checkpoint(tmp
     for seed, rate in ((0, 0.8), (1, 0.9)):
         _write(out, _summary("sarl", seed, [(50, 0.5), (100, rate)], vla="flow", vla_checkpoint="abc"))
     (oracle / TASK).mkdir(parents=True)
-    c = {"method": "prompt_oracle", "task": TASK, "episodes": 50, "final_success_rate": 0.96, "vla": "flow", "vla_checkpoint": "abc"}
+    c = {
+        "method": "prompt_oracle",
+        "task": TASK,
+        "episodes": 50,
+        "final_success_rate": 0.96,
+        "vla": "flow",
+        "vla_checkpoint": "abc",
+    }
     (oracle / TASK / "summary.json").write_text(json.dumps(c))
     found = C.collect(out, [TASK], ["sarl"], [0, 1])
     ceiling, skipped = C.ceilings(oracle, found)
@@ -188,5 +227,8 @@ def test_runs_made_with_listed_equivalent_task_sources_are_kept_and_named(grid, 
 
 def test_a_task_list_from_the_command_line_is_written_to_the_summary(grid):
     # task=[a,b] reaches the recipe as an OmegaConf ListConfig, which json cannot write.
-    assert main(["compare", f"task=[{TASK}]", "methods=[sarl,dsrl,icl_vlm]", "seeds=[0,1]", "aggregate_only=true", f"out={grid}"]) == 0
+    assert (
+        main(["compare", f"task=[{TASK}]", "methods=[sarl,dsrl,icl_vlm]", "seeds=[0,1]", "aggregate_only=true", f"out={grid}"])
+        == 0
+    )
     assert json.loads((grid / "summary.json").read_text())["task"] == [TASK]

@@ -54,11 +54,14 @@ def test_the_readme_lists_every_check():
     assert markdown_table() in readme, "README's table of config checks is stale: paste configs.checks.markdown_table()"
 
 
-@pytest.mark.parametrize("args,key", [
-    (["env.num_workers=2", "train.human_demos=1"], "env.num_workers=2"),
-    (["env.num_envs=4"], "env.num_envs=4"),
-    (["env.num_envs=4", "env.sim_backend=gpu", "train.human_demos=1"], "env.num_envs=1"),
-])
+@pytest.mark.parametrize(
+    "args,key",
+    [
+        (["env.num_workers=2", "train.human_demos=1"], "env.num_workers=2"),
+        (["env.num_envs=4"], "env.num_envs=4"),
+        (["env.num_envs=4", "env.sim_backend=gpu", "train.human_demos=1"], "env.num_envs=1"),
+    ],
+)
 def test_many_env_settings_that_cannot_run_are_one_line(args, key, tmp_path, capsys):
     assert main(["train", *args, f"out={tmp_path}"]) == 2
     err = capsys.readouterr().err

@@ -32,15 +32,29 @@ def _bandit(n):
     """One-step episodes; reward = action (1-d): a critic that learned it ranks by return."""
     td = TensorDict(_obs(n), [n])
     td["action"] = torch.rand(n, 1) * 2 - 1
-    td["next"] = TensorDict({**_obs(n), "reward": td["action"].clone(), "done": torch.ones(n, 1, dtype=torch.bool),
-                             "terminated": torch.ones(n, 1, dtype=torch.bool)}, [n])
+    td["next"] = TensorDict(
+        {
+            **_obs(n),
+            "reward": td["action"].clone(),
+            "done": torch.ones(n, 1, dtype=torch.bool),
+            "terminated": torch.ones(n, 1, dtype=torch.bool),
+        },
+        [n],
+    )
     return td
 
 
 def _loss(alpha):
     actor, q = make_sac_modules(1, num_objects=2, hidden_dims=(32, 32))
-    loss = SACLoss(actor, q, num_qvalue_nets=2, loss_function="l2", target_entropy=-0.5, alpha_init=alpha,
-                   action_spec=Bounded(-1.0, 1.0, shape=(1,)))
+    loss = SACLoss(
+        actor,
+        q,
+        num_qvalue_nets=2,
+        loss_function="l2",
+        target_entropy=-0.5,
+        alpha_init=alpha,
+        action_spec=Bounded(-1.0, 1.0, shape=(1,)),
+    )
     loss.make_value_estimator(gamma=0.5)
     return actor, loss
 
@@ -70,7 +84,8 @@ def test_a_trained_critic_correlates_with_return_and_an_untrained_one_need_not()
     assert after["return_to_go_mean"] == pytest.approx(float(data["next", "reward"].mean()), abs=1e-5)
     # the backed-up entropy estimate scales with alpha and 1 / (1 - gamma)
     assert after["entropy_bonus_in_q_estimate"] == pytest.approx(
-        after["alpha"] * after["policy_entropy_estimate"] / 0.5, rel=1e-5)
+        after["alpha"] * after["policy_entropy_estimate"] / 0.5, rel=1e-5
+    )
 
 
 def test_the_neutral_action_is_the_one_scaled_to_zero():

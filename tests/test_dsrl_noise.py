@@ -37,8 +37,10 @@ def base():
 
 def make(base, vla, **kw):
     dsrl = DSRLNoise(vla.noise_shape, **kw)
-    return TransformedEnv(base, Compose(VLATransform(vla, base.instruction, high_level_step=10, policy_chunk_size=10), dsrl,
-                                        StepCounter(), RewardSum())), dsrl
+    return TransformedEnv(
+        base,
+        Compose(VLATransform(vla, base.instruction, high_level_step=10, policy_chunk_size=10), dsrl, StepCounter(), RewardSum()),
+    ), dsrl
 
 
 @pytest.mark.parametrize("mode,dim", [("repeated", 7), ("full", 70)])
@@ -99,7 +101,9 @@ def test_same_noise_same_flow_chunk_and_rollout():
     # Equal up to float rounding: BLAS need not round two rows of one batch alike (on this AVX2
     # EPYC they differ by ~2e-7); different noise moves the chunk by orders of magnitude more.
     torch.testing.assert_close(c[0], c[1], rtol=0, atol=1e-5)
-    assert not torch.allclose(flow.act(state, objects, ["lift up"] * 2, noise=n2)[0], flow.act(state, objects, ["lift up"] * 2, noise=n2)[1])
+    assert not torch.allclose(
+        flow.act(state, objects, ["lift up"] * 2, noise=n2)[0], flow.act(state, objects, ["lift up"] * 2, noise=n2)[1]
+    )
 
 
 def test_bad_inputs_are_errors(base):

@@ -26,9 +26,14 @@ class ScheduledEnv(EnvBase):
         super().__init__(batch_size=torch.Size([b]))
         self.b = b
         self.observation_spec = Composite(
-            obs=Unbounded((b, 1)), episode_index=Unbounded((b, 1), dtype=torch.long),
-            success=Categorical(2, (b, 1), dtype=torch.bool), base_steps=Unbounded((b, 1), dtype=torch.long),
-            episode_reward=Unbounded((b, 1)), prompt=NonTensor(shape=(b,), example_data="p"), shape=(b,))
+            obs=Unbounded((b, 1)),
+            episode_index=Unbounded((b, 1), dtype=torch.long),
+            success=Categorical(2, (b, 1), dtype=torch.bool),
+            base_steps=Unbounded((b, 1), dtype=torch.long),
+            episode_reward=Unbounded((b, 1)),
+            prompt=NonTensor(shape=(b,), example_data="p"),
+            shape=(b,),
+        )
         self.action_spec = Categorical(5, shape=(b,))
         self.reward_spec = Unbounded((b, 1))
         self.ep = torch.zeros(b, dtype=torch.long)
@@ -40,9 +45,18 @@ class ScheduledEnv(EnvBase):
         self.plan = (list(next_index), stride)
 
     def _out(self, done):
-        td = TensorDict({"obs": self.t[:, None].float(), "episode_index": self.ep[:, None].clone(),
-                         "success": done & (self.ep[:, None] % 2 == 0), "base_steps": torch.full((self.b, 1), 10),
-                         "episode_reward": done.float(), "done": done, "terminated": done.clone()}, [self.b])
+        td = TensorDict(
+            {
+                "obs": self.t[:, None].float(),
+                "episode_index": self.ep[:, None].clone(),
+                "success": done & (self.ep[:, None] % 2 == 0),
+                "base_steps": torch.full((self.b, 1), 10),
+                "episode_reward": done.float(),
+                "done": done,
+                "terminated": done.clone(),
+            },
+            [self.b],
+        )
         return set_strings(td, "prompt", [f"ep{int(e)}" for e in self.ep])
 
     def _reset(self, td=None):

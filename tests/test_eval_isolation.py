@@ -15,14 +15,29 @@ import torch
 
 from sarl_torchrl.cli import main
 
-TINY = ["vla=skill", "task=SARL-PlaceCubeOnPlate-v2", "train.learning_starts=2", "train.multi_grad_step=2",
-        "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=8", "logger.wandb=false", "threads=1",
-        "video.enabled=false", "train.num_episodes=5"]
+TINY = [
+    "vla=skill",
+    "task=SARL-PlaceCubeOnPlate-v2",
+    "train.learning_starts=2",
+    "train.multi_grad_step=2",
+    "train.offline_multi_grad_step=1",
+    "sac.num_qs=2",
+    "sac.batch_size=8",
+    "logger.wandb=false",
+    "threads=1",
+    "video.enabled=false",
+    "train.num_episodes=5",
+]
 SCHEDULES = {
     "rare": ["eval.eval_every=5", "eval.num_evaluations=1"],
     "often": ["eval.eval_every=1", "eval.num_evaluations=2"],
-    "often_greedy": ["eval.eval_every=2", "eval.num_evaluations=2", "eval.greedy_also=true", "eval.at_start=true",
-                     "eval.vlm_free=true"],
+    "often_greedy": [
+        "eval.eval_every=2",
+        "eval.num_evaluations=2",
+        "eval.greedy_also=true",
+        "eval.at_start=true",
+        "eval.vlm_free=true",
+    ],
 }
 
 
@@ -106,8 +121,12 @@ def test_evaluation_workers_leave_training_untouched_with_a_vla_that_draws_at_co
     evaluation workers TorchRL builds one worker stack in the learner's process to read the specs.
     That must happen inside evaluation's saved random streams (it once did not: training diverged
     after the first evaluation)."""
-    flow = [a if a != "vla=skill" else "vla=flow" for a in TINY] + ["train.num_episodes=2", "train.learning_starts=1",
-                                                                   "eval.eval_every=1", "eval.num_evaluations=1"]
+    flow = [a if a != "vla=skill" else "vla=flow" for a in TINY] + [
+        "train.num_episodes=2",
+        "train.learning_starts=1",
+        "eval.eval_every=1",
+        "eval.num_evaluations=1",
+    ]
     for name, extra in (("one", []), ("two", ["eval.num_workers=2"])):
         assert main(["train", *flow, *extra, f"out={tmp_path / name}"]) == 0
     one, two = (_rows(tmp_path / n / "episodes.csv") for n in ("one", "two"))
@@ -120,7 +139,9 @@ def _audit_script():
     import importlib.util
     from pathlib import Path
 
-    spec = importlib.util.spec_from_file_location("sarl_decision_audit", Path(__file__).parents[1] / "scripts" / "sarl_decision_audit.py")
+    spec = importlib.util.spec_from_file_location(
+        "sarl_decision_audit", Path(__file__).parents[1] / "scripts" / "sarl_decision_audit.py"
+    )
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -150,10 +171,20 @@ def test_the_last_evaluation_replays_from_the_checkpoint(runs, vlm_free, greedy)
 def test_a_failed_episode_is_charged_to_its_first_stuck_decision():
     audit = _audit_script()
     d = dict(oracle_offered=True, chose_oracle=True, advanced=True, success=False)
-    rows = [{**d, "eval_episode": 0, "advanced": True}, {**d, "eval_episode": 0, "oracle_offered": False, "chose_oracle": False, "advanced": False},
-            {**d, "eval_episode": 0, "chose_oracle": True, "advanced": False},
-            {**d, "eval_episode": 1, "chose_oracle": False, "advanced": False},
-            {**d, "eval_episode": 2, "advanced": False},
-            {**d, "eval_episode": 3}, {**d, "eval_episode": 3},
-            {**d, "eval_episode": 4, "advanced": False}, {**d, "eval_episode": 4, "success": True}]
-    assert audit.charge(rows) == {0: "not offered", 1: "offered, not chosen", 2: "chosen, VLA failed", 3: "every decision advanced"}
+    rows = [
+        {**d, "eval_episode": 0, "advanced": True},
+        {**d, "eval_episode": 0, "oracle_offered": False, "chose_oracle": False, "advanced": False},
+        {**d, "eval_episode": 0, "chose_oracle": True, "advanced": False},
+        {**d, "eval_episode": 1, "chose_oracle": False, "advanced": False},
+        {**d, "eval_episode": 2, "advanced": False},
+        {**d, "eval_episode": 3},
+        {**d, "eval_episode": 3},
+        {**d, "eval_episode": 4, "advanced": False},
+        {**d, "eval_episode": 4, "success": True},
+    ]
+    assert audit.charge(rows) == {
+        0: "not offered",
+        1: "offered, not chosen",
+        2: "chosen, VLA failed",
+        3: "every decision advanced",
+    }

@@ -13,8 +13,16 @@ REQUIRED = {"command", "task", "method", "seed", "episodes", "evals", "final_suc
 
 
 def test_prompt_oracle_with_skill_vla_solves_place_cube(tmp_path):
-    rc = main(["eval", "method=prompt_oracle", "vla=skill", "task=SARL-PlaceCubeOnPlate-v2", "eval.num_evaluations=2",
-               f"out={tmp_path}"])
+    rc = main(
+        [
+            "eval",
+            "method=prompt_oracle",
+            "vla=skill",
+            "task=SARL-PlaceCubeOnPlate-v2",
+            "eval.num_evaluations=2",
+            f"out={tmp_path}",
+        ]
+    )
     assert rc == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     assert REQUIRED <= set(s) and s["method"] == "prompt_oracle" and s["vla"] == "skill"
@@ -24,8 +32,7 @@ def test_prompt_oracle_with_skill_vla_solves_place_cube(tmp_path):
 
 
 def test_zero_shot_sends_the_instruction(tmp_path):
-    rc = main(["eval", "method=zero_shot", "vla=skill", "task=SARL-StackTower-v2", "eval.num_evaluations=1",
-               f"out={tmp_path}"])
+    rc = main(["eval", "method=zero_shot", "vla=skill", "task=SARL-StackTower-v2", "eval.num_evaluations=1", f"out={tmp_path}"])
     assert rc == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     assert set(s["prompt_sequence_example"].split(" | ")) == {"stack the red, green and blue cubes, red at the bottom"}
@@ -35,8 +42,9 @@ def test_zero_shot_sends_the_instruction(tmp_path):
 def test_a_task_list_runs_each_task_into_its_own_directory(tmp_path):
     # task=[a,b] reaches the recipe as an OmegaConf ListConfig (it was once taken for one task id).
     tasks = ["SARL-PlaceCubeOnPlate-v2", "SARL-StackTower-v2"]
-    rc = main(["eval", "method=prompt_oracle", "vla=skill", f"task=[{','.join(tasks)}]", "eval.num_evaluations=1",
-               f"out={tmp_path}"])
+    rc = main(
+        ["eval", "method=prompt_oracle", "vla=skill", f"task=[{','.join(tasks)}]", "eval.num_evaluations=1", f"out={tmp_path}"]
+    )
     assert rc == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["task"] == tasks and list(s["per_task"]) == tasks and s["episodes"] == 2
@@ -70,8 +78,18 @@ def test_every_task_has_a_prompt_oracle_of_known_atomic_prompts():
 def test_video_has_one_captioned_frame_per_base_step(tmp_path):
     import cv2
 
-    rc = main(["eval", "method=prompt_oracle", "vla=skill", "task=SARL-PlaceCubeOnPlate-v2", "eval.num_evaluations=1",
-               "video.enabled=true", "video.episodes=1", f"out={tmp_path}"])
+    rc = main(
+        [
+            "eval",
+            "method=prompt_oracle",
+            "vla=skill",
+            "task=SARL-PlaceCubeOnPlate-v2",
+            "eval.num_evaluations=1",
+            "video.enabled=true",
+            "video.episodes=1",
+            f"out={tmp_path}",
+        ]
+    )
     assert rc == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     cap = cv2.VideoCapture(str(tmp_path / "video.mp4"))

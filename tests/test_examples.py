@@ -33,10 +33,34 @@ def test_a_task_module_outside_the_package_trains_and_evaluates(tmp_path):
     shutil.copy(EXAMPLES / "custom_task.py", task_file)
     task = [f"env.imports=[{task_file}]", "task=MyYellowCubeOnBluePlate-v1"]
     sarl = [sys.executable, "-m", "sarl_torchrl.cli"]
-    _run(["-m", "sarl_torchrl.cli", "train", *task, "train.num_episodes=2", "train.learning_starts=1",
-          "eval.num_evaluations=1", "logger.wandb=false", "video.enabled=false", f"out={tmp_path / 'train'}"], tmp_path)
-    _run(["-m", "sarl_torchrl.cli", "eval", *task, "method=prompt_oracle", "eval.num_evaluations=2",
-          "video.enabled=false", f"out={tmp_path / 'oracle'}"], tmp_path)
+    _run(
+        [
+            "-m",
+            "sarl_torchrl.cli",
+            "train",
+            *task,
+            "train.num_episodes=2",
+            "train.learning_starts=1",
+            "eval.num_evaluations=1",
+            "logger.wandb=false",
+            "video.enabled=false",
+            f"out={tmp_path / 'train'}",
+        ],
+        tmp_path,
+    )
+    _run(
+        [
+            "-m",
+            "sarl_torchrl.cli",
+            "eval",
+            *task,
+            "method=prompt_oracle",
+            "eval.num_evaluations=2",
+            "video.enabled=false",
+            f"out={tmp_path / 'oracle'}",
+        ],
+        tmp_path,
+    )
     _run(["-m", "sarl_torchrl.cli", "oracle", *task, "eval.num_evaluations=2", f"out={tmp_path / 'scripted'}"], tmp_path)
     train = json.loads((tmp_path / "train" / "summary.json").read_text())
     oracle = json.loads((tmp_path / "oracle" / "summary.json").read_text())
@@ -46,15 +70,33 @@ def test_a_task_module_outside_the_package_trains_and_evaluates(tmp_path):
     scripted = json.loads((tmp_path / "scripted" / "summary.json").read_text())  # its oracle_plan, by sarl oracle
     assert scripted["task"] == "MyYellowCubeOnBluePlate-v1" and scripted["final_success_rate"] == 1.0
     # Without env.imports the task is unknown, in one line.
-    bad = subprocess.run([*sarl, "eval", "task=MyYellowCubeOnBluePlate-v1", f"out={tmp_path / 'x'}"],
-                         capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    bad = subprocess.run(
+        [*sarl, "eval", "task=MyYellowCubeOnBluePlate-v1", f"out={tmp_path / 'x'}"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=300,
+    )
     assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0 and "MyYellowCubeOnBluePlate-v1" in bad.stderr
 
 
 def test_a_stock_maniskill_task_names_what_the_vla_lacks(tmp_path):
-    bad = subprocess.run([sys.executable, "-m", "sarl_torchrl.cli", "eval", "method=zero_shot", "task=PickCube-v1",
-                          "outer_policy.high_level_step=20", f"out={tmp_path / 'x'}"], capture_output=True, text=True,
-                         cwd=tmp_path, timeout=300)
+    bad = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sarl_torchrl.cli",
+            "eval",
+            "method=zero_shot",
+            "task=PickCube-v1",
+            "outer_policy.high_level_step=20",
+            f"out={tmp_path / 'x'}",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=300,
+    )
     assert bad.returncode == 2, bad.stderr[-2000:]
     last = bad.stderr.strip().splitlines()[-1]
     assert "object rows" in last and "PickCube-v1" in last and "Traceback" not in bad.stderr

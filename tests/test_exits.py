@@ -31,9 +31,15 @@ class Command:
     """``sarl <args>`` as a process whose output lines are read as they come, each with its time."""
 
     def __init__(self, *args: str, new_session: bool = False, env: dict | None = None):
-        self.proc = subprocess.Popen([sys.executable, "-m", "sarl_torchrl.cli", *args], cwd=ROOT, text=True,
-                                     env=None if env is None else {**os.environ, **env},
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=new_session)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "sarl_torchrl.cli", *args],
+            cwd=ROOT,
+            text=True,
+            env=None if env is None else {**os.environ, **env},
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            start_new_session=new_session,
+        )
         self.lines: list[tuple[float, str]] = []
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -90,8 +96,16 @@ def test_eval_over_openpi_exits_after_its_summary(tmp_path):
     port = free_port()
     with sarl_server("serve-vla", port, tmp_path / "server", b"OK\n"):
         out = tmp_path / "eval"
-        cmd = Command("eval", "method=prompt_oracle", f"task={TASK}", "eval.num_evaluations=1", "seed=3", "vla=openpi",
-                      f"vla.port={port}", f"out={out}")
+        cmd = Command(
+            "eval",
+            "method=prompt_oracle",
+            f"task={TASK}",
+            "eval.num_evaluations=1",
+            "seed=3",
+            "vla=openpi",
+            f"vla.port={port}",
+            f"out={out}",
+        )
         _exits_after_summary(cmd, out)
     assert json.loads((out / "summary.json").read_text())["final_success_rate"] is not None
 
@@ -99,14 +113,34 @@ def test_eval_over_openpi_exits_after_its_summary(tmp_path):
 def test_train_over_openpi_and_chat_exits_after_its_summary(tmp_path):
     """SARL with the VLA behind serve-vla and the VLM behind serve-vlm (ImageVLM over HTTP)."""
     vla_port, vlm_port = free_port(), free_port()
-    with sarl_server("serve-vla", vla_port, tmp_path / "vla", b"OK\n"), \
-            sarl_server("serve-vlm", vlm_port, tmp_path / "vlm", b"ok"):
+    with (
+        sarl_server("serve-vla", vla_port, tmp_path / "vla", b"OK\n"),
+        sarl_server("serve-vlm", vlm_port, tmp_path / "vlm", b"ok"),
+    ):
         out = tmp_path / "train"
-        cmd = Command("train", "method=sarl", f"task={TASK}", "seed=0", "vla=openpi", f"vla.port={vla_port}", "vlm=chat",
-                      f"vlm.base_url=http://127.0.0.1:{vlm_port}/v1", "vlm.api_key_env=null", "train.num_episodes=2",
-                      "train.learning_starts=1", "train.multi_grad_step=1", "train.offline_multi_grad_step=1",
-                      "sac.num_qs=2", "sac.batch_size=4", "eval.eval_every=2", "eval.num_evaluations=1",
-                      "logger.wandb=false", "video.enabled=false", "threads=1", f"out={out}")
+        cmd = Command(
+            "train",
+            "method=sarl",
+            f"task={TASK}",
+            "seed=0",
+            "vla=openpi",
+            f"vla.port={vla_port}",
+            "vlm=chat",
+            f"vlm.base_url=http://127.0.0.1:{vlm_port}/v1",
+            "vlm.api_key_env=null",
+            "train.num_episodes=2",
+            "train.learning_starts=1",
+            "train.multi_grad_step=1",
+            "train.offline_multi_grad_step=1",
+            "sac.num_qs=2",
+            "sac.batch_size=4",
+            "eval.eval_every=2",
+            "eval.num_evaluations=1",
+            "logger.wandb=false",
+            "video.enabled=false",
+            "threads=1",
+            f"out={out}",
+        )
         _exits_after_summary(cmd, out)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["episodes"] == 2 and summary["vlm_calls"]["training"] > 0
@@ -119,10 +153,24 @@ def _rows(path: Path) -> list[dict]:
 
 # DSRL: its offline phase (8 steps per transition: more than one block of STOP_CHECK_STEPS) and 4
 # updates per transition give a signal places to land.
-STOP_RUN = ["method=dsrl", f"task={TASK}", "seed=1", "vla=flow", "train.num_episodes=4", "train.learning_starts=1",
-            "train.multi_grad_step=4", "train.offline_multi_grad_step=8", "sac.num_qs=2", "sac.batch_size=16",
-            "train.checkpoint_every=100", "eval.eval_every=2", "eval.num_evaluations=2", "logger.wandb=false",
-            "video.enabled=false", "threads=1"]
+STOP_RUN = [
+    "method=dsrl",
+    f"task={TASK}",
+    "seed=1",
+    "vla=flow",
+    "train.num_episodes=4",
+    "train.learning_starts=1",
+    "train.multi_grad_step=4",
+    "train.offline_multi_grad_step=8",
+    "sac.num_qs=2",
+    "sac.batch_size=16",
+    "train.checkpoint_every=100",
+    "eval.eval_every=2",
+    "eval.num_evaluations=2",
+    "logger.wandb=false",
+    "video.enabled=false",
+    "threads=1",
+]
 WALL = ("wall_time_s",)
 
 
@@ -146,7 +194,9 @@ def _stopped_then_resumed_equals(reference: Path, run: Path, cmd: Command, sent:
     again = Command("train", *STOP_RUN, f"out={run}", "resume=true")
     assert again.exit_within(600) == 0, again.text()[-3000:]
     a, b = _rows(reference / "episodes.csv"), _rows(run / "episodes.csv")
-    assert [{k: v for k, v in r.items() if k not in WALL} for r in a] == [{k: v for k, v in r.items() if k not in WALL} for r in b]
+    assert [{k: v for k, v in r.items() if k not in WALL} for r in a] == [
+        {k: v for k, v in r.items() if k not in WALL} for r in b
+    ]
     assert _rows(reference / "evals.csv") == _rows(run / "evals.csv")
     sa, sb = (json.loads((d / "summary.json").read_text()) for d in (reference, run))
     assert sa["evals"] == sb["evals"] and sa["grad_steps"] == sb["grad_steps"] and sb["resumed"]
@@ -180,9 +230,18 @@ def test_ctrl_c_stops_a_compare_its_run_checkpoints_and_the_same_command_ends_it
     new run starts, the running one checkpoints, the compare exits 130 within 30 s; the same
     command then resumes the run, which ends exactly as the uninterrupted reference."""
     grid = tmp_path / "grid"
-    args = ["compare", f"task={TASK}", "methods=[dsrl]", "seeds=[1]", "jobs=1", "video_seed=-1", "ceiling=null",
-            "num_episodes=4", f"out={grid}",
-            "common=[" + ",".join(f"'{o}'" for o in STOP_RUN[3:]) + "]"]  # the reference's settings
+    args = [
+        "compare",
+        f"task={TASK}",
+        "methods=[dsrl]",
+        "seeds=[1]",
+        "jobs=1",
+        "video_seed=-1",
+        "ceiling=null",
+        "num_episodes=4",
+        f"out={grid}",
+        "common=[" + ",".join(f"'{o}'" for o in STOP_RUN[3:]) + "]",
+    ]  # the reference's settings
     cmd = Command(*args, new_session=True)
     run = grid / TASK / "dsrl" / "seed1"
     deadline = time.monotonic() + 300
@@ -198,5 +257,7 @@ def test_ctrl_c_stops_a_compare_its_run_checkpoints_and_the_same_command_ends_it
     summary = json.loads((run / "summary.json").read_text())
     assert summary["resumed"] and summary["episodes"] == 4
     a, b = _rows(reference / "episodes.csv"), _rows(run / "episodes.csv")
-    assert [{k: v for k, v in r.items() if k not in WALL} for r in a] == [{k: v for k, v in r.items() if k not in WALL} for r in b]
+    assert [{k: v for k, v in r.items() if k not in WALL} for r in a] == [
+        {k: v for k, v in r.items() if k not in WALL} for r in b
+    ]
     assert _rows(reference / "evals.csv") == _rows(run / "evals.csv")

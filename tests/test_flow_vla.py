@@ -82,6 +82,7 @@ def test_prompt_changes_the_chunk(vla):
     env.close()
     state, objects = td["observation", "state"][None], td["observation", "objects"][None]
     b = 16  # average over initial noises: the policy is a distribution
+
     def rep(x):
         return x.repeat(b, *([1] * (x.ndim - 1)))
 
@@ -95,9 +96,14 @@ def test_prompt_changes_the_chunk(vla):
 
 def test_tensordict_api_uses_torchrl_vla_keys(vla):
     state, objects = obs(2)
-    td = TensorDict({"observation": {"state": state, "objects": objects},
-                     "language_instruction": NonTensorStack("move left", "move right"),
-                     NOISE_KEY: torch.zeros(2, *vla.noise_shape)}, batch_size=[2])
+    td = TensorDict(
+        {
+            "observation": {"state": state, "objects": objects},
+            "language_instruction": NonTensorStack("move left", "move right"),
+            NOISE_KEY: torch.zeros(2, *vla.noise_shape),
+        },
+        batch_size=[2],
+    )
     out = vla(td)
     assert out[CHUNK_KEY].shape == (2, 10, 7)
     assert torch.equal(out[CHUNK_KEY], vla.act(state, objects, ["move left", "move right"], noise=torch.zeros(2, 10, 7)))

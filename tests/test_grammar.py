@@ -15,25 +15,40 @@ def row(x, y, colour, shape, half=0.02, z=None):
 
 @pytest.fixture
 def scene():
-    objects = torch.tensor([
-        row(0.05, -0.10, "red", "cube"),       # 0
-        row(0.00, 0.15, "blue", "cube"),       # 1
-        row(-0.05, 0.02, "purple", "ball"),    # 2
-        row(0.10, -0.15, "white", "plate", 0.045),  # 3 small, left
-        row(0.10, 0.20, "white", "plate", 0.075),   # 4 large, right
-        row(-0.10, 0.0, "gray", "bar"),        # 5
-    ])
+    objects = torch.tensor(
+        [
+            row(0.05, -0.10, "red", "cube"),  # 0
+            row(0.00, 0.15, "blue", "cube"),  # 1
+            row(-0.05, 0.02, "purple", "ball"),  # 2
+            row(0.10, -0.15, "white", "plate", 0.045),  # 3 small, left
+            row(0.10, 0.20, "white", "plate", 0.075),  # 4 large, right
+            row(-0.10, 0.0, "gray", "bar"),  # 5
+        ]
+    )
     state = torch.tensor([0.0, 0.0, 0.17, 0, 1, 0, 0, S.OPEN_WIDTH])
     return state, objects
 
 
-@pytest.mark.parametrize("prompt,mode", [
-    ("pick up the red cube", "pick"), ("Grab the blue block.", "pick"), ("lift the purple ball", "pick"),
-    ("place it on the green plate", "place"), ("put it in the bin", "place"),
-    ("put the red cube on the green plate", "pick_place"), ("push the blue cube to the left", "push"),
-    ("move left", "move"), ("move the arm forward", "move"), ("lift up", "lift"), ("move down and grasp", "move_down_grasp"),
-    ("open the gripper", "gripper_open"), ("close the gripper", "gripper_close"), ("", "default"), ("hello there", "default"),
-])
+@pytest.mark.parametrize(
+    "prompt,mode",
+    [
+        ("pick up the red cube", "pick"),
+        ("Grab the blue block.", "pick"),
+        ("lift the purple ball", "pick"),
+        ("place it on the green plate", "place"),
+        ("put it in the bin", "place"),
+        ("put the red cube on the green plate", "pick_place"),
+        ("push the blue cube to the left", "push"),
+        ("move left", "move"),
+        ("move the arm forward", "move"),
+        ("lift up", "lift"),
+        ("move down and grasp", "move_down_grasp"),
+        ("open the gripper", "gripper_open"),
+        ("close the gripper", "gripper_close"),
+        ("", "default"),
+        ("hello there", "default"),
+    ],
+)
 def test_modes(prompt, mode):
     assert G.parse(prompt).mode == mode
 
@@ -48,6 +63,7 @@ def test_compound_prompts_follow_only_the_first_clause():
 
 def test_grounding_by_colour_shape_side_size(scene):
     state, objects = scene
+
     def g(text, role="object"):
         parsed = G.parse(f"pick up the {text}").obj if role == "object" else G.parse(f"place it on the {text}").target
         return G.ground(parsed, state, objects, role)

@@ -62,8 +62,20 @@ def test_icl_template_renders_the_history():
 def test_prompting_runs_evaluate_in_the_shared_harness(tmp_path):
     for method in ("icl_vlm", "zero_shot"):
         out = tmp_path / method
-        assert main(["train", f"method={method}", "vla=skill", "task=SARL-PlaceCubeOnPlate-v2", "eval.num_evaluations=2",
-                     "video.enabled=false", f"out={out}"]) == 0
+        assert (
+            main(
+                [
+                    "train",
+                    f"method={method}",
+                    "vla=skill",
+                    "task=SARL-PlaceCubeOnPlate-v2",
+                    "eval.num_evaluations=2",
+                    "video.enabled=false",
+                    f"out={out}",
+                ]
+            )
+            == 0
+        )
         s = json.loads((out / "summary.json").read_text())
         assert s["learns"] is False and s["episodes"] == 0 and len(s["evals"]) == 1
         assert s["evals"][0]["num_evaluations"] == 2

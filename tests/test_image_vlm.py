@@ -12,8 +12,12 @@ from sarl_torchrl.vlm.base import Scene, Turn
 from sarl_torchrl.vlm.image import Camera, ImageVLM
 from sarl_torchrl.vlm.scripted import SceneVLM
 
-TASKS = ("SARL-RightPlateAndBin-v3", "SARL-HammerToPlateThenGrasp-v3", "SARL-LeftmostCubeToLargestPlate-v3",
-         "SARL-PlaceCubeOnPlate-v2")
+TASKS = (
+    "SARL-RightPlateAndBin-v3",
+    "SARL-HammerToPlateThenGrasp-v3",
+    "SARL-LeftmostCubeToLargestPlate-v3",
+    "SARL-PlaceCubeOnPlate-v2",
+)
 
 
 def _truth(objects):
@@ -34,7 +38,9 @@ def renders():
         for seed in (3, 4):
             env.set_seed(seed)
             td = env.reset()
-            shots.append((env.render_image(), td["observation", "objects"].clone(), td["observation", "state"].clone(), env.instruction))
+            shots.append(
+                (env.render_image(), td["observation", "objects"].clone(), td["observation", "state"].clone(), env.instruction)
+            )
         if task == "SARL-PlaceCubeOnPlate-v2":
             policy = OraclePolicy(env)
             policy.reset()

@@ -26,15 +26,33 @@ def _obs(extra):
 
 
 def _sac_batch(dim, extra):
-    return TensorDict({**_obs(extra), "action": torch.rand(B, dim) * 2 - 1,
-                       "next": {**_obs(extra), "reward": torch.randn(B, 1), "done": torch.rand(B, 1) < 0.3,
-                                "terminated": torch.rand(B, 1) < 0.2, "truncated": torch.zeros(B, 1, dtype=torch.bool)}}, [B])
+    return TensorDict(
+        {
+            **_obs(extra),
+            "action": torch.rand(B, dim) * 2 - 1,
+            "next": {
+                **_obs(extra),
+                "reward": torch.randn(B, 1),
+                "done": torch.rand(B, 1) < 0.3,
+                "terminated": torch.rand(B, 1) < 0.2,
+                "truncated": torch.zeros(B, 1, dtype=torch.bool),
+            },
+        },
+        [B],
+    )
 
 
 def _state(loss, optims):
-    return {**{f"loss.{k}": v for k, v in loss.state_dict().items()},
-            **{f"optim{i}.{k}.{n}": v for i, o in enumerate(optims) for k, s in o.state_dict()["state"].items()
-               for n, v in s.items() if torch.is_tensor(v)}}
+    return {
+        **{f"loss.{k}": v for k, v in loss.state_dict().items()},
+        **{
+            f"optim{i}.{k}.{n}": v
+            for i, o in enumerate(optims)
+            for k, s in o.state_dict()["state"].items()
+            for n, v in s.items()
+            if torch.is_tensor(v)
+        },
+    }
 
 
 def _assert_same(a, b):
@@ -73,14 +91,27 @@ def test_soft_q_learner_fast_steps_equal_the_plain_ones():
     for fast in (False, True):
         torch.manual_seed(0)
         encoder, head = make_semantic_q(k, num_objects=N, hidden_dims=(32, 32))
-        learner = SoftQLearner(encoder, head, num_qs=3, softmax_temp=0.1, gamma=0.9, critic_reduction="min", tau=0.05, lr=3e-3,
-                               fast=fast)
+        learner = SoftQLearner(
+            encoder, head, num_qs=3, softmax_temp=0.1, gamma=0.9, critic_reduction="min", tau=0.05, lr=3e-3, fast=fast
+        )
         torch.manual_seed(1)
         batches = []
         for _ in range(4):
-            td = TensorDict({**_obs(False), "action": torch.randint(0, k, (B,)), "action_mask": torch.ones(B, k, dtype=torch.bool),
-                             "next": {**_obs(False), "action_mask": torch.rand(B, k) < 0.6, "reward": torch.randn(B, 1),
-                                      "done": torch.zeros(B, 1, dtype=torch.bool), "terminated": torch.ones(B, 1, dtype=torch.bool)}}, [B])
+            td = TensorDict(
+                {
+                    **_obs(False),
+                    "action": torch.randint(0, k, (B,)),
+                    "action_mask": torch.ones(B, k, dtype=torch.bool),
+                    "next": {
+                        **_obs(False),
+                        "action_mask": torch.rand(B, k) < 0.6,
+                        "reward": torch.randn(B, 1),
+                        "done": torch.zeros(B, 1, dtype=torch.bool),
+                        "terminated": torch.ones(B, 1, dtype=torch.bool),
+                    },
+                },
+                [B],
+            )
             td["next", "action_mask"][:, 0] = True
             batches.append(td)
         outs = [learner.learn(b.clone())["loss_qvalue"].detach() for b in batches]

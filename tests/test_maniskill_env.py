@@ -31,6 +31,7 @@ def test_check_env_specs_every_task(task):
 def test_seeding_reproduces_episodes_and_differs_across_seeds():
     env = ManiSkillEnv("SARL-StackTower-v2")
     try:
+
         def first_two(seed):
             env.set_seed(seed)
             a = env.reset()["observation", "objects"].clone()

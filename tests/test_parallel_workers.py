@@ -18,8 +18,10 @@ from sarl_torchrl.vla.base import set_strings
 
 TASK = "SARL-PlaceCubeOnPlate-v2"
 SEEDS = (11, 12)
-PROMPTS = {11: ["pick up the red cube", "place it on the green plate", "reset to home"],
-           12: ["pick up the red cube", "reset to home", "move left"]}
+PROMPTS = {
+    11: ["pick up the red cube", "place it on the green plate", "reset to home"],
+    12: ["pick up the red cube", "reset to home", "move left"],
+}
 
 
 def make_worker(seed: int):
@@ -29,8 +31,13 @@ def make_worker(seed: int):
 
 
 def _keep(td):
-    return {"state": td["observation", "state"].clone(), "objects": td["observation", "objects"].clone(),
-            "reward": td["reward"].clone(), "done": td["done"].clone(), "steps": td["base_steps"].clone()}
+    return {
+        "state": td["observation", "state"].clone(),
+        "objects": td["observation", "objects"].clone(),
+        "reward": td["reward"].clone(),
+        "done": td["done"].clone(),
+        "steps": td["base_steps"].clone(),
+    }
 
 
 def test_two_workers_equal_the_same_seeds_run_one_after_another():
@@ -77,9 +84,20 @@ def test_starting_workers_keeps_the_learners_threads():
 
 
 # ---------------------------------------------------------------- the recipes on 2 workers
-TINY = ["task=SARL-PlaceCubeOnPlate-v2", "train.num_episodes=4", "train.learning_starts=2", "train.multi_grad_step=2",
-        "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=8", "eval.eval_every=4", "eval.num_evaluations=2",
-        "logger.wandb=false", "threads=1", "video.enabled=false"]
+TINY = [
+    "task=SARL-PlaceCubeOnPlate-v2",
+    "train.num_episodes=4",
+    "train.learning_starts=2",
+    "train.multi_grad_step=2",
+    "train.offline_multi_grad_step=1",
+    "sac.num_qs=2",
+    "sac.batch_size=8",
+    "eval.eval_every=4",
+    "eval.num_evaluations=2",
+    "logger.wandb=false",
+    "threads=1",
+    "video.enabled=false",
+]
 
 
 def _csv(path):
@@ -93,7 +111,14 @@ def test_sarl_eval_on_two_workers_equals_one(tmp_path):
     """The same episodes (layouts, FlowVLA's sampling), whichever worker plays them."""
     from sarl_torchrl.cli import main
 
-    args = ["eval", "method=zero_shot", "vla=flow", "task=SARL-PlaceCubeOnPlate-v2", "eval.num_evaluations=3", "video.enabled=false"]
+    args = [
+        "eval",
+        "method=zero_shot",
+        "vla=flow",
+        "task=SARL-PlaceCubeOnPlate-v2",
+        "eval.num_evaluations=3",
+        "video.enabled=false",
+    ]
     assert main([*args, "env.num_workers=1", f"out={tmp_path / 'one'}"]) == 0
     assert main([*args, "env.num_workers=2", f"out={tmp_path / 'two'}"]) == 0
     one, two = _csv(tmp_path / "one" / "episodes.csv"), _csv(tmp_path / "two" / "episodes.csv")

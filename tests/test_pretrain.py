@@ -123,8 +123,16 @@ def test_run_segment_exec_noise_perturbs_execution_but_records_clean_labels():
     seg = D.Segment("move left", "move", direction="left")
     for noise in (0.0, 0.1):
         env, rec = _RecordingEnv(s0, o0), []
-        D.run_segment(env, env.td.clone(), seg, _ConstantPolicy(clean), rec, budget=200, exec_noise=noise,
-                      gen=torch.Generator().manual_seed(0))
+        D.run_segment(
+            env,
+            env.td.clone(),
+            seg,
+            _ConstantPolicy(clean),
+            rec,
+            budget=200,
+            exec_noise=noise,
+            gen=torch.Generator().manual_seed(0),
+        )
         labels, executed = torch.stack([r[2] for r in rec]), torch.stack(env.executed)
         assert torch.equal(labels, clean.expand(200, 7))  # labels never carry the noise
         dev = executed - labels
@@ -140,8 +148,18 @@ def test_pretrain_cli_smoke(tmp_path):
     from sarl_torchrl.cli import main
 
     out = tmp_path / "pv"
-    rc = main(["pretrain-vla", f"out={out}", "data.steps=400", "data.workers=1", "train.steps=20", "data.pick_place_keep=1.0",
-               "eval.per_family=1", "data.scenes=[SARL-Pretrain-A-v1]"])
+    rc = main(
+        [
+            "pretrain-vla",
+            f"out={out}",
+            "data.steps=400",
+            "data.workers=1",
+            "train.steps=20",
+            "data.pick_place_keep=1.0",
+            "eval.per_family=1",
+            "data.scenes=[SARL-Pretrain-A-v1]",
+        ]
+    )
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["demo_steps"] >= 400 and (out / "flow_vla.safetensors").exists()
@@ -150,8 +168,16 @@ def test_pretrain_cli_smoke(tmp_path):
     assert summary["config"]["data"]["exec_noise"] > 0  # the chains are recorded with execution noise
     # eval.checkpoint: score that checkpoint only (no demos, no training)
     scored = tmp_path / "score"
-    rc = main(["pretrain-vla", f"out={scored}", f"eval.checkpoint={out / 'flow_vla.safetensors'}", "eval.per_family=1",
-               "eval.noise_temperature=0", "data.scenes=[SARL-Pretrain-A-v1]"])
+    rc = main(
+        [
+            "pretrain-vla",
+            f"out={scored}",
+            f"eval.checkpoint={out / 'flow_vla.safetensors'}",
+            "eval.per_family=1",
+            "eval.noise_temperature=0",
+            "data.scenes=[SARL-Pretrain-A-v1]",
+        ]
+    )
     assert rc == 0
     s2 = json.loads((scored / "summary.json").read_text())
     assert s2["method"] == "flow_vla_score" and not (scored / "demos.pt").exists() and not (scored / "train_loss.csv").exists()
@@ -248,10 +274,12 @@ def _bin_scene_objects():
 
     objects = torch.zeros(4, 12)
     objects[:, 3] = 1  # identity quaternions
-    rows = [("cube", "red", (0.0, 0.0, 0.12), (0.02, 0.02, 0.02)),
-            ("cube", "yellow", (0.11, 0.12, 0.025), (0.02, 0.02, 0.02)),
-            ("bin", "brown", (0.1, 0.1, 0.0175), (0.08, 0.08, 0.0175)),
-            ("plate", "green", (-0.1, -0.1, 0.004), (0.06, 0.06, 0.004))]
+    rows = [
+        ("cube", "red", (0.0, 0.0, 0.12), (0.02, 0.02, 0.02)),
+        ("cube", "yellow", (0.11, 0.12, 0.025), (0.02, 0.02, 0.02)),
+        ("bin", "brown", (0.1, 0.1, 0.0175), (0.08, 0.08, 0.0175)),
+        ("plate", "green", (-0.1, -0.1, 0.004), (0.06, 0.06, 0.004)),
+    ]
     for i, (shape, colour, pos, half) in enumerate(rows):
         objects[i, :3] = torch.tensor(pos)
         objects[i, 7:10] = torch.tensor(half)

@@ -21,8 +21,9 @@ FEAT = 10  # the state encoder's feature size with one object row
 
 def _loss(head_kind: str, cache: list[str]):
     encoder = TensorDictModule(nn.Identity(), in_keys=[("observation", "x")], out_keys=[FEATURES_KEY])
-    state_encoder, head = make_semantic_q(len(cache), obs="state", num_objects=1, hidden_dims=[64, 64], q_head=head_kind,
-                                          prompts=lambda: cache)
+    state_encoder, head = make_semantic_q(
+        len(cache), obs="state", num_objects=1, hidden_dims=[64, 64], q_head=head_kind, prompts=lambda: cache
+    )
     assert state_encoder.module.out_dim == FEAT  # the heads read the state encoder's features; here they are given directly
     return SemanticSoftQLoss(encoder, head, num_qs=2, softmax_temp=0.1, gamma=0.9, critic_reduction="mean")
 
@@ -30,10 +31,20 @@ def _loss(head_kind: str, cache: list[str]):
 def _bandit(k: int, b: int = 64):
     """One state; slot 0 pays 1, slots 1-3 pay 0; every episode ends there."""
     a = torch.arange(b) % 4
-    return TensorDict({"observation": {"x": torch.ones(b, FEAT)}, "action": a,
-                       "next": {"observation": {"x": torch.ones(b, FEAT)}, "reward": (a == 0).float().unsqueeze(-1),
-                                "terminated": torch.ones(b, 1, dtype=torch.bool), "done": torch.ones(b, 1, dtype=torch.bool),
-                                "action_mask": torch.ones(b, k, dtype=torch.bool)}}, [b])
+    return TensorDict(
+        {
+            "observation": {"x": torch.ones(b, FEAT)},
+            "action": a,
+            "next": {
+                "observation": {"x": torch.ones(b, FEAT)},
+                "reward": (a == 0).float().unsqueeze(-1),
+                "terminated": torch.ones(b, 1, dtype=torch.bool),
+                "done": torch.ones(b, 1, dtype=torch.bool),
+                "action_mask": torch.ones(b, k, dtype=torch.bool),
+            },
+        },
+        [b],
+    )
 
 
 def _train(loss, td, steps=400):

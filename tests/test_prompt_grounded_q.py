@@ -25,31 +25,46 @@ def _state(pos: torch.Tensor) -> TensorDict:
 
 
 def _loss(q_head: str, cache: list[str], names=NAMES[:3]):
-    encoder, head = make_semantic_q(len(cache), obs="state", num_objects=len(names), hidden_dims=[64, 64], q_head=q_head,
-                                    prompts=lambda: cache, object_names=names)
+    encoder, head = make_semantic_q(
+        len(cache),
+        obs="state",
+        num_objects=len(names),
+        hidden_dims=[64, 64],
+        q_head=q_head,
+        prompts=lambda: cache,
+        object_names=names,
+    )
     return SemanticSoftQLoss(encoder, head, num_qs=2, softmax_temp=0.1, gamma=0.9, critic_reduction="mean")
 
 
 def test_prompts_are_grounded_to_the_objects_they_name():
     cache = [*PICKS, "put it in the bin", "move left", ""]
-    _, head = make_semantic_q(len(cache), obs="state", num_objects=4, hidden_dims=[32, 32], q_head="prompt_grounded",
-                              prompts=lambda: cache, object_names=NAMES)
+    _, head = make_semantic_q(
+        len(cache),
+        obs="state",
+        num_objects=4,
+        hidden_dims=[32, 32],
+        q_head="prompt_grounded",
+        prompts=lambda: cache,
+        object_names=NAMES,
+    )
     net: PromptGroundedHead = head.module
     net.prepare()
     w = net.weights
     assert w.shape == (6, 5)
     for i in range(3):
         assert w[i, i] > 0.9, w[i]  # each pick on its own cube (measured 0.95)
-    assert w[3, 3] > 0.7, w[3]      # the bin
-    assert w[4, 4] > 0.9, w[4]      # "move left" names no object
+    assert w[3, 3] > 0.7, w[3]  # the bin
+    assert w[4, 4] > 0.9, w[4]  # "move left" names no object
     assert torch.equal(w[5], torch.zeros(5))  # a free slot grounds to nothing
     assert torch.allclose(w[:5].sum(-1), torch.ones(5))
 
 
 def test_object_features_by_hand():
     cache = ["pick up the red cube"]
-    encoder, head = make_semantic_q(1, obs="state", num_objects=4, hidden_dims=[32, 32], q_head="prompt_grounded",
-                                    prompts=lambda: cache, object_names=NAMES)
+    encoder, head = make_semantic_q(
+        1, obs="state", num_objects=4, hidden_dims=[32, 32], q_head="prompt_grounded", prompts=lambda: cache, object_names=NAMES
+    )
     pos = torch.tensor([[[0.0, -0.1, 0.02], [0.0, 0.05, 0.02], [0.1, 0.2, 0.06], [0.3, 0.0, 0.0]]])
     td = TensorDict({"observation": _state(pos)}, [1])
     f = head.module.object_features(encoder(td)["q_features"])[0]
@@ -71,11 +86,20 @@ def _leftmost_bandit(n_states: int, gen: torch.Generator):
     a = torch.randint(3, (n_states,), generator=gen)
     leftmost = pos[..., 1].argmin(-1)
     k = len(PICKS)
-    td = TensorDict({"observation": _state(pos), "action": a,
-                     "next": {"observation": _state(pos), "reward": (a == leftmost).float().unsqueeze(-1),
-                              "terminated": torch.ones(n_states, 1, dtype=torch.bool),
-                              "done": torch.ones(n_states, 1, dtype=torch.bool),
-                              "action_mask": torch.ones(n_states, k, dtype=torch.bool)}}, [n_states])
+    td = TensorDict(
+        {
+            "observation": _state(pos),
+            "action": a,
+            "next": {
+                "observation": _state(pos),
+                "reward": (a == leftmost).float().unsqueeze(-1),
+                "terminated": torch.ones(n_states, 1, dtype=torch.bool),
+                "done": torch.ones(n_states, 1, dtype=torch.bool),
+                "action_mask": torch.ones(n_states, k, dtype=torch.bool),
+            },
+        },
+        [n_states],
+    )
     return td, pos, leftmost
 
 
@@ -110,5 +134,12 @@ def test_bad_settings_are_refused():
     with pytest.raises(ValueError, match="object_names"):
         make_semantic_q(4, obs="state", num_objects=3, q_head="prompt_grounded", prompts=lambda: [""] * 4)
     with pytest.raises(ValueError, match="geometry or relational"):
-        make_semantic_q(4, obs="state", num_objects=3, q_head="prompt_grounded", prompts=lambda: [""] * 4,
-                        object_names=NAMES[:3], state_features="raw")
+        make_semantic_q(
+            4,
+            obs="state",
+            num_objects=3,
+            q_head="prompt_grounded",
+            prompts=lambda: [""] * 4,
+            object_names=NAMES[:3],
+            state_features="raw",
+        )

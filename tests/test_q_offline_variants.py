@@ -24,6 +24,7 @@ def losses(T=1.0):
         enc = TensorDictModule(nn.Identity(), in_keys=[("observation", "x")], out_keys=[FEATURES_KEY])
         head = TensorDictModule(nn.Linear(2, 3), in_keys=[FEATURES_KEY], out_keys=["action_value"])
         return cls(enc, head, num_qs=2, softmax_temp=T, gamma=0.5, critic_reduction="min", **kw)
+
     return make(SemanticSoftQLoss), make(ConservativeSoftQLoss, cql_weight=0.5)
 
 
@@ -50,7 +51,7 @@ def test_pessimistic_acting_is_the_mean_less_b_standard_deviations_and_b0_is_the
     assert acting_values(plain, 0.0) == plain.policy_values
     q = acting_values(plain, 1.0)(td)
     # two members: mean [2, 2, 5]; unbiased std |a - b| / sqrt(2) = [sqrt 2, 0, 2 sqrt 2]
-    assert torch.allclose(q[0], torch.tensor([2 - 2 ** 0.5, 2.0, 5 - 2 * 2 ** 0.5]), atol=1e-5)
+    assert torch.allclose(q[0], torch.tensor([2 - 2**0.5, 2.0, 5 - 2 * 2**0.5]), atol=1e-5)
 
 
 def test_variant_names():

@@ -9,14 +9,27 @@ from sarl_torchrl.data.replay import buffer_state, load_buffer_state
 
 
 def step_td(i: int) -> TensorDict:
-    return TensorDict({
-        "observation": {"state": torch.full((8,), float(i)), "objects": torch.zeros(2, 12)},
-        "action": torch.tensor(i % 4), "action_mask": torch.tensor([True, True, False, True]), "prompt": "ignored",
-        "step_count": torch.tensor([i]),
-        "next": {"observation": {"state": torch.full((8,), i + 1.0), "objects": torch.zeros(2, 12)},
-                 "step_count": torch.tensor([i + 1]), "reward": torch.tensor([float(i)]), "done": torch.tensor([False]), "terminated": torch.tensor([False]),
-                 "truncated": torch.tensor([False]), "action_mask": torch.tensor([False, True, True, False]),
-                 "episode_reward": torch.tensor([1.0]), "prompt": f"prompt {i}"}}, [])
+    return TensorDict(
+        {
+            "observation": {"state": torch.full((8,), float(i)), "objects": torch.zeros(2, 12)},
+            "action": torch.tensor(i % 4),
+            "action_mask": torch.tensor([True, True, False, True]),
+            "prompt": "ignored",
+            "step_count": torch.tensor([i]),
+            "next": {
+                "observation": {"state": torch.full((8,), i + 1.0), "objects": torch.zeros(2, 12)},
+                "step_count": torch.tensor([i + 1]),
+                "reward": torch.tensor([float(i)]),
+                "done": torch.tensor([False]),
+                "terminated": torch.tensor([False]),
+                "truncated": torch.tensor([False]),
+                "action_mask": torch.tensor([False, True, True, False]),
+                "episode_reward": torch.tensor([1.0]),
+                "prompt": f"prompt {i}",
+            },
+        },
+        [],
+    )
 
 
 def test_transition_keeps_the_next_candidate_mask_and_drops_logs():
@@ -55,7 +68,9 @@ def test_sample_and_dumps_loads_roundtrip(tmp_path, storage):
     assert ("next", "prompt") not in b.keys(True)
     stored = rb2[:]
     assert (b == stored.exclude(("next", "prompt"))[info["index"]]).all()
-    assert [stored.get(("next", "prompt")).tolist()[i] for i in info["index"].tolist()] == [f"prompt {int(r)}" for r in b["next", "reward"].flatten()]
+    assert [stored.get(("next", "prompt")).tolist()[i] for i in info["index"].tolist()] == [
+        f"prompt {int(r)}" for r in b["next", "reward"].flatten()
+    ]
 
 
 def test_bad_buffer_arguments():

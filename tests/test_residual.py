@@ -44,8 +44,12 @@ def base():
 
 def make(base, vla, steps=10, rng=(-0.1, 0.1)):
     res = ResidualAction(vla, base.instruction, steps, action_range=rng)
-    return TransformedEnv(base, Compose(VLATransform(vla, base.instruction, high_level_step=steps, policy_chunk_size=steps), res,
-                                        StepCounter(), RewardSum())), res
+    return TransformedEnv(
+        base,
+        Compose(
+            VLATransform(vla, base.instruction, high_level_step=steps, policy_chunk_size=steps), res, StepCounter(), RewardSum()
+        ),
+    ), res
 
 
 def test_specs_and_the_proposal_in_the_observation(base):
@@ -61,16 +65,16 @@ def test_executed_actions_are_proposal_plus_scaled_correction(base):
     env, _ = make(base, vla)
     td = env.reset()
     a = torch.zeros(70)
-    a[0::7] = 1.0      # +0.1 on x at every step
-    a[1::7] = -1.0     # -0.1 on y
+    a[0::7] = 1.0  # +0.1 on x at every step
+    a[1::7] = -1.0  # -0.1 on y
     td["action"] = a
     out = env.step(td)
     sent = torch.stack(base.sent)
     assert sent.shape == (10, 7) and int(out["next", "base_steps"]) == 10
     assert torch.allclose(sent[:, 0], torch.full((10,), 0.6)) and torch.allclose(sent[:, 1], torch.full((10,), 0.4))
     assert torch.allclose(sent[:, 2], torch.full((10,), 0.5))  # a = 0 -> no correction
-    assert all(p == [base.instruction] for p in vla.prompts)   # always the task prompt
-    assert out["next", CHUNK_KEY].shape == (10, 7)              # next decision's proposal
+    assert all(p == [base.instruction] for p in vla.prompts)  # always the task prompt
+    assert out["next", CHUNK_KEY].shape == (10, 7)  # next decision's proposal
 
 
 def test_the_sum_is_clamped_to_the_action_box(base):

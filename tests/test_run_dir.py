@@ -15,9 +15,21 @@ import pytest
 from sarl_torchrl.cli import load_config, main
 from sarl_torchrl.utils.run_dir import RunDirError, RunLock, load_state, manifest_diff, open_run, save_state
 
-TINY = ["vla=skill", "task=SARL-PlaceCubeOnPlate-v2", "train.learning_starts=1", "train.multi_grad_step=2",
-        "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=8", "logger.wandb=false", "threads=1",
-        "video.enabled=false", "train.num_episodes=2", "eval.eval_every=2", "eval.num_evaluations=1"]
+TINY = [
+    "vla=skill",
+    "task=SARL-PlaceCubeOnPlate-v2",
+    "train.learning_starts=1",
+    "train.multi_grad_step=2",
+    "train.offline_multi_grad_step=1",
+    "sac.num_qs=2",
+    "sac.batch_size=8",
+    "logger.wandb=false",
+    "threads=1",
+    "video.enabled=false",
+    "train.num_episodes=2",
+    "eval.eval_every=2",
+    "eval.num_evaluations=1",
+]
 
 
 @pytest.fixture(scope="module")
@@ -83,11 +95,11 @@ def test_listed_equivalent_task_code_is_the_same_task_and_nothing_else_is(monkey
     monkeypatch.setitem(task_code.EQUIVALENT_TASK_CODE, "T", [("c0", "aa"), ("c1", "bb")])
     a = {"config": {"task": "T"}, "digests": {"task_code": "aa"}}
     assert manifest_diff(a, {"config": {"task": "T"}, "digests": {"task_code": "bb"}}) == []
-    assert manifest_diff(a, {"config": {"task": "T"}, "digests": {"task_code": "cc"}}) == \
-        ['  task_code: run has "aa", now "cc"']
+    assert manifest_diff(a, {"config": {"task": "T"}, "digests": {"task_code": "cc"}}) == ['  task_code: run has "aa", now "cc"']
     # the same digests under another task name are not covered by T's list
-    other = manifest_diff({"config": {"task": "U"}, "digests": {"task_code": "aa"}},
-                          {"config": {"task": "U"}, "digests": {"task_code": "bb"}})
+    other = manifest_diff(
+        {"config": {"task": "U"}, "digests": {"task_code": "aa"}}, {"config": {"task": "U"}, "digests": {"task_code": "bb"}}
+    )
     assert other == ['  task_code: run has "aa", now "bb"']
 
 
@@ -99,7 +111,8 @@ def test_every_listed_task_lists_its_current_code_last():
     for task, versions in EQUIVALENT_TASK_CODE.items():
         assert versions[-1][1] == task_digest(task), (
             f"{task}: its code changed since the last listed version: list the new digest if "
-            "scripts/task_code_equivalence.py finds the same episodes, else drop the task's list")
+            "scripts/task_code_equivalence.py finds the same episodes, else drop the task's list"
+        )
         assert len({d for _, d in versions}) == len(versions)
 
 
@@ -109,8 +122,9 @@ def test_a_directory_that_holds_a_run_is_never_overwritten(finished, tmp_path, c
     assert main(["train", *TINY, f"out={d}"]) == 2
     err = capsys.readouterr().err.strip()
     assert "already holds a run" in err and "resume=true" in err and "out=<another directory>" in err
-    assert {p.name: p.stat().st_mtime_ns for p in d.iterdir() if p.name != "run.lock"} == \
-        {k: v for k, v in before.items() if k != "run.lock"}
+    assert {p.name: p.stat().st_mtime_ns for p in d.iterdir() if p.name != "run.lock"} == {
+        k: v for k, v in before.items() if k != "run.lock"
+    }
 
 
 class _Planted:
@@ -157,8 +171,10 @@ def test_the_lock_names_its_writer_and_dies_with_it(tmp_path):
         with pytest.raises(RunDirError, match=f"being written by pid {os.getpid()}"):
             RunLock(tmp_path).acquire()
     assert not RunLock.held(tmp_path)
-    code = ("import sys, time; from sarl_torchrl.utils.run_dir import RunLock; RunLock(sys.argv[1]).acquire(); "
-            "print('locked', flush=True); time.sleep(60)")
+    code = (
+        "import sys, time; from sarl_torchrl.utils.run_dir import RunLock; RunLock(sys.argv[1]).acquire(); "
+        "print('locked', flush=True); time.sleep(60)"
+    )
     proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "locked"
     assert RunLock.held(tmp_path)
@@ -192,8 +208,13 @@ def test_csv_logs_continue_without_duplicates_after_a_resume(tmp_path):
 
 @pytest.mark.slow
 def test_a_killed_run_resumes_the_same_wandb_run_and_csv_rows(tmp_path):
-    args = [*[a for a in TINY if not a.startswith(("logger.wandb", "train.num_episodes"))], "logger.wandb=true",
-            "train.num_episodes=3", "train.checkpoint_every=1", f"out={tmp_path}"]
+    args = [
+        *[a for a in TINY if not a.startswith(("logger.wandb", "train.num_episodes"))],
+        "logger.wandb=true",
+        "train.num_episodes=3",
+        "train.checkpoint_every=1",
+        f"out={tmp_path}",
+    ]
     cmd = [sys.executable, "-m", "sarl_torchrl.cli", "train", *args]
     env = {**os.environ, "SARL_KILL_AT": "checkpoint_write:3"}  # episode 3 is logged, its checkpoint not written
     killed = subprocess.run(cmd, env=env, capture_output=True)

@@ -57,8 +57,15 @@ def test_sac_learns_a_contextual_bandit():
     """One-step problem: reward = -|a - a*(s)|^2 with a*(s) = the object's x offset from the TCP (x10)."""
     torch.manual_seed(0)
     actor, q = make_sac_modules(1, num_objects=2, hidden_dims=(64, 64))
-    loss = SACLoss(actor, q, num_qvalue_nets=2, loss_function="l2", target_entropy=-1.0, alpha_init=0.1,
-                   action_spec=Bounded(-1.0, 1.0, shape=(1,)))
+    loss = SACLoss(
+        actor,
+        q,
+        num_qvalue_nets=2,
+        loss_function="l2",
+        target_entropy=-1.0,
+        alpha_init=0.1,
+        action_spec=Bounded(-1.0, 1.0, shape=(1,)),
+    )
     loss.make_value_estimator(gamma=0.9)
     opt = torch.optim.Adam(loss.parameters(), lr=3e-3)
     up = SoftUpdate(loss, tau=0.05)
@@ -71,8 +78,15 @@ def test_sac_learns_a_contextual_bandit():
         td = TensorDict(_obs(n), [n])
         td["action"] = torch.rand(n, 1) * 2 - 1
         r = -((td["action"] - best(td)) ** 2)
-        td["next"] = TensorDict({**_obs(n), "reward": r, "done": torch.ones(n, 1, dtype=torch.bool),
-                                 "terminated": torch.ones(n, 1, dtype=torch.bool)}, [n])
+        td["next"] = TensorDict(
+            {
+                **_obs(n),
+                "reward": r,
+                "done": torch.ones(n, 1, dtype=torch.bool),
+                "terminated": torch.ones(n, 1, dtype=torch.bool),
+            },
+            [n],
+        )
         return td
 
     def regret():

@@ -13,8 +13,17 @@ from sarl_torchrl.cli import load_config, main
 from sarl_torchrl.recipes.sarl import SARLRun
 from sarl_torchrl.utils.run_dir import load_state
 
-TINY = ["vla=skill", "task=SARL-PlaceCubeOnPlate-v2", "train.learning_starts=2", "train.multi_grad_step=2",
-        "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=8", "logger.wandb=false", "threads=1"]
+TINY = [
+    "vla=skill",
+    "task=SARL-PlaceCubeOnPlate-v2",
+    "train.learning_starts=2",
+    "train.multi_grad_step=2",
+    "train.offline_multi_grad_step=1",
+    "sac.num_qs=2",
+    "sac.batch_size=8",
+    "logger.wandb=false",
+    "threads=1",
+]
 
 
 def test_recipe_runs_a_few_episodes_and_writes_its_outputs(tmp_path):
@@ -35,14 +44,26 @@ def test_recipe_runs_a_few_episodes_and_writes_its_outputs(tmp_path):
     assert 0.0 <= diag["oracle_prompt_in_candidates"] <= 1.0 and sum(diag["decisions"]) == sum(decisions)
     cached = [p for p in s["prompt_cache"] if p]
     assert len(cached) == len(set(cached)) > 0
-    assert s["gamma"] == pytest.approx(1 - 1 / s["decision_horizon"]) and s["decision_horizon"] == -(-s["horizon"] // s["high_level_step"])
+    assert s["gamma"] == pytest.approx(1 - 1 / s["decision_horizon"]) and s["decision_horizon"] == -(
+        -s["horizon"] // s["high_level_step"]
+    )
     for f in ("curve.png", "video.mp4", "evals.csv", "checkpoint/state.pt"):
         assert (tmp_path / f).exists(), f
 
 
 def test_a_time_aware_run_stores_the_decision_count_and_ends_backups_at_the_cut(tmp_path):
-    rc = main(["train", *TINY, "outer_policy.time_aware=true", "train.num_episodes=3", "eval.eval_every=3",
-               "eval.num_evaluations=1", "video.enabled=false", f"out={tmp_path}"])
+    rc = main(
+        [
+            "train",
+            *TINY,
+            "outer_policy.time_aware=true",
+            "train.num_episodes=3",
+            "eval.eval_every=3",
+            "eval.num_evaluations=1",
+            "video.enabled=false",
+            f"out={tmp_path}",
+        ]
+    )
     assert rc == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["config"]["outer_policy"]["time_aware"] is True
@@ -57,14 +78,27 @@ def test_a_time_aware_run_stores_the_decision_count_and_ends_backups_at_the_cut(
     cut = rows["next.truncated"][:n, 0]
     assert torch.equal(t_next[cut], torch.full_like(t_next[cut], s["decision_horizon"]))
     for aware, cut_key in ((True, "done"), (False, "terminated")):  # the loss's backup ends at the cut only when time-aware
-        run = SARLRun(load_config("train", [*TINY, f"outer_policy.time_aware={str(aware).lower()}", f"out={tmp_path / str(aware)}"]))
+        run = SARLRun(
+            load_config("train", [*TINY, f"outer_policy.time_aware={str(aware).lower()}", f"out={tmp_path / str(aware)}"])
+        )
         assert run.loss.tensor_keys.terminated == cut_key and ("step_count" in run.loss.encoder.in_keys) is aware
         run.env.close()
 
 
 def test_demos_seed_the_buffer_and_the_cache(tmp_path):
-    rc = main(["train", *TINY, "train.num_episodes=0", "train.human_demos=1", "train.learning_starts=0",
-               "eval.eval_every=1", "eval.num_evaluations=1", "video.enabled=false", f"out={tmp_path}"])
+    rc = main(
+        [
+            "train",
+            *TINY,
+            "train.num_episodes=0",
+            "train.human_demos=1",
+            "train.learning_starts=0",
+            "eval.eval_every=1",
+            "eval.num_evaluations=1",
+            "video.enabled=false",
+            f"out={tmp_path}",
+        ]
+    )
     assert rc == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["demo_successes"] == [True]  # SkillVLA executes the operator's prompts
@@ -95,8 +129,16 @@ def test_prompt_reading_heads_train_and_resume_exactly(tmp_path, q_head):
     import subprocess
     import sys
 
-    args = ["train", *TINY, f"outer_policy.q_head={q_head}", "train.num_episodes=4", "eval.eval_every=4",
-            "eval.num_evaluations=1", "video.enabled=false", "train.checkpoint_every=1"]
+    args = [
+        "train",
+        *TINY,
+        f"outer_policy.q_head={q_head}",
+        "train.num_episodes=4",
+        "eval.eval_every=4",
+        "eval.num_evaluations=1",
+        "video.enabled=false",
+        "train.checkpoint_every=1",
+    ]
     assert main([*args, f"out={tmp_path / 'whole'}"]) == 0
     cmd = [sys.executable, "-m", "sarl_torchrl.cli", *args, f"out={tmp_path / 'split'}"]
     killed = subprocess.run(cmd, env={**os.environ, "SARL_KILL_AT": "grad_step:8"}, capture_output=True)

@@ -6,7 +6,9 @@ from pathlib import Path
 
 import pytest
 
-_spec = importlib.util.spec_from_file_location("sarl_variants_table", Path(__file__).parents[1] / "scripts" / "sarl_variants_table.py")
+_spec = importlib.util.spec_from_file_location(
+    "sarl_variants_table", Path(__file__).parents[1] / "scripts" / "sarl_variants_table.py"
+)
 table = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(table)
 
@@ -20,8 +22,18 @@ def _run(grid: Path, task: str, seed: int, rates, free=None, calls=6.0, checkpoi
         if free is not None:
             e.update(vlm_free_success_rate=free[i], vlm_free_vlm_calls_per_episode=0.0)
         evals.append(e)
-    (d / "summary.json").write_text(json.dumps({"task": task, "seed": seed, "episodes": episodes, "evals": evals,
-                                                "vla_checkpoint": checkpoint, "config": {"train": {"num_episodes": 100}}}))
+    (d / "summary.json").write_text(
+        json.dumps(
+            {
+                "task": task,
+                "seed": seed,
+                "episodes": episodes,
+                "evals": evals,
+                "vla_checkpoint": checkpoint,
+                "config": {"train": {"num_episodes": 100}},
+            }
+        )
+    )
 
 
 def test_episodes_to_80_per_seed_and_on_the_mean_curve(tmp_path):

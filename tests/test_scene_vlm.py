@@ -16,12 +16,14 @@ def _row(name_shape, colour, x, y, z, half):
 
 def hammer_scene(held: bool) -> Scene:
     bar_pos = (0.0, 0.0, 0.12) if held else (0.05, -0.1, 0.02)
-    objects = torch.tensor([
-        _row("bar", "gray", *bar_pos, (0.08, 0.015, 0.015)),
-        _row("ball", "purple", -0.05, 0.12, 0.02, (0.02, 0.02, 0.02)),
-        _row("plate", "white", 0.1, 0.1, 0.004, (0.08, 0.08, 0.004)),
-        _row("cube", "orange", -0.1, -0.15, 0.02, (0.02, 0.02, 0.02)),
-    ])
+    objects = torch.tensor(
+        [
+            _row("bar", "gray", *bar_pos, (0.08, 0.015, 0.015)),
+            _row("ball", "purple", -0.05, 0.12, 0.02, (0.02, 0.02, 0.02)),
+            _row("plate", "white", 0.1, 0.1, 0.004, (0.08, 0.08, 0.004)),
+            _row("cube", "orange", -0.1, -0.15, 0.02, (0.02, 0.02, 0.02)),
+        ]
+    )
     state = torch.tensor([0.0, 0.0, 0.12 if held else 0.3, 1, 0, 0, 0, 0.03 if held else 0.08])
     return Scene(objects, state)
 
@@ -29,9 +31,17 @@ def hammer_scene(held: bool) -> Scene:
 def test_instruction_is_decomposed_in_its_own_words():
     assert _clauses(INSTR) == [("move", "hammer", "plate"), ("grasp", "purple ball", None)]
     voc = SceneVLM().vocabulary(INSTR, hammer_scene(False))
-    for p in ("pick up the hammer", "place it on the plate", "grasp the purple ball", INSTR,  # ungrounded decomposition
-              "pick up the gray bar", "place it on the white plate", "pick up the orange cube",  # what it sees
-              "reset to home", "open the gripper"):
+    for p in (
+        "pick up the hammer",
+        "place it on the plate",
+        "grasp the purple ball",
+        INSTR,  # ungrounded decomposition
+        "pick up the gray bar",
+        "place it on the white plate",
+        "pick up the orange cube",  # what it sees
+        "reset to home",
+        "open the gripper",
+    ):
         assert p in voc, p
 
 
@@ -63,8 +73,9 @@ def test_noise_zero_is_deterministic_and_seeds_reproduce():
     a = [SceneVLM(noise=0.0).propose(None, INSTR, 4, scene=hammer_scene(False)) for _ in range(3)]
     assert a[0] == a[1] == a[2]
     x, y = SceneVLM(noise=1.0, seed=7), SceneVLM(noise=1.0, seed=7)
-    assert [x.propose(None, INSTR, 4, scene=hammer_scene(False)) for _ in range(5)] == \
-           [y.propose(None, INSTR, 4, scene=hammer_scene(False)) for _ in range(5)]
+    assert [x.propose(None, INSTR, 4, scene=hammer_scene(False)) for _ in range(5)] == [
+        y.propose(None, INSTR, 4, scene=hammer_scene(False)) for _ in range(5)
+    ]
     # Higher noise offers a wider variety of prompts.
     spread = lambda v: len({p for _ in range(50) for p in v.propose(None, INSTR, 4, scene=hammer_scene(False))})  # noqa: E731
     assert spread(SceneVLM(noise=2.0)) > spread(SceneVLM(noise=0.05))
@@ -97,13 +108,15 @@ PLATE_BIN = "put the red cube on the plate on the right and the blue cube in the
 
 
 def plate_bin_scene(red_at, held_red: bool) -> Scene:
-    objects = torch.tensor([
-        _row("cube", "red", *red_at, (0.02, 0.02, 0.02)),
-        _row("cube", "blue", -0.1, 0.0, 0.02, (0.02, 0.02, 0.02)),
-        _row("plate", "white", 0.05, 0.15, 0.004, (0.07, 0.07, 0.004)),
-        _row("plate", "white", 0.05, -0.15, 0.004, (0.07, 0.07, 0.004)),
-        _row("bin", "brown", -0.1, 0.2, 0.017, (0.08, 0.08, 0.017)),
-    ])
+    objects = torch.tensor(
+        [
+            _row("cube", "red", *red_at, (0.02, 0.02, 0.02)),
+            _row("cube", "blue", -0.1, 0.0, 0.02, (0.02, 0.02, 0.02)),
+            _row("plate", "white", 0.05, 0.15, 0.004, (0.07, 0.07, 0.004)),
+            _row("plate", "white", 0.05, -0.15, 0.004, (0.07, 0.07, 0.004)),
+            _row("bin", "brown", -0.1, 0.2, 0.017, (0.08, 0.08, 0.017)),
+        ]
+    )
     state = torch.tensor([*red_at, 1, 0, 0, 0, 0.03]) if held_red else torch.tensor([0.0, 0.0, 0.3, 1, 0, 0, 0, 0.08])
     return Scene(objects, state)
 
@@ -124,7 +137,12 @@ def test_an_object_already_where_the_instruction_sends_it_is_rarely_picked_again
 def test_real_vlm_prompt_templates_fill_in():
     from sarl_torchrl.vlm.prompts import fields, read_gripper_m, render
 
-    assert fields("open_ended") == {"instruction", "n", "gripper"} and fields("from_cache") == {"instruction", "n", "cache", "gripper"}
+    assert fields("open_ended") == {"instruction", "n", "gripper"} and fields("from_cache") == {
+        "instruction",
+        "n",
+        "cache",
+        "gripper",
+    }
     text = render("from_cache", INSTR, 2, ["pick up the gray bar", "reset to home"])
     assert INSTR in text and "1. reset to home" in text and '"choices": [<2 numbers' in text
     assert "gripper's fingers" not in text and read_gripper_m(text) is None  # no proprio: no line
@@ -153,7 +171,10 @@ def test_a_spatial_superlative_is_grounded_to_the_object_it_names():
     scene = Scene(torch.tensor([*cubes, plate]), torch.tensor([0.0, 0.0, 0.3, 1, 0, 0, 0, 0.08]))
     voc = SceneVLM().vocabulary(instr, scene)
     assert voc["pick up the blue cube"] >= voc["pick up the leftmost cube"]
-    assert voc["pick up the blue cube"] > voc["pick up the green cube"] + 0.5 and voc["pick up the green cube"] == voc["pick up the red cube"]
+    assert (
+        voc["pick up the blue cube"] > voc["pick up the green cube"] + 0.5
+        and voc["pick up the green cube"] == voc["pick up the red cube"]
+    )
     swapped = Scene(torch.tensor([_row("cube", "red", 0.0, -0.3, 0.02, (0.02, 0.02, 0.02)), *cubes[1:], plate]), scene.state)
     voc = SceneVLM().vocabulary(instr, swapped)  # now the red cube is leftmost
     assert voc["pick up the red cube"] > voc["pick up the blue cube"] + 0.5

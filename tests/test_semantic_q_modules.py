@@ -31,7 +31,7 @@ def test_state_encoder_and_heads():
     objects[0, 1, :3] = torch.tensor([0.1, 0.0, 0.05])
     f = geo(state, objects)[0]
     assert f.shape == (4 + 18,) and f[3].item() == pytest.approx(0.4)  # width in dm
-    assert f[4 + 9 + 3: 4 + 9 + 6].tolist() == pytest.approx([0.0, 0.0, -1.5])  # object 1 is 15 cm below the TCP
+    assert f[4 + 9 + 3 : 4 + 9 + 6].tolist() == pytest.approx([0.0, 0.0, -1.5])  # object 1 is 15 cm below the TCP
     with pytest.raises(ValueError, match="3 objects"):
         enc(torch.randn(4, 8), torch.randn(4, 2, 12))
     # relational: geometry, then the pairs (0,1), (0,2), (1,2) as pos_j - pos_i, in dm
@@ -57,16 +57,26 @@ def test_state_encoder_and_heads():
 def test_time_left_is_appended_and_read_from_the_step_counter():
     encoder, head = make_semantic_q(8, obs="state", num_objects=3, decision_horizon=6)
     assert encoder.in_keys[-1] == "step_count"
-    td = TensorDict({"observation": {"state": torch.randn(4, 8), "objects": torch.randn(4, 3, 12)},
-                     "step_count": torch.tensor([[0], [3], [6], [9]])}, [4])
+    td = TensorDict(
+        {
+            "observation": {"state": torch.randn(4, 8), "objects": torch.randn(4, 3, 12)},
+            "step_count": torch.tensor([[0], [3], [6], [9]]),
+        },
+        [4],
+    )
     f = encoder(td)["q_features"]
     assert f.shape == (4, 4 + 18 + 1) and f[:, -1].tolist() == pytest.approx([1.0, 0.5, 0.0, 0.0])  # past the horizon: 0
     plain, _ = make_semantic_q(8, obs="state", num_objects=3)
     assert torch.equal(f[:, :-1], plain(td)["q_features"])  # the state features are untouched
     assert head(encoder(td))["action_value"].shape == (4, 8)
     encoder, head = make_semantic_q(16, obs="pixels", decision_horizon=4)
-    td = TensorDict({"observation": {"state": torch.randn(2, 8), "image": torch.zeros(2, 3, 64, 64, dtype=torch.uint8)},
-                     "step_count": torch.tensor([[1], [2]])}, [2])
+    td = TensorDict(
+        {
+            "observation": {"state": torch.randn(2, 8), "image": torch.zeros(2, 3, 64, 64, dtype=torch.uint8)},
+            "step_count": torch.tensor([[1], [2]]),
+        },
+        [2],
+    )
     assert encoder(td)["q_features"][:, -1].tolist() == pytest.approx([0.75, 0.5])
     assert head(encoder(td))["action_value"].shape == (2, 16)
     with pytest.raises(ValueError, match="decision_horizon"):

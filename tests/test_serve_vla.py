@@ -128,8 +128,12 @@ def test_pixel_vla_observation_keys_and_image_sizes_as_sent(tmp_path):
         assert inputs["images"]["base_camera"].shape == (1, 3, 128, 128)
         served = client.act(td["observation", "state"][None], None, ["push the cube"], **inputs)
         env.close()
-    local = PixelPushVLA().act(td["observation", "state"][None], None, ["push the cube"],
-                               images={"base_camera": resize_with_pad(inputs["images"]["base_camera"], 96, 96)})
+    local = PixelPushVLA().act(
+        td["observation", "state"][None],
+        None,
+        ["push the cube"],
+        images={"base_camera": resize_with_pad(inputs["images"]["base_camera"], 96, 96)},
+    )
     assert torch.equal(served, local)
     s = json.loads(summary.read_text())
     assert s["observation_keys"] == ["observation/base_camera", "observation/state", "prompt"]
@@ -138,8 +142,9 @@ def test_pixel_vla_observation_keys_and_image_sizes_as_sent(tmp_path):
 
 def _train(args: list[str]) -> tuple[str, dict]:
     out = Path(next(a for a in args if a.startswith("out="))[4:])
-    r = subprocess.run([sys.executable, "-m", "sarl_torchrl.cli", "train", *args], cwd=ROOT, capture_output=True, text=True,
-                       timeout=900)
+    r = subprocess.run(
+        [sys.executable, "-m", "sarl_torchrl.cli", "train", *args], cwd=ROOT, capture_output=True, text=True, timeout=900
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     return (out / "episodes.csv").read_text(), json.loads((out / "summary.json").read_text())
 
@@ -149,9 +154,22 @@ def test_dsrl_over_the_socket_equals_in_process(flow_server, tmp_path):
     for row: DSRL steers the served VLA through the noise extension. (SARL's 100-episode run both
     ways is in docs/results/openpi_vla/; this keeps the suite short.)"""
     port, _ = flow_server
-    common = ["method=dsrl", "task=SARL-PlaceCubeOnPlate-v2", "train.num_episodes=2", "train.learning_starts=1",
-              "eval.eval_every=2", "eval.num_evaluations=1", "logger.wandb=false", "video.enabled=false", "seed=0",
-              "train.multi_grad_step=1", "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=4", "threads=1"]
+    common = [
+        "method=dsrl",
+        "task=SARL-PlaceCubeOnPlate-v2",
+        "train.num_episodes=2",
+        "train.learning_starts=1",
+        "eval.eval_every=2",
+        "eval.num_evaluations=1",
+        "logger.wandb=false",
+        "video.enabled=false",
+        "seed=0",
+        "train.multi_grad_step=1",
+        "train.offline_multi_grad_step=1",
+        "sac.num_qs=2",
+        "sac.batch_size=4",
+        "threads=1",
+    ]
     local = _train([*common, "vla=flow", f"out={tmp_path / 'local'}"])
     remote = _train([*common, "vla=openpi", f"vla.port={port}", f"out={tmp_path / 'socket'}"])
     assert local[0] == remote[0] and len(local[0].splitlines()) == 3  # header + 2 episodes
@@ -187,4 +205,6 @@ def test_a_served_flow_vla_at_a_noise_temperature_equals_in_process_draw_for_dra
         assert client.noise_temperature == 0.5 and client.get_rng_state() is not None
         state, objects = _obs()
         for _ in range(3):
-            assert torch.equal(client.act(state, objects, ["pick up the red cube"]), local.act(state, objects, ["pick up the red cube"]))
+            assert torch.equal(
+                client.act(state, objects, ["pick up the red cube"]), local.act(state, objects, ["pick up the red cube"])
+            )

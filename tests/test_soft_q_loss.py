@@ -30,11 +30,20 @@ def set_biases(loss, online, target):
 
 
 def batch(action, reward, terminated, next_mask, b=1):
-    return TensorDict({
-        "observation": {"x": torch.zeros(b, 2)}, "action": torch.tensor(action),
-        "next": {"observation": {"x": torch.zeros(b, 2)}, "reward": torch.tensor(reward).reshape(b, 1),
-                 "terminated": torch.tensor(terminated).reshape(b, 1), "done": torch.tensor(terminated).reshape(b, 1),
-                 "action_mask": torch.tensor(next_mask)}}, [b])
+    return TensorDict(
+        {
+            "observation": {"x": torch.zeros(b, 2)},
+            "action": torch.tensor(action),
+            "next": {
+                "observation": {"x": torch.zeros(b, 2)},
+                "reward": torch.tensor(reward).reshape(b, 1),
+                "terminated": torch.tensor(terminated).reshape(b, 1),
+                "done": torch.tensor(terminated).reshape(b, 1),
+                "action_mask": torch.tensor(next_mask),
+            },
+        },
+        [b],
+    )
 
 
 def test_a_time_aware_loss_ends_the_backup_at_the_horizon_cut():
@@ -48,7 +57,7 @@ def test_a_time_aware_loss_ends_the_backup_at_the_horizon_cut():
     y_paper, _ = paper.target(td)
     y_aware, _ = aware.target(td)
     assert y_paper.tolist() == pytest.approx([0.5 + 0.5 * 2.0, 0.25 + 0.5 * 2.0])  # the paper's: bootstraps through the cut
-    assert y_aware.tolist() == pytest.approx([0.5, 0.25 + 0.5 * 2.0])             # the cut is terminal
+    assert y_aware.tolist() == pytest.approx([0.5, 0.25 + 0.5 * 2.0])  # the cut is terminal
 
 
 def test_target_equals_a_hand_computation():
@@ -57,7 +66,7 @@ def test_target_equals_a_hand_computation():
     td = batch([0, 2], [0.25, 1.0], [False, True], [[True, False, True], [True, True, True]], b=2)
     y, v = loss.target(td)
     # online mean = [2, 2, 4]; env 0 mask {0, 2}: pi = softmax([2, 4]) ; Qbar = min = [0, 1, 1]
-    p0, p2 = 1 / (1 + math.e ** 2), math.e ** 2 / (1 + math.e ** 2)
+    p0, p2 = 1 / (1 + math.e**2), math.e**2 / (1 + math.e**2)
     v0 = p0 * 0.0 + p2 * 1.0
     assert v[0].item() == pytest.approx(v0, abs=1e-6)
     assert y[0].item() == pytest.approx(0.25 + 0.5 * v0, abs=1e-6)
@@ -98,7 +107,9 @@ def test_learns_a_tabular_semantic_mdp_to_its_optimum():
     torch.manual_seed(0)
     k, gamma = 4, 0.9
     encoder = TensorDictModule(nn.Identity(), in_keys=[("observation", "x")], out_keys=[FEATURES_KEY])
-    head = TensorDictModule(nn.Sequential(nn.Linear(2, 64), nn.ReLU(), nn.Linear(64, k)), in_keys=[FEATURES_KEY], out_keys=["action_value"])
+    head = TensorDictModule(
+        nn.Sequential(nn.Linear(2, 64), nn.ReLU(), nn.Linear(64, k)), in_keys=[FEATURES_KEY], out_keys=["action_value"]
+    )
     loss = SemanticSoftQLoss(encoder, head, num_qs=4, softmax_temp=0.01, gamma=gamma, critic_reduction="mean")
     upd = SoftUpdate(loss, tau=0.05)
     opt = torch.optim.Adam(loss.parameters(), lr=3e-3)
@@ -116,8 +127,14 @@ def test_learns_a_tabular_semantic_mdp_to_its_optimum():
     D = torch.tensor([[r[3]] for r in rows])
     N = torch.stack([s[r[4]] for r in rows])
     M = torch.stack([masks[r[4]] for r in rows])
-    td = TensorDict({"observation": {"x": S}, "action": A,
-                     "next": {"observation": {"x": N}, "reward": R, "terminated": D, "done": D, "action_mask": M}}, [len(rows)])
+    td = TensorDict(
+        {
+            "observation": {"x": S},
+            "action": A,
+            "next": {"observation": {"x": N}, "reward": R, "terminated": D, "done": D, "action_mask": M},
+        },
+        [len(rows)],
+    )
     for _ in range(3000):
         out = loss(td.clone())
         opt.zero_grad()
@@ -148,12 +165,24 @@ def test_dropout_heads_draw_their_own_masks_and_the_policy_reads_without_dropout
     q = loss.action_values(td)
     assert q.shape == (4, 8, 3) and not torch.allclose(q[0], q[1])
     v1, v2 = loss.policy_values(td), loss.policy_values(td)
-    assert torch.equal(v1, v2) and torch.allclose(v1, torch.full((8, 3), 16.0) + loss.qvalue_network_params["module", "1", "bias"].mean(0))
+    assert torch.equal(v1, v2) and torch.allclose(
+        v1, torch.full((8, 3), 16.0) + loss.qvalue_network_params["module", "1", "bias"].mean(0)
+    )
     assert loss.training
-    td = TensorDict({"observation": {"x": torch.ones(8, 16)}, "action": torch.zeros(8, dtype=torch.long),
-                     "next": {"observation": {"x": torch.ones(8, 16)}, "reward": torch.ones(8, 1),
-                              "terminated": torch.zeros(8, 1, dtype=torch.bool), "done": torch.zeros(8, 1, dtype=torch.bool),
-                              "action_mask": torch.ones(8, 3, dtype=torch.bool)}}, [8])
+    td = TensorDict(
+        {
+            "observation": {"x": torch.ones(8, 16)},
+            "action": torch.zeros(8, dtype=torch.long),
+            "next": {
+                "observation": {"x": torch.ones(8, 16)},
+                "reward": torch.ones(8, 1),
+                "terminated": torch.zeros(8, 1, dtype=torch.bool),
+                "done": torch.zeros(8, 1, dtype=torch.bool),
+                "action_mask": torch.ones(8, 3, dtype=torch.bool),
+            },
+        },
+        [8],
+    )
     out = loss(td)
     out["loss_qvalue"].backward()
     assert torch.isfinite(out["loss_qvalue"])

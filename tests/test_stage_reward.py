@@ -15,8 +15,10 @@ class FlagEnv(EnvBase):
     def __init__(self, script):
         super().__init__()
         self.script = script
-        self.observation_spec = Composite(x=Unbounded(1), stages=Composite(a=Categorical(2, shape=(1,), dtype=torch.bool),
-                                                                           b=Categorical(2, shape=(1,), dtype=torch.bool)))
+        self.observation_spec = Composite(
+            x=Unbounded(1),
+            stages=Composite(a=Categorical(2, shape=(1,), dtype=torch.bool), b=Categorical(2, shape=(1,), dtype=torch.bool)),
+        )
         self.action_spec = Categorical(2)
         self.reward_spec = Unbounded(1)
 
@@ -35,7 +37,9 @@ class FlagEnv(EnvBase):
         self.t += 1
         out = self._out()
         last = self.t == len(self.script) - 1
-        out.update({"reward": torch.tensor([1.0 if last else 0.0]), "done": torch.tensor([last]), "terminated": torch.tensor([last])})
+        out.update(
+            {"reward": torch.tensor([1.0 if last else 0.0]), "done": torch.tensor([last]), "terminated": torch.tensor([last])}
+        )
         return out
 
     def _set_seed(self, seed):

@@ -6,7 +6,9 @@ from pathlib import Path
 
 import pytest
 
-_spec = importlib.util.spec_from_file_location("steering_long_curves", Path(__file__).parents[1] / "scripts" / "steering_long_curves.py")
+_spec = importlib.util.spec_from_file_location(
+    "steering_long_curves", Path(__file__).parents[1] / "scripts" / "steering_long_curves.py"
+)
 slc = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(slc)
 
@@ -15,8 +17,16 @@ def _run(d: Path, train, evals=None, checkpoint="abc"):
     d.mkdir(parents=True)
     (d / "episodes.csv").write_text("episode,success\n" + "".join(f"{i + 1},{s}\n" for i, s in enumerate(train)))
     if evals is not None:
-        (d / "summary.json").write_text(json.dumps({"evals": [{"episode": e, "success_rate": r} for e, r in evals],
-                                                    "grad_steps": 7, "wall_time_s": 1.5, "vla_checkpoint": checkpoint}))
+        (d / "summary.json").write_text(
+            json.dumps(
+                {
+                    "evals": [{"episode": e, "success_rate": r} for e, r in evals],
+                    "grad_steps": 7,
+                    "wall_time_s": 1.5,
+                    "vla_checkpoint": checkpoint,
+                }
+            )
+        )
 
 
 def test_finished_runs_drawn_unfinished_only_counted(tmp_path):
@@ -30,8 +40,15 @@ def test_finished_runs_drawn_unfinished_only_counted(tmp_path):
     got = json.loads((long / "curves.json").read_text())
     assert got["zero_shot"] == {"mean": pytest.approx(0.55), "seeds": [0.5, 0.6]}
     done, partial = got["runs"]
-    assert done == {"run": "dsrl-repeated/seed0", "episodes": 150, "finished": True, "training_successes_per_100": [30, 0],
-                    "evaluations": {"50": 0.1, "150": 0.3}, "grad_steps": 7, "wall_time_s": 1.5}
+    assert done == {
+        "run": "dsrl-repeated/seed0",
+        "episodes": 150,
+        "finished": True,
+        "training_successes_per_100": [30, 0],
+        "evaluations": {"50": 0.1, "150": 0.3},
+        "grad_steps": 7,
+        "wall_time_s": 1.5,
+    }
     assert partial == {"run": "residual/seed0", "episodes": 40, "finished": False}
     assert (long / "curves.png").stat().st_size > 0
 

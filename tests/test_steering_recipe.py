@@ -9,9 +9,20 @@ from torchrl.objectives import SACLoss
 from sarl_torchrl.cli import load_config, main
 from sarl_torchrl.recipes.methods import make_run
 
-TINY = ["task=SARL-PlaceCubeOnPlate-v2", "train.num_episodes=3", "train.learning_starts=1", "train.multi_grad_step=2",
-        "train.offline_multi_grad_step=1", "sac.num_qs=2", "sac.batch_size=8", "eval.eval_every=3", "eval.num_evaluations=1",
-        "logger.wandb=false", "threads=1", "video.enabled=false"]
+TINY = [
+    "task=SARL-PlaceCubeOnPlate-v2",
+    "train.num_episodes=3",
+    "train.learning_starts=1",
+    "train.multi_grad_step=2",
+    "train.offline_multi_grad_step=1",
+    "sac.num_qs=2",
+    "sac.batch_size=8",
+    "eval.eval_every=3",
+    "eval.num_evaluations=1",
+    "logger.wandb=false",
+    "threads=1",
+    "video.enabled=false",
+]
 
 
 @pytest.mark.parametrize("method,dim", [("dsrl", 7), ("residual", 70)])

@@ -229,8 +229,9 @@ def test_a_cube_resting_on_a_cube_in_the_bin_is_in_the_bin():
         u.close()
 
 
-@pytest.mark.parametrize("task, objects", [("SARL-PlaceCubeOnPlate-v2", ["red_cube"]),
-                                           ("SARL-LeftmostCubeToLargestPlate-v3", None)])
+@pytest.mark.parametrize(
+    "task, objects", [("SARL-PlaceCubeOnPlate-v2", ["red_cube"]), ("SARL-LeftmostCubeToLargestPlate-v3", None)]
+)
 def test_evaluate_asks_the_robot_once_per_object_and_step(task, objects):
     """The stages ask "grasped" and "released" of the same cube; evaluate() computes each once per step,
     afresh at every step, with the robot's own answer (Leftmost, one env: only the target cube)."""

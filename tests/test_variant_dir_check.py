@@ -7,7 +7,9 @@ from pathlib import Path
 from sarl_torchrl.cli import load_config
 from sarl_torchrl.utils.run_dir import make_manifest
 
-_spec = importlib.util.spec_from_file_location("variant_dir_check", Path(__file__).parents[1] / "scripts" / "variant_dir_check.py")
+_spec = importlib.util.spec_from_file_location(
+    "variant_dir_check", Path(__file__).parents[1] / "scripts" / "variant_dir_check.py"
+)
 vdc = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(vdc)
 
@@ -37,4 +39,6 @@ def test_a_new_seed_is_checked_against_every_sibling(tmp_path):
     _made(tmp_path / "seed0", [*BASE, "seed=0"])
     _made(tmp_path / "seed1", [*BASE, "seed=1", "sac.discount=null"])
     assert vdc.conflicts(tmp_path / "seed2", [*BASE, "seed=2"]) == {str(tmp_path / "seed1"): ["sac.discount"]}
-    assert vdc.conflicts(tmp_path / "seed2", [*BASE, "seed=2", "sac.discount=null"]) == {str(tmp_path / "seed0"): ["sac.discount"]}
+    assert vdc.conflicts(tmp_path / "seed2", [*BASE, "seed=2", "sac.discount=null"]) == {
+        str(tmp_path / "seed0"): ["sac.discount"]
+    }

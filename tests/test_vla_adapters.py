@@ -14,9 +14,15 @@ from sarl_torchrl.vla.adapters import ActionAdapter, ObservationMap, from_preset
 
 
 def test_wire_round_trip_keeps_dtype_shape_and_values():
-    msg = {"observation/state": np.arange(8, dtype=np.float32), "img": np.arange(24, dtype=np.uint8).reshape(2, 4, 3),
-           "ids": np.array([1, 2], dtype=np.int64), "flag": np.bool_(True), "prompt": "pick up the cube", "n": 3,
-           "nested": {"a": [np.zeros((2, 2), dtype=np.float64)]}}
+    msg = {
+        "observation/state": np.arange(8, dtype=np.float32),
+        "img": np.arange(24, dtype=np.uint8).reshape(2, 4, 3),
+        "ids": np.array([1, 2], dtype=np.int64),
+        "flag": np.bool_(True),
+        "prompt": "pick up the cube",
+        "n": 3,
+        "nested": {"a": [np.zeros((2, 2), dtype=np.float64)]},
+    }
     out = wire.unpackb(wire.packb(msg))
     for key in ("observation/state", "img", "ids"):
         assert out[key].dtype == msg[key].dtype and out[key].shape == msg[key].shape
@@ -128,8 +134,9 @@ def test_a_rotation_about_several_axes_converts_and_clips_by_norm():
     aa = torch.tensor([0.02, -0.03, 0.04])  # policy units (x 0.5 rad): a small rotation about a skew axis
     out = act(np.array([[0, 0, 0, *aa.tolist(), 0.0]], dtype=np.float32))[0]
     # Our XYZ-Euler delta (x 0.1 rad) must be the same rotation as the policy's axis-angle.
-    np.testing.assert_allclose(euler_angles_to_matrix(out[3:6] * 0.1, "XYZ").numpy(),
-                               axis_angle_to_matrix(aa * 0.5).numpy(), atol=1e-6)
+    np.testing.assert_allclose(
+        euler_angles_to_matrix(out[3:6] * 0.1, "XYZ").numpy(), axis_angle_to_matrix(aa * 0.5).numpy(), atol=1e-6
+    )
     big = act(np.array([[0, 0, 0, 1.0, 0.5, 0.0, 0.0]], dtype=np.float32))[0, 3:6]  # 0.56 rad: past our unit
     assert big.norm().item() == pytest.approx(1.0, abs=1e-6)  # clipped by norm, direction kept
     from mani_skill.utils.geometry.rotation_conversions import matrix_to_euler_angles

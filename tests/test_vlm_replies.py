@@ -15,8 +15,10 @@ def _kind(call):
 
 
 def test_commands_are_found_normalised_and_deduplicated():
-    assert R.parse_commands('{"commands": ["  Pick up the RED cube. ", "pick up the red cube", "Reset to home"]}', 4) == \
-        ["pick up the red cube", "reset to home"]
+    assert R.parse_commands('{"commands": ["  Pick up the RED cube. ", "pick up the red cube", "Reset to home"]}', 4) == [
+        "pick up the red cube",
+        "reset to home",
+    ]
     # Free text around the JSON, a fenced block, a bare list: all accepted (servers ignore response_format).
     assert R.parse_commands('Sure! Here: {"commands": ["lift up"]} hope it helps', 4) == ["lift up"]
     assert R.parse_commands('```json\n["move left", "move right"]\n```', 1) == ["move left"]

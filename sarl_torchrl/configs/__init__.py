@@ -4,6 +4,7 @@ Importing this package registers the one resolver the configs use, ``sarl_discou
 default ``sac.discount`` depends on the reward (see ``method/sarl.yaml``), and a resolver keeps
 that rule in one place while the run manifest records only the resolved number.
 """
+
 from omegaconf import OmegaConf
 
 # SARL's measured discount per reward mode; a mode not named keeps the paper's rule (None = 1 - 1/H).

@@ -23,9 +23,9 @@ class ConfigError(ValueError):
 @dataclass(frozen=True)
 class Rule:
     key: str
-    allowed: str              # what the README and the error say is allowed
+    allowed: str  # what the README and the error say is allowed
     ok: Callable[[Any], bool]
-    bad: str                  # an example override value the rule refuses (tested)
+    bad: str  # an example override value the rule refuses (tested)
     commands: tuple[str, ...] = ("train", "eval", "oracle", "compare")
 
 
@@ -69,16 +69,26 @@ RULES: tuple[Rule, ...] = (
     Rule("threads", "an integer >= 1", _int(1), "0"),
     Rule("resume", "true or false", _bool, "maybe", TRAIN),
     Rule("env.sim_backend", "cpu, gpu or auto", _one_of("cpu", "gpu", "auto"), "cuda", RUNS),
-    Rule("env.reward_mode", "sparse, stage_progress, dense or normalized_dense",
-         _one_of("sparse", "stage_progress", "dense", "normalized_dense"), "shaped", RUNS),
+    Rule(
+        "env.reward_mode",
+        "sparse, stage_progress, dense or normalized_dense",
+        _one_of("sparse", "stage_progress", "dense", "normalized_dense"),
+        "shaped",
+        RUNS,
+    ),
     Rule("env.stage_bonus", "a number >= 0", _nonneg_float, "-1", RUNS),
     Rule("env.num_workers", "an integer >= 1", _int(1), "0", ("train", "eval", "compare")),
     Rule("env.num_envs", "an integer >= 1", _int(1), "0", TRAIN),
     Rule("eval.num_workers", "null (env.num_workers) or an integer >= 1", _opt_int(1), "0", TRAIN),
     Rule("port", "an integer in [1, 65535]", lambda v: _int(1)(v) and v <= 65535, "70000", ("serve-vlm", "serve-vla")),
     Rule("faults.rate", "a number in [0, 1]", lambda v: _nonneg_float(v) and v <= 1, "1.5", ("serve-vlm",)),
-    Rule("faults.kinds", "a list of timeout, 500, 429, malformed, empty, huge, not_in_cache, injection",
-         lambda v: isinstance(v, ListConfig) and all(str(k) in SERVER_FAULT_KINDS for k in v), "[slow]", ("serve-vlm",)),
+    Rule(
+        "faults.kinds",
+        "a list of timeout, 500, 429, malformed, empty, huge, not_in_cache, injection",
+        lambda v: isinstance(v, ListConfig) and all(str(k) in SERVER_FAULT_KINDS for k in v),
+        "[slow]",
+        ("serve-vlm",),
+    ),
     Rule("faults.timeout_s", "a number > 0", _pos_float, "0", ("serve-vlm",)),
     Rule("train.num_episodes", "an integer >= 0", _int(0), "-5", TRAIN),
     Rule("train.learning_starts", "an integer >= 0", _int(0), "-1", TRAIN),
@@ -100,14 +110,21 @@ RULES: tuple[Rule, ...] = (
     Rule("outer_policy.high_level_step", "null (the task's own) or an integer >= 1", _opt_int(1), "0", ("train", "eval")),
     Rule("outer_policy.policy_chunk_size", "an integer >= 1", _int(1), "0", ("train", "eval")),
     Rule("outer_policy.obs", "state or pixels", _one_of("state", "pixels"), "rgb", TRAIN),
-    Rule("outer_policy.q_head", "one_hot, prompt_embedding or prompt_grounded",
-         _one_of("one_hot", "prompt_embedding", "prompt_grounded"), "bag_of_words", TRAIN),
+    Rule(
+        "outer_policy.q_head",
+        "one_hot, prompt_embedding or prompt_grounded",
+        _one_of("one_hot", "prompt_embedding", "prompt_grounded"),
+        "bag_of_words",
+        TRAIN,
+    ),
     Rule("outer_policy.time_aware", "true or false", _bool, "yes", TRAIN),
     Rule("outer_policy.state_features", "geometry, relational or raw", _one_of("geometry", "relational", "raw"), "all", TRAIN),
     Rule("outer_policy.noise_mode", "repeated or full", _one_of("repeated", "full"), "half", TRAIN),
     Rule("outer_policy.action_magnitude", "a number > 0", _pos_float, "0", TRAIN),
     Rule("outer_policy.image_resolution", "two equal integers >= 8, e.g. [64,64]", _square, "[64,32]", TRAIN),
-    Rule("outer_policy.camera_names", "[global] (SARL-Bench's one scene camera)", lambda v: list(v) == ["global"], "[wrist]", TRAIN),
+    Rule(
+        "outer_policy.camera_names", "[global] (SARL-Bench's one scene camera)", lambda v: list(v) == ["global"], "[wrist]", TRAIN
+    ),
     Rule("sac.batch_size", "an integer >= 1", _int(1), "0", TRAIN),
     Rule("sac.num_qs", "an integer >= 1", _int(1), "0", TRAIN),
     Rule("sac.critic_lr", "a number > 0", _pos_float, "0", TRAIN),
@@ -150,7 +167,15 @@ _MISSING = object()
 def _show(v) -> str:
     if isinstance(v, (DictConfig, ListConfig)):
         v = OmegaConf.to_container(v)
-    return str(v).replace(" ", "") if isinstance(v, list) else repr(v) if isinstance(v, str) else str(v).lower() if isinstance(v, bool) else str(v)
+    return (
+        str(v).replace(" ", "")
+        if isinstance(v, list)
+        else repr(v)
+        if isinstance(v, str)
+        else str(v).lower()
+        if isinstance(v, bool)
+        else str(v)
+    )
 
 
 def registered_tasks() -> set[str]:
@@ -178,25 +203,35 @@ def validate(cfg: DictConfig, command: str) -> None:
         _check_task(cfg, command)
     method = cfg.get("method") if command == "train" else None
     if method in ("dsrl", "residual") and cfg.sac.critic_reduction != "min":
-        raise ConfigError(f"sac.critic_reduction={cfg.sac.critic_reduction} is not allowed for method={method}: "
-                          "TorchRL's SACLoss reduces its critics by min")
+        raise ConfigError(
+            f"sac.critic_reduction={cfg.sac.critic_reduction} is not allowed for method={method}: "
+            "TorchRL's SACLoss reduces its critics by min"
+        )
     if method == "dsrl" and int(cfg.train.human_demos) > 0:
-        raise ConfigError("train.human_demos must be 0 for method=dsrl: DSRL learns over the VLA's noise and cannot "
-                          "ingest action demos (paper Section 5)")
+        raise ConfigError(
+            "train.human_demos must be 0 for method=dsrl: DSRL learns over the VLA's noise and cannot "
+            "ingest action demos (paper Section 5)"
+        )
     if method is not None and int(cfg.env.get("num_envs", 1)) > 1 and cfg.env.sim_backend != "gpu":
-        raise ConfigError(f"env.num_envs={cfg.env.num_envs} is not allowed with env.sim_backend={cfg.env.sim_backend}: "
-                          "ManiSkill's CPU sim runs one env per process (use env.num_workers, or env.sim_backend=gpu)")
+        raise ConfigError(
+            f"env.num_envs={cfg.env.num_envs} is not allowed with env.sim_backend={cfg.env.sim_backend}: "
+            "ManiSkill's CPU sim runs one env per process (use env.num_workers, or env.sim_backend=gpu)"
+        )
     if method is not None and int(cfg.env.get("num_envs", 1)) > 1 and int(cfg.train.get("human_demos", 0)) > 0:
         raise ConfigError("train.human_demos > 0 needs env.num_envs=1: demo episodes run one env")
     if method is not None and int(cfg.train.get("human_demos", 0)) > 0 and int(cfg.env.get("num_workers", 1)) > 1:
-        raise ConfigError(f"env.num_workers={cfg.env.num_workers} is not allowed with train.human_demos="
-                          f"{cfg.train.human_demos}: demo episodes run in the learner's process (use env.num_workers=1)")
+        raise ConfigError(
+            f"env.num_workers={cfg.env.num_workers} is not allowed with train.human_demos="
+            f"{cfg.train.human_demos}: demo episodes run in the learner's process (use env.num_workers=1)"
+        )
     if method == "dsrl" and cfg.vla.get("name") == "skill":
         raise ConfigError("vla=skill is not allowed for method=dsrl: SkillVLA has no initial noise to steer (use vla=flow)")
     if method == "sarl":
         if int(cfg.outer_policy.action_dim) != int(cfg.outer_policy.cache_size):
-            raise ConfigError(f"outer_policy.action_dim={cfg.outer_policy.action_dim} is not allowed: for method=sarl it must "
-                              f"equal outer_policy.cache_size={cfg.outer_policy.cache_size} (one-hot over the cache)")
+            raise ConfigError(
+                f"outer_policy.action_dim={cfg.outer_policy.action_dim} is not allowed: for method=sarl it must "
+                f"equal outer_policy.cache_size={cfg.outer_policy.cache_size} (one-hot over the cache)"
+            )
 
 
 def _check_task(cfg: DictConfig, command: str) -> None:
@@ -209,16 +244,21 @@ def _check_task(cfg: DictConfig, command: str) -> None:
         if t not in known:
             from ..envs.tasks import TASKS
 
-            raise ConfigError(f"task={t} is not allowed: it must be a registered env id (SARL-Bench: {', '.join(TASKS)}"
-                              + ("" if command == "train" else "; or all") + ")")
+            raise ConfigError(
+                f"task={t} is not allowed: it must be a registered env id (SARL-Bench: {', '.join(TASKS)}"
+                + ("" if command == "train" else "; or all")
+                + ")"
+            )
     if command in ("train", "eval") and "outer_policy" in cfg and cfg.outer_policy.get("high_level_step") is None:
         from ..envs.tasks import TASKS
         from ..factories import task_high_level_step
 
-        for t in (list(TASKS) if tasks == ["all"] else tasks):
+        for t in list(TASKS) if tasks == ["all"] else tasks:
             if task_high_level_step(t) is None:
-                raise ConfigError(f"outer_policy.high_level_step=null is not allowed for task={t}: it has no decision length "
-                                  "of its own, so set outer_policy.high_level_step=<base steps per decision>")
+                raise ConfigError(
+                    f"outer_policy.high_level_step=null is not allowed for task={t}: it has no decision length "
+                    "of its own, so set outer_policy.high_level_step=<base steps per decision>"
+                )
 
 
 def markdown_table() -> str:
@@ -232,6 +272,9 @@ def markdown_table() -> str:
         lines.append(f"| `{r.key}` | {', '.join(where)} | {r.allowed} | `{r.key}={r.bad}` |")
     for key, allowed, bad in CROSS_CHECKS:
         both = key in ("task", "outer_policy.high_level_step")
-        lines.append(f"| `{key}` | train{', eval' if both else ''} | {allowed} | "
-                     + (f"`{key}={bad}`" if bad else "`task=PickCube-v1` (no decision length of its own)") + " |")
+        lines.append(
+            f"| `{key}` | train{', eval' if both else ''} | {allowed} | "
+            + (f"`{key}={bad}`" if bad else "`task=PickCube-v1` (no decision length of its own)")
+            + " |"
+        )
     return "\n".join(lines)

@@ -29,7 +29,9 @@ class OperatorPolicy(TensorDictModuleBase):
     returns the unwrapped env it reads), so a missed pick is given again.
     """
 
-    def __init__(self, space, sequences: Sequence[Sequence] | Callable[[int], Sequence], scene_of: Callable[[], object] | None = None):
+    def __init__(
+        self, space, sequences: Sequence[Sequence] | Callable[[int], Sequence], scene_of: Callable[[], object] | None = None
+    ):
         super().__init__()
         self.space, self.sequences, self.scene_of = space, sequences, scene_of
         self.in_keys, self.out_keys = ["episode_index", "step_count"], ["action"]
@@ -53,8 +55,14 @@ class OperatorPolicy(TensorDictModuleBase):
         return td
 
 
-def collect_demos(env: EnvBase, space, sequences: Sequence[Sequence] | Callable[[int], Sequence], episodes: int,
-                  base_seed: int, scene_of: Callable[[], object] | None = None) -> tuple[list[TensorDictBase], list[bool]]:
+def collect_demos(
+    env: EnvBase,
+    space,
+    sequences: Sequence[Sequence] | Callable[[int], Sequence],
+    episodes: int,
+    base_seed: int,
+    scene_of: Callable[[], object] | None = None,
+) -> tuple[list[TensorDictBase], list[bool]]:
     """Run demo episodes ``0..episodes-1`` (episode ``i`` reset from ``base_seed + i``) through the
     collector every run uses; returns their transitions and whether each succeeded.
 

@@ -28,10 +28,20 @@ from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayB
 from torchrl.data.replay_buffers.samplers import RandomSampler
 
 OBS_KEYS = (("observation", "state"), ("observation", "objects"), ("observation", "image"))
-TRANSITION_KEYS = (*OBS_KEYS, "step_count", "action", "action_mask", "collected_by",
-                   *[("next", k) for k in (*OBS_KEYS, "step_count")],
-                   ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"), ("next", "action_mask"),
-                   ("next", "prompt"))
+TRANSITION_KEYS = (
+    *OBS_KEYS,
+    "step_count",
+    "action",
+    "action_mask",
+    "collected_by",
+    *[("next", k) for k in (*OBS_KEYS, "step_count")],
+    ("next", "reward"),
+    ("next", "done"),
+    ("next", "terminated"),
+    ("next", "truncated"),
+    ("next", "action_mask"),
+    ("next", "prompt"),
+)
 TEXT_KEYS = (("next", "prompt"),)
 COLLECTED_BY = {"random": 0, "policy": 1, "demo": 2}
 
@@ -65,7 +75,9 @@ class TextAsideStorage(LazyTensorStorage):
         return super().get(index)
 
 
-def make_replay_buffer(capacity: int, batch_size: int, storage: str = "memory", scratch_dir: str | Path | None = None) -> TensorDictReplayBuffer:
+def make_replay_buffer(
+    capacity: int, batch_size: int, storage: str = "memory", scratch_dir: str | Path | None = None
+) -> TensorDictReplayBuffer:
     """A uniform-sampling buffer (with replacement) over ``capacity`` decisions."""
     if capacity < 1 or batch_size < 1:
         raise ValueError(f"capacity and batch_size must be >= 1, got {capacity}, {batch_size}")

@@ -123,7 +123,9 @@ class ManiSkillEnv(EnvBase):
             )
         _import_tasks()
         kwargs = dict(env_kwargs or {})
-        kwargs.update(num_envs=num_envs, sim_backend=sim_backend, obs_mode="none", reward_mode=reward_mode, render_mode="rgb_array")
+        kwargs.update(
+            num_envs=num_envs, sim_backend=sim_backend, obs_mode="none", reward_mode=reward_mode, render_mode="rgb_array"
+        )
         if fresh_scene and num_envs == 1:
             # PhysX keeps contact caches across resets: without a rebuilt scene an episode after a
             # grasp differs (by millimetres) from the same seed's episode in a new process, so a
@@ -323,7 +325,9 @@ class ManiSkillEnv(EnvBase):
             obs["objects"] = self._unbatch(u.object_features())
         if self.image_mode == "step":
             obs["image"] = self.render_image()
-        out = TensorDict({"observation": TensorDict(obs, batch_size=self.batch_size)}, batch_size=self.batch_size, device=self.device)
+        out = TensorDict(
+            {"observation": TensorDict(obs, batch_size=self.batch_size)}, batch_size=self.batch_size, device=self.device
+        )
         out["success"] = self._unbatch(info["success"].bool()).unsqueeze(-1)
         if self.stage_names:
             out["stages"] = TensorDict(

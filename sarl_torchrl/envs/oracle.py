@@ -41,8 +41,9 @@ def _leftmost_plan(u) -> list[S.Skill]:
 
 ORACLE_PLANS: dict[str, PlanFn] = {
     "SARL-PlaceCubeOnPlate-v2": lambda u: _pick_place(u, "red_cube", "green_plate"),
-    "SARL-HammerToPlateThenGrasp-v3": lambda u: _pick_place(u, "hammer", "white_plate")
-    + [S.Pick(_ix(u, "purple_ball"), lift=0.08)],
+    "SARL-HammerToPlateThenGrasp-v3": lambda u: (
+        _pick_place(u, "hammer", "white_plate") + [S.Pick(_ix(u, "purple_ball"), lift=0.08)]
+    ),
     "SARL-RightPlateAndBin-v3": lambda u: _pick_place(u, "red_cube", "right_plate") + _pick_place(u, "blue_cube", "bin"),
     "SARL-LeftmostCubeToLargestPlate-v3": _leftmost_plan,
     "SARL-StackTower-v2": lambda u: _pick_place(u, "green_cube", "red_cube") + _pick_place(u, "blue_cube", "green_cube"),
@@ -67,8 +68,10 @@ class OraclePolicy(TensorDictModuleBase):
 
             plan = oracle_plan(env.env_id)
             if plan is None:
-                raise KeyError(f"no oracle plan for {env.env_id}; known: {sorted(ORACLE_PLANS)} "
-                               "(or declare oracle_plan(self) on the task class)")
+                raise KeyError(
+                    f"no oracle plan for {env.env_id}; known: {sorted(ORACLE_PLANS)} "
+                    "(or declare oracle_plan(self) on the task class)"
+                )
         self.env, self.plan_fn = env, plan
         self.in_keys, self.out_keys = [("observation", "state"), ("observation", "objects")], ["action"]
         # A spec for every output: a collector then makes no trial call.
@@ -156,8 +159,10 @@ def _flag(u, stage: str) -> bool:
 
 def pick_and_place(obj: str, pick: str, place: str, placed: str) -> list[PromptStep]:
     """``pick`` until ``obj`` is held (or already placed), then ``place`` until stage flag ``placed`` holds."""
-    return [PromptStep(pick, lambda u: _flag(u, placed) or bool(u.is_grasped(obj).reshape(-1)[0])),
-            PromptStep(place, lambda u: _flag(u, placed))]
+    return [
+        PromptStep(pick, lambda u: _flag(u, placed) or bool(u.is_grasped(obj).reshape(-1)[0])),
+        PromptStep(place, lambda u: _flag(u, placed)),
+    ]
 
 
 def plan_step(steps: list, u, t: int) -> int:
@@ -190,7 +195,9 @@ def _leftmost_prompts(u) -> list[PromptStep]:
     colour = CUBES[int(u.target_cube[0])].split("_")[0]
     # "big", not "large": FlowVLA v4 puts the cube on the medium plate for "large" on 11 of the
     # first 50 evaluation layouts, for "big" on 4 (scripts/leftmost_failures.py).
-    return pick_and_place(f"{colour}_cube", f"pick up the {colour} cube", "place it on the big plate", "target_cube_on_largest_plate")
+    return pick_and_place(
+        f"{colour}_cube", f"pick up the {colour} cube", "place it on the big plate", "target_cube_on_largest_plate"
+    )
 
 
 #: Per task, the *atomic* prompts (ones the VLAs were taught) that solve it, one decision each,
@@ -198,17 +205,24 @@ def _leftmost_prompts(u) -> list[PromptStep]:
 #: may read the simulator (which cube was leftmost, what is grasped, the stage flags); it
 #: measures whether SARL's search space holds a solution, not what a VLM knows.
 PROMPT_ORACLES: dict[str, Callable[[object], list]] = {
-    "SARL-PlaceCubeOnPlate-v2": lambda u: pick_and_place("red_cube", "pick up the red cube", "place it on the green plate",
-                                                         "red_cube_on_green_plate"),
-    "SARL-HammerToPlateThenGrasp-v3": lambda u: pick_and_place("hammer", "pick up the gray bar", "place it on the white plate",
-                                                               "hammer_on_plate")
-    + [PromptStep("pick up the purple ball", lambda u: _flag(u, "ball_grasped"))],
-    "SARL-RightPlateAndBin-v3": lambda u: pick_and_place("red_cube", "pick up the red cube", "place it on the right plate",
-                                                         "red_cube_on_right_plate")
-    + pick_and_place("blue_cube", "pick up the blue cube", "put it in the bin", "blue_cube_in_bin"),
+    "SARL-PlaceCubeOnPlate-v2": lambda u: pick_and_place(
+        "red_cube", "pick up the red cube", "place it on the green plate", "red_cube_on_green_plate"
+    ),
+    "SARL-HammerToPlateThenGrasp-v3": lambda u: (
+        pick_and_place("hammer", "pick up the gray bar", "place it on the white plate", "hammer_on_plate")
+        + [PromptStep("pick up the purple ball", lambda u: _flag(u, "ball_grasped"))]
+    ),
+    "SARL-RightPlateAndBin-v3": lambda u: (
+        pick_and_place("red_cube", "pick up the red cube", "place it on the right plate", "red_cube_on_right_plate")
+        + pick_and_place("blue_cube", "pick up the blue cube", "put it in the bin", "blue_cube_in_bin")
+    ),
     "SARL-LeftmostCubeToLargestPlate-v3": _leftmost_prompts,
-    "SARL-StackTower-v2": lambda u: pick_and_place("green_cube", "pick up the green cube", "place it on the red cube", "green_on_red")
-    + pick_and_place("blue_cube", "pick up the blue cube", "place it on the green cube", "blue_on_green"),
-    "SARL-BothCubesInBin-v2": lambda u: pick_and_place("red_cube", "pick up the red cube", "put it in the bin", "red_cube_in_bin")
-    + pick_and_place("yellow_cube", "pick up the yellow cube", "put it in the bin", "yellow_cube_in_bin"),
+    "SARL-StackTower-v2": lambda u: (
+        pick_and_place("green_cube", "pick up the green cube", "place it on the red cube", "green_on_red")
+        + pick_and_place("blue_cube", "pick up the blue cube", "place it on the green cube", "blue_on_green")
+    ),
+    "SARL-BothCubesInBin-v2": lambda u: (
+        pick_and_place("red_cube", "pick up the red cube", "put it in the bin", "red_cube_in_bin")
+        + pick_and_place("yellow_cube", "pick up the yellow cube", "put it in the bin", "yellow_cube_in_bin")
+    ),
 }

@@ -103,8 +103,15 @@ def support_z(obj: torch.Tensor) -> torch.Tensor:
     return torch.where(is_bin, floor, top_z(obj))
 
 
-def pose_action(state: torch.Tensor, pos: torch.Tensor, yaw: torch.Tensor, grip: torch.Tensor,
-                kp: float = 2.0, kr: float = 1.5, max_step: float = 1.0) -> torch.Tensor:
+def pose_action(
+    state: torch.Tensor,
+    pos: torch.Tensor,
+    yaw: torch.Tensor,
+    grip: torch.Tensor,
+    kp: float = 2.0,
+    kr: float = 1.5,
+    max_step: float = 1.0,
+) -> torch.Tensor:
     """Clipped proportional delta-pose action toward (pos, yaw-down), with gripper command."""
     dpos = (pos - state[:, :3]) / 0.1 * kp
     dpos = dpos * (max_step / dpos.norm(dim=-1, keepdim=True).clamp_min(max_step))
@@ -196,7 +203,9 @@ class Skill:
         yaw = torch.stack([c.yaw for c in cmds])[idx, ar]
         grip = torch.stack([c.grip for c in cmds])[idx, ar]
         reached = torch.stack([c.reached for c in cmds])[idx, ar]
-        jumps = torch.stack([c.jump if c.jump is not None else torch.full((b,), -1, device=state.device, dtype=torch.long) for c in cmds])[idx, ar]
+        jumps = torch.stack(
+            [c.jump if c.jump is not None else torch.full((b,), -1, device=state.device, dtype=torch.long) for c in cmds]
+        )[idx, ar]
         done = self.done
         # Finished envs hold still with the last gripper command.
         pos = torch.where(done[:, None], state[:, :3], pos)
@@ -259,7 +268,9 @@ class MoveTo(Skill):
 
     max_steps = 80
 
-    def __init__(self, pos: Sequence[float] | torch.Tensor, yaw: float | None = None, grip: float | None = None, tol: float = 0.01):
+    def __init__(
+        self, pos: Sequence[float] | torch.Tensor, yaw: float | None = None, grip: float | None = None, tol: float = 0.01
+    ):
         super().__init__()
         self.target = torch.as_tensor(pos, dtype=torch.float32)
         self.yaw, self.grip, self.tol = yaw, grip, tol
@@ -328,7 +339,9 @@ class ResetHome(Skill):
         return Cmd(pos, yaw, sk.last_grip, reached)
 
     def _noop(self, state, objects, sk):
-        return Cmd(state[:, :3], tcp_yaw(state[:, 3:7]), sk.last_grip, torch.ones(state.shape[0], dtype=torch.bool, device=state.device))
+        return Cmd(
+            state[:, :3], tcp_yaw(state[:, 3:7]), sk.last_grip, torch.ones(state.shape[0], dtype=torch.bool, device=state.device)
+        )
 
 
 class Pick(Skill):
@@ -433,7 +446,9 @@ class PlaceOn(Skill):
         held = select(objects, self.h_idx)
         z = torch.maximum(self._carry_z(objects, held), state[:, 2])
         pos = torch.cat([state[:, :2], z[:, None]], -1)
-        return Cmd(pos, tcp_yaw(state[:, 3:7]), torch.full_like(z, GRIP_CLOSE), state[:, 2] >= self._carry_z(objects, held) - 0.015)
+        return Cmd(
+            pos, tcp_yaw(state[:, 3:7]), torch.full_like(z, GRIP_CLOSE), state[:, 2] >= self._carry_z(objects, held) - 0.015
+        )
 
     def _goal_obj_pos(self, objects):
         tgt, held = select(objects, self.t_idx), select(objects, self.h_idx)

@@ -10,6 +10,7 @@ prompt oracle with the old and the current task sources and must find identical 
 files (``docs/results/task_code_equivalence/``). Unlisted tasks and digests (a user's task included)
 stay strict: any edit is a different task.
 """
+
 from __future__ import annotations
 
 # task -> [(first commit with that source, task_code digest)], oldest first; every version in a list

@@ -35,9 +35,16 @@ class BoltzmannActor(TensorDictModuleBase):
         temperature: ``sac.softmax_temp``.
     """
 
-    def __init__(self, action_values: Callable[[TensorDictBase], torch.Tensor], temperature: float, *,
-                 mask_key: NestedKey = "action_mask", action_key: NestedKey = "action", uniform: bool = False,
-                 generator: torch.Generator | None = None):
+    def __init__(
+        self,
+        action_values: Callable[[TensorDictBase], torch.Tensor],
+        temperature: float,
+        *,
+        mask_key: NestedKey = "action_mask",
+        action_key: NestedKey = "action",
+        uniform: bool = False,
+        generator: torch.Generator | None = None,
+    ):
         super().__init__()
         self.action_values, self.temperature, self.uniform = action_values, float(temperature), bool(uniform)
         self.mask_key, self.action_key = mask_key, action_key

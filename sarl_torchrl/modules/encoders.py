@@ -18,8 +18,15 @@ from torch import nn
 class PixelEncoder(nn.Module):
     """uint8 image ``[*B, 3, H, W]`` + proprio ``[*B, 8]`` -> features ``[*B, latent + 8]``."""
 
-    def __init__(self, image_size: int = 64, features: Sequence[int] = (32, 32, 32, 32), strides: Sequence[int] = (2, 2, 2, 2),
-                 padding: str = "VALID", latent_dim: int = 50, state_dim: int = 8):
+    def __init__(
+        self,
+        image_size: int = 64,
+        features: Sequence[int] = (32, 32, 32, 32),
+        strides: Sequence[int] = (2, 2, 2, 2),
+        padding: str = "VALID",
+        latent_dim: int = 50,
+        state_dim: int = 8,
+    ):
         super().__init__()
         if len(features) != len(strides):
             raise ValueError(f"cnn_features {list(features)} and cnn_strides {list(strides)} differ in length")
@@ -70,8 +77,11 @@ class StateEncoder(nn.Module):
         n = self.num_objects = int(num_objects)
         self.features = features
         self._pairs = torch.triu_indices(n, n, offset=1)  # (i, j), i < j
-        self.out_dim = {"geometry": 4 + 6 * n, "relational": 4 + 6 * n + 3 * (n * (n - 1) // 2),
-                        "raw": state_dim + object_features * n}[features]
+        self.out_dim = {
+            "geometry": 4 + 6 * n,
+            "relational": 4 + 6 * n + 3 * (n * (n - 1) // 2),
+            "raw": state_dim + object_features * n,
+        }[features]
 
     def forward(self, state: torch.Tensor, objects: torch.Tensor) -> torch.Tensor:
         if objects.shape[-2] != self.num_objects:

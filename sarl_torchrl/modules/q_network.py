@@ -57,13 +57,21 @@ class PromptEmbeddingHead(nn.Module):
     before each ensemble pass. Free slots get a zero embedding (they are masked anyway).
     """
 
-    def __init__(self, in_dim: int, hidden_dims: Sequence[int], slots: int, prompts: Callable[[], Sequence[str]],
-                 layer_norm: bool = True, dropout: float = 0.0, embed_dim: int = 384):
+    def __init__(
+        self,
+        in_dim: int,
+        hidden_dims: Sequence[int],
+        slots: int,
+        prompts: Callable[[], Sequence[str]],
+        layer_norm: bool = True,
+        dropout: float = 0.0,
+        embed_dim: int = 384,
+    ):
         super().__init__()
         hidden = list(hidden_dims)
         width = hidden[-1]
-        self.state = mlp(in_dim, hidden[:-1], width, layer_norm, dropout)           # g(s)
-        self.bias = nn.Linear(width, 1)                                             # b(s), from g's features
+        self.state = mlp(in_dim, hidden[:-1], width, layer_norm, dropout)  # g(s)
+        self.bias = nn.Linear(width, 1)  # b(s), from g's features
         self.prompt = nn.Sequential(nn.Linear(embed_dim, width), nn.ReLU(), nn.Linear(width, width))  # u(e)
         self.slots, self.width, self.embed_dim = int(slots), width, int(embed_dim)
         self._prompts = prompts
@@ -88,8 +96,8 @@ class PromptEmbeddingHead(nn.Module):
         self.table, self._signature = table, cache
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
-        g = self.state(features)                                     # [*B, H]
-        u = self.prompt(self.table.to(features.device))              # [k, H]
+        g = self.state(features)  # [*B, H]
+        u = self.prompt(self.table.to(features.device))  # [k, H]
         return self.bias(torch.relu(g)) + g @ u.T / math.sqrt(self.width)
 
 
@@ -114,14 +122,23 @@ class PromptGroundedHead(PromptEmbeddingHead):
     (``state_features`` geometry or relational: TCP, width, positions, TCP offsets first).
     """
 
-    NONE_SCORE = 0.5      # cosine a prompt must beat to name an object ("put it in the bin": 0.58; "move left": 0.21)
-    GROUND_TEMP = 0.05    # "pick up the red cube": 0.95 of its weight on the red cube (cosines 0.86 / 0.68 / 0.67)
+    NONE_SCORE = 0.5  # cosine a prompt must beat to name an object ("put it in the bin": 0.58; "move left": 0.21)
+    GROUND_TEMP = 0.05  # "pick up the red cube": 0.95 of its weight on the red cube (cosines 0.86 / 0.68 / 0.67)
     PROMPT_DIM = 8
     OBJECT_FEATURES = 13  # position, TCP offset, min and max offset to kin (3 each), "no object" indicator
 
-    def __init__(self, in_dim: int, hidden_dims: Sequence[int], slots: int, prompts: Callable[[], Sequence[str]],
-                 object_names: Sequence[str], layer_norm: bool = True, dropout: float = 0.0, embed_dim: int = 384,
-                 grounded_hidden: Sequence[int] = (32, 32)):
+    def __init__(
+        self,
+        in_dim: int,
+        hidden_dims: Sequence[int],
+        slots: int,
+        prompts: Callable[[], Sequence[str]],
+        object_names: Sequence[str],
+        layer_norm: bool = True,
+        dropout: float = 0.0,
+        embed_dim: int = 384,
+        grounded_hidden: Sequence[int] = (32, 32),
+    ):
         super().__init__(in_dim, hidden_dims, slots, prompts, layer_norm, dropout, embed_dim)
         names = [str(n) for n in object_names]
         n = self.num_objects = len(names)
@@ -133,7 +150,7 @@ class PromptGroundedHead(PromptEmbeddingHead):
         kinds = [nm.split("_")[-1] for nm in names]  # red_cube -> cube, large_plate -> plate
         same = torch.tensor([[kinds[i] == kinds[j] and i != j for j in range(n)] for i in range(n)])
         self.same_kind, self.has_kin = same, same.any(-1)  # not parameters: constant, shared by every member
-        self.project = nn.Linear(embed_dim, self.PROMPT_DIM)                                             # v(e)
+        self.project = nn.Linear(embed_dim, self.PROMPT_DIM)  # v(e)
         # h: [32, 32] with LayerNorm, no dropout. It runs once per slot (k = 32): at [64, 64] with
         # dropout a gradient step took 10x the one-hot head's (2.5 s against 0.25 s, 10 critics, batch
         # 256, under load); [32, 32] takes ~3.5x (0.31 s against 0.09 s). Without LayerNorm, or with
@@ -153,7 +170,7 @@ class PromptGroundedHead(PromptEmbeddingHead):
             return
         if self._names_emb is None:
             self._names_emb = torch.stack([self._encoder([nm])[0] for nm in self.names])
-        scores = self.table @ self._names_emb.T                                        # [k, n] cosines (unit-norm embeddings)
+        scores = self.table @ self._names_emb.T  # [k, n] cosines (unit-norm embeddings)
         scores = torch.cat([scores, torch.full((self.slots, 1), self.NONE_SCORE)], -1)
         weights = torch.softmax(scores / self.GROUND_TEMP, -1)
         empty = torch.tensor([not p for p in self._signature])
@@ -164,35 +181,47 @@ class PromptGroundedHead(PromptEmbeddingHead):
         """``[*B, n + 1, 13]``: per object its position, TCP offset, min and max offset to its kin
         (0 with none), a 0 indicator; the last row is "no object" (zeros, indicator 1)."""
         n = self.num_objects
-        pos = features[..., 4:4 + 3 * n].unflatten(-1, (n, 3))
-        rel = features[..., 4 + 3 * n:4 + 6 * n].unflatten(-1, (n, 3))
-        diff = pos.unsqueeze(-2) - pos.unsqueeze(-3)                                   # [*B, n, n, 3]: pos_i - pos_j
+        pos = features[..., 4 : 4 + 3 * n].unflatten(-1, (n, 3))
+        rel = features[..., 4 + 3 * n : 4 + 6 * n].unflatten(-1, (n, 3))
+        diff = pos.unsqueeze(-2) - pos.unsqueeze(-3)  # [*B, n, n, 3]: pos_i - pos_j
         mask = self.same_kind.to(features.device).unsqueeze(-1)
         big = torch.finfo(features.dtype).max
         lo = torch.where(mask, diff, big).amin(-2)
         hi = torch.where(mask, diff, -big).amax(-2)
         kin = self.has_kin.to(features.device).unsqueeze(-1)
         lo, hi = torch.where(kin, lo, 0.0), torch.where(kin, hi, 0.0)
-        rows = torch.cat([pos, rel, lo, hi, torch.zeros_like(pos[..., :1])], -1)     # [*B, n, 13]
+        rows = torch.cat([pos, rel, lo, hi, torch.zeros_like(pos[..., :1])], -1)  # [*B, n, 13]
         none = torch.zeros_like(rows[..., :1, :])
         none[..., -1] = 1.0
         return torch.cat([rows, none], -2)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
-        base = super().forward(features)                                               # [*B, k]
+        base = super().forward(features)  # [*B, k]
         o = torch.einsum("kn,...nf->...kf", self.weights.to(features.device), self.object_features(features))  # [*B, k, 13]
         hidden = torch.relu(self.first_norm(self.object_in(o) + self.prompt_in(self.project(self.table.to(features.device)))))
         return base + self.out(hidden).squeeze(-1)
 
 
-def make_semantic_q(action_dim: int, *, obs: str = "state", num_objects: int | None = None, image_size: int = 64,
-                    hidden_dims: Sequence[int] = (128, 128, 128), cnn_features: Sequence[int] = (32, 32, 32, 32),
-                    cnn_strides: Sequence[int] = (2, 2, 2, 2), cnn_padding: str = "VALID", cnn_latent_dim: int = 50,
-                    state_dim: int = 8, layer_norm: bool = True, dropout: float = 0.0,
-                    state_features: str = "geometry", q_head: str = "one_hot",
-                    prompts: Callable[[], Sequence[str]] | None = None,
-                    object_names: Sequence[str] | None = None,
-                    decision_horizon: int | None = None) -> tuple[TensorDictModule, TensorDictModule]:
+def make_semantic_q(
+    action_dim: int,
+    *,
+    obs: str = "state",
+    num_objects: int | None = None,
+    image_size: int = 64,
+    hidden_dims: Sequence[int] = (128, 128, 128),
+    cnn_features: Sequence[int] = (32, 32, 32, 32),
+    cnn_strides: Sequence[int] = (2, 2, 2, 2),
+    cnn_padding: str = "VALID",
+    cnn_latent_dim: int = 50,
+    state_dim: int = 8,
+    layer_norm: bool = True,
+    dropout: float = 0.0,
+    state_features: str = "geometry",
+    q_head: str = "one_hot",
+    prompts: Callable[[], Sequence[str]] | None = None,
+    object_names: Sequence[str] | None = None,
+    decision_horizon: int | None = None,
+) -> tuple[TensorDictModule, TensorDictModule]:
     """(encoder, head) for ``obs="state"`` (proprio + objects) or ``obs="pixels"`` (image + proprio);
     ``q_head="one_hot"`` (the paper's: one output per slot), ``"prompt_embedding"``
     (:class:`PromptEmbeddingHead`, reading the active cache through ``prompts()``) or
@@ -222,7 +251,9 @@ def make_semantic_q(action_dim: int, *, obs: str = "state", num_objects: int | N
         if prompts is None or not object_names:
             raise ValueError("q_head='prompt_grounded' needs prompts (a callable returning the active cache) and object_names")
         if obs != "state" or state_features == "raw":
-            raise ValueError("q_head='prompt_grounded' reads object positions: it needs obs=state with geometry or relational features")
+            raise ValueError(
+                "q_head='prompt_grounded' reads object positions: it needs obs=state with geometry or relational features"
+            )
         net = PromptGroundedHead(enc.out_dim, hidden_dims, action_dim, prompts, object_names, layer_norm, dropout)
     else:
         raise ValueError(f"q_head must be 'one_hot', 'prompt_embedding' or 'prompt_grounded', got {q_head!r}")

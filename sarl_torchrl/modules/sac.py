@@ -114,8 +114,15 @@ class CriticNet(nn.Module):
         return self.net(torch.cat([self.features(*obs), action], -1))
 
 
-def _features(obs: str, num_objects: int | None, image_size: int, state_dim: int, state_features: str,
-              cnn: dict, extra: dict[NestedKey, int]) -> tuple[ObservationFeatures, list[NestedKey]]:
+def _features(
+    obs: str,
+    num_objects: int | None,
+    image_size: int,
+    state_dim: int,
+    state_features: str,
+    cnn: dict,
+    extra: dict[NestedKey, int],
+) -> tuple[ObservationFeatures, list[NestedKey]]:
     if obs == "state":
         if num_objects is None:
             raise ValueError("obs='state' needs num_objects")
@@ -127,11 +134,23 @@ def _features(obs: str, num_objects: int | None, image_size: int, state_dim: int
     return ObservationFeatures(enc, list(extra.values())), keys + list(extra)
 
 
-def make_sac_modules(action_dim: int, *, obs: str = "state", num_objects: int | None = None, image_size: int = 64,
-                     hidden_dims: Sequence[int] = (128, 128, 128), cnn_features: Sequence[int] = (32, 32, 32, 32),
-                     cnn_strides: Sequence[int] = (2, 2, 2, 2), cnn_padding: str = "VALID", cnn_latent_dim: int = 50,
-                     state_dim: int = 8, layer_norm: bool = True, dropout: float = 0.0, state_features: str = "geometry",
-                     extra_keys: dict[NestedKey, int] | None = None) -> tuple[ProbabilisticActor, ValueOperator]:
+def make_sac_modules(
+    action_dim: int,
+    *,
+    obs: str = "state",
+    num_objects: int | None = None,
+    image_size: int = 64,
+    hidden_dims: Sequence[int] = (128, 128, 128),
+    cnn_features: Sequence[int] = (32, 32, 32, 32),
+    cnn_strides: Sequence[int] = (2, 2, 2, 2),
+    cnn_padding: str = "VALID",
+    cnn_latent_dim: int = 50,
+    state_dim: int = 8,
+    layer_norm: bool = True,
+    dropout: float = 0.0,
+    state_features: str = "geometry",
+    extra_keys: dict[NestedKey, int] | None = None,
+) -> tuple[ProbabilisticActor, ValueOperator]:
     """(actor, qvalue) for ``SACLoss``. ``extra_keys``: observation keys -> flattened size to append."""
     if action_dim < 1:
         raise ValueError(f"action_dim must be >= 1, got {action_dim}")
@@ -141,10 +160,19 @@ def make_sac_modules(action_dim: int, *, obs: str = "state", num_objects: int | 
     critic_features, _ = _features(obs, num_objects, image_size, state_dim, state_features, cnn, extra)
     # One TensorDictModule per network (features inside): SACLoss calls the critic 3 times per step
     # under vmap and the actor twice, and each TensorDictModule call costs Python time of its own.
-    policy = TensorDictModule(GaussianPolicyNet(actor_features, action_dim, hidden_dims, layer_norm, dropout),
-                              in_keys=keys, out_keys=["loc", "scale"])
-    actor = ProbabilisticActor(policy, in_keys=["loc", "scale"], distribution_class=TanhNormal,
-                               distribution_kwargs={"low": -1.0, "high": 1.0}, return_log_prob=False)
-    qvalue = ValueOperator(CriticNet(critic_features, action_dim, hidden_dims, layer_norm, dropout), in_keys=[*keys, "action"],
-                           out_keys=["state_action_value"])
+    policy = TensorDictModule(
+        GaussianPolicyNet(actor_features, action_dim, hidden_dims, layer_norm, dropout), in_keys=keys, out_keys=["loc", "scale"]
+    )
+    actor = ProbabilisticActor(
+        policy,
+        in_keys=["loc", "scale"],
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": -1.0, "high": 1.0},
+        return_log_prob=False,
+    )
+    qvalue = ValueOperator(
+        CriticNet(critic_features, action_dim, hidden_dims, layer_norm, dropout),
+        in_keys=[*keys, "action"],
+        out_keys=["state_action_value"],
+    )
     return actor, qvalue

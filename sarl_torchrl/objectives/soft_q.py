@@ -77,8 +77,16 @@ class SemanticSoftQLoss(LossModule):
     default_value_estimator = ValueEstimators.TD0
     out_keys = ["loss_qvalue", "q_taken", "target_value", "next_value"]
 
-    def __init__(self, encoder: TensorDictModule, qvalue_network: TensorDictModule, *, num_qs: int = 10,
-                 softmax_temp: float = 0.03, gamma: float = 0.99, critic_reduction: str = "min"):
+    def __init__(
+        self,
+        encoder: TensorDictModule,
+        qvalue_network: TensorDictModule,
+        *,
+        num_qs: int = 10,
+        softmax_temp: float = 0.03,
+        gamma: float = 0.99,
+        critic_reduction: str = "min",
+    ):
         super().__init__()
         if critic_reduction not in REDUCTIONS:
             raise ValueError(f"critic_reduction must be one of {REDUCTIONS}, got {critic_reduction!r}")
@@ -172,12 +180,14 @@ class SemanticSoftQLoss(LossModule):
         keys = self.encoder.in_keys
         b = tensordict.shape[0]
         both = torch.cat([tensordict.select(*keys), tensordict.get("next").select(*keys)], 0)
-        q_both = self.action_values(both)                                      # [E, 2B, k]
+        q_both = self.action_values(both)  # [E, 2B, k]
         q = q_both[:, :b]
         y, v = self.target(tensordict, next_online=q_both[:, b:].detach().mean(0))
         a = tensordict.get(k.action).long().reshape(q.shape[1:-1])
         q_taken = q.gather(-1, a.unsqueeze(0).unsqueeze(-1).expand(q.shape[0], *a.shape, 1)).squeeze(-1)  # [E, *B]
         loss = (q_taken - y.unsqueeze(0)).pow(2).mean()
         tensordict.set(k.priority, (q_taken.mean(0) - y).abs().detach())
-        return TensorDict({"loss_qvalue": loss, "q_taken": q_taken.detach().mean(), "target_value": y.mean(),
-                           "next_value": v.mean()}, batch_size=[])
+        return TensorDict(
+            {"loss_qvalue": loss, "q_taken": q_taken.detach().mean(), "target_value": y.mean(), "next_value": v.mean()},
+            batch_size=[],
+        )

@@ -75,8 +75,17 @@ def run_overrides(cfg: DictConfig, task: str, method: str, seed: int) -> list[st
     workers = int(cfg.env.get("num_workers", 1)) if "env" in cfg else 1
     plug += [f"env.num_workers={workers}"] if workers != 1 else []
     experiment = [f"+experiment={cfg.protocol}"] if cfg.get("protocol") else []
-    return [*experiment, f"method={method}", f"task={task}", f"seed={seed}", f"threads={int(cfg.threads)}",
-            f"video.enabled={video}", *plug, *extra, "resume=true"]
+    return [
+        *experiment,
+        f"method={method}",
+        f"task={task}",
+        f"seed={seed}",
+        f"threads={int(cfg.threads)}",
+        f"video.enabled={video}",
+        *plug,
+        *extra,
+        "resume=true",
+    ]
 
 
 def _check_kept(summary: dict, overrides: list[str], where: Path) -> None:
@@ -88,8 +97,9 @@ def _check_kept(summary: dict, overrides: list[str], where: Path) -> None:
         key, _, want = o.partition("=")
         key = key.lstrip("+")
         if key == "experiment":
-            raise RunDirError(f"{where} was made before run manifests existed, so it cannot be checked against "
-                              f"+experiment={want}; move it away")
+            raise RunDirError(
+                f"{where} was made before run manifests existed, so it cannot be checked against +experiment={want}; move it away"
+            )
         if key in ("resume", "threads", "video.enabled", "eval.greedy_also"):  # they change no result
             continue
         node = conf
@@ -127,8 +137,11 @@ def _check_manifest(d: Path, overrides: list[str]) -> None:
 
     diff = manifest_diff(read_json(d / MANIFEST), planned_manifest(d, overrides))
     if diff:
-        raise RunDirError(f"{d} was made with other settings ({len(diff)} differ):\n" + "\n".join(diff)
-                          + "\nmove it away or change the overrides")
+        raise RunDirError(
+            f"{d} was made with other settings ({len(diff)} differ):\n"
+            + "\n".join(diff)
+            + "\nmove it away or change the overrides"
+        )
 
 
 NOT_STARTED = "not started"
@@ -213,8 +226,11 @@ def run_grid(cfg: DictConfig, out: Path, tasks: list[str]) -> list[str]:
     limit = cfg.get("start_until_min")
     deadline = None if limit is None else time.monotonic() + 60.0 * float(limit)
     children = _Children()
-    with StopRequest() as stop, ThreadPoolExecutor(max_workers=max(1, int(cfg.jobs))) as pool, \
-            tqdm(total=len(todo), desc="compare runs", unit="run") as bar:
+    with (
+        StopRequest() as stop,
+        ThreadPoolExecutor(max_workers=max(1, int(cfg.jobs))) as pool,
+        tqdm(total=len(todo), desc="compare runs", unit="run") as bar,
+    ):
         stop.on_request(children.stop)
         futures = {pool.submit(_launch, cmd, d, deadline, children): d for d, cmd in todo}
         for fut, d in futures.items():
@@ -228,11 +244,16 @@ def run_grid(cfg: DictConfig, out: Path, tasks: list[str]) -> list[str]:
             bar.update(1)
             bar.set_postfix(failed=len(failures), not_started=len(not_started))
     if stop.requested:
-        raise RunInterrupted(f"stopped on {stop.signal_name}: {len(stopped)} run(s) checkpointed or not started "
-                             f"(e.g. {stopped[0] if stopped else '-'}), {len(failures)} failed; the same command continues the grid")
+        raise RunInterrupted(
+            f"stopped on {stop.signal_name}: {len(stopped)} run(s) checkpointed or not started "
+            f"(e.g. {stopped[0] if stopped else '-'}), {len(failures)} failed; the same command continues the grid"
+        )
     if not_started:
-        print(f"sarl compare: {len(not_started)} run(s) not started (start_until_min={limit}), e.g. {not_started[0]}; "
-              "run the same sarl compare again to start them", file=sys.stderr)
+        print(
+            f"sarl compare: {len(not_started)} run(s) not started (start_until_min={limit}), e.g. {not_started[0]}; "
+            "run the same sarl compare again to start them",
+            file=sys.stderr,
+        )
     return failures
 
 
@@ -283,8 +304,11 @@ def left_out(out: Path, tasks: list[str], methods: list[str], seeds: list[int]) 
     method) would otherwise drop the rest of a grid from the table without a word.
     """
     asked = {(t, m, f"seed{int(s)}") for t in tasks for m in methods for s in seeds}
-    return sorted("/".join(p.parent.relative_to(out).parts) for p in out.glob("*/*/seed*/summary.json")
-                  if tuple(p.parent.relative_to(out).parts) not in asked)
+    return sorted(
+        "/".join(p.parent.relative_to(out).parts)
+        for p in out.glob("*/*/seed*/summary.json")
+        if tuple(p.parent.relative_to(out).parts) not in asked
+    )
 
 
 def ceilings(directory: str | Path | None, found: dict) -> tuple[dict, dict]:
@@ -302,8 +326,13 @@ def ceilings(directory: str | Path | None, found: dict) -> tuple[dict, dict]:
         if made and made != {(c.get("vla"), c.get("vla_checkpoint"))}:
             skipped[task] = f"{p} was made with VLA {c.get('vla')} {c.get('vla_checkpoint')}, the runs with {sorted(made)}"
             continue
-        ok[task] = {"rate": float(c["final_success_rate"]), "episodes": int(c.get("episodes", 0)), "vla": c.get("vla"),
-                    "vla_checkpoint": c.get("vla_checkpoint"), "source": str(p)}
+        ok[task] = {
+            "rate": float(c["final_success_rate"]),
+            "episodes": int(c.get("episodes", 0)),
+            "vla": c.get("vla"),
+            "vla_checkpoint": c.get("vla_checkpoint"),
+            "source": str(p),
+        }
     return ok, skipped
 
 
@@ -350,7 +379,9 @@ def table_rows(found: dict, checkpoints: list[int]) -> list[dict]:
                         vals.append(hit[0])
                 row[f"ep{c}"] = vals
             last = checkpoints[-1] if checkpoints else None
-            greedy = [e["greedy_success_rate"] for r in runs for e in r["evals"] if e["episode"] == last and "greedy_success_rate" in e]
+            greedy = [
+                e["greedy_success_rate"] for r in runs for e in r["evals"] if e["episode"] == last and "greedy_success_rate" in e
+            ]
             row["greedy_last"] = greedy
             row["wall_time_min"] = float(np.mean([r.get("wall_time_s", 0) for r in runs])) / 60
             steps = [r.get("env_steps") for r in runs]
@@ -378,8 +409,14 @@ def margins(rows: list[dict], final: int, seeds: int | None = None) -> dict:
         want = seeds or 1
         have = {m: len(others.get(m, [])) for m in ("dsrl", "residual", "icl_vlm")}
         missing = [f"{LABELS[m]} {n} of {want} seed{'s' * (want != 1)}" for m, n in have.items() if n < want]
-        out[task] = {"sarl": float(np.mean(sarl)), "best_other": best, "best_other_success": float(np.mean(others[best])),
-                     "margin": float(np.mean(sarl) - np.mean(others[best])), "complete": not missing, "missing": missing}
+        out[task] = {
+            "sarl": float(np.mean(sarl)),
+            "best_other": best,
+            "best_other_success": float(np.mean(others[best])),
+            "margin": float(np.mean(sarl) - np.mean(others[best])),
+            "complete": not missing,
+            "missing": missing,
+        }
     return out
 
 
@@ -394,33 +431,65 @@ def _steps(v: float | None) -> str:
     return "–" if v is None else f"{v:.0f}"
 
 
-def write_table(path: Path, rows: list[dict], checkpoints: list[int], marg: dict, command: str, settings: str = "",
-                made_by: str = "Made by", ceiling: dict | None = None) -> None:
-    head = ("| task | kind | method | seeds | " + " | ".join(f"ep {c}" for c in checkpoints)
-            + f" | ep {checkpoints[-1]}, greedy | env steps / run | wall time / run |")
+def write_table(
+    path: Path,
+    rows: list[dict],
+    checkpoints: list[int],
+    marg: dict,
+    command: str,
+    settings: str = "",
+    made_by: str = "Made by",
+    ceiling: dict | None = None,
+) -> None:
+    head = (
+        "| task | kind | method | seeds | "
+        + " | ".join(f"ep {c}" for c in checkpoints)
+        + f" | ep {checkpoints[-1]}, greedy | env steps / run | wall time / run |"
+    )
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         cells = [_fmt(r[f"ep{c}"]) if r["learns"] else (_fmt(r[f"ep{c}"]) + " *") for c in checkpoints]
-        lines.append(f"| `{r['task']}` | {r['kind']} | {LABELS.get(r['method'], r['method'])} | {r['seeds']} | " + " | ".join(cells)
-                     + f" | {_fmt(r['greedy_last'])} | {_steps(r['env_steps'])} | {r['wall_time_min']:.1f} min |")
-    lines += ["", "Eval success rate after that many training episodes, mean over seeds (per seed in brackets).",
-              "\\* does not learn: one evaluation on the same layouts, shown in every column. "
-              "Greedy: SARL's extra evaluation acting greedily over the mask (`eval.greedy_also`; DSRL and Residual RL "
-              "always evaluate the SAC policy's mode).", ""]
+        lines.append(
+            f"| `{r['task']}` | {r['kind']} | {LABELS.get(r['method'], r['method'])} | {r['seeds']} | "
+            + " | ".join(cells)
+            + f" | {_fmt(r['greedy_last'])} | {_steps(r['env_steps'])} | {r['wall_time_min']:.1f} min |"
+        )
+    lines += [
+        "",
+        "Eval success rate after that many training episodes, mean over seeds (per seed in brackets).",
+        "\\* does not learn: one evaluation on the same layouts, shown in every column. "
+        "Greedy: SARL's extra evaluation acting greedily over the mask (`eval.greedy_also`; DSRL and Residual RL "
+        "always evaluate the SAC policy's mode).",
+        "",
+    ]
     if marg:
-        lines += ["| task | SARL at the last episode | best of DSRL / Residual / ICL-VLM | margin (points) |", "|---|---|---|---|"]
+        lines += [
+            "| task | SARL at the last episode | best of DSRL / Residual / ICL-VLM | margin (points) |",
+            "|---|---|---|---|",
+        ]
         for task, m in marg.items():
-            lines.append(f"| `{task}` | {100 * m['sarl']:.0f}% | {LABELS[m['best_other']]} {100 * m['best_other_success']:.0f}%"
-                         f"{' (not all run yet: ' + '; '.join(m['missing']) + ')' if m['missing'] else ''} | {100 * m['margin']:+.0f} |")
+            lines.append(
+                f"| `{task}` | {100 * m['sarl']:.0f}% | {LABELS[m['best_other']]} {100 * m['best_other_success']:.0f}%"
+                f"{' (not all run yet: ' + '; '.join(m['missing']) + ')' if m['missing'] else ''} | {100 * m['margin']:+.0f} |"
+            )
         lines.append("")
     if ceiling:
         sarl = {r["task"]: r[f"ep{checkpoints[-1]}"] for r in rows if r["method"] == "sarl"}
-        lines += [f"| task | prompt-oracle ceiling | SARL at episode {checkpoints[-1]} | share of the ceiling |", "|---|---|---|---|"]
+        lines += [
+            f"| task | prompt-oracle ceiling | SARL at episode {checkpoints[-1]} | share of the ceiling |",
+            "|---|---|---|---|",
+        ]
         for task, c in ceiling.items():
             got = sarl.get(task)
             share = f"{100 * np.mean(got) / c['rate']:.0f}%" if got and c["rate"] > 0 else "–"
-            lines.append(f"| `{task}` | {100 * c['rate']:.0f}% ({c['episodes']} layouts, {c['vla']}) | {_fmt(got or [])} | {share} |")
-        lines += ["", "Ceiling: the closed-loop prompt oracle with the same VLA checkpoint (`sarl eval method=prompt_oracle`).", ""]
+            lines.append(
+                f"| `{task}` | {100 * c['rate']:.0f}% ({c['episodes']} layouts, {c['vla']}) | {_fmt(got or [])} | {share} |"
+            )
+        lines += [
+            "",
+            "Ceiling: the closed-loop prompt oracle with the same VLA checkpoint (`sarl eval method=prompt_oracle`).",
+            "",
+        ]
     if settings:
         lines += [settings, ""]
     lines += [f"{made_by}: `{command}`", ""]
@@ -466,7 +535,7 @@ def plot(path: Path, found: dict, methods: list[str], x: str, num_episodes: int,
         ax.set_ylabel("eval success rate", fontsize=8)
         ax.tick_params(labelsize=7)
         ax.legend(fontsize=6, loc="upper left")
-    for ax in list(axes.flat)[len(tasks):]:
+    for ax in list(axes.flat)[len(tasks) :]:
         ax.axis("off")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -485,8 +554,16 @@ def run(cfg: DictConfig) -> dict:
         raise ValueError(f"unknown task(s) {unknown} / method(s) {bad_methods}; tasks: {list(TASKS)}, methods: {list(METHODS)}")
     failures = [] if bool(cfg.aggregate_only) else run_grid(cfg, out, tasks)
     if bool(cfg.dry_run):
-        return {"command": "compare", "task": task_arg, "method": "compare", "seed": list(cfg.seeds), "episodes": 0,
-                "evals": [], "final_success_rate": None, "dry_run": True}
+        return {
+            "command": "compare",
+            "task": task_arg,
+            "method": "compare",
+            "seed": list(cfg.seeds),
+            "episodes": 0,
+            "evals": [],
+            "final_success_rate": None,
+            "dry_run": True,
+        }
     found = collect(out, tasks, list(cfg.methods), [int(s) for s in cfg.seeds])
     checkpoints = [int(c) for c in cfg.table_episodes]
     rows = table_rows(found, checkpoints)
@@ -500,32 +577,61 @@ def run(cfg: DictConfig) -> dict:
         plot(out / "curves_env_steps.png", found, list(cfg.methods), "env_steps", int(cfg.num_episodes))
     argv = sys.argv[1:] if sys.argv[1:2] == ["compare"] else ["compare"]
     per = {m: list(v) for m, v in (cfg.overrides or {}).items() if v and m in cfg.methods}
-    settings = (f"Every run: `{' '.join(cfg.common)}`" + "".join(f"; {m}: `{' '.join(v)}`" for m, v in per.items())
-                + ". Training episodes use seeds `seed * 100003 + episode`, evaluations the layouts `7000000 + i`.")
+    settings = (
+        f"Every run: `{' '.join(cfg.common)}`"
+        + "".join(f"; {m}: `{' '.join(v)}`" for m, v in per.items())
+        + ". Training episodes use seeds `seed * 100003 + episode`, evaluations the layouts `7000000 + i`."
+    )
     versions = task_code_versions(out, found, [int(s) for s in cfg.seeds])
     if versions:
-        settings += (" Task sources: " + "; ".join(f"`{t}` {len(v)} versions ({', '.join(v)})" for t, v in versions.items())
-                     + ", each set listed in `sarl_torchrl/envs/task_code.py` as giving identical episodes"
-                     " (`docs/results/task_code_equivalence/`).")
-    made_by = ("Table rebuilt from the runs on disk (the same command without `aggregate_only=true` makes them) by"
-               if bool(cfg.aggregate_only) else "Made by")
+        settings += (
+            " Task sources: "
+            + "; ".join(f"`{t}` {len(v)} versions ({', '.join(v)})" for t, v in versions.items())
+            + ", each set listed in `sarl_torchrl/envs/task_code.py` as giving identical episodes"
+            " (`docs/results/task_code_equivalence/`)."
+        )
+    made_by = (
+        "Table rebuilt from the runs on disk (the same command without `aggregate_only=true` makes them) by"
+        if bool(cfg.aggregate_only)
+        else "Made by"
+    )
     write_table(out / "compare.md", rows, checkpoints, marg, shlex.join(["sarl", *argv]), settings, made_by, ceiling)
-    final = {f"{r['task']}/{r['method']}": (float(np.mean(r[f'ep{checkpoints[-1]}'])) if r[f"ep{checkpoints[-1]}"] else None)
-             for r in rows}
-    summary = {"command": "compare", "task": task_arg, "method": "compare", "seed": [int(s) for s in cfg.seeds],
-               "episodes": int(cfg.num_episodes), "evals": [], "final_success_rate": final,
-               "rows": rows, "task_code_versions": versions, "sarl_margin_at_last_episode": marg, "ceiling": ceiling, "ceiling_skipped": ceiling_skipped,
-               "failures": failures,
-               "missing": [f"{t}/{m}/seed{s}" for t in tasks for m in cfg.methods for s in cfg.seeds
-                           if not (run_dir(out, t, m, int(s)) / "summary.json").exists()],
-               "left_out": left_out(out, tasks, list(cfg.methods), [int(s) for s in cfg.seeds]),
-               "config": OmegaConf.to_container(cfg, resolve=True)}
+    final = {
+        f"{r['task']}/{r['method']}": (float(np.mean(r[f"ep{checkpoints[-1]}"])) if r[f"ep{checkpoints[-1]}"] else None)
+        for r in rows
+    }
+    summary = {
+        "command": "compare",
+        "task": task_arg,
+        "method": "compare",
+        "seed": [int(s) for s in cfg.seeds],
+        "episodes": int(cfg.num_episodes),
+        "evals": [],
+        "final_success_rate": final,
+        "rows": rows,
+        "task_code_versions": versions,
+        "sarl_margin_at_last_episode": marg,
+        "ceiling": ceiling,
+        "ceiling_skipped": ceiling_skipped,
+        "failures": failures,
+        "missing": [
+            f"{t}/{m}/seed{s}"
+            for t in tasks
+            for m in cfg.methods
+            for s in cfg.seeds
+            if not (run_dir(out, t, m, int(s)) / "summary.json").exists()
+        ],
+        "left_out": left_out(out, tasks, list(cfg.methods), [int(s) for s in cfg.seeds]),
+        "config": OmegaConf.to_container(cfg, resolve=True),
+    }
     write_summary(out, summary)
     if summary["left_out"]:
-        print(f"sarl compare: {len(summary['left_out'])} finished run(s) in {out} are not in this table "
-              f"(not among task={cfg.task} methods={list(cfg.methods)} seeds={list(cfg.seeds)}), e.g. "
-              f"{summary['left_out'][0]}; name them and pass aggregate_only=true to rebuild the whole table",
-              file=sys.stderr)
+        print(
+            f"sarl compare: {len(summary['left_out'])} finished run(s) in {out} are not in this table "
+            f"(not among task={cfg.task} methods={list(cfg.methods)} seeds={list(cfg.seeds)}), e.g. "
+            f"{summary['left_out'][0]}; name them and pass aggregate_only=true to rebuild the whole table",
+            file=sys.stderr,
+        )
     if failures:
         print("sarl compare: failed runs:\n  " + "\n  ".join(failures), file=sys.stderr)
     return summary

@@ -79,9 +79,14 @@ def check(loss, actor, data: TensorDictBase, gamma: float, samples: int = 16, ne
     entropy = float(neg_logp.mean())
     ep_return = returns_to_go(data["next", "reward"], done, 1.0)[first]
     return {
-        "transitions": n, "episodes": int(first.sum()), "gamma": gamma, "alpha": alpha,
-        "q_min_mean": float(qmin.mean()), "q_ensemble_std_mean": float(q.std(0).mean()),
-        "return_to_go_mean": float(rtg.mean()), "return_to_go_max": float(rtg.max()),
+        "transitions": n,
+        "episodes": int(first.sum()),
+        "gamma": gamma,
+        "alpha": alpha,
+        "q_min_mean": float(qmin.mean()),
+        "q_ensemble_std_mean": float(q.std(0).mean()),
+        "return_to_go_mean": float(rtg.mean()),
+        "return_to_go_max": float(rtg.max()),
         "episode_return_mean": float(ep_return.mean()),
         "policy_entropy_estimate": entropy,
         # what the backed-up entropy alone adds to Q if alpha and the entropy stayed where they are now
@@ -100,12 +105,15 @@ def _mode_vs_neutral(loss, data: TensorDictBase, mode: torch.Tensor, neutral: fl
     q_neutral = ensemble_q(loss, data.clone(False).set(key, torch.full_like(mode, neutral))).min(0).values
     # how close the data came to the neutral action: critics only know what they were shown
     stored = (data[key] - neutral).norm(dim=-1)
-    return {"neutral_action": neutral, "q_min_at_actor_mode_mean": float(q_mode.mean()),
-            "q_min_at_neutral_action_mean": float(q_neutral.mean()),
-            "fraction_of_states_preferring_actor_mode": float((q_mode > q_neutral).float().mean()),
-            "stored_action_distance_to_neutral_min": float(stored.min()),
-            "stored_action_distance_to_neutral_mean": float(stored.mean()),
-            "actor_mode_distance_to_neutral_mean": float((mode - neutral).norm(dim=-1).mean())}
+    return {
+        "neutral_action": neutral,
+        "q_min_at_actor_mode_mean": float(q_mode.mean()),
+        "q_min_at_neutral_action_mean": float(q_neutral.mean()),
+        "fraction_of_states_preferring_actor_mode": float((q_mode > q_neutral).float().mean()),
+        "stored_action_distance_to_neutral_min": float(stored.min()),
+        "stored_action_distance_to_neutral_mean": float(stored.mean()),
+        "actor_mode_distance_to_neutral_mean": float((mode - neutral).norm(dim=-1).mean()),
+    }
 
 
 @contextlib.contextmanager
@@ -138,8 +146,13 @@ def check_run(run_dir: Path) -> dict:
     if summary.get("method") not in METHODS:
         raise ValueError(f"{run_dir} is a {summary.get('method')!r} run; the critic check reads dsrl / residual runs")
     with loaded_run(run_dir, SteeringRun) as run:
-        report = {"run": str(run_dir), "task": summary["task"], "method": summary["method"], "seed": summary["seed"],
-                  "final_success_rate": summary["final_success_rate"],
-                  **check(run.loss, run.actor, run.rb[:], float(run.gamma), neutral=neutral_action(run.cfg.sac.action_range))}
+        report = {
+            "run": str(run_dir),
+            "task": summary["task"],
+            "method": summary["method"],
+            "seed": summary["seed"],
+            "final_success_rate": summary["final_success_rate"],
+            **check(run.loss, run.actor, run.rb[:], float(run.gamma), neutral=neutral_action(run.cfg.sac.action_range)),
+        }
     atomic_write_json(run_dir / "critic_check.json", report)
     return report

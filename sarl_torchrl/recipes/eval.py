@@ -49,23 +49,53 @@ class SendPrompt(TensorDictModuleBase):
         return set_strings(td, VLA_PROMPT_KEY, texts)
 
 
-def _prompting_worker(task: str, cfg: DictConfig, reward_mode: str, image_size: int, render: bool, oracle: bool,
-                      worker: int, vla=None, on_base_step=None):
+def _prompting_worker(
+    task: str,
+    cfg: DictConfig,
+    reward_mode: str,
+    image_size: int,
+    render: bool,
+    oracle: bool,
+    worker: int,
+    vla=None,
+    on_base_step=None,
+):
     """One env worker of a prompting run: ManiSkillEnv -> VLATransform (prompt from the tensordict) [-> OraclePrompt]."""
     torch.set_num_threads(int(cfg.threads))
     import_user_modules(cfg)  # a spawned worker: the user's tasks register here too
     vla = make_vla(cfg, int(cfg.seed)) if vla is None else vla
-    base = ManiSkillEnv(task, sim_backend=cfg.env.sim_backend, reward_mode=reward_mode, image_size=image_size, slot_offset=worker,
-                        camera_sizes=vla_cameras(vla))
-    vt = VLATransform(vla, high_level_step=high_level_step(cfg, task), policy_chunk_size=int(cfg.outer_policy.policy_chunk_size),
-                      render_image=render, on_base_step=on_base_step, episode_seeded=int(cfg.seed))
+    base = ManiSkillEnv(
+        task,
+        sim_backend=cfg.env.sim_backend,
+        reward_mode=reward_mode,
+        image_size=image_size,
+        slot_offset=worker,
+        camera_sizes=vla_cameras(vla),
+    )
+    vt = VLATransform(
+        vla,
+        high_level_step=high_level_step(cfg, task),
+        policy_chunk_size=int(cfg.outer_policy.policy_chunk_size),
+        render_image=render,
+        on_base_step=on_base_step,
+        episode_seeded=int(cfg.seed),
+    )
     check_parts(vla, base)
     extra = [OraclePrompt(prompt_oracle(task))] if oracle else []
     return TransformedEnv(base, Compose(vt, *extra, StepCounter(), RewardSum()))
 
 
-def run_prompting(task: str, cfg: DictConfig, policy_of, *, reward_mode: str, image_size: int, render: bool = False,
-                  oracle: bool = False, desc: str = "") -> dict:
+def run_prompting(
+    task: str,
+    cfg: DictConfig,
+    policy_of,
+    *,
+    reward_mode: str,
+    image_size: int,
+    render: bool = False,
+    oracle: bool = False,
+    desc: str = "",
+) -> dict:
     """``eval.num_evaluations`` episodes of a policy that only prompts, on the fixed evaluation layouts.
 
     Zero-shot, the prompt oracle and ICL-VLM all run here, through the collector every method
@@ -85,6 +115,7 @@ def run_prompting(task: str, cfg: DictConfig, policy_of, *, reward_mode: str, im
     recording = {"on": False, "ep": 0}
     vla = make_vla(cfg, int(cfg.seed))
     if workers == 1:
+
         def grab(sent, _next):  # called only after `env` below exists
             if recording["on"]:
                 frames.append(caption(env.base_env.render_frame().cpu().numpy(), f"ep {recording['ep']}  prompt: {sent[0]}"))
@@ -117,12 +148,29 @@ def run_prompting(task: str, cfg: DictConfig, policy_of, *, reward_mode: str, im
         bar.close()
         stream.shutdown()
         env.close()
-    rows = [{"episode": i, "success": results[i]["success"], "decisions": results[i]["decisions"],
-             "base_steps": results[i]["base_steps"], "return": results[i]["return"], "prompts": results[i]["prompts"],
-             **{f"stage_{k}": v for k, v in results[i]["stages"].items()}} for i in range(n)]
-    return {"rows": rows, "frames": frames, "vla": vla, "wall": time.perf_counter() - t0, "workers": workers,
-            "vla_queries": vt.num_vla_queries if vt is not None else None,
-            "policy_chunk_size": vt.policy_chunk_size if vt is not None else min(int(cfg.outer_policy.policy_chunk_size), vla.chunk_size)}
+    rows = [
+        {
+            "episode": i,
+            "success": results[i]["success"],
+            "decisions": results[i]["decisions"],
+            "base_steps": results[i]["base_steps"],
+            "return": results[i]["return"],
+            "prompts": results[i]["prompts"],
+            **{f"stage_{k}": v for k, v in results[i]["stages"].items()},
+        }
+        for i in range(n)
+    ]
+    return {
+        "rows": rows,
+        "frames": frames,
+        "vla": vla,
+        "wall": time.perf_counter() - t0,
+        "workers": workers,
+        "vla_queries": vt.num_vla_queries if vt is not None else None,
+        "policy_chunk_size": vt.policy_chunk_size
+        if vt is not None
+        else min(int(cfg.outer_policy.policy_chunk_size), vla.chunk_size),
+    }
 
 
 def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
@@ -130,8 +178,10 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if method == "prompt_oracle" and prompt_oracle(task) is None:
-        raise ConfigError(f"method=prompt_oracle is not allowed for task={task}: it has no prompt-oracle sequence "
-                          "(a prompt_oracle(self) method on the task class)")
+        raise ConfigError(
+            f"method=prompt_oracle is not allowed for task={task}: it has no prompt-oracle sequence "
+            "(a prompt_oracle(self) method on the task class)"
+        )
     seed = int(cfg.seed)
     torch.manual_seed(seed)
     # Small per-step networks gain nothing from intra-op threads, and threads thrash when
@@ -139,24 +189,40 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
     torch.set_num_threads(int(cfg.threads))
     oracle = method == "prompt_oracle"
     policy_of = (lambda _i: SendPrompt(from_key=ORACLE_PROMPT_KEY)) if oracle else (lambda instruction: SendPrompt(instruction))
-    run = run_prompting(task, cfg, policy_of, reward_mode=cfg.env.reward_mode, image_size=int(cfg.env.image_size),
-                        oracle=oracle, desc=f"{method} {cfg.vla.name} {task}")
+    run = run_prompting(
+        task,
+        cfg,
+        policy_of,
+        reward_mode=cfg.env.reward_mode,
+        image_size=int(cfg.env.image_size),
+        oracle=oracle,
+        desc=f"{method} {cfg.vla.name} {task}",
+    )
     rows, wall = run["rows"], run["wall"]
     base_total = sum(r["base_steps"] for r in rows)
-    stage_names = [k[len("stage_"):] for k in rows[0] if k.startswith("stage_")]
+    stage_names = [k[len("stage_") :] for k in rows[0] if k.startswith("stage_")]
     rate = float(np.mean([r["success"] for r in rows]))
     summary = {
-        "command": "eval", "task": task, "method": method, "seed": seed, "episodes": len(rows),
+        "command": "eval",
+        "task": task,
+        "method": method,
+        "seed": seed,
+        "episodes": len(rows),
         "evals": [{"episode": 0, "success_rate": rate, "num_evaluations": len(rows)}],
         "final_success_rate": rate,
-        "vla": cfg.vla.name, "vla_checkpoint": run["vla"].checkpoint_digest,
-        "high_level_step": high_level_step(cfg, task), "policy_chunk_size": run["policy_chunk_size"],
+        "vla": cfg.vla.name,
+        "vla_checkpoint": run["vla"].checkpoint_digest,
+        "high_level_step": high_level_step(cfg, task),
+        "policy_chunk_size": run["policy_chunk_size"],
         "horizon": registered_horizon(task),
         "stage_rates_at_decision_ends": {k: float(np.mean([r[f"stage_{k}"] for r in rows])) for k in stage_names},
         "mean_decisions": float(np.mean([r["decisions"] for r in rows])),
         "mean_base_steps": float(np.mean([r["base_steps"] for r in rows])),
-        "vla_queries": run["vla_queries"], "base_steps": base_total, "env_workers": run["workers"],
-        "wall_time_s": wall, "base_steps_per_s": base_total / wall,
+        "vla_queries": run["vla_queries"],
+        "base_steps": base_total,
+        "env_workers": run["workers"],
+        "wall_time_s": wall,
+        "base_steps_per_s": base_total / wall,
         "layouts": "evaluation layouts: episode i reset with seed EVAL_SEED_BASE + i, as in every method's evaluation",
         "prompt_sequence_example": rows[0]["prompts"],
     }
@@ -181,11 +247,27 @@ def _run(cfg: DictConfig) -> dict:
     n = int(cfg.eval.num_evaluations)
     mean = float(np.mean([s["final_success_rate"] for s in per_task.values()]))
     summary = {
-        "command": "eval", "task": cfg.task if isinstance(cfg.task, str) else list(per_task), "method": cfg.method, "seed": int(cfg.seed), "episodes": n * len(per_task),
+        "command": "eval",
+        "task": cfg.task if isinstance(cfg.task, str) else list(per_task),
+        "method": cfg.method,
+        "seed": int(cfg.seed),
+        "episodes": n * len(per_task),
         "evals": [{"episode": 0, "success_rate": mean, "num_evaluations": n * len(per_task)}],
-        "final_success_rate": mean, "vla": cfg.vla.name,
-        "per_task": {t: {k: s[k] for k in ("final_success_rate", "stage_rates_at_decision_ends", "mean_decisions", "high_level_step", "wall_time_s")}
-                     for t, s in per_task.items()},
+        "final_success_rate": mean,
+        "vla": cfg.vla.name,
+        "per_task": {
+            t: {
+                k: s[k]
+                for k in (
+                    "final_success_rate",
+                    "stage_rates_at_decision_ends",
+                    "mean_decisions",
+                    "high_level_step",
+                    "wall_time_s",
+                )
+            }
+            for t, s in per_task.items()
+        },
     }
     write_summary(out, summary)
     return summary

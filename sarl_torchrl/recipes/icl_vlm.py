@@ -44,7 +44,7 @@ class ICLPolicy(TensorDictModuleBase):
         self.vlm, self.instruction = vlm, instruction
         self.in_keys, self.out_keys = [STATE_KEY, OBJECTS_KEY, "episode_index"], [VLA_PROMPT_KEY]
         self._turns: dict[int, tuple[int, list[Turn]]] = {}  # env -> (episode index, its turns)
-        self.faults: dict[str, int] = {}     # VLM faults by kind
+        self.faults: dict[str, int] = {}  # VLM faults by kind
         self.fallbacks: dict[str, int] = {}  # what the faulted decisions sent instead
 
     def forward(self, td):
@@ -99,22 +99,39 @@ class PromptingRun:
             policies.append(ICLPolicy(self.vlm, instruction) if self.vlm is not None else SendPrompt(instruction))
             return policies[-1]
 
-        run = run_prompting(self.task, cfg, policy_of, reward_mode="sparse", image_size=vlm_size or int(cfg.outer_policy.image_resolution[0]),
-                            render=render, desc=f"{self.method} {self.task}")
+        run = run_prompting(
+            self.task,
+            cfg,
+            policy_of,
+            reward_mode="sparse",
+            image_size=vlm_size or int(cfg.outer_policy.image_resolution[0]),
+            render=render,
+            desc=f"{self.method} {self.task}",
+        )
         rows, n = run["rows"], len(run["rows"])
         rate = float(np.mean([r["success"] for r in rows]))
         summary = {
-            "command": "train", "task": self.task, "method": self.method, "seed": self.seed, "episodes": 0,
+            "command": "train",
+            "task": self.task,
+            "method": self.method,
+            "seed": self.seed,
+            "episodes": 0,
             "evals": [{"episode": 0, "env_steps": 0, "success_rate": rate, "num_evaluations": n}],
-            "final_success_rate": rate, "learns": False,
-            "vla": cfg.vla.name, "vla_checkpoint": run["vla"].checkpoint_digest, "vlm": cfg.vlm.name if self.vlm is not None else None,
+            "final_success_rate": rate,
+            "learns": False,
+            "vla": cfg.vla.name,
+            "vla_checkpoint": run["vla"].checkpoint_digest,
+            "vlm": cfg.vlm.name if self.vlm is not None else None,
             "vlm_calls": {"total": self.vlm.num_calls if self.vlm is not None else 0, "in_td_updates": 0},
             "vlm_faults": _sum_counts(p.faults for p in policies if hasattr(p, "faults")),
             "vlm_fallbacks": _sum_counts(p.fallbacks for p in policies if hasattr(p, "fallbacks")),
-            "high_level_step": high_level_step(cfg, self.task), "horizon": registered_horizon(self.task), "env_workers": run["workers"],
+            "high_level_step": high_level_step(cfg, self.task),
+            "horizon": registered_horizon(self.task),
+            "env_workers": run["workers"],
             "mean_decisions": float(np.mean([r["decisions"] for r in rows])),
             "eval_base_steps": sum(r["base_steps"] for r in rows),
-            "prompt_sequence_example": rows[0]["prompts"], "wall_time_s": run["wall"],
+            "prompt_sequence_example": rows[0]["prompts"],
+            "wall_time_s": run["wall"],
             "config": OmegaConf.to_container(cfg, resolve=True),
         }
         return write_run(self.out, summary, rows, run["frames"], fps=int(cfg.video.fps))

@@ -40,8 +40,10 @@ class ForeachSoftUpdate(SoftUpdate):
     def __init__(self, loss_module, *, eps: float | None = None, tau: float | None = None):
         super().__init__(loss_module, eps=eps, tau=tau)
         names = list(self._sources.keys())
-        self._pairs = [(self._targets.get(f"target_{n}")._values_list(True, True), self._sources.get(n)._values_list(True, True))
-                       for n in names]
+        self._pairs = [
+            (self._targets.get(f"target_{n}")._values_list(True, True), self._sources.get(n)._values_list(True, True))
+            for n in names
+        ]
 
     @torch.no_grad()
     def step(self) -> None:
@@ -54,18 +56,40 @@ class SACLearner:
 
     ``fast=False``: the plain set-up (per-tensor Adam, stock ``SoftUpdate``), for comparisons."""
 
-    def __init__(self, actor, qvalue, *, action_spec: TensorSpec, num_qs: int, gamma: float, tau: float,
-                 alpha_init: float, target_entropy: float, actor_lr: float, critic_lr: float, temp_lr: float,
-                 fast: bool = True):
-        self.loss = SACLoss(actor, qvalue, num_qvalue_nets=int(num_qs), loss_function="l2", alpha_init=float(alpha_init),
-                            target_entropy=float(target_entropy), action_spec=action_spec)
+    def __init__(
+        self,
+        actor,
+        qvalue,
+        *,
+        action_spec: TensorSpec,
+        num_qs: int,
+        gamma: float,
+        tau: float,
+        alpha_init: float,
+        target_entropy: float,
+        actor_lr: float,
+        critic_lr: float,
+        temp_lr: float,
+        fast: bool = True,
+    ):
+        self.loss = SACLoss(
+            actor,
+            qvalue,
+            num_qvalue_nets=int(num_qs),
+            loss_function="l2",
+            alpha_init=float(alpha_init),
+            target_entropy=float(target_entropy),
+            action_spec=action_spec,
+        )
         self.loss.make_value_estimator(gamma=float(gamma))
         self.updater = (ForeachSoftUpdate if fast else SoftUpdate)(self.loss, tau=float(tau))
         # One Adam, one param group per loss part (each at its own learning rate): Adam is per-parameter,
         # so this is three Adams' arithmetic in one optimizer call (the hand-written step's layout).
-        groups = [{"params": list(self.loss.actor_network_params.flatten_keys().values()), "lr": float(actor_lr)},
-                  {"params": list(self.loss.qvalue_network_params.flatten_keys().values()), "lr": float(critic_lr)},
-                  {"params": [self.loss.log_alpha], "lr": float(temp_lr)}]
+        groups = [
+            {"params": list(self.loss.actor_network_params.flatten_keys().values()), "lr": float(actor_lr)},
+            {"params": list(self.loss.qvalue_network_params.flatten_keys().values()), "lr": float(critic_lr)},
+            {"params": [self.loss.log_alpha], "lr": float(temp_lr)},
+        ]
         self.optim = torch.optim.Adam(groups, **({"fused": True} if fast else {}))
 
     def learn(self, batch: TensorDictBase) -> TensorDictBase:
@@ -89,10 +113,30 @@ class SoftQLearner:
 
     ``loss_cls`` / ``loss_kwargs``: a subclass of the loss and its extra arguments (an offline variant's)."""
 
-    def __init__(self, encoder, head, *, num_qs: int, softmax_temp: float, gamma: float, critic_reduction: str,
-                 tau: float, lr: float, fast: bool = True, loss_cls: type = SemanticSoftQLoss, loss_kwargs: dict | None = None):
-        self.loss = loss_cls(encoder, head, num_qs=int(num_qs), softmax_temp=float(softmax_temp), gamma=float(gamma),
-                             critic_reduction=str(critic_reduction), **(loss_kwargs or {}))
+    def __init__(
+        self,
+        encoder,
+        head,
+        *,
+        num_qs: int,
+        softmax_temp: float,
+        gamma: float,
+        critic_reduction: str,
+        tau: float,
+        lr: float,
+        fast: bool = True,
+        loss_cls: type = SemanticSoftQLoss,
+        loss_kwargs: dict | None = None,
+    ):
+        self.loss = loss_cls(
+            encoder,
+            head,
+            num_qs=int(num_qs),
+            softmax_temp=float(softmax_temp),
+            gamma=float(gamma),
+            critic_reduction=str(critic_reduction),
+            **(loss_kwargs or {}),
+        )
         self.updater = (ForeachSoftUpdate if fast else SoftUpdate)(self.loss, tau=float(tau))
         self.optim = torch.optim.Adam(self.loss.parameters(), lr=float(lr), **({"fused": True} if fast else {}))
 

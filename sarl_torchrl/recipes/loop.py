@@ -93,9 +93,16 @@ def make_base_env(cfg: DictConfig, worker: int = 0, image_size: int | None = Non
     n = int(cfg.env.get("num_envs", 1))
     size = int(cfg.outer_policy.image_resolution[0]) if image_size is None else int(image_size)
     # device="cpu": the tensordicts live where the learner and the VLA do (a GPU sim's tensors are moved).
-    return ManiSkillEnv(cfg.task, num_envs=n, sim_backend=cfg.env.sim_backend, reward_mode=reward,
-                        image_size=size, slot_offset=worker * n, device="cpu",
-                        camera_sizes=None if vla is None else vla_cameras(vla))
+    return ManiSkillEnv(
+        cfg.task,
+        num_envs=n,
+        sim_backend=cfg.env.sim_backend,
+        reward_mode=reward,
+        image_size=size,
+        slot_offset=worker * n,
+        device="cpu",
+        camera_sizes=None if vla is None else vla_cameras(vla),
+    )
 
 
 def build_worker(run_cls: type, cfg: DictConfig, evaluation: bool, worker: int):
@@ -162,10 +169,20 @@ class OuterLoopRun:
         """The encoder/MLP settings every learner's networks take (paper keys ``sac.*``, ``outer_policy.*``)."""
         op, sac = self.cfg.outer_policy, self.cfg.sac
         n_obj = None if self.pixels else self.base.observation_spec["observation", "objects"].shape[-2]
-        return dict(obs=op.obs, num_objects=n_obj, image_size=int(op.image_resolution[0]), hidden_dims=list(sac.hidden_dims),
-                    cnn_features=list(sac.cnn_features), cnn_strides=list(sac.cnn_strides), cnn_padding=str(sac.cnn_padding),
-                    cnn_latent_dim=int(sac.cnn_latent_dim), state_dim=int(op.state_dim), layer_norm=bool(sac.layer_norm),
-                    dropout=float(sac.dropout_rate), state_features=str(op.state_features))
+        return dict(
+            obs=op.obs,
+            num_objects=n_obj,
+            image_size=int(op.image_resolution[0]),
+            hidden_dims=list(sac.hidden_dims),
+            cnn_features=list(sac.cnn_features),
+            cnn_strides=list(sac.cnn_strides),
+            cnn_padding=str(sac.cnn_padding),
+            cnn_latent_dim=int(sac.cnn_latent_dim),
+            state_dim=int(op.state_dim),
+            layer_norm=bool(sac.layer_norm),
+            dropout=float(sac.dropout_rate),
+            state_features=str(op.state_features),
+        )
 
     def make_env(self, evaluation: bool):
         """The method's env stack: training's (``self.env``) or evaluation's own.
@@ -245,10 +262,12 @@ class OuterLoopRun:
     def grabber(self, base: ManiSkillEnv):
         """The ``on_base_step`` callback that records ``base``'s frames while a video is on
         (one worker only: worker processes do not record)."""
+
         def grab(prompts, _next):
             if self.recording["on"]:
                 frame = base.render_frame().cpu().numpy()
                 self.frames.append(caption(frame, f"{self.recording['label']}  {self.frame_label(prompts)}"))
+
         return grab
 
     def frame_label(self, prompts) -> str:
@@ -336,8 +355,17 @@ class OuterLoopRun:
             self.recording["on"] = False
         for i in range(n):
             r = results[i]
-            self.eval_rows.append({"after_episode": self.episode, "eval_episode": i, "success": r["success"],
-                                   "decisions": r["decisions"], "prompts": r["prompts"], "greedy": greedy, "pass": label})
+            self.eval_rows.append(
+                {
+                    "after_episode": self.episode,
+                    "eval_episode": i,
+                    "success": r["success"],
+                    "decisions": r["decisions"],
+                    "prompts": r["prompts"],
+                    "greedy": greedy,
+                    "pass": label,
+                }
+            )
         return float(np.mean([results[i]["success"] for i in range(n)]))
 
     # ------------------------------------------------------------------ checkpoint
@@ -348,19 +376,32 @@ class OuterLoopRun:
     def checkpoint_state(self) -> dict:
         """Everything a checkpoint holds but the replay buffer (which evaluation never changes)."""
         return {
-            "learner": self.learner_state(), "rng": self.rng_state(),
-            "progress": {"episode": self.episode, "demos_done": self.demos_done, "offline_done": self.offline_done,
-                         "offline_steps": self.offline_steps, "grad_steps": self.grad_steps, "env_steps": self.env_steps,
-                         "vlm_calls_in_updates": self.vlm_calls_in_updates, "next_index": self.next_index,
-                         "episode_rows": self.episode_rows, "eval_rows": self.eval_rows, "evals": self.evals,
-                         "wall": self.wall_before + (time.perf_counter() - self._t0)},
+            "learner": self.learner_state(),
+            "rng": self.rng_state(),
+            "progress": {
+                "episode": self.episode,
+                "demos_done": self.demos_done,
+                "offline_done": self.offline_done,
+                "offline_steps": self.offline_steps,
+                "grad_steps": self.grad_steps,
+                "env_steps": self.env_steps,
+                "vlm_calls_in_updates": self.vlm_calls_in_updates,
+                "next_index": self.next_index,
+                "episode_rows": self.episode_rows,
+                "eval_rows": self.eval_rows,
+                "evals": self.evals,
+                "wall": self.wall_before + (time.perf_counter() - self._t0),
+            },
         }
 
     def save(self, state: dict | None = None) -> None:
         """One file, written atomically: learner, optimizers, buffer, acting state, RNGs, progress
         (``state``: a :meth:`checkpoint_state` taken earlier, e.g. before an abandoned evaluation)."""
-        state = {**(self.checkpoint_state() if state is None else state), "buffer": buffer_state(self.rb),
-                 "buffer_len": len(self.rb)}
+        state = {
+            **(self.checkpoint_state() if state is None else state),
+            "buffer": buffer_state(self.rb),
+            "buffer_len": len(self.rb),
+        }
         save_state(self.ckpt_dir / "state.pt", state)  # failpoint "checkpoint_write" is inside
 
     def load(self, path: Path) -> None:
@@ -397,8 +438,10 @@ class OuterLoopRun:
         """Write a checkpoint of where the run is (or ``state``) and the rows so far, and stop."""
         self.save(state)
         write_csv(self.out / "episodes.csv", self.episode_rows)
-        raise RunInterrupted(f"stopped on {self._stop.signal_name} after {self.episode} of {int(self.cfg.train.num_episodes)} "
-                             f"episodes; checkpoint {self.ckpt_dir / 'state.pt'}; the same command with resume=true continues")
+        raise RunInterrupted(
+            f"stopped on {self._stop.signal_name} after {self.episode} of {int(self.cfg.train.num_episodes)} "
+            f"episodes; checkpoint {self.ckpt_dir / 'state.pt'}; the same command with resume=true continues"
+        )
 
     def _evaluate_or_stop(self, record: bool) -> dict:
         """:meth:`evaluate`, or, on a stop request before or during it, a checkpoint taken before it."""
@@ -422,9 +465,15 @@ class OuterLoopRun:
         if bool(cfg.resume) and ckpt.exists():
             self.load(ckpt)
             resumed = True
-        logger = RunLogger(self.out, bool(cfg.logger.wandb), str(cfg.logger.project), f"{self.method}-{self.task}-s{self.seed}",
-                         OmegaConf.to_container(cfg, resolve=True), run_id=manifest["wandb_id"],
-                         last_step=self.episode if resumed else None)
+        logger = RunLogger(
+            self.out,
+            bool(cfg.logger.wandb),
+            str(cfg.logger.project),
+            f"{self.method}-{self.task}-s{self.seed}",
+            OmegaConf.to_container(cfg, resolve=True),
+            run_id=manifest["wandb_id"],
+            last_step=self.episode if resumed else None,
+        )
         n_eps, starts = int(tr.num_episodes), int(tr.learning_starts)
         if not self.demos_done and int(tr.human_demos) > 0:
             self.ingest_demos(int(tr.human_demos))
@@ -469,21 +518,32 @@ class OuterLoopRun:
                     if self.episode >= n_eps:
                         break  # another worker's episode, past the run's end
                     self.episode += 1
-                    row = {"episode": self.episode, "mode": "random" if f["episode_index"] < starts else "policy",
-                           "buffer": len(self.rb), "grad_steps": self.grad_steps, "env_steps": self.env_steps,
-                           **self.row_extras(), "episode_index": f["episode_index"],
-                           **{k: f[k] for k in ("success", "return", "decisions", "base_steps", "prompts")},
-                           **self.episode_extras(f), **stats}
+                    row = {
+                        "episode": self.episode,
+                        "mode": "random" if f["episode_index"] < starts else "policy",
+                        "buffer": len(self.rb),
+                        "grad_steps": self.grad_steps,
+                        "env_steps": self.env_steps,
+                        **self.row_extras(),
+                        "episode_index": f["episode_index"],
+                        **{k: f[k] for k in ("success", "return", "decisions", "base_steps", "prompts")},
+                        **self.episode_extras(f),
+                        **stats,
+                    }
                     self.episode_rows.append(row)
-                    logger.log({k: v for k, v in row.items() if isinstance(v, (int, float, bool)) and v is not None},
-                               step=self.episode)
+                    logger.log(
+                        {k: v for k, v in row.items() if isinstance(v, (int, float, bool)) and v is not None}, step=self.episode
+                    )
                     if self._eval_due(self.episode):
                         if not self.evals or self.evals[-1]["episode"] != self.episode:
                             ev = self._evaluate_or_stop(record=bool(cfg.video.enabled) and self.episode == n_eps)
                             logger.log({"eval/success_rate": ev["success_rate"]}, step=self.episode)
                     bar.update(1)
-                    bar.set_postfix(success=row["success"], eval=None if not self.evals else self.evals[-1]["success_rate"],
-                                    **self.bar_extras())
+                    bar.set_postfix(
+                        success=row["success"],
+                        eval=None if not self.evals else self.evals[-1]["success_rate"],
+                        **self.bar_extras(),
+                    )
                     if self.episode % int(tr.checkpoint_every) == 0 or self.episode == n_eps:
                         self.save()
                         write_csv(self.out / "episodes.csv", self.episode_rows)  # readable while it runs
@@ -514,19 +574,34 @@ class OuterLoopRun:
             write_csv(out / "evals.csv", self.eval_rows)
         if self.frames:
             write_video(out / "video.mp4", self.frames, fps=int(self.cfg.video.fps))
-        plot_curve(out / "curve.png", self.evals, self.episode_rows, f"{self.method} on {self.task}",
-                   int(self.cfg.train.learning_starts))
+        plot_curve(
+            out / "curve.png", self.evals, self.episode_rows, f"{self.method} on {self.task}", int(self.cfg.train.learning_starts)
+        )
         summary = {
-            "command": "train", "task": self.task, "method": self.method, "seed": self.seed,
-            "episodes": self.episode, "evals": self.evals,
+            "command": "train",
+            "task": self.task,
+            "method": self.method,
+            "seed": self.seed,
+            "episodes": self.episode,
+            "evals": self.evals,
             "final_success_rate": self.evals[-1]["success_rate"] if self.evals else None,
-            "vla": self.cfg.vla.name, "vla_checkpoint": self.vla.checkpoint_digest, "obs": self.cfg.outer_policy.obs,
-            "train_success_rate_last_25": float(np.mean([r["success"] for r in self.episode_rows[-25:]])) if self.episode_rows else None,
+            "vla": self.cfg.vla.name,
+            "vla_checkpoint": self.vla.checkpoint_digest,
+            "obs": self.cfg.outer_policy.obs,
+            "train_success_rate_last_25": float(np.mean([r["success"] for r in self.episode_rows[-25:]]))
+            if self.episode_rows
+            else None,
             **self.summary_extras(),
-            "transitions": len(self.rb), "grad_steps": self.grad_steps, "env_steps": self.env_steps,
-            "high_level_step": self.hls, "horizon": self.horizon, "decision_horizon": self.decision_horizon, "gamma": self.gamma,
+            "transitions": len(self.rb),
+            "grad_steps": self.grad_steps,
+            "env_steps": self.env_steps,
+            "high_level_step": self.hls,
+            "horizon": self.horizon,
+            "decision_horizon": self.decision_horizon,
+            "gamma": self.gamma,
             "reward_mode": self.cfg.env.reward_mode,
-            "wall_time_s": wall, "resumed": resumed,
+            "wall_time_s": wall,
+            "resumed": resumed,
             "config": OmegaConf.to_container(self.cfg, resolve=True),
         }
         write_summary(out, summary)

@@ -66,9 +66,16 @@ def run_oracle_task(task: str, cfg: DictConfig, out: Path) -> dict:
                 _, finished = stream.step()
             for f in finished:  # before the next call: the policy still holds the finished plan
                 steps_total += f["base_steps"]
-                rows.append({"episode": f["episode_index"], "success": f["success"], "length": f["base_steps"],
-                             "return": f["return"], "plan_finished": bool(policy.plan_done.all()),
-                             **{f"stage_{k}": bool(v) for k, v in f["stages"].items()}})
+                rows.append(
+                    {
+                        "episode": f["episode_index"],
+                        "success": f["success"],
+                        "length": f["base_steps"],
+                        "return": f["return"],
+                        "plan_finished": bool(policy.plan_done.all()),
+                        **{f"stage_{k}": bool(v) for k, v in f["stages"].items()},
+                    }
+                )
                 shown.update(episode=f["episode_index"] + 1, t=0)
                 bar.update(1)
     finally:
@@ -130,6 +137,8 @@ def _run(cfg: DictConfig) -> dict:
         write_summary(out, summary)
         return summary
     if oracle_plan(cfg.task) is None:
-        raise SystemExit(f"no oracle plan for task {cfg.task!r} (declare oracle_plan(self) on its class); "
-                         f"tasks with one: all, {', '.join(TASKS)}")
+        raise SystemExit(
+            f"no oracle plan for task {cfg.task!r} (declare oracle_plan(self) on its class); "
+            f"tasks with one: all, {', '.join(TASKS)}"
+        )
     return run_oracle_task(cfg.task, cfg, out)

@@ -46,8 +46,10 @@ class SARLRun(OuterLoopRun):
         op, sac, tr = cfg.outer_policy, cfg.sac, cfg.train
         vlm_size = vlm_image_size(cfg)
         if op.obs == "pixels" and vlm_size is not None and vlm_size != int(op.image_resolution[0]):
-            raise ConfigError(f"vlm.image_resolution={vlm_size} is not allowed with outer_policy.obs=pixels at "
-                              f"outer_policy.image_resolution={int(op.image_resolution[0])}: one camera renders both (make them equal)")
+            raise ConfigError(
+                f"vlm.image_resolution={vlm_size} is not allowed with outer_policy.obs=pixels at "
+                f"outer_policy.image_resolution={int(op.image_resolution[0])}: one camera renders both (make them equal)"
+            )
         super().__init__(cfg)
         self.vlm = make_vlm(cfg, self.seed, record_to=Path(cfg.out) / "vlm_transcript.jsonl")
         self.cache: list[str] = [""] * int(op.cache_size)
@@ -58,18 +60,32 @@ class SARLRun(OuterLoopRun):
         # The prompts a prompt-embedding head reads: the training cache, or an evaluation pass's own copy.
         self._q_prompts = self.cache
         time_aware = bool(op.get("time_aware", False))
-        encoder, head = make_semantic_q(int(op.action_dim), **self.network_kwargs(), q_head=str(op.get("q_head", "one_hot")),
-                                        prompts=lambda: self._q_prompts, object_names=getattr(self.base, "object_names", ()),
-                                        decision_horizon=self.decision_horizon if time_aware else None)
-        self.learner = SoftQLearner(encoder, head, num_qs=int(sac.num_qs), softmax_temp=float(sac.softmax_temp), gamma=self.gamma,
-                                    critic_reduction=str(sac.critic_reduction), tau=float(sac.tau), lr=float(sac.critic_lr))
+        encoder, head = make_semantic_q(
+            int(op.action_dim),
+            **self.network_kwargs(),
+            q_head=str(op.get("q_head", "one_hot")),
+            prompts=lambda: self._q_prompts,
+            object_names=getattr(self.base, "object_names", ()),
+            decision_horizon=self.decision_horizon if time_aware else None,
+        )
+        self.learner = SoftQLearner(
+            encoder,
+            head,
+            num_qs=int(sac.num_qs),
+            softmax_temp=float(sac.softmax_temp),
+            gamma=self.gamma,
+            critic_reduction=str(sac.critic_reduction),
+            tau=float(sac.tau),
+            lr=float(sac.critic_lr),
+        )
         if time_aware:  # the time left is in the state, so the horizon cut is terminal for the backup too
             self.learner.loss.set_keys(terminated="done")
         self.loss, self.updater, self.optim = self.learner.loss, self.learner.updater, self.learner.optim
         self.actor = BoltzmannActor(self.loss.policy_values, float(sac.softmax_temp))
         self.random_actor = BoltzmannActor(self.loss.policy_values, float(sac.softmax_temp), uniform=True)
-        self.rb = make_replay_buffer(int(tr.buffer_size), int(sac.batch_size), storage=str(tr.buffer_storage),
-                                     scratch_dir=self.out / "buffer_memmap")
+        self.rb = make_replay_buffer(
+            int(tr.buffer_size), int(sac.batch_size), storage=str(tr.buffer_storage), scratch_dir=self.out / "buffer_memmap"
+        )
         self.oracle = prompt_oracle(self.task)
         self.diag = {"hits": [], "counts": []}  # per decision index (checkpointed with the learner)
 
@@ -87,10 +103,18 @@ class SARLRun(OuterLoopRun):
         pixels, vlm_size = op.obs == "pixels", vlm_image_size(cfg)
         # The decision-end image: the Q-function's pixels (which a VLM that reads images reads too),
         # or, with a state Q-function, an image for the VLM alone at its resolution.
-        vt = VLATransform(vla, high_level_step=high_level_step(cfg, cfg.task), policy_chunk_size=int(op.policy_chunk_size),
-                          render_image=pixels or vlm_size is not None, image_key=IMAGE_KEY if pixels else VLM_IMAGE_KEY,
-                          on_base_step=on_base_step, episode_seeded=int(cfg.seed))
-        extra = [StageProgressReward(base.stage_names, float(cfg.env.stage_bonus))] if cfg.env.reward_mode == "stage_progress" else []
+        vt = VLATransform(
+            vla,
+            high_level_step=high_level_step(cfg, cfg.task),
+            policy_chunk_size=int(op.policy_chunk_size),
+            render_image=pixels or vlm_size is not None,
+            image_key=IMAGE_KEY if pixels else VLM_IMAGE_KEY,
+            on_base_step=on_base_step,
+            episode_seeded=int(cfg.seed),
+        )
+        extra = (
+            [StageProgressReward(base.stage_names, float(cfg.env.stage_bonus))] if cfg.env.reward_mode == "stage_progress" else []
+        )
         # Training's candidate diagnostic: the prompt the oracle sequence would send (read in the worker).
         # (One-env workers only: with a batched GPU sim the diagnostic is off.)
         one = int(cfg.env.get("num_envs", 1)) == 1
@@ -129,8 +153,9 @@ class SARLRun(OuterLoopRun):
                 space = self.eval_space
                 space.every_cached_prompt = True
                 try:
-                    entry["vlm_free_success_rate"] = self._eval_pass(env, n, bool(self.cfg.eval.deterministic), record=False,
-                                                                     label="vlm_free")
+                    entry["vlm_free_success_rate"] = self._eval_pass(
+                        env, n, bool(self.cfg.eval.deterministic), record=False, label="vlm_free"
+                    )
                 finally:
                     space.every_cached_prompt = False
             entry["vlm_free_vlm_calls_per_episode"] = self._pass_calls[-1] / n
@@ -182,8 +207,14 @@ class SARLRun(OuterLoopRun):
         # The space as it was before the reset that started the episode after this checkpoint:
         # a resumed run's collector resets that episode again (see SemanticActionSpace._reset).
         space = self.space.state_before_reset or self.space.get_extra_state()
-        return {"loss": self.loss.state_dict(), "optim": self.optim.state_dict(), "space": space,
-                "diag": self.diag, "eval_vlm_calls": self.eval_vlm_calls, "eval_faults": self.eval_faults}
+        return {
+            "loss": self.loss.state_dict(),
+            "optim": self.optim.state_dict(),
+            "space": space,
+            "diag": self.diag,
+            "eval_vlm_calls": self.eval_vlm_calls,
+            "eval_faults": self.eval_faults,
+        }
 
     def load_learner_state(self, state):
         self.loss.load_state_dict(state["loss"])
@@ -195,9 +226,17 @@ class SARLRun(OuterLoopRun):
 
     def ingest_demos(self, n):
         if self.oracle is None:
-            raise ValueError(f"train.human_demos needs an operator prompt sequence for {self.task} (a prompt_oracle method on its class)")
-        trans, ok = collect_demos(self.env, self.space, lambda i: self.oracle(self.base.unwrapped), n, DEMO_SEED_BASE,
-                                  scene_of=lambda: self.base.unwrapped)
+            raise ValueError(
+                f"train.human_demos needs an operator prompt sequence for {self.task} (a prompt_oracle method on its class)"
+            )
+        trans, ok = collect_demos(
+            self.env,
+            self.space,
+            lambda i: self.oracle(self.base.unwrapped),
+            n,
+            DEMO_SEED_BASE,
+            scene_of=lambda: self.base.unwrapped,
+        )
         for t in trans:
             if self.cfg.train.buffer_storage != "memory":
                 t = t.exclude(("next", "prompt"))  # memmap keeps no per-row text (data/replay.py)
@@ -209,18 +248,28 @@ class SARLRun(OuterLoopRun):
         total_c = sum(self.diag["counts"])
         out = {
             "vlm": self.cfg.vlm.name,
-            "vlm_calls": {"total": self.vlm.num_calls + self.eval_vlm_calls, "training": self.vlm.num_calls,
-                          "evaluation": self.eval_vlm_calls, "in_td_updates": self.vlm_calls_in_updates},
-            "vlm_faults": {"training": dict(self.space.faults), "evaluation": dict(self.eval_faults["faults"]),
-                           "fallbacks_training": dict(self.space.fallbacks),
-                           "fallbacks_evaluation": dict(self.eval_faults["fallbacks"]),
-                           "client_retries": dict(getattr(self.vlm, "retries", {}))},  # ChatVLM: retried requests by reason
+            "vlm_calls": {
+                "total": self.vlm.num_calls + self.eval_vlm_calls,
+                "training": self.vlm.num_calls,
+                "evaluation": self.eval_vlm_calls,
+                "in_td_updates": self.vlm_calls_in_updates,
+            },
+            "vlm_faults": {
+                "training": dict(self.space.faults),
+                "evaluation": dict(self.eval_faults["faults"]),
+                "fallbacks_training": dict(self.space.fallbacks),
+                "fallbacks_evaluation": dict(self.eval_faults["fallbacks"]),
+                "client_retries": dict(getattr(self.vlm, "retries", {})),
+            },  # ChatVLM: retried requests by reason
             "eval_grow_cache": bool(self.cfg.eval.grow_cache),
             "candidate_diagnostic": {
                 "oracle_prompt_in_candidates": sum(self.diag["hits"]) / total_c if total_c else None,
-                "by_decision": by_t, "decisions": self.diag["counts"],
+                "by_decision": by_t,
+                "decisions": self.diag["counts"],
                 "note": "share of training decisions whose candidate set held the prompt-oracle's prompt for that decision",
-            } if self.oracle is not None else None,
+            }
+            if self.oracle is not None
+            else None,
             "prompt_cache": list(self.cache),
         }
         if getattr(self, "demo_successes", None) is not None:

@@ -53,36 +53,67 @@ class SteeringRun(OuterLoopRun):
         dim = int(self.env.action_spec.shape[-1])  # the outer action DSRLNoise / ResidualAction define (in each worker)
         extra = {CHUNK_KEY: dim} if self.method == "residual" else {}
         if op.action_dim is not None and int(op.action_dim) != dim:
-            raise ValueError(f"outer_policy.action_dim={op.action_dim} but {self.method} here acts in {dim} dims; "
-                             "set it to null (derived) or to that value")
+            raise ValueError(
+                f"outer_policy.action_dim={op.action_dim} but {self.method} here acts in {dim} dims; "
+                "set it to null (derived) or to that value"
+            )
         self.action_dim = dim
         self.actor, qvalue = make_sac_modules(dim, extra_keys=extra, **self.network_kwargs())
         self.target_entropy = float(sac.target_entropy) if sac.target_entropy is not None else -dim / 2.0
-        self.learner = SACLearner(self.actor, qvalue, action_spec=self.env.action_spec, num_qs=int(sac.num_qs), gamma=self.gamma,
-                                  tau=float(sac.tau), alpha_init=float(sac.init_temperature), target_entropy=self.target_entropy,
-                                  actor_lr=float(sac.actor_lr), critic_lr=float(sac.critic_lr), temp_lr=float(sac.temp_lr))
+        self.learner = SACLearner(
+            self.actor,
+            qvalue,
+            action_spec=self.env.action_spec,
+            num_qs=int(sac.num_qs),
+            gamma=self.gamma,
+            tau=float(sac.tau),
+            alpha_init=float(sac.init_temperature),
+            target_entropy=self.target_entropy,
+            actor_lr=float(sac.actor_lr),
+            critic_lr=float(sac.critic_lr),
+            temp_lr=float(sac.temp_lr),
+        )
         self.loss, self.optim, self.updater = self.learner.loss, self.learner.optim, self.learner.updater
-        self.rb = make_replay_buffer(int(tr.buffer_size), int(sac.batch_size), storage=str(tr.buffer_storage),
-                                     scratch_dir=self.out / "buffer_memmap")
+        self.rb = make_replay_buffer(
+            int(tr.buffer_size), int(sac.batch_size), storage=str(tr.buffer_storage), scratch_dir=self.out / "buffer_memmap"
+        )
         obs = [STATE_KEY, OBJECTS_KEY] + ([IMAGE_KEY] if self.pixels else []) + ([CHUNK_KEY] if extra else [])
         text = [("next", "prompt")] if tr.buffer_storage == "memory" else []  # memmap: one string per key (data/replay.py)
-        self.keys = [*obs, "action", *[("next", k) for k in obs],
-                     ("next", "reward"), ("next", "done"), ("next", "terminated"), ("next", "truncated"), *text]
+        self.keys = [
+            *obs,
+            "action",
+            *[("next", k) for k in obs],
+            ("next", "reward"),
+            ("next", "done"),
+            ("next", "terminated"),
+            ("next", "truncated"),
+            *text,
+        ]
 
     # ------------------------------------------------------------------ hooks
     @staticmethod
     def worker_transforms(cfg, base, vla, evaluation, on_base_step=None):
         op, sac = cfg.outer_policy, cfg.sac
         instruction, hls = base.instruction, high_level_step(cfg, cfg.task)
-        vt = VLATransform(vla, instruction, high_level_step=hls, policy_chunk_size=int(op.policy_chunk_size),
-                          render_image=op.obs == "pixels", on_base_step=on_base_step, episode_seeded=int(cfg.seed))
+        vt = VLATransform(
+            vla,
+            instruction,
+            high_level_step=hls,
+            policy_chunk_size=int(op.policy_chunk_size),
+            render_image=op.obs == "pixels",
+            on_base_step=on_base_step,
+            episode_seeded=int(cfg.seed),
+        )
         lo, hi = (float(x) for x in sac.action_range)
         if cfg.method == "dsrl":
-            outer = DSRLNoise(vla.noise_shape, mode=str(op.noise_mode), action_range=(lo, hi),
-                              action_magnitude=float(op.action_magnitude))
+            outer = DSRLNoise(
+                vla.noise_shape, mode=str(op.noise_mode), action_range=(lo, hi), action_magnitude=float(op.action_magnitude)
+            )
         else:
             outer = ResidualAction(vla, instruction, hls, action_range=(lo, hi))
-        rewards = [StageProgressReward(base.stage_names, float(cfg.env.stage_bonus))] if cfg.env.reward_mode == "stage_progress" else []
+        rewards = (
+            [StageProgressReward(base.stage_names, float(cfg.env.stage_bonus))] if cfg.env.reward_mode == "stage_progress" else []
+        )
         return [vt, outer, *rewards, StepCounter(), RewardSum()]
 
     def acting_policy(self):
@@ -109,7 +140,11 @@ class SteeringRun(OuterLoopRun):
 
     def summary_extras(self):
         op = self.cfg.outer_policy
-        return {"action_dim": self.action_dim, "target_entropy": self.target_entropy,
-                "action_range": list(self.cfg.sac.action_range), "policy_chunk_size": int(op.policy_chunk_size),
-                "noise_mode": str(op.noise_mode) if self.method == "dsrl" else None,
-                "alpha": float(self.loss.log_alpha.detach().exp())}
+        return {
+            "action_dim": self.action_dim,
+            "target_entropy": self.target_entropy,
+            "action_range": list(self.cfg.sac.action_range),
+            "policy_chunk_size": int(op.policy_chunk_size),
+            "noise_mode": str(op.noise_mode) if self.method == "dsrl" else None,
+            "alpha": float(self.loss.log_alpha.detach().exp()),
+        }

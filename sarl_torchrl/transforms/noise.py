@@ -63,11 +63,20 @@ class DSRLNoise(Transform):
         action_magnitude: scale of the noise box (DSRL's ``action_magnitude``).
     """
 
-    def __init__(self, noise_shape: Sequence[int], mode: str = "repeated", action_range: Sequence[float] = (-1.0, 1.0),
-                 action_magnitude: float = 1.0, *, action_key: NestedKey = "action", noise_key: NestedKey = NOISE_KEY):
+    def __init__(
+        self,
+        noise_shape: Sequence[int],
+        mode: str = "repeated",
+        action_range: Sequence[float] = (-1.0, 1.0),
+        action_magnitude: float = 1.0,
+        *,
+        action_key: NestedKey = "action",
+        noise_key: NestedKey = NOISE_KEY,
+    ):
         if noise_shape is None or len(noise_shape) < 1:
-            raise ValueError("DSRL needs a VLA with an explicit initial noise (noise_shape is None); use a generative "
-                             "VLA such as FlowVLA")
+            raise ValueError(
+                "DSRL needs a VLA with an explicit initial noise (noise_shape is None); use a generative VLA such as FlowVLA"
+            )
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         low, high = (float(x) for x in action_range)

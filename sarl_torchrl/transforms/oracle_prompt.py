@@ -50,6 +50,7 @@ class OraclePrompt(Transform):
         return self._write(next_tensordict)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
-        observation_spec[self.out_key] = NonTensor(shape=observation_spec.shape, example_data="pick up the red cube",
-                                                   device=observation_spec.device)
+        observation_spec[self.out_key] = NonTensor(
+            shape=observation_spec.shape, example_data="pick up the red cube", device=observation_spec.device
+        )
         return observation_spec

@@ -65,26 +65,37 @@ class SemanticActionSpace(Transform):
         prompt_key: where the chosen prompt's text is written for the VLA transform.
     """
 
-    def __init__(self, vlm: VLM, cache: list[str], instruction: str, *, max_candidates: int, t_vlm: int = 1,
-                 mask_key: NestedKey = "action_mask", action_key: NestedKey = "action",
-                 candidates_key: NestedKey = "candidates", prompt_key: NestedKey = VLA_PROMPT_KEY):
+    def __init__(
+        self,
+        vlm: VLM,
+        cache: list[str],
+        instruction: str,
+        *,
+        max_candidates: int,
+        t_vlm: int = 1,
+        mask_key: NestedKey = "action_mask",
+        action_key: NestedKey = "action",
+        candidates_key: NestedKey = "candidates",
+        prompt_key: NestedKey = VLA_PROMPT_KEY,
+    ):
         if len(cache) < 1:
             raise ValueError("the prompt cache needs at least one slot")
         if max_candidates < 1 or t_vlm < 1:
             raise ValueError(f"max_candidates and t_vlm must be >= 1, got {max_candidates}, {t_vlm}")
-        super().__init__(in_keys=[], out_keys=[mask_key, candidates_key], in_keys_inv=[action_key],
-                         out_keys_inv=[action_key, prompt_key])
+        super().__init__(
+            in_keys=[], out_keys=[mask_key, candidates_key], in_keys_inv=[action_key], out_keys_inv=[action_key, prompt_key]
+        )
         self.prompt_key = prompt_key
         self.vlm, self.cache, self.instruction = vlm, cache, instruction
         self.max_candidates, self.t_vlm = int(max_candidates), int(t_vlm)
         #: VLM-free deployment (``eval.vlm_free``): the candidate set is every cached prompt, no VLM call.
         self.every_cached_prompt = False
         self.mask_key, self.action_key, self.candidates_key = mask_key, action_key, candidates_key
-        self._t: list[int] = []          # per env: 1-based index of the decision about to be taken
+        self._t: list[int] = []  # per env: 1-based index of the decision about to be taken
         self._prev: list[list[int]] = []  # per env: the current candidate slots
         self._operator = False
         self.state_before_reset: dict | None = None
-        self.faults: dict[str, int] = {}     # VLM faults by kind
+        self.faults: dict[str, int] = {}  # VLM faults by kind
         self.fallbacks: dict[str, int] = {}  # what the faulted decisions used instead
 
     @contextmanager
@@ -162,8 +173,9 @@ class SemanticActionSpace(Transform):
         seen = {i: self._scene(td, b, i) for i in due}
         select = list(due)
         if due and not self.full:
-            proposals = self.vlm.propose_batch([seen[i][0] for i in due], self.instruction, self.max_candidates,
-                                               scenes=[seen[i][1] for i in due])
+            proposals = self.vlm.propose_batch(
+                [seen[i][0] for i in due], self.instruction, self.max_candidates, scenes=[seen[i][1] for i in due]
+            )
             select = []
             for i, props in zip(due, proposals):
                 if isinstance(props, VLMFault):
@@ -179,8 +191,9 @@ class SemanticActionSpace(Transform):
                     select.append(i)  # every proposal was new and the cache filled up: select instead
         if select:
             cache = [p for p in self.cache if p]
-            chosen = self.vlm.select_batch([seen[i][0] for i in select], self.instruction, cache, self.max_candidates,
-                                           scenes=[seen[i][1] for i in select])
+            chosen = self.vlm.select_batch(
+                [seen[i][0] for i in select], self.instruction, cache, self.max_candidates, scenes=[seen[i][1] for i in select]
+            )
             for i, c in zip(select, chosen):
                 out[i] = self._fallback(i, c) if isinstance(c, VLMFault) else [self.index(p) for p in c]
         return out
@@ -205,8 +218,11 @@ class SemanticActionSpace(Transform):
     def _write(self, td: TensorDictBase, b: int, envs: Sequence[int]) -> TensorDictBase:
         shape = td.batch_size
         old = td.get(self.mask_key, None)
-        mask = old.reshape(b, -1).clone() if old is not None and old.shape[-1] == self.cache_size else \
-            torch.zeros(b, self.cache_size, dtype=torch.bool, device=td.device)
+        mask = (
+            old.reshape(b, -1).clone()
+            if old is not None and old.shape[-1] == self.cache_size
+            else torch.zeros(b, self.cache_size, dtype=torch.bool, device=td.device)
+        )
         for i, slots in self._get_candidates(td, b, list(envs)).items():
             self._prev[i] = slots
             mask[i] = False
@@ -256,8 +272,9 @@ class SemanticActionSpace(Transform):
             if self._operator and self.cache[a]:
                 continue
             if a not in self._prev[i]:
-                raise ValueError(f"action {a} ({self.cache[a]!r}) is not a candidate of env {i}: "
-                                 f"{[(s, self.cache[s]) for s in self._prev[i]]}")
+                raise ValueError(
+                    f"action {a} ({self.cache[a]!r}) is not a candidate of env {i}: {[(s, self.cache[s]) for s in self._prev[i]]}"
+                )
         set_strings(tensordict, self.prompt_key, [self.cache[a] for a in slots])
         return tensordict
 
@@ -279,8 +296,14 @@ class SemanticActionSpace(Transform):
 
     # -------------------------------------------------------------------- persistence
     def get_extra_state(self) -> dict:
-        return {"cache": list(self.cache), "t": list(self._t), "prev": [list(p) for p in self._prev],
-                "vlm": self.vlm.state_dict(), "faults": dict(self.faults), "fallbacks": dict(self.fallbacks)}
+        return {
+            "cache": list(self.cache),
+            "t": list(self._t),
+            "prev": [list(p) for p in self._prev],
+            "vlm": self.vlm.state_dict(),
+            "faults": dict(self.faults),
+            "fallbacks": dict(self.fallbacks),
+        }
 
     def set_extra_state(self, state: dict) -> None:
         if len(state["cache"]) != self.cache_size:
@@ -291,5 +314,7 @@ class SemanticActionSpace(Transform):
         self.faults, self.fallbacks = dict(state.get("faults", {})), dict(state.get("fallbacks", {}))
 
     def __repr__(self) -> str:
-        return (f"{type(self).__name__}(cache={self.filled}/{self.cache_size}, max_candidates={self.max_candidates}, "
-                f"t_vlm={self.t_vlm}, vlm={type(self.vlm).__name__})")
+        return (
+            f"{type(self).__name__}(cache={self.filled}/{self.cache_size}, max_candidates={self.max_candidates}, "
+            f"t_vlm={self.t_vlm}, vlm={type(self.vlm).__name__})"
+        )

@@ -36,12 +36,21 @@ class ResidualAction(Transform):
         action_range: ``sac.action_range`` of the correction.
     """
 
-    def __init__(self, vla: VLA, instruction: str, high_level_step: int, action_range=(-0.1, 0.1), *,
-                 action_key: NestedKey = "action", proposal_key: NestedKey = CHUNK_KEY,
-                 planned_chunk_key: NestedKey = PLANNED_CHUNK_KEY):
+    def __init__(
+        self,
+        vla: VLA,
+        instruction: str,
+        high_level_step: int,
+        action_range=(-0.1, 0.1),
+        *,
+        action_key: NestedKey = "action",
+        proposal_key: NestedKey = CHUNK_KEY,
+        planned_chunk_key: NestedKey = PLANNED_CHUNK_KEY,
+    ):
         if not 1 <= int(high_level_step) <= vla.chunk_size:
-            raise ValueError(f"Residual RL's high_level_step must be in [1, {vla.chunk_size}] (the VLA's chunk), "
-                             f"got {high_level_step}")
+            raise ValueError(
+                f"Residual RL's high_level_step must be in [1, {vla.chunk_size}] (the VLA's chunk), got {high_level_step}"
+            )
         low, high = (float(x) for x in action_range)
         if not high > low:
             raise ValueError(f"sac.action_range must be [low, high] with high > low, got {list(action_range)}")
@@ -64,8 +73,9 @@ class ResidualAction(Transform):
         b = int(batch.numel())
         objects = None if objects is None or not self.vla.needs_objects else objects.reshape(b, *objects.shape[-2:])
         with torch.no_grad():
-            chunk = self.vla.act(state.reshape(b, -1), objects, [self.instruction] * b,
-                                 **vla_inputs(self.vla, lambda: base_env_of(self), b))
+            chunk = self.vla.act(
+                state.reshape(b, -1), objects, [self.instruction] * b, **vla_inputs(self.vla, lambda: base_env_of(self), b)
+            )
         td.set(self.proposal_key, chunk[:, : self.steps].reshape(*batch, self.steps, chunk.shape[-1]))
         return td
 
@@ -86,7 +96,9 @@ class ResidualAction(Transform):
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         shape = observation_spec.shape
-        observation_spec[self.proposal_key] = Unbounded((*shape, self.steps, self.base_action_dim), device=observation_spec.device)
+        observation_spec[self.proposal_key] = Unbounded(
+            (*shape, self.steps, self.base_action_dim), device=observation_spec.device
+        )
         return observation_spec
 
     def transform_input_spec(self, input_spec: Composite) -> Composite:

@@ -44,7 +44,9 @@ class StageProgressReward(Transform):
         return counts.float().sum(0), reached
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
-        fresh = torch.zeros((len(self.stage_names), *tensordict_reset.get(("stages", self.stage_names[0])).shape), dtype=torch.bool)
+        fresh = torch.zeros(
+            (len(self.stage_names), *tensordict_reset.get(("stages", self.stage_names[0])).shape), dtype=torch.bool
+        )
         phi, reached = self._potential(tensordict_reset, fresh)
         mask = None if tensordict is None else tensordict.get("_reset", None)
         if self._phi is None or mask is None or self._phi.shape != phi.shape:

@@ -88,12 +88,25 @@ class VLATransform(Transform):
     RL's correction) can sit on top.
     """
 
-    def __init__(self, vla: VLA, prompt: str | None = None, *, high_level_step: int, policy_chunk_size: int | None = None,
-                 render_image: bool = False, reset_home: ResetHomeController | None | bool = True,
-                 action_key: NestedKey = "action", prompt_key: NestedKey = "prompt",
-                 base_steps_key: NestedKey = "base_steps", vla_prompt_key: NestedKey = VLA_PROMPT_KEY,
-                 noise_key: NestedKey = NOISE_KEY, planned_chunk_key: NestedKey = PLANNED_CHUNK_KEY, on_base_step=None,
-                 episode_seeded: int | None = None, image_key: NestedKey = IMAGE_KEY):
+    def __init__(
+        self,
+        vla: VLA,
+        prompt: str | None = None,
+        *,
+        high_level_step: int,
+        policy_chunk_size: int | None = None,
+        render_image: bool = False,
+        reset_home: ResetHomeController | None | bool = True,
+        action_key: NestedKey = "action",
+        prompt_key: NestedKey = "prompt",
+        base_steps_key: NestedKey = "base_steps",
+        vla_prompt_key: NestedKey = VLA_PROMPT_KEY,
+        noise_key: NestedKey = NOISE_KEY,
+        planned_chunk_key: NestedKey = PLANNED_CHUNK_KEY,
+        on_base_step=None,
+        episode_seeded: int | None = None,
+        image_key: NestedKey = IMAGE_KEY,
+    ):
         if high_level_step < 1:
             raise ValueError(f"high_level_step must be >= 1, got {high_level_step}")
         if prompt is not None and (not isinstance(prompt, str) or not prompt.strip()):
@@ -153,8 +166,10 @@ class VLATransform(Transform):
                 c = source.act(state[sub], objs, prompts, envs=sub)
             else:
                 noise = None if d["noise"] is None else d["noise"][sub]
-                inputs = {k: ({c: f[sub] for c, f in v.items()} if isinstance(v, dict) else v[sub])
-                          for k, v in vla_inputs(source, lambda: self.base, b).items()}
+                inputs = {
+                    k: ({c: f[sub] for c, f in v.items()} if isinstance(v, dict) else v[sub])
+                    for k, v in vla_inputs(source, lambda: self.base, b).items()
+                }
                 c = source.act(state[sub], objs, prompts, noise=noise, **inputs)
             c = c[:, : self._every]
             if chunk is None:
@@ -172,8 +187,10 @@ class VLATransform(Transform):
             return [self.prompt] * b
         text = tensordict.get(self.vla_prompt_key, None)
         if text is None:
-            raise KeyError(f"VLATransform: no prompt at {self.vla_prompt_key!r}: write the prompt text there "
-                           "(a SemanticActionSpace after this transform does), or give VLATransform(prompt=...)")
+            raise KeyError(
+                f"VLATransform: no prompt at {self.vla_prompt_key!r}: write the prompt text there "
+                "(a SemanticActionSpace after this transform does), or give VLATransform(prompt=...)"
+            )
         prompts = prompts_from(text, b)
         empty = [i for i, p in enumerate(prompts) if not p or not p.strip()]
         if empty:
@@ -200,8 +217,10 @@ class VLATransform(Transform):
             self._chunk = self._query(tensordict)
         else:
             if planned.ndim < 2 or planned.shape[-2] > self.high_level_step or planned.shape[-2] < 1:
-                raise ValueError(f"planned chunk must be [*B, T, A] with 1 <= T <= high_level_step={self.high_level_step}, "
-                                 f"got {tuple(planned.shape)}")
+                raise ValueError(
+                    f"planned chunk must be [*B, T, A] with 1 <= T <= high_level_step={self.high_level_step}, "
+                    f"got {tuple(planned.shape)}"
+                )
             flat = planned.reshape(-1, *planned.shape[-2:])
             self._chunk = flat.clamp(*self._action_bounds(planned.device)).reshape(planned.shape)
         tensordict.set(self.action_key, self._chunk[..., 0, :])
@@ -286,7 +305,8 @@ class VLATransform(Transform):
         else:
             del input_spec[key]
             input_spec[("full_action_spec", *_tuple(self.vla_prompt_key))] = NonTensor(
-                shape=batch, example_data="a prompt", device=old.device)
+                shape=batch, example_data="a prompt", device=old.device
+            )
         return input_spec
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
@@ -301,8 +321,10 @@ class VLATransform(Transform):
         return observation_spec
 
     def __repr__(self) -> str:
-        return (f"{type(self).__name__}(vla={type(self.vla).__name__}, prompt={self.prompt!r}, "
-                f"high_level_step={self.high_level_step}, policy_chunk_size={self.policy_chunk_size})")
+        return (
+            f"{type(self).__name__}(vla={type(self.vla).__name__}, prompt={self.prompt!r}, "
+            f"high_level_step={self.high_level_step}, policy_chunk_size={self.policy_chunk_size})"
+        )
 
 
 def vla_inputs(vla: VLA, base, batch: int) -> dict:

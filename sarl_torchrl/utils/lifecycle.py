@@ -135,8 +135,11 @@ class StopRequest:
             raise KeyboardInterrupt
         self.requested = True
         self.signal_name = signal.Signals(signum).name
-        print(f"\nsarl: {self.signal_name} received: stopping at the next safe point (send it again to stop at once)",
-              file=sys.stderr, flush=True)
+        print(
+            f"\nsarl: {self.signal_name} received: stopping at the next safe point (send it again to stop at once)",
+            file=sys.stderr,
+            flush=True,
+        )
         for listener in self._listeners:
             listener()
 

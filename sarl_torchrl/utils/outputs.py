@@ -68,7 +68,9 @@ def caption(frame: np.ndarray, text: str) -> np.ndarray:
     out = np.ascontiguousarray(frame[..., :3], dtype=np.uint8).copy()
     scale = max(out.shape[1] / 640, 0.35)
     cv2.rectangle(out, (0, 0), (out.shape[1], int(22 * scale * 1.6)), (0, 0, 0), -1)
-    cv2.putText(out, text, (4, int(16 * scale * 1.6)), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale * 1.6, (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(
+        out, text, (4, int(16 * scale * 1.6)), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale * 1.6, (255, 255, 255), 1, cv2.LINE_AA
+    )
     return out
 
 

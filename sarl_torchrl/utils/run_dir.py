@@ -113,12 +113,15 @@ def load_state(path: Path) -> dict:
         state = torch.load(path, weights_only=True, map_location="cpu")
     except Exception as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise RunDirError(f"checkpoint {path} cannot be loaded safely (cut short, corrupt, or not written by sarl-torchrl: "
-                          f"{first}); move it away to restart the run from scratch") from None
+        raise RunDirError(
+            f"checkpoint {path} cannot be loaded safely (cut short, corrupt, or not written by sarl-torchrl: "
+            f"{first}); move it away to restart the run from scratch"
+        ) from None
     if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
         got = state.get("format") if isinstance(state, dict) else type(state).__name__
-        raise RunDirError(f"checkpoint {path} has format {got!r}, this version reads {CHECKPOINT_FORMAT}; "
-                          "move it away to restart the run")
+        raise RunDirError(
+            f"checkpoint {path} has format {got!r}, this version reads {CHECKPOINT_FORMAT}; move it away to restart the run"
+        )
     return state
 
 
@@ -140,16 +143,21 @@ def _free(key: str) -> bool:
 def _comparable(manifest: dict) -> dict[str, Any]:
     """A manifest's config (keys added since filled in, resume-free keys left out) and digests, flat."""
     config = {**ADDED_KEYS, **flatten(manifest.get("config", {}))}
-    return {**{f"config.{k}": v for k, v in config.items() if not _free(k)},
-            **{f"digest.{k}": v for k, v in (manifest.get("digests") or {}).items()}}
+    return {
+        **{f"config.{k}": v for k, v in config.items() if not _free(k)},
+        **{f"digest.{k}": v for k, v in (manifest.get("digests") or {}).items()},
+    }
 
 
 def _differing(saved: dict, now: dict) -> list[tuple[str, Any, Any]]:
     """(key, saved value, now value) per key whose value differs (resume-free keys ignored), sorted."""
     a, b = _comparable(saved), _comparable(now)
     same = {"digest.task_code": _same_task_code(saved, now)}
-    return [(k.split(".", 1)[1], a.get(k, "<absent>"), b.get(k, "<absent>")) for k in sorted(set(a) | set(b))
-            if a.get(k, "<absent>") != b.get(k, "<absent>") and not same.get(k)]
+    return [
+        (k.split(".", 1)[1], a.get(k, "<absent>"), b.get(k, "<absent>"))
+        for k in sorted(set(a) | set(b))
+        if a.get(k, "<absent>") != b.get(k, "<absent>") and not same.get(k)
+    ]
 
 
 def differing_keys(saved: dict, now: dict) -> list[str]:
@@ -193,8 +201,9 @@ def task_digest(task: str) -> str | None:
         return None
     cls = spec.cls
     top = cls.__module__.split(".")[0]
-    files = sorted({inspect.getsourcefile(c) for c in cls.__mro__
-                    if c.__module__.split(".")[0] == top and inspect.getsourcefile(c)})
+    files = sorted(
+        {inspect.getsourcefile(c) for c in cls.__mro__ if c.__module__.split(".")[0] == top and inspect.getsourcefile(c)}
+    )
     h = hashlib.sha256()
     for f in files:
         h.update(Path(f).read_bytes())
@@ -206,8 +215,10 @@ def artefact_digests(cfg) -> dict[str, str | None]:
     import mani_skill
 
     vla = cfg.get("vla") or {}
-    out: dict[str, str | None] = {"task_code": task_digest(str(cfg.task)) if isinstance(cfg.get("task"), str) else None,
-                                  "mani_skill": getattr(mani_skill, "__version__", None)}
+    out: dict[str, str | None] = {
+        "task_code": task_digest(str(cfg.task)) if isinstance(cfg.get("task"), str) else None,
+        "mani_skill": getattr(mani_skill, "__version__", None),
+    }
     if vla.get("name") == "flow":
         from ..vla.flow import DEFAULT_CHECKPOINT
 
@@ -236,18 +247,25 @@ def open_run(out: Path, cfg, command: str, resume: bool) -> dict:
     now = make_manifest(cfg, command)
     there = holds_run(out)
     if there and not resume:
-        raise RunDirError(f"out={out} already holds a run ({', '.join(there)}): continue it with resume=true, "
-                          f"or write this one elsewhere with out=<another directory>")
+        raise RunDirError(
+            f"out={out} already holds a run ({', '.join(there)}): continue it with resume=true, "
+            f"or write this one elsewhere with out=<another directory>"
+        )
     if (out / MANIFEST).exists() and resume:
         saved = read_json(out / MANIFEST)
         diff = manifest_diff(saved, now)
         if diff:
-            raise RunDirError(f"resume=true refused: out={out} was made with other settings ({len(diff)} differ):\n"
-                              + "\n".join(diff) + "\nrun with the run's values, or write elsewhere with out=<another directory>")
+            raise RunDirError(
+                f"resume=true refused: out={out} was made with other settings ({len(diff)} differ):\n"
+                + "\n".join(diff)
+                + "\nrun with the run's values, or write elsewhere with out=<another directory>"
+            )
         return saved
     if there and resume:
-        raise RunDirError(f"out={out} holds {', '.join(there)} but no {MANIFEST} (made by an older version): "
-                          "its settings cannot be checked, so it is not resumed; write elsewhere with out=<another directory>")
+        raise RunDirError(
+            f"out={out} holds {', '.join(there)} but no {MANIFEST} (made by an older version): "
+            "its settings cannot be checked, so it is not resumed; write elsewhere with out=<another directory>"
+        )
     now.update(created_utc=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"), wandb_id=uuid.uuid4().hex[:12])
     atomic_write_json(out / MANIFEST, now)
     return now

@@ -21,8 +21,9 @@ class RunLogger:
     episodes again), and wandb reopens the run id kept in ``run.json``.
     """
 
-    def __init__(self, out: Path, use_wandb: bool, project: str, name: str, config: dict, run_id: str,
-                 last_step: int | None = None):
+    def __init__(
+        self, out: Path, use_wandb: bool, project: str, name: str, config: dict, run_id: str, last_step: int | None = None
+    ):
         from torchrl.record.loggers.csv import CSVLogger
 
         log_dir = out / "logs"

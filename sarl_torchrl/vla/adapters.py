@@ -31,15 +31,15 @@ from mani_skill.utils.geometry.rotation_conversions import axis_angle_to_matrix,
 
 #: What a state layout may list (each maps our proprio to that many numbers).
 STATE_FIELDS = {
-    "proprio": 8,          # ours, unchanged
+    "proprio": 8,  # ours, unchanged
     "eef_pos": 3,
     "eef_quat_wxyz": 4,
     "eef_axis_angle": 3,
     "gripper_width": 1,
-    "gripper_qpos": 2,     # the two finger joints (LIBERO): +w/2, -w/2
-    "gripper_closed": 1,   # 0 open .. 1 closed (DROID's gripper position)
-    "joint_position": 7,   # the arm's joint angles (needs the env's joint positions)
-    "qpos": None,          # every joint position, as the env reports them (Panda: 9); for project VLAs behind serve-vla
+    "gripper_qpos": 2,  # the two finger joints (LIBERO): +w/2, -w/2
+    "gripper_closed": 1,  # 0 open .. 1 closed (DROID's gripper position)
+    "joint_position": 7,  # the arm's joint angles (needs the env's joint positions)
+    "qpos": None,  # every joint position, as the env reports them (Panda: 9); for project VLAs behind serve-vla
 }
 OPEN_WIDTH = 0.08  # Panda's fully open finger gap (m)
 
@@ -55,7 +55,7 @@ def resize_with_pad(img: torch.Tensor, height: int, width: int) -> torch.Tensor:
     small = F.interpolate(img.float(), size=(nh, nw), mode="bilinear", align_corners=False, antialias=True)
     out = torch.zeros(b, c, height, width)
     top, left = (height - nh) // 2, (width - nw) // 2
-    out[:, :, top:top + nh, left:left + nw] = small
+    out[:, :, top : top + nh, left : left + nw] = small
     return out.round().clamp(0, 255).to(torch.uint8)
 
 
@@ -102,9 +102,15 @@ class ObservationMap:
         """Our proprio ``[8]`` (and the robot's joint positions, for ``joint_position``) as ``fields`` (float32)."""
         p = proprio.float().cpu()
         pos, quat, width = p[:3], p[3:7], p[7:8]
-        parts = {"proprio": p, "eef_pos": pos, "eef_quat_wxyz": quat, "eef_axis_angle": quaternion_to_axis_angle(quat),
-                 "gripper_width": width, "gripper_qpos": torch.cat([width / 2, -width / 2]),
-                 "gripper_closed": (1 - width / OPEN_WIDTH).clamp(0, 1)}
+        parts = {
+            "proprio": p,
+            "eef_pos": pos,
+            "eef_quat_wxyz": quat,
+            "eef_axis_angle": quaternion_to_axis_angle(quat),
+            "gripper_width": width,
+            "gripper_qpos": torch.cat([width / 2, -width / 2]),
+            "gripper_closed": (1 - width / OPEN_WIDTH).clamp(0, 1),
+        }
         if "joint_position" in fields or "qpos" in fields:
             if qpos is None:
                 raise KeyError("the observation map sends joint positions, but none were read from the env")
@@ -112,15 +118,34 @@ class ObservationMap:
             parts["qpos"] = qpos.float().cpu()
         return torch.cat([parts[f] for f in fields]).numpy().astype(np.float32)
 
-    def requests(self, state: torch.Tensor, objects: torch.Tensor | None, prompts: list[str],
-                 images: dict[str, torch.Tensor] | None = None, qpos: torch.Tensor | None = None) -> list[dict]:
+    def requests(
+        self,
+        state: torch.Tensor,
+        objects: torch.Tensor | None,
+        prompts: list[str],
+        images: dict[str, torch.Tensor] | None = None,
+        qpos: torch.Tensor | None = None,
+    ) -> list[dict]:
         """One :meth:`request` per env of a flat batch (the openpi protocol has no batch dimension)."""
-        return [self.request(state[i], None if objects is None else objects[i], prompts[i],
-                             None if images is None else {c: f[i] for c, f in images.items()},
-                             None if qpos is None else qpos[i]) for i in range(state.shape[0])]
+        return [
+            self.request(
+                state[i],
+                None if objects is None else objects[i],
+                prompts[i],
+                None if images is None else {c: f[i] for c, f in images.items()},
+                None if qpos is None else qpos[i],
+            )
+            for i in range(state.shape[0])
+        ]
 
-    def request(self, proprio: torch.Tensor, objects: torch.Tensor | None, prompt: str,
-                images: dict[str, torch.Tensor] | None = None, qpos: torch.Tensor | None = None) -> dict:
+    def request(
+        self,
+        proprio: torch.Tensor,
+        objects: torch.Tensor | None,
+        prompt: str,
+        images: dict[str, torch.Tensor] | None = None,
+        qpos: torch.Tensor | None = None,
+    ) -> dict:
         """One env's request (``proprio [8]``, ``objects [N, 12]``, ``images`` camera -> ``[3, H, W]``,
         ``qpos`` the robot's joint positions)."""
         msg = dict(self.extra)
@@ -206,7 +231,7 @@ class ActionAdapter:
             raise ValueError(f"the policy answered {a.shape[-1]}-d actions; the action adapter reads dims up to {need - 1}")
         if self.chunk is not None:
             a = a[: int(self.chunk)]
-        g = self.gripper_ours(a[:, self.gripper_dim: self.gripper_dim + 1]).clamp(-1, 1)
+        g = self.gripper_ours(a[:, self.gripper_dim : self.gripper_dim + 1]).clamp(-1, 1)
         if self.mode == "joint":
             return torch.cat([a[:, self.pos_dims], g], -1)
         pos = a[:, self.pos_dims] * (self.pos_unit / self.controller_pos_unit)
@@ -224,30 +249,46 @@ class ActionAdapter:
 #: Ready-made conventions (``vla.preset``): ``sarl`` is ours (project VLAs served by ``sarl serve-vla``).
 PRESETS: dict[str, dict] = {
     "sarl": {
-        "observation": dict(images={}, image_size=None, state={"observation/state": ["proprio"]},
-                            objects_key="observation/objects", prompt_key="prompt"),
+        "observation": dict(
+            images={},
+            image_size=None,
+            state={"observation/state": ["proprio"]},
+            objects_key="observation/objects",
+            prompt_key="prompt",
+        ),
         "action": dict(),
     },
     "libero": {
-        "observation": dict(images={"observation/image": "global", "observation/wrist_image": "hand"},
-                            image_size=[224, 224], image_layout="hwc",
-                            state={"observation/state": ["eef_pos", "eef_axis_angle", "gripper_qpos"]}, objects_key=None,
-                            prompt_key="prompt"),
+        "observation": dict(
+            images={"observation/image": "global", "observation/wrist_image": "hand"},
+            image_size=[224, 224],
+            image_layout="hwc",
+            state={"observation/state": ["eef_pos", "eef_axis_angle", "gripper_qpos"]},
+            objects_key=None,
+            prompt_key="prompt",
+        ),
         "action": dict(mode="ee_delta", pos_unit=0.05, rot_unit=0.5, rotation="axis_angle", gripper="close_positive"),
     },
     "lerobot": {  # a LeRobot policy served by sarl_torchrl.vla.lerobot_policy (LIBERO-style data by default)
-        "observation": dict(images={"observation.images.image": "global", "observation.images.wrist_image": "hand"},
-                            image_size=[256, 256], image_layout="hwc",
-                            state={"observation.state": ["eef_pos", "eef_axis_angle", "gripper_qpos"]}, objects_key=None,
-                            prompt_key="task"),
+        "observation": dict(
+            images={"observation.images.image": "global", "observation.images.wrist_image": "hand"},
+            image_size=[256, 256],
+            image_layout="hwc",
+            state={"observation.state": ["eef_pos", "eef_axis_angle", "gripper_qpos"]},
+            objects_key=None,
+            prompt_key="task",
+        ),
         "action": dict(mode="ee_delta", pos_unit=0.05, rot_unit=0.5, rotation="axis_angle", gripper="close_positive"),
     },
     "droid": {
-        "observation": dict(images={"observation/exterior_image_1_left": "global", "observation/wrist_image_left": "hand"},
-                            image_size=[224, 224], image_layout="hwc",
-                            state={"observation/joint_position": ["joint_position"],
-                                   "observation/gripper_position": ["gripper_closed"]},
-                            objects_key=None, prompt_key="prompt"),
+        "observation": dict(
+            images={"observation/exterior_image_1_left": "global", "observation/wrist_image_left": "hand"},
+            image_size=[224, 224],
+            image_layout="hwc",
+            state={"observation/joint_position": ["joint_position"], "observation/gripper_position": ["gripper_closed"]},
+            objects_key=None,
+            prompt_key="prompt",
+        ),
         "action": dict(mode="joint", pos_dims=[0, 1, 2, 3, 4, 5, 6], gripper_dim=7, gripper="closed_unit"),
     },
 }

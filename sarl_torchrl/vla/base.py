@@ -105,8 +105,16 @@ class VLA(VLAWrapperBase):
     #: Identifies learned weights in result summaries (FlowVLA: its checkpoint's sha256 prefix).
     checkpoint_digest: str | None = None
 
-    def __init__(self, *, action_dim: int = 7, chunk_size: int, noise_shape: Sequence[int] | None = None,
-                 cameras: Sequence[str] = (), reads_joints: bool = False, **kwargs):
+    def __init__(
+        self,
+        *,
+        action_dim: int = 7,
+        chunk_size: int,
+        noise_shape: Sequence[int] | None = None,
+        cameras: Sequence[str] = (),
+        reads_joints: bool = False,
+        **kwargs,
+    ):
         self.cameras = tuple(str(c) for c in cameras)
         self.reads_joints = bool(reads_joints)
         self._noise_shape = None if noise_shape is None else tuple(int(s) for s in noise_shape)
@@ -128,8 +136,9 @@ class VLA(VLAWrapperBase):
         self.in_keys = in_keys
 
     # -- the API a VLA implements -------------------------------------------------------------
-    def act(self, state: torch.Tensor, objects: torch.Tensor | None, prompts: list[str], noise: torch.Tensor | None = None,
-            **inputs) -> torch.Tensor:
+    def act(
+        self, state: torch.Tensor, objects: torch.Tensor | None, prompts: list[str], noise: torch.Tensor | None = None, **inputs
+    ) -> torch.Tensor:
         """Return the chunk ``[B, chunk_size, action_dim]`` for a flat batch ``B``.
 
         ``inputs`` holds what the VLA declared: ``images`` (camera -> uint8 ``[B, 3, H, W]``) for
@@ -165,15 +174,24 @@ class VLA(VLAWrapperBase):
         prompts = prompts_from(tensordict.get(keys.instruction), b)
         noise = tensordict.get(keys.noise, None)
         if noise is not None:
-            noise = noise.reshape(b, *noise.shape[len(batch_shape):])
+            noise = noise.reshape(b, *noise.shape[len(batch_shape) :])
         inputs = {}
         if self.cameras:
             # TensorDict path: the one image in the tensordict stands for the VLA's first camera.
             image = tensordict.get(keys.image)
-            inputs["images"] = {self.cameras[0]: image.reshape(b, *image.shape[len(batch_shape):])}
+            inputs["images"] = {self.cameras[0]: image.reshape(b, *image.shape[len(batch_shape) :])}
         chunk = self.act(state.reshape(b, -1), objects, prompts, noise=noise, **inputs)
         return chunk.reshape(*batch_shape, self.chunk_size, self.action_dim)
 
 
-__all__ = ["VLA", "NOISE_KEY", "CHUNK_KEY", "IMAGE_KEY", "STATE_KEY", "INSTRUCTION_KEY", "OBJECTS_KEY", "prompts_from",
-           "set_strings"]
+__all__ = [
+    "VLA",
+    "NOISE_KEY",
+    "CHUNK_KEY",
+    "IMAGE_KEY",
+    "STATE_KEY",
+    "INSTRUCTION_KEY",
+    "OBJECTS_KEY",
+    "prompts_from",
+    "set_strings",
+]

@@ -51,7 +51,13 @@ SIZE_WORD_SHARE = 0.5
 #: second "put it in the bin" must find a free spot (SARL-Bench's BothCubes), and a uniform
 #: target choice showed it in none of 85 places (a 15k-step sample of the v3 data).
 OCCUPIED_BIN_SHARE = 0.7
-NOUN_SYNONYMS = {"cube": ("cube", "block"), "ball": ("ball", "sphere"), "bar": ("bar", "stick"), "plate": ("plate",), "bin": ("bin", "basket")}
+NOUN_SYNONYMS = {
+    "cube": ("cube", "block"),
+    "ball": ("ball", "sphere"),
+    "bar": ("bar", "stick"),
+    "plate": ("plate",),
+    "bin": ("bin", "basket"),
+}
 
 
 @dataclass
@@ -63,8 +69,9 @@ class Segment:
     direction: str | None = None
 
 
-def describe(rng: random.Random, objects: torch.Tensor, i: int, state: torch.Tensor, role: str,
-             exclude: int | None = None) -> str | None:
+def describe(
+    rng: random.Random, objects: torch.Tensor, i: int, state: torch.Tensor, role: str, exclude: int | None = None
+) -> str | None:
     """A referring expression for row ``i`` that the grammar grounds back to ``i`` (or None).
     A target is grounded excluding ``exclude`` (default: the held object)."""
     shape = O.SHAPES[int(objects[i, O.SHAPE])]
@@ -112,13 +119,15 @@ def bin_holding(objects: torch.Tensor, j: int) -> int | None:
 
 def occupied_bins(objects: torch.Tensor, held: int | None) -> list[int]:
     """Rows of the bins that hold an object other than ``held`` (inside the walls, below the rim)."""
-    inside = {bin_holding(objects, j) for j in range(objects.shape[0])
-              if j != held and O.SHAPES[int(objects[j, O.SHAPE])] in O.MOVABLE_SHAPES}
+    inside = {
+        bin_holding(objects, j)
+        for j in range(objects.shape[0])
+        if j != held and O.SHAPES[int(objects[j, O.SHAPE])] in O.MOVABLE_SHAPES
+    }
     return sorted(b for b in inside if b is not None)
 
 
-def sample_segment(rng: random.Random, state: torch.Tensor, objects: torch.Tensor,
-                   push_in_bin: bool = True) -> Segment | None:
+def sample_segment(rng: random.Random, state: torch.Tensor, objects: torch.Tensor, push_in_bin: bool = True) -> Segment | None:
     """Choose the next atomic prompt for one env given its current observation.
 
     ``push_in_bin=False`` never asks to push an object that lies in a bin: the walls stop it
@@ -178,8 +187,11 @@ def sample_segment(rng: random.Random, state: torch.Tensor, objects: torch.Tenso
     if r < 0.92:
         return Segment(rng.choice(MDG), "move_down_grasp")
     close = rng.random() < 0.5
-    return Segment("close the gripper" if close else rng.choice(("open the gripper", "release")), "gripper",
-                   direction="close" if close else "open")
+    return Segment(
+        "close the gripper" if close else rng.choice(("open the gripper", "release")),
+        "gripper",
+        direction="close" if close else "open",
+    )
 
 
 def check(seg: Segment, s0: torch.Tensor, o0: torch.Tensor, s1: torch.Tensor, o1: torch.Tensor) -> bool:
@@ -211,8 +223,11 @@ def check(seg: Segment, s0: torch.Tensor, o0: torch.Tensor, s1: torch.Tensor, o1
             return moved >= 0.03 or float(s1[2]) <= S.MIN_GRASP_Z + 0.02
         return moved >= 0.06
     if f == "move_down_grasp":
-        return float(s1[2]) < float(s0[2]) - 0.02 and float(s1[7]) < S.OPEN_WIDTH - 0.01 or (
-            float(s0[2]) < 0.04 and float(s1[7]) < S.OPEN_WIDTH - 0.01)
+        return (
+            float(s1[2]) < float(s0[2]) - 0.02
+            and float(s1[7]) < S.OPEN_WIDTH - 0.01
+            or (float(s0[2]) < 0.04 and float(s1[7]) < S.OPEN_WIDTH - 0.01)
+        )
     if f == "gripper":
         return float(s1[7]) > S.OPEN_WIDTH - 0.01 if seg.direction == "open" else float(s1[7]) < S.OPEN_WIDTH - 0.02
     raise ValueError(f"unknown family {f!r}")
@@ -250,9 +265,18 @@ def segment_budget(seg: Segment) -> int:
     return PICK_PLACE_BUDGET if seg.family == "pick_place" else SEGMENT_BUDGET
 
 
-def run_segment(env, td, seg: Segment, policy, record: list | None, budget: int | None = None,
-                chunk: int = 1, hold: int = HOLD_STEPS, exec_noise: float = 0.0,
-                gen: torch.Generator | None = None):
+def run_segment(
+    env,
+    td,
+    seg: Segment,
+    policy,
+    record: list | None,
+    budget: int | None = None,
+    chunk: int = 1,
+    hold: int = HOLD_STEPS,
+    exec_noise: float = 0.0,
+    gen: torch.Generator | None = None,
+):
     """Run one prompt with ``policy`` (a VLA) for up to ``budget`` steps (default: the family's
     :func:`segment_budget`); return (td, ok, steps).
 

@@ -109,22 +109,48 @@ def featurize(state: torch.Tensor, objects: torch.Tensor, rel_scale: float = 1.0
     yaw = _yaw(objects[..., 3:7])
     colour = nn.functional.one_hot(objects[..., O.COLOUR].long().clamp(0, len(O.COLOUR_NAMES) - 1), len(O.COLOUR_NAMES))
     shape = nn.functional.one_hot(objects[..., O.SHAPE].long().clamp(0, len(O.SHAPES) - 1), len(O.SHAPES))
-    feats = torch.cat([
-        objects[..., :3], (objects[..., :3] - tcp[:, None]) * rel_scale, torch.sin(4 * yaw)[..., None], torch.cos(4 * yaw)[..., None],
-        torch.sin(2 * yaw)[..., None], torch.cos(2 * yaw)[..., None], objects[..., O.HALF] * 10,
-        colour.float(), shape.float(),
-    ], -1)
+    feats = torch.cat(
+        [
+            objects[..., :3],
+            (objects[..., :3] - tcp[:, None]) * rel_scale,
+            torch.sin(4 * yaw)[..., None],
+            torch.cos(4 * yaw)[..., None],
+            torch.sin(2 * yaw)[..., None],
+            torch.cos(2 * yaw)[..., None],
+            objects[..., O.HALF] * 10,
+            colour.float(),
+            shape.float(),
+        ],
+        -1,
+    )
     return proprio, feats
 
 
 class FlowNet(nn.Module):
     """Context transformer + velocity MLP. ``forward(ctx_inputs, x_t, t) -> v``."""
 
-    def __init__(self, chunk_size: int = 10, action_dim: int = 7, d_model: int = 128, layers: int = 2, heads: int = 4,
-                 head_hidden: int = 512, prompt_tokens: bool = False, rel_scale: float = 1.0):
+    def __init__(
+        self,
+        chunk_size: int = 10,
+        action_dim: int = 7,
+        d_model: int = 128,
+        layers: int = 2,
+        heads: int = 4,
+        head_hidden: int = 512,
+        prompt_tokens: bool = False,
+        rel_scale: float = 1.0,
+    ):
         super().__init__()
-        self.config = dict(chunk_size=chunk_size, action_dim=action_dim, d_model=d_model, layers=layers, heads=heads,
-                           head_hidden=head_hidden, prompt_tokens=prompt_tokens, rel_scale=rel_scale)
+        self.config = dict(
+            chunk_size=chunk_size,
+            action_dim=action_dim,
+            d_model=d_model,
+            layers=layers,
+            heads=heads,
+            head_hidden=head_hidden,
+            prompt_tokens=prompt_tokens,
+            rel_scale=rel_scale,
+        )
         self.rel_scale = float(rel_scale)
         self.prompt_tokens = bool(prompt_tokens)
         if self.prompt_tokens:  # objects read the prompt's words (grounding) before the encoder
@@ -141,9 +167,12 @@ class FlowNet(nn.Module):
         flat = chunk_size * action_dim
         self.t_freq = nn.Parameter(torch.randn(16) * 4, requires_grad=False)
         self.head = nn.Sequential(
-            nn.Linear(3 * d_model + flat + 32, head_hidden), nn.SiLU(),
-            nn.Linear(head_hidden, head_hidden), nn.SiLU(),
-            nn.Linear(head_hidden, head_hidden), nn.SiLU(),
+            nn.Linear(3 * d_model + flat + 32, head_hidden),
+            nn.SiLU(),
+            nn.Linear(head_hidden, head_hidden),
+            nn.SiLU(),
+            nn.Linear(head_hidden, head_hidden),
+            nn.SiLU(),
             nn.Linear(head_hidden, flat),
         )
 
@@ -154,11 +183,14 @@ class FlowNet(nn.Module):
                 raise ValueError("this FlowNet reads prompt word embeddings: pass words and word_mask")
             kv = self.tok_in(words)
             objs = objs + self.x_attn(self.x_norm(objs), kv, kv, key_padding_mask=~word_mask, need_weights=False)[0]
-        tokens = torch.cat([
-            (self.prompt_in(prompt_emb) + self.type_emb[0])[:, None],
-            (self.proprio_in(proprio) + self.type_emb[1])[:, None],
-            objs,
-        ], 1)
+        tokens = torch.cat(
+            [
+                (self.prompt_in(prompt_emb) + self.type_emb[0])[:, None],
+                (self.proprio_in(proprio) + self.type_emb[1])[:, None],
+                objs,
+            ],
+            1,
+        )
         pad = torch.cat([torch.zeros(obj_mask.shape[0], 2, dtype=torch.bool, device=obj_mask.device), ~obj_mask], 1)
         h = self.encoder(tokens, src_key_padding_mask=pad)
         objs = h[:, 2:].masked_fill(~obj_mask[..., None], 0).sum(1) / obj_mask.sum(1, keepdim=True).clamp_min(1)

@@ -43,11 +43,22 @@ from ..envs.tasks import objects as O
 
 COLOUR_WORDS = {c: c for c in O.COLOUR_NAMES} | {"grey": "gray"}
 NOUNS = {
-    "cube": "cube", "cubes": "cube", "block": "cube", "blocks": "cube",
-    "ball": "ball", "balls": "ball", "sphere": "ball",
-    "bar": "bar", "stick": "bar", "rod": "bar",
-    "plate": "plate", "plates": "plate", "dish": "plate",
-    "bin": "bin", "basket": "bin", "container": "bin",
+    "cube": "cube",
+    "cubes": "cube",
+    "block": "cube",
+    "blocks": "cube",
+    "ball": "ball",
+    "balls": "ball",
+    "sphere": "ball",
+    "bar": "bar",
+    "stick": "bar",
+    "rod": "bar",
+    "plate": "plate",
+    "plates": "plate",
+    "dish": "plate",
+    "bin": "bin",
+    "basket": "bin",
+    "container": "bin",
 }
 SIDES = {"left": "left", "right": "right"}
 SIZES = {"small": "small", "little": "small", "large": "large", "big": "large"}
@@ -143,7 +154,7 @@ def parse(prompt: str) -> Parse:
         return Parse("lift")
     verb_i = next((i for i, w in enumerate(words) if w in PICK_VERBS | PLACE_VERBS | PUSH_VERBS | MOTION_VERBS), None)
     verb = words[verb_i] if verb_i is not None else None
-    rest = words[verb_i + 1:] if verb_i is not None else words
+    rest = words[verb_i + 1 :] if verb_i is not None else words
     # Split the rest at prepositions: [object words] (prep [target words])...
     segments: list[list[str]] = [[]]
     for w in rest:

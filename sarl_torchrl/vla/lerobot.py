@@ -24,20 +24,34 @@ class LeRobotVLA(VLA):
     :class:`~.openpi.OpenPIVLA`), chunk_size (default: the adapter's ``chunk``, else the policy's
     ``n_action_steps``)."""
 
-    def __init__(self, *, policy: str, device: str = "cpu", preset: str = "lerobot", observation: dict | None = None,
-                 action: dict | None = None, chunk_size: int | None = None):
+    def __init__(
+        self,
+        *,
+        policy: str,
+        device: str = "cpu",
+        preset: str = "lerobot",
+        observation: dict | None = None,
+        action: dict | None = None,
+        chunk_size: int | None = None,
+    ):
         try:
             from .lerobot_policy import LeRobotEndpoint, load_lerobot
 
             endpoint = LeRobotEndpoint(*load_lerobot(policy, device), device=device)
         except ImportError as err:
-            raise ValueError(f"LeRobot is not importable here ({err}); LeRobot 0.4.4 pins torch<2.11: serve the policy "
-                             "from LeRobot's environment (python -m sarl_torchrl.vla.lerobot_policy) and use vla=openpi "
-                             "vla.preset=lerobot") from err
+            raise ValueError(
+                f"LeRobot is not importable here ({err}); LeRobot 0.4.4 pins torch<2.11: serve the policy "
+                "from LeRobot's environment (python -m sarl_torchrl.vla.lerobot_policy) and use vla=openpi "
+                "vla.preset=lerobot"
+            ) from err
         self.obs_map, self.adapter = from_preset(preset, observation, action)
         chunk = int(chunk_size or self.adapter.chunk or endpoint.metadata["chunk_size"])
-        super().__init__(action_dim=self.adapter.action_dim(), chunk_size=chunk, cameras=self.obs_map.cameras,
-                         reads_joints=self.obs_map.reads_joints)
+        super().__init__(
+            action_dim=self.adapter.action_dim(),
+            chunk_size=chunk,
+            cameras=self.obs_map.cameras,
+            reads_joints=self.obs_map.reads_joints,
+        )
         self.endpoint = endpoint
         self.needs_objects = False
         self._update_keys()
@@ -46,6 +60,8 @@ class LeRobotVLA(VLA):
         self.endpoint.control({"__ctrl__": "reset"})
 
     def act(self, state, objects, prompts, noise=None, images=None, qpos=None, **inputs):
-        out = [self.adapter(self.endpoint.infer(req)["actions"])[: self.chunk_size]
-               for req in self.obs_map.requests(state, None, prompts, images, qpos)]
+        out = [
+            self.adapter(self.endpoint.infer(req)["actions"])[: self.chunk_size]
+            for req in self.obs_map.requests(state, None, prompts, images, qpos)
+        ]
         return torch.stack(out).to(state.device)

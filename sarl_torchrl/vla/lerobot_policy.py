@@ -54,10 +54,14 @@ class LeRobotEndpoint:
     def __init__(self, policy, preprocessor=None, postprocessor=None, device: str = "cpu"):
         self.policy, self.pre, self.post, self.device = policy, preprocessor, postprocessor, device
         cfg = getattr(policy, "config", None)
-        self.metadata = {"server": "sarl lerobot_policy", "vla": type(policy).__name__,
-                         "chunk_size": int(getattr(cfg, "n_action_steps", 0) or getattr(cfg, "chunk_size", 0) or 1),
-                         "input_features": sorted(getattr(cfg, "input_features", {}) or {}), "stateful": True,
-                         "noise_shape": None}
+        self.metadata = {
+            "server": "sarl lerobot_policy",
+            "vla": type(policy).__name__,
+            "chunk_size": int(getattr(cfg, "n_action_steps", 0) or getattr(cfg, "chunk_size", 0) or 1),
+            "input_features": sorted(getattr(cfg, "input_features", {}) or {}),
+            "stateful": True,
+            "noise_shape": None,
+        }
         self.stats = {"requests": 0, "resets": 0}
 
     def infer(self, request: dict) -> dict:

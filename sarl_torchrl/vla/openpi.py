@@ -63,10 +63,23 @@ class OpenPIVLA(VLA):
         seed: seed of the client's noise generator (used when the server announces a noise temperature).
     """
 
-    def __init__(self, *, host: str = "127.0.0.1", port: int | None = 8000, preset: str = "sarl",
-                 observation: dict | None = None, action: dict | None = None, chunk_size: int | None = None,
-                 action_dim: int | None = None, noise_shape: Sequence[int] | None = None, api_key_env: str | None = None,
-                 timeout_s: float = 60.0, max_reconnects: int = 5, backoff_s: float = 0.5, seed: int = 0):
+    def __init__(
+        self,
+        *,
+        host: str = "127.0.0.1",
+        port: int | None = 8000,
+        preset: str = "sarl",
+        observation: dict | None = None,
+        action: dict | None = None,
+        chunk_size: int | None = None,
+        action_dim: int | None = None,
+        noise_shape: Sequence[int] | None = None,
+        api_key_env: str | None = None,
+        timeout_s: float = 60.0,
+        max_reconnects: int = 5,
+        backoff_s: float = 0.5,
+        seed: int = 0,
+    ):
         if port is not None and not (isinstance(port, int) and 1 <= port <= 65535):
             raise ValueError(f"port must be an integer in [1, 65535], got {port!r}")
         self.obs_map, self.adapter = from_preset(preset, observation, action)
@@ -97,8 +110,13 @@ class OpenPIVLA(VLA):
         # Our own conventions pass the server's actions through (its action size); an adapter makes its own.
         served_dim = md.get("action_dim") if self.adapter.is_identity else None
         dim = int(action_dim or served_dim or self.adapter.action_dim())
-        super().__init__(action_dim=dim, chunk_size=int(chunk), noise_shape=noise_shape,
-                         cameras=self.obs_map.cameras, reads_joints=self.obs_map.reads_joints)
+        super().__init__(
+            action_dim=dim,
+            chunk_size=int(chunk),
+            noise_shape=noise_shape,
+            cameras=self.obs_map.cameras,
+            reads_joints=self.obs_map.reads_joints,
+        )
         self.needs_objects = self.obs_map.objects_key is not None
         self._update_keys()
         self.stateful = bool(md.get("stateful", False))
@@ -125,8 +143,14 @@ class OpenPIVLA(VLA):
                 # A long-lived connection: entered by hand (websockets >= 17.1 wants connect() as a
                 # context manager; older versions return the connection itself, whose __enter__ is itself).
                 # close_timeout bounds close()'s handshake: a server that does not answer it cannot hold the exit.
-                ws = connect(self.uri, compression=None, max_size=None, open_timeout=self.timeout_s,
-                             close_timeout=self.CLOSE_TIMEOUT_S, additional_headers=headers).__enter__()
+                ws = connect(
+                    self.uri,
+                    compression=None,
+                    max_size=None,
+                    open_timeout=self.timeout_s,
+                    close_timeout=self.CLOSE_TIMEOUT_S,
+                    additional_headers=headers,
+                ).__enter__()
                 metadata = wire.unpackb(ws.recv(timeout=self.timeout_s))
                 self._ws = ws
                 if not first:
@@ -185,8 +209,10 @@ class OpenPIVLA(VLA):
                 # The server's traceback; it closes this connection next, so the next query reconnects.
                 self.close()
                 lines = [ln for ln in reply.strip().splitlines() if ln.strip()]
-                raise OpenPIError(f"the policy server at {self.uri} failed: {lines[-1].strip() if lines else '(no message)'}"
-                                  f"\n--- server traceback ---\n{reply.strip()}")
+                raise OpenPIError(
+                    f"the policy server at {self.uri} failed: {lines[-1].strip() if lines else '(no message)'}"
+                    f"\n--- server traceback ---\n{reply.strip()}"
+                )
             return wire.unpackb(reply)
         raise AssertionError("unreachable")
 
@@ -198,8 +224,10 @@ class OpenPIVLA(VLA):
     def act(self, state, objects, prompts, noise=None, images=None, qpos=None, **inputs):
         b = state.shape[0]
         if self.stateful and b > 1:
-            raise OpenPIError("the served policy keeps state between calls, and the openpi protocol has one "
-                              "observation per request: use one env per client (env.num_envs=1)")
+            raise OpenPIError(
+                "the served policy keeps state between calls, and the openpi protocol has one "
+                "observation per request: use one env per client (env.num_envs=1)"
+            )
         if noise is None and self.noise_temperature is not None:
             noise = torch.randn(b, *self.noise_shape, generator=self._gen) * self.noise_temperature
         chunks = []
@@ -216,8 +244,10 @@ class OpenPIVLA(VLA):
                 raise OpenPIError(f"the policy server's answer has no 'actions' (keys: {sorted(reply)})")
             a = self.adapter(reply["actions"])
             if a.shape[0] < self.chunk_size:
-                raise OpenPIError(f"the policy server answered {a.shape[0]} actions; this client executes "
-                                  f"{self.chunk_size} per answer (vla.chunk_size)")
+                raise OpenPIError(
+                    f"the policy server answered {a.shape[0]} actions; this client executes "
+                    f"{self.chunk_size} per answer (vla.chunk_size)"
+                )
             chunks.append(a[: self.chunk_size])
         return torch.stack(chunks).to(state.device)
 

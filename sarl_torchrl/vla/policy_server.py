@@ -30,8 +30,14 @@ def _ignore(msg: dict) -> dict:
     return {"__ack__": "ignored"}
 
 
-async def serve(metadata: dict, infer: Callable[[dict], dict], control: Callable[[dict], dict] | None = None,
-                stats: dict | None = None, host: str = "127.0.0.1", port: int = 8000) -> None:
+async def serve(
+    metadata: dict,
+    infer: Callable[[dict], dict],
+    control: Callable[[dict], dict] | None = None,
+    stats: dict | None = None,
+    host: str = "127.0.0.1",
+    port: int = 8000,
+) -> None:
     """Serve until SIGINT/SIGTERM; ``stats`` (if given) gets ``connections`` and ``errors`` counted."""
     from websockets.asyncio.server import serve as ws_serve
     from websockets.exceptions import ConnectionClosed

@@ -109,9 +109,11 @@ def generate(cfg, scenes: list[str], seed: int) -> dict:
     quotas = [total // workers + (1 if i < total % workers else 0) for i in range(workers)]
     if workers == 1:
         with tqdm(total=total, desc="demos", unit="step") as bar:
+
             class Q:
                 def put(self, n):
                     bar.update(n)
+
             parts = [generate_worker(scenes, seed, quotas[0], dcfg, Q())]
     else:
         ctx = mp.get_context("spawn")
@@ -161,7 +163,7 @@ def chunk_targets(action: torch.Tensor, segment: torch.Tensor, chunk: int) -> to
     ends = torch.nonzero(torch.cat([segment[1:] != segment[:-1], torch.tensor([True])])).flatten()
     starts = torch.cat([torch.tensor([0]), ends[:-1] + 1])
     for s, e in zip(starts.tolist(), ends.tolist()):
-        last[s:e + 1] = e
+        last[s : e + 1] = e
     out = action[idx_c].clone()
     hold = torch.zeros_like(out)
     hold[..., 6] = action[last][:, None, 6]
@@ -195,9 +197,15 @@ def train(cfg, dataset: dict, seed: int, out: Path):
     torch.manual_seed(seed)
     torch.set_num_threads(int(cfg.train.threads))
     m = cfg.model
-    net = FlowNet(chunk_size=int(m.chunk_size), d_model=int(m.d_model), layers=int(m.layers), heads=int(m.heads),
-                  head_hidden=int(m.head_hidden), prompt_tokens=bool(m.prompt_tokens),
-                  rel_scale=float(m.rel_scale))
+    net = FlowNet(
+        chunk_size=int(m.chunk_size),
+        d_model=int(m.d_model),
+        layers=int(m.layers),
+        heads=int(m.heads),
+        head_hidden=int(m.head_hidden),
+        prompt_tokens=bool(m.prompt_tokens),
+        rel_scale=float(m.rel_scale),
+    )
     data = dataset["data"]
     targets = chunk_targets(data["action"], data["segment"], int(m.chunk_size))
     encoder = PromptEncoder()
@@ -217,8 +225,14 @@ def train(cfg, dataset: dict, seed: int, out: Path):
     for step in bar:
         i = torch.randint(n, (bs,), generator=gen)
         pid = data["prompt"][i]
-        ctx = net.context(emb[pid], proprio[i], feats[i], data["mask"][i],
-                          None if words is None else words[pid], None if word_mask is None else word_mask[pid])
+        ctx = net.context(
+            emb[pid],
+            proprio[i],
+            feats[i],
+            data["mask"][i],
+            None if words is None else words[pid],
+            None if word_mask is None else word_mask[pid],
+        )
         x1 = targets[i].repeat(k_t, 1, 1)
         x0 = torch.randn(x1.shape, generator=gen)
         t = torch.rand(x1.shape[0], generator=gen)
@@ -262,9 +276,17 @@ def score_segment(stepper, td, seg: "D.Segment"):
     return nxt, ok, int(nxt["base_steps"])
 
 
-def evaluate_families(vla, per_family: int, seed: int, policy_chunk_size: int, scenes: list[str] | None = None,
-                      families=D.FAMILIES, budget: int | None = None, progress: bool = True,
-                      push_in_bin: bool = False) -> list[dict]:
+def evaluate_families(
+    vla,
+    per_family: int,
+    seed: int,
+    policy_chunk_size: int,
+    scenes: list[str] | None = None,
+    families=D.FAMILIES,
+    budget: int | None = None,
+    progress: bool = True,
+    push_in_bin: bool = False,
+) -> list[dict]:
     """Score ``vla`` on held-out segments: ``per_family`` per family, one row per segment
     (``budget`` base steps each; default: the family's :func:`~.demos.segment_budget`).
     ``push_in_bin``: see :func:`~.demos.sample_segment` (off: no pushes of an object in a bin)."""
@@ -289,8 +311,7 @@ def evaluate_families(vla, per_family: int, seed: int, policy_chunk_size: int, s
             if rng.random() < 0.5:
                 td = D.random_start(env, rng, td)
             for _ in range(6):
-                seg = D.sample_segment(rng, td["observation", "state"], td["observation", "objects"],
-                                       push_in_bin=push_in_bin)
+                seg = D.sample_segment(rng, td["observation", "state"], td["observation", "objects"], push_in_bin=push_in_bin)
                 if seg is None:
                     continue
                 if need.get(seg.family, 0) > 0:
@@ -322,10 +343,12 @@ def _score_checkpoint(cfg: DictConfig, ckpt: Path, out: Path, scenes: list[str],
     """Load ``ckpt`` at ``eval.noise_temperature``, score it on held-out segments, write families.csv."""
     from .flow import FlowVLA
 
-    vla = FlowVLA.load(ckpt, integration_steps=int(cfg.model.integration_steps), seed=seed,
-                       noise_temperature=float(cfg.eval.noise_temperature))
-    rows = evaluate_families(vla, int(cfg.eval.per_family), seed + 1, int(cfg.eval.policy_chunk_size), scenes,
-                             push_in_bin=bool(cfg.eval.push_in_bin))
+    vla = FlowVLA.load(
+        ckpt, integration_steps=int(cfg.model.integration_steps), seed=seed, noise_temperature=float(cfg.eval.noise_temperature)
+    )
+    rows = evaluate_families(
+        vla, int(cfg.eval.per_family), seed + 1, int(cfg.eval.policy_chunk_size), scenes, push_in_bin=bool(cfg.eval.push_in_bin)
+    )
     write_csv(out / "families.csv", rows)
     return vla, rows
 
@@ -337,10 +360,17 @@ def score(cfg: DictConfig, ckpt: Path, out: Path, scenes: list[str], seed: int) 
     vla, rows = _score_checkpoint(cfg, ckpt, out, scenes, seed)
     rate = float(np.mean([r["success"] for r in rows]))
     summary = {
-        "command": "pretrain-vla", "task": "pretraining-scenes", "method": "flow_vla_score", "seed": seed,
-        "episodes": len(rows), "evals": [{"episode": len(rows), "success_rate": rate, "num_evaluations": len(rows)}],
-        "final_success_rate": rate, "family_success": family_rates(rows), "checkpoint": str(ckpt),
-        "vla_checkpoint": vla.checkpoint_digest, "eval_time_s": time.perf_counter() - t0,
+        "command": "pretrain-vla",
+        "task": "pretraining-scenes",
+        "method": "flow_vla_score",
+        "seed": seed,
+        "episodes": len(rows),
+        "evals": [{"episode": len(rows), "success_rate": rate, "num_evaluations": len(rows)}],
+        "final_success_rate": rate,
+        "family_success": family_rates(rows),
+        "checkpoint": str(ckpt),
+        "vla_checkpoint": vla.checkpoint_digest,
+        "eval_time_s": time.perf_counter() - t0,
         "config": OmegaConf.to_container(cfg, resolve=True),
     }
     write_summary(out, summary)
@@ -372,31 +402,56 @@ def run(cfg: DictConfig) -> dict:
     print(f"demos: {n_steps} steps, {n_segments} segments, {len(dataset['prompts'])} prompts in {t_data:.0f} s")
     if int(cfg.train.steps) == 0:
         print("train.steps=0: demos only")
-        summary = {"command": "pretrain-vla", "task": "pretraining-scenes", "method": "demos_only", "seed": seed,
-                   "episodes": 0, "evals": [], "final_success_rate": None, "demo_steps": n_steps,
-                   "demo_segments": n_segments, "demo_prompts": len(dataset["prompts"]), "data_time_s": t_data,
-                   "scripted_family_success": {f: ok / max(n, 1) for f, (ok, n) in dataset["stats"].items()}}
+        summary = {
+            "command": "pretrain-vla",
+            "task": "pretraining-scenes",
+            "method": "demos_only",
+            "seed": seed,
+            "episodes": 0,
+            "evals": [],
+            "final_success_rate": None,
+            "demo_steps": n_steps,
+            "demo_segments": n_segments,
+            "demo_prompts": len(dataset["prompts"]),
+            "data_time_s": t_data,
+            "scripted_family_success": {f: ok / max(n, 1) for f, (ok, n) in dataset["stats"].items()},
+        }
         write_summary(out, summary)
         return summary
     net, loss_rows = train(cfg, dataset, seed, out)
     t_train = time.perf_counter() - t0 - t_data
     ckpt = out / "flow_vla.safetensors"
-    meta = {"command": "sarl pretrain-vla " + " ".join(f"{k}={v}" for k, v in _flat(cfg)), "seed": seed,
-            "demo_steps": n_steps, "final_loss": loss_rows[-1]["loss_ema"]}
+    meta = {
+        "command": "sarl pretrain-vla " + " ".join(f"{k}={v}" for k, v in _flat(cfg)),
+        "seed": seed,
+        "demo_steps": n_steps,
+        "final_loss": loss_rows[-1]["loss_ema"],
+    }
     save_flow_net(net, ckpt, **meta)
     _, rows = _score_checkpoint(cfg, ckpt, out, scenes, seed)
     rates = family_rates(rows)
     wall = time.perf_counter() - t0
     summary = {
-        "command": "pretrain-vla", "task": "pretraining-scenes", "method": "flow_vla", "seed": seed,
+        "command": "pretrain-vla",
+        "task": "pretraining-scenes",
+        "method": "flow_vla",
+        "seed": seed,
         "episodes": len(rows),
-        "evals": [{"episode": len(rows), "success_rate": float(np.mean([r["success"] for r in rows])), "num_evaluations": len(rows)}],
+        "evals": [
+            {"episode": len(rows), "success_rate": float(np.mean([r["success"] for r in rows])), "num_evaluations": len(rows)}
+        ],
         "final_success_rate": float(np.mean([r["success"] for r in rows])),
         "family_success": rates,
         "scripted_family_success": {f: ok / max(n, 1) for f, (ok, n) in dataset["stats"].items()},
-        "demo_steps": n_steps, "demo_segments": n_segments, "demo_prompts": len(dataset["prompts"]),
-        "final_loss": loss_rows[-1]["loss_ema"], "checkpoint": str(ckpt),
-        "wall_time_s": wall, "data_time_s": t_data, "train_time_s": t_train, "eval_time_s": wall - t_data - t_train,
+        "demo_steps": n_steps,
+        "demo_segments": n_segments,
+        "demo_prompts": len(dataset["prompts"]),
+        "final_loss": loss_rows[-1]["loss_ema"],
+        "checkpoint": str(ckpt),
+        "wall_time_s": wall,
+        "data_time_s": t_data,
+        "train_time_s": t_train,
+        "eval_time_s": wall - t_data - t_train,
         "config": OmegaConf.to_container(cfg, resolve=True),
     }
     write_summary(out, summary)

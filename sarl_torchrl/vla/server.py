@@ -34,14 +34,21 @@ from .policy_server import serve
 def metadata_of(vla: VLA) -> dict:
     """What the server announces on connect (openpi metadata plus our extensions)."""
     stateful = type(vla).reset is not VLA.reset
-    return {"server": "sarl serve-vla", "vla": type(vla).__name__, "checkpoint_digest": vla.checkpoint_digest,
-            "chunk_size": int(vla.chunk_size), "action_dim": int(vla.action_dim),
-            "noise_shape": None if vla.noise_shape is None else list(vla.noise_shape),
-            "cameras": list(getattr(vla, "cameras", ())), "reads_joints": bool(getattr(vla, "reads_joints", False)),
-            "needs_objects": bool(getattr(vla, "needs_objects", True)), "stateful": stateful,
-            # A client that knows it draws the initial noise itself, as the in-process VLA would (see OpenPIVLA).
-            "noise_temperature": None if vla.noise_shape is None else getattr(vla, "noise_temperature", None),
-            "extensions": ["noise", "__ctrl__:reset"]}
+    return {
+        "server": "sarl serve-vla",
+        "vla": type(vla).__name__,
+        "checkpoint_digest": vla.checkpoint_digest,
+        "chunk_size": int(vla.chunk_size),
+        "action_dim": int(vla.action_dim),
+        "noise_shape": None if vla.noise_shape is None else list(vla.noise_shape),
+        "cameras": list(getattr(vla, "cameras", ())),
+        "reads_joints": bool(getattr(vla, "reads_joints", False)),
+        "needs_objects": bool(getattr(vla, "needs_objects", True)),
+        "stateful": stateful,
+        # A client that knows it draws the initial noise itself, as the in-process VLA would (see OpenPIVLA).
+        "noise_temperature": None if vla.noise_shape is None else getattr(vla, "noise_temperature", None),
+        "extensions": ["noise", "__ctrl__:reset"],
+    }
 
 
 class PolicyEndpoint:
@@ -51,8 +58,14 @@ class PolicyEndpoint:
     def __init__(self, vla: VLA):
         self.vla = vla
         self.metadata = metadata_of(vla)
-        self.stats = {"requests": 0, "resets": 0, "with_noise": 0, "infer_ms_total": 0.0,
-                      "observation_keys": [], "image_shapes": {}}
+        self.stats = {
+            "requests": 0,
+            "resets": 0,
+            "with_noise": 0,
+            "infer_ms_total": 0.0,
+            "observation_keys": [],
+            "image_shapes": {},
+        }
 
     @staticmethod
     def _array(msg: dict, key: str, shape: tuple | None = None, dtype=None) -> np.ndarray:
@@ -78,8 +91,12 @@ class PolicyEndpoint:
             raise ValueError(f"the observation's 'prompt' must be a non-empty string, got {prompt!r}")
         inputs = {}
         if self.metadata["cameras"]:
-            inputs["images"] = {c: torch.from_numpy(self._array(msg, f"observation/{c}", (None, None, 3), np.uint8))
-                                .permute(2, 0, 1)[None].contiguous() for c in self.metadata["cameras"]}
+            inputs["images"] = {
+                c: torch.from_numpy(self._array(msg, f"observation/{c}", (None, None, 3), np.uint8))
+                .permute(2, 0, 1)[None]
+                .contiguous()
+                for c in self.metadata["cameras"]
+            }
         if self.metadata["reads_joints"]:
             inputs["qpos"] = torch.from_numpy(self._array(msg, "observation/qpos", (None,)).astype(np.float32))[None]
         noise = None
@@ -108,6 +125,7 @@ class PolicyEndpoint:
             return {"__ack__": "reset"}
         return {"__ack__": "ignored"}
 
+
 def run(cfg: DictConfig) -> dict:
     """What the CLI calls: serve until interrupted, then write ``<out>/summary.json``."""
     from ..factories import make_vla
@@ -118,13 +136,25 @@ def run(cfg: DictConfig) -> dict:
     if type(vla).__name__ == "OpenPIVLA":
         raise ValueError("vla=openpi cannot be served: serve the VLA the client would reach")
     endpoint = PolicyEndpoint(vla)
-    print(f"sarl serve-vla: {type(vla).__name__} on ws://{cfg.host}:{cfg.port} (chunk {vla.chunk_size}, "
-          f"noise {vla.noise_shape}, cameras {list(vla.cameras)})", flush=True)
+    print(
+        f"sarl serve-vla: {type(vla).__name__} on ws://{cfg.host}:{cfg.port} (chunk {vla.chunk_size}, "
+        f"noise {vla.noise_shape}, cameras {list(vla.cameras)})",
+        flush=True,
+    )
     asyncio.run(serve(endpoint.metadata, endpoint.infer, endpoint.control, endpoint.stats, str(cfg.host), int(cfg.port)))
     st = endpoint.stats
-    summary = {"command": "serve-vla", "task": None, "method": None, "seed": int(cfg.seed), "final_success_rate": None,
-               "episodes": 0, "evals": [], "vla": cfg.vla.name, "vla_checkpoint": vla.checkpoint_digest,
-               **{k: v for k, v in st.items() if k != "infer_ms_total"},
-               "infer_mean_ms": st["infer_ms_total"] / max(1, st["requests"])}
+    summary = {
+        "command": "serve-vla",
+        "task": None,
+        "method": None,
+        "seed": int(cfg.seed),
+        "final_success_rate": None,
+        "episodes": 0,
+        "evals": [],
+        "vla": cfg.vla.name,
+        "vla_checkpoint": vla.checkpoint_digest,
+        **{k: v for k, v in st.items() if k != "infer_ms_total"},
+        "infer_mean_ms": st["infer_ms_total"] / max(1, st["requests"]),
+    }
     write_summary(Path(cfg.out), summary)
     return summary

@@ -108,8 +108,9 @@ class VLM(ABC):
             raise RuntimeError(f"{type(self).__name__}.propose returned no prompt")
         return out
 
-    def select(self, image: torch.Tensor | None, instruction: str, cache: Sequence[str], n: int,
-               scene: Scene | None = None) -> list[str]:
+    def select(
+        self, image: torch.Tensor | None, instruction: str, cache: Sequence[str], n: int, scene: Scene | None = None
+    ) -> list[str]:
         """Up to ``n`` distinct prompts, each an entry of ``cache``."""
         if n < 1:
             raise ValueError(f"n must be >= 1, got {n}")
@@ -125,8 +126,9 @@ class VLM(ABC):
             raise RuntimeError(f"{type(self).__name__}.select returned no prompt")
         return out
 
-    def propose_batch(self, images: Sequence[torch.Tensor | None], instruction: str, n: int,
-                      scenes: Sequence[Scene | None] | None = None) -> list[list[str] | VLMFault]:
+    def propose_batch(
+        self, images: Sequence[torch.Tensor | None], instruction: str, n: int, scenes: Sequence[Scene | None] | None = None
+    ) -> list[list[str] | VLMFault]:
         """:meth:`propose` for several envs at once (one request each, counted each); an env
         whose request faulted gets its :class:`VLMFault` in place of prompts.
 
@@ -136,14 +138,21 @@ class VLM(ABC):
         scenes = [None] * len(images) if scenes is None else list(scenes)
         return [_or_fault(self.propose, img, instruction, n, scene=sc) for img, sc in zip(images, scenes)]
 
-    def select_batch(self, images: Sequence[torch.Tensor | None], instruction: str, cache: Sequence[str], n: int,
-                     scenes: Sequence[Scene | None] | None = None) -> list[list[str] | VLMFault]:
+    def select_batch(
+        self,
+        images: Sequence[torch.Tensor | None],
+        instruction: str,
+        cache: Sequence[str],
+        n: int,
+        scenes: Sequence[Scene | None] | None = None,
+    ) -> list[list[str] | VLMFault]:
         """:meth:`select` for several envs at once (see :meth:`propose_batch`)."""
         scenes = [None] * len(images) if scenes is None else list(scenes)
         return [_or_fault(self.select, img, instruction, cache, n, scene=sc) for img, sc in zip(images, scenes)]
 
-    def next_prompt(self, image: torch.Tensor | None, instruction: str, history: Sequence["Turn"],
-                    scene: Scene | None = None) -> str:
+    def next_prompt(
+        self, image: torch.Tensor | None, instruction: str, history: Sequence["Turn"], scene: Scene | None = None
+    ) -> str:
         """The single command to send next, given the episode's earlier turns (the ICL-VLM baseline)."""
         self._count_call()
         out = _distinct([self._next_prompt(image, instruction, list(history), scene)])

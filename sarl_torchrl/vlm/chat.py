@@ -79,10 +79,23 @@ class ChatVLM(TranscriptStreams, VLM):
 
     needs_image = True
 
-    def __init__(self, model: str, base_url: str, api_key_env: str | None = "OPENAI_API_KEY", timeout_s: float = 60.0,
-                 max_retries: int = 3, seed: int = 0, temperature: float | None = None, max_tokens: int | None = None,
-                 image_resolution: Sequence[int] = (256, 256), record_to: str | Path | None = None, concurrency: int = 8,
-                 extra_body: dict | None = None, stream: str = "train", gripper_reading: bool = True):
+    def __init__(
+        self,
+        model: str,
+        base_url: str,
+        api_key_env: str | None = "OPENAI_API_KEY",
+        timeout_s: float = 60.0,
+        max_retries: int = 3,
+        seed: int = 0,
+        temperature: float | None = None,
+        max_tokens: int | None = None,
+        image_resolution: Sequence[int] = (256, 256),
+        record_to: str | Path | None = None,
+        concurrency: int = 8,
+        extra_body: dict | None = None,
+        stream: str = "train",
+        gripper_reading: bool = True,
+    ):
         super().__init__()
         from openai import OpenAI
 
@@ -94,7 +107,9 @@ class ChatVLM(TranscriptStreams, VLM):
         if not key:
             host = urlparse(base_url).hostname or ""
             if host not in LOCAL_HOSTS:
-                raise ValueError(f"vlm.api_key_env is null but {base_url} is not a local server: name the variable holding its key")
+                raise ValueError(
+                    f"vlm.api_key_env is null but {base_url} is not a local server: name the variable holding its key"
+                )
             key = "no-key"  # local servers accept any key
         self.model, self.base_url, self.seed = str(model), str(base_url), int(seed)
         self.temperature, self.max_tokens = temperature, max_tokens
@@ -127,7 +142,7 @@ class ChatVLM(TranscriptStreams, VLM):
                     parts.append({"type": "image_url", "image_url": {"url": url}})
                     hashes.append(h)
                 parts.append({"type": "text", "text": f"(image {tag})" + rest})
-            for img in images[len(pieces) - 1:]:  # the scene now, after the history's images
+            for img in images[len(pieces) - 1 :]:  # the scene now, after the history's images
                 url, h = png_data_url(img, self.image_resolution)
                 parts += [{"type": "text", "text": "The scene now:"}, {"type": "image_url", "image_url": {"url": url}}]
                 hashes.append(h)
@@ -140,16 +155,25 @@ class ChatVLM(TranscriptStreams, VLM):
                 parts.append({"type": "image_url", "image_url": {"url": url}})
                 hashes.append(h)
         seed = call_seed(self.seed, k)
-        request = dict(model=self.model, messages=[{"role": "user", "content": parts}],
-                       response_format=replies.schema(kind, n), seed=seed)
+        request = dict(
+            model=self.model, messages=[{"role": "user", "content": parts}], response_format=replies.schema(kind, n), seed=seed
+        )
         if self.temperature is not None:
             request["temperature"] = float(self.temperature)
         if self.max_tokens is not None:
             request["max_tokens"] = int(self.max_tokens)
         if self.extra_body:
             request["extra_body"] = self.extra_body
-        entry = {"stream": self.stream, "k": k, "kind": kind, "model": self.model, "text": text, "images_sha256": hashes,
-                 "seed": seed, "n": n}
+        entry = {
+            "stream": self.stream,
+            "k": k,
+            "kind": kind,
+            "model": self.model,
+            "text": text,
+            "images_sha256": hashes,
+            "seed": seed,
+            "n": n,
+        }
         t0 = time.perf_counter()
         content, usage, answer, fault = None, None, None, None
         try:
@@ -175,8 +199,13 @@ class ChatVLM(TranscriptStreams, VLM):
                 answer = replies.parse_command(content)
         except VLMFault as f:
             fault = f
-        entry.update(latency_s=round(time.perf_counter() - t0, 4), usage=usage, fault=None if fault is None else fault.kind,
-                     reply=None if content is None else content[: replies.MAX_REPLY_CHARS], answer=answer)
+        entry.update(
+            latency_s=round(time.perf_counter() - t0, 4),
+            usage=usage,
+            fault=None if fault is None else fault.kind,
+            reply=None if content is None else content[: replies.MAX_REPLY_CHARS],
+            answer=answer,
+        )
         if self._writer is not None:
             self._writer.write(entry)
         return fault if fault is not None else answer

@@ -90,9 +90,9 @@ class Detection:
 
     colour: str
     shape: str
-    pixels: int                 # blob area in pixels
+    pixels: int  # blob area in pixels
     centroid: tuple[float, float]  # (u, v) in pixels
-    xy: tuple[float, float]     # back-projected position on the table (m)
+    xy: tuple[float, float]  # back-projected position on the table (m)
     half: tuple[float, float, float]  # estimated half extents (m)
     mask: np.ndarray = field(repr=False)
 
@@ -115,11 +115,13 @@ class Camera:
         pose = GLOBAL_CAMERA_POSE.raw_pose.reshape(-1).double().numpy()
         self.eye = pose[:3]
         w, x, y, z = pose[3:]
-        rot = np.array([  # columns: the camera's forward, left, up (SAPIEN) in the world
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ])
+        rot = np.array(
+            [  # columns: the camera's forward, left, up (SAPIEN) in the world
+                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+            ]
+        )
         fwd, left, up = rot[:, 0], rot[:, 1], rot[:, 2]
         self.R = np.stack([-left, -up, fwd])  # world -> OpenCV camera (x right, y down, z forward)
         h, wid = size
@@ -136,7 +138,7 @@ class Camera:
 
     def to_image(self, p: np.ndarray) -> np.ndarray:
         """World points ``[M, 3]`` -> (u, v)."""
-        c = (self.R @ (np.asarray(p, dtype=np.float64).reshape(-1, 3) - self.eye).T)
+        c = self.R @ (np.asarray(p, dtype=np.float64).reshape(-1, 3) - self.eye).T
         q = self.K @ c
         return (q[:2] / q[2]).T - 0.5
 
@@ -260,8 +262,7 @@ def _describe_blob(comp: np.ndarray, colour: str, hsv: np.ndarray, cam: Camera) 
     if len(tu) >= 3:
         (_, _), (ta, tb), _ = cv2.minAreaRect(cam.to_table(np.c_[tu, tv], 0.0).astype(np.float32))
         top_elong = max(ta, tb) / max(min(ta, tb), 1e-4)
-    if elong > _BAR_ELONGATION and top_elong > _BAR_ELONGATION and long >= 0.06 and short <= 0.05 \
-            and area < 2 * _RECEPTACLE_AREA:
+    if elong > _BAR_ELONGATION and top_elong > _BAR_ELONGATION and long >= 0.06 and short <= 0.05 and area < 2 * _RECEPTACLE_AREA:
         shape = "bar"
     elif area > _RECEPTACLE_AREA:
         # A bin is square and made of floor and walls (several shades); a plate is a round flat top.
@@ -284,8 +285,9 @@ def _describe_blob(comp: np.ndarray, colour: str, hsv: np.ndarray, cam: Camera) 
     else:
         s = float(np.sqrt(area)) / 2 * 0.8  # the silhouette includes visible sides
         half = (s, s, s)
-    return Detection(colour, shape, int(comp.sum()), (float(us.mean()), float(vs.mean())),
-                     (float(centre[0]), float(centre[1])), half, comp)
+    return Detection(
+        colour, shape, int(comp.sum()), (float(us.mean()), float(vs.mean())), (float(centre[0]), float(centre[1])), half, comp
+    )
 
 
 def _held(dets: list[Detection], robot: np.ndarray, claimed: np.ndarray, scale: float) -> int | None:
@@ -315,8 +317,20 @@ def pseudo_rows(dets: list[Detection]) -> torch.Tensor:
     rows = []
     for d in dets:
         z = d.half[2] if d.shape in RECEPTACLES else 0.02
-        rows.append([d.xy[0], d.xy[1], z, 1.0, 0.0, 0.0, 0.0, *d.half,
-                     float(O.COLOUR_NAMES.index(d.colour)), float(O.SHAPES.index(d.shape))])
+        rows.append(
+            [
+                d.xy[0],
+                d.xy[1],
+                z,
+                1.0,
+                0.0,
+                0.0,
+                0.0,
+                *d.half,
+                float(O.COLOUR_NAMES.index(d.colour)),
+                float(O.SHAPES.index(d.shape)),
+            ]
+        )
     return torch.tensor(rows, dtype=torch.float32).reshape(-1, O.OBJECT_FEATURES)
 
 
@@ -340,8 +354,14 @@ class ImageVLM(SceneVLM):
     #: Share of pixels that must change between two views for the scene to count as moved.
     MOVED_PIXELS = 0.002
 
-    def __init__(self, noise: float = 0.3, seed: int = 0, primitives: bool = True,
-                 image_resolution: tuple[int, int] | list[int] = (256, 256), gripper_reading: bool = True):
+    def __init__(
+        self,
+        noise: float = 0.3,
+        seed: int = 0,
+        primitives: bool = True,
+        image_resolution: tuple[int, int] | list[int] = (256, 256),
+        gripper_reading: bool = True,
+    ):
         super().__init__(noise=noise, seed=seed, primitives=primitives)
         self.seed = int(seed)
         self.gripper_reading = bool(gripper_reading)
@@ -362,13 +382,16 @@ class ImageVLM(SceneVLM):
         """What it sees: pseudo object rows, the held row and the detections (``gripper_m``: the
         gripper reading, m, or None)."""
         if image is None:
-            raise ValueError("ImageVLM perceives the scene from the rendered image only and got image=None: "
-                             "render it (outer_policy.obs=pixels, or the VLM-image rendering of the VLA "
-                             "transform) and pass image=")
+            raise ValueError(
+                "ImageVLM perceives the scene from the rendered image only and got image=None: "
+                "render it (outer_policy.obs=pixels, or the VLM-image rendering of the VLA "
+                "transform) and pass image="
+            )
         dets, held = perceive(image, gripper_m)
         closed = gripper_m is not None and closed_on_something(gripper_m)
-        return PerceivedScene(objects=pseudo_rows(dets), state=torch.zeros(8), held=held, detections=dets,
-                              closed_on_something=closed)
+        return PerceivedScene(
+            objects=pseudo_rows(dets), state=torch.zeros(8), held=held, detections=dets, closed_on_something=closed
+        )
 
     def _perceive(self, image, scene):
         # Of ``scene`` only the gripper reading, what a real VLM's request text carries; never the object rows.

@@ -23,8 +23,7 @@ class ReplayVLM(TranscriptStreams, VLM):
 
     needs_image = True
 
-    def __init__(self, transcript: str | Path, seed: int = 0, stream: str = "train", gripper_reading: bool = True,
-                 **_ignored):
+    def __init__(self, transcript: str | Path, seed: int = 0, stream: str = "train", gripper_reading: bool = True, **_ignored):
         super().__init__()
         if not transcript:
             raise ValueError("vlm=replay needs vlm.transcript=PATH (a vlm_transcript.jsonl of an earlier run)")
@@ -37,11 +36,15 @@ class ReplayVLM(TranscriptStreams, VLM):
     def _answer(self, k: int, kind: str, text: str):
         entry = self._entries.get((self.stream, k))
         if entry is None:
-            raise RuntimeError(f"vlm=replay: {self.path} has no call {k} of stream {self.stream!r}: "
-                               "this run goes past (or away from) the recorded one")
+            raise RuntimeError(
+                f"vlm=replay: {self.path} has no call {k} of stream {self.stream!r}: "
+                "this run goes past (or away from) the recorded one"
+            )
         if entry["kind"] != kind or entry["text"] != text:
-            raise RuntimeError(f"vlm=replay: call {k} of stream {self.stream!r} differs from the recording "
-                               f"({kind} vs recorded {entry['kind']}): the run has diverged from the recorded one")
+            raise RuntimeError(
+                f"vlm=replay: call {k} of stream {self.stream!r} differs from the recording "
+                f"({kind} vs recorded {entry['kind']}): the run has diverged from the recorded one"
+            )
         if entry.get("fault"):
             return VLMFault(entry["fault"], "replayed")
         return entry["answer"]
@@ -62,5 +65,4 @@ class ReplayVLM(TranscriptStreams, VLM):
         return self._one("select", render("from_cache", instruction, n, cache, gripper_m=self._grip(scene)))
 
     def _next_prompt(self, image, instruction, history, scene):
-        return self._one("next", render("icl", instruction, history=[t.prompt for t in history],
-                                        gripper_m=self._grip(scene)))
+        return self._one("next", render("icl", instruction, history=[t.prompt for t in history], gripper_m=self._grip(scene)))

@@ -41,8 +41,14 @@ def schema(kind: str, n: int = 1) -> dict:
     else:
         raise ValueError(f"unknown request kind {kind!r}")
     key = next(iter(body))
-    return {"type": "json_schema", "json_schema": {"name": f"sarl_{kind}", "strict": True, "schema": {
-        "type": "object", "properties": body, "required": [key], "additionalProperties": False}}}
+    return {
+        "type": "json_schema",
+        "json_schema": {
+            "name": f"sarl_{kind}",
+            "strict": True,
+            "schema": {"type": "object", "properties": body, "required": [key], "additionalProperties": False},
+        },
+    }
 
 
 def normalise(text: str) -> str:

@@ -40,8 +40,16 @@ from .base import VLM, Scene, Turn
 #: How a VLM names each shape (first: its usual word).
 SHAPE_WORDS = {"cube": "cube", "ball": "ball", "bar": "bar", "plate": "plate", "bin": "bin"}
 RECEPTACLES = ("plate", "bin")
-PRIMITIVES = ("move left", "move right", "move forward", "move backward", "lift up", "move down and grasp",
-              "open the gripper", "close the gripper")
+PRIMITIVES = (
+    "move left",
+    "move right",
+    "move forward",
+    "move backward",
+    "lift up",
+    "move down and grasp",
+    "open the gripper",
+    "close the gripper",
+)
 RESET_HOME = "reset to home"
 _VERBS = r"(?:pick up|put|move|place|stack|grasp|grab|take|bring|lift)"
 _PREPS = r"(?:onto|on top of|on|into|in|to)"
@@ -210,7 +218,9 @@ class SceneVLM(VLM):
         return out
 
     @staticmethod
-    def _reason(out: dict[str, float], kinds: dict[str, str], instruction: str, objs, things: list[dict], held: int | None) -> None:
+    def _reason(
+        out: dict[str, float], kinds: dict[str, str], instruction: str, objs, things: list[dict], held: int | None
+    ) -> None:
         """What a VLM infers from the instruction and the image together.
 
         Holding an object the instruction gives a destination ("the red cube ... on the plate
@@ -260,8 +270,13 @@ def _describe(objects, i: int) -> dict:
     shape = O.SHAPES[int(objects[i, O.SHAPE])]
     colour = O.COLOUR_NAMES[int(objects[i, O.COLOUR])]
     half = objects[i, O.HALF]
-    return {"shape": shape, "noun": SHAPE_WORDS[shape], "colour": colour, "size": float(half[0] * half[1]),
-            "y": float(objects[i, 1])}
+    return {
+        "shape": shape,
+        "noun": SHAPE_WORDS[shape],
+        "colour": colour,
+        "size": float(half[0] * half[1]),
+        "y": float(objects[i, 1]),
+    }
 
 
 _STOP = {"the", "it", "on", "in", "to", "onto", "into", "of", "top", "place", "put", "a"}
@@ -269,8 +284,25 @@ _STOP = {"the", "it", "on", "in", "to", "onto", "into", "of", "top", "place", "p
 
 #: Nouns of things a VLM would recognise as long and thin (SARL-Bench shows them as bars).
 ELONGATED_NOUNS = {"hammer", "stick", "rod", "tool", "spatula", "knife", "spoon", "screwdriver", "wrench", "pen", "marker", "bat"}
-KNOWN_NOUNS = {"cube", "cubes", "block", "blocks", "ball", "balls", "sphere", "bar", "bars", "plate", "plates", "dish",
-               "bin", "basket", "container", "box", "gripper"}
+KNOWN_NOUNS = {
+    "cube",
+    "cubes",
+    "block",
+    "blocks",
+    "ball",
+    "balls",
+    "sphere",
+    "bar",
+    "bars",
+    "plate",
+    "plates",
+    "dish",
+    "bin",
+    "basket",
+    "container",
+    "box",
+    "gripper",
+}
 
 
 def _ground_unknown_nouns(instruction: str, things: list[dict]) -> dict[int, set[str]]:
@@ -295,8 +327,13 @@ def _ground_unknown_nouns(instruction: str, things: list[dict]) -> dict[int, set
 
 
 #: Spatial and size superlatives a VLM resolves from the image: word -> (attribute, pick the max?).
-SUPERLATIVES = {"leftmost": ("y", False), "rightmost": ("y", True), "largest": ("size", True), "biggest": ("size", True),
-                "smallest": ("size", False)}
+SUPERLATIVES = {
+    "leftmost": ("y", False),
+    "rightmost": ("y", True),
+    "largest": ("size", True),
+    "biggest": ("size", True),
+    "smallest": ("size", False),
+}
 
 
 def _ground_superlatives(instruction: str, things: list[dict]) -> dict[int, set[str]]:
@@ -312,7 +349,9 @@ def _ground_superlatives(instruction: str, things: list[dict]) -> dict[int, set[
         if not sup or not words:
             continue
         head = words[-1].rstrip("s")
-        group = [i for i, t in enumerate(things) if t["shape"] in O.MOVABLE_SHAPES and (t["noun"] == head or head not in KNOWN_NOUNS)]
+        group = [
+            i for i, t in enumerate(things) if t["shape"] in O.MOVABLE_SHAPES and (t["noun"] == head or head not in KNOWN_NOUNS)
+        ]
         if len(group) < 2:
             continue
         attr, largest = SUPERLATIVES[sup[0]]
@@ -355,7 +394,9 @@ def _mention(t: dict, words: set[str]) -> float:
 
 
 def _place(receptacle: str) -> str:
-    return f"put it in the {receptacle}" if receptacle.split()[-1] in ("bin", "basket", "box") else f"place it on the {receptacle}"
+    return (
+        f"put it in the {receptacle}" if receptacle.split()[-1] in ("bin", "basket", "box") else f"place it on the {receptacle}"
+    )
 
 
 def _clauses(instruction: str) -> list[tuple[str | None, str | None, str | None]]:

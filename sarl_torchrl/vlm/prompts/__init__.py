@@ -32,8 +32,14 @@ def fields(name: str) -> set[str]:
     return {f for _, f, _, _ in string.Formatter().parse(template(name)) if f}
 
 
-def render(name: str, instruction: str, n: int = 1, cache: Sequence[str] = (), history: Sequence[str] = (),
-           gripper_m: float | None = None) -> str:
+def render(
+    name: str,
+    instruction: str,
+    n: int = 1,
+    cache: Sequence[str] = (),
+    history: Sequence[str] = (),
+    gripper_m: float | None = None,
+) -> str:
     """The filled template; ``cache`` is numbered from 0 as the answer must index it; each
     ``history`` command is followed by an ``<image k>`` placeholder for the client to attach;
     ``gripper_m``: the gripper opening (m) for the proprio line, None for none."""

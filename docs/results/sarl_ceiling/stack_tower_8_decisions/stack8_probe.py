@@ -1,5 +1,6 @@
 """Probe (not shipped): StackTower with 8 decisions of 65 (v2: 6), to measure whether room for a
 second retried pick-and-place moves SARL at 100 episodes."""
+
 from mani_skill.utils.registration import register_env
 
 from sarl_torchrl.envs.tasks.stack_tower import StackTowerEnv

@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup vulkan lint test test-fast demo oracle-all premise pretrain-vla sarl-results many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-sarl-paper-discount-results compare-prompt-embedding-results compare-prompt-grounded-results compare-sparse-results compare-image-vlm-results sarl-variants-table clean
+.PHONY: setup vulkan lint test test-fast demo oracle-all premise pretrain-vla many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-sarl-paper-discount-results compare-prompt-embedding-results compare-prompt-grounded-results compare-sparse-results compare-image-vlm-results sarl-variants-table clean
 
 setup: $(STAMP) vulkan
 
@@ -33,9 +33,8 @@ test-fast: setup
 
 # SARL with FlowVLA on RightPlateAndBin, state-Q, 100 training episodes (~10 min on 2 cores):
 # outputs/demo/curve.png (success vs episodes), summary.json, video.mp4 (chosen prompt on frames).
-SARL_ARGS := env.reward_mode=stage_progress eval.eval_every=25 eval.num_evaluations=20
 demo: setup
-	$(BIN)/sarl train task=SARL-RightPlateAndBin-v3 seed=0 $(SARL_ARGS) out=outputs/demo
+	$(BIN)/sarl train +experiment=grid task=SARL-RightPlateAndBin-v3 seed=0 out=outputs/demo
 	@echo "curve: outputs/demo/curve.png   video: outputs/demo/video.mp4"
 
 oracle-all: setup
@@ -62,33 +61,11 @@ pretrain-vla: setup
 	cp outputs/pretrain_vla/flow_vla.safetensors sarl_torchrl/vla/checkpoints/flow_vla.safetensors
 	$(BIN)/python scripts/checkpoint_card.py outputs/pretrain_vla
 
-# The SARL results under docs/results/sarl, run two at a time with exactly these commands
-# (5-10 min per state-Q run on 2 cores): state/ = state-Q with the stage-progress reward, three
-# tasks x 3 seeds; sparse/ = state-Q with the paper's sparse reward (RightPlate seeds 0-1,
-# Hammer seed 0: what the session's time allowed); pixels/ = one pixel-Q run, which takes 2
-# (not 20) gradient steps per transition because a pixel update costs ~0.8 s on CPU.
-SARL_RESULTS := docs/results/sarl
-SARL_TASKS := SARL-RightPlateAndBin-v3 SARL-HammerToPlateThenGrasp-v3 SARL-LeftmostCubeToLargestPlate-v3
-SARL_EVAL := eval.eval_every=25 eval.num_evaluations=20 logger.wandb=false
-sarl-results: setup
-	for t in $(SARL_TASKS); do for s in 0 1 2; do \
-	  $(BIN)/sarl train task=$$t seed=$$s env.reward_mode=stage_progress $(SARL_EVAL) video.enabled=$$([ $$s = 0 ] && echo true || echo false) \
-	    out=$(SARL_RESULTS)/state/$$t/seed$$s || exit 1; \
-	done; done
-	for ts in SARL-RightPlateAndBin-v3:0 SARL-RightPlateAndBin-v3:1 SARL-HammerToPlateThenGrasp-v3:0; do \
-	  t=$${ts%:*}; s=$${ts#*:}; \
-	  $(BIN)/sarl train task=$$t seed=$$s env.reward_mode=sparse $(SARL_EVAL) video.enabled=false \
-	    out=$(SARL_RESULTS)/sparse/$$t/seed$$s || exit 1; \
-	done
-	$(BIN)/sarl train task=SARL-RightPlateAndBin-v3 seed=0 outer_policy.obs=pixels train.multi_grad_step=2 train.offline_multi_grad_step=1 \
-	  env.reward_mode=stage_progress $(SARL_EVAL) out=$(SARL_RESULTS)/pixels/SARL-RightPlateAndBin-v3/seed0
-	rm -rf $(SARL_RESULTS)/*/*/*/checkpoint $(SARL_RESULTS)/*/*/*/logs
-	$(BIN)/python scripts/sarl_table.py $(SARL_RESULTS)
 
-# SARL with 1 and 2 env workers (issue 18): the same run, RightPlateAndBin, 4 seeds each. The
+# SARL with 1 and 2 env workers: the same run, RightPlateAndBin, 4 seeds each. The
 # seed-0 pair runs alone (its wall times are the comparison); the rest two at a time.
 MANY := docs/results/many_envs
-MANY_ARGS := task=SARL-RightPlateAndBin-v3 env.reward_mode=stage_progress $(SARL_EVAL) video.enabled=false
+MANY_ARGS := task=SARL-RightPlateAndBin-v3 env.reward_mode=stage_progress eval.eval_every=25 eval.num_evaluations=20 logger.wandb=false video.enabled=false
 many-envs-results: setup
 	for w in 1 2; do $(BIN)/sarl train $(MANY_ARGS) seed=0 env.num_workers=$$w out=$(MANY)/w$$w-s0 resume=true || exit 1; done
 	$(BIN)/sarl train $(MANY_ARGS) seed=1 env.num_workers=1 out=$(MANY)/w1-s1 resume=true & \

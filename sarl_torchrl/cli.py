@@ -1,4 +1,4 @@
-"""The `sarl` command: `sarl <command> key=value ...` (Hydra overrides, DESIGN.md section 6).
+"""The `sarl` command: `sarl <command> key=value ...` (Hydra overrides; outputs: docs/architecture.md, "Run outputs").
 
 Each command has a config in ``sarl_torchrl/configs/<command>.yaml``; overrides use Hydra's
 syntax and its checks (an unknown key is an error, ``+key=value`` adds one); then every value

@@ -1,6 +1,7 @@
 #!/bin/bash
 # Usage: bash scripts/chat_vlm_runs.sh [OUT]  (about 40 min on 2 cores: three 100-episode runs side by side)
 # SARL with ImageVLM in-process vs served over HTTP (vlm=chat), and over HTTP with 20% injected faults.
+# The runs made with it on SARL-Bench v1 (SARL-RightPlateAndBin-v1) are in docs/results/archive/chat_vlm/.
 cd "$(dirname "$0")/.."
 OUT=${1:-docs/results/chat_vlm}
 mkdir -p $OUT

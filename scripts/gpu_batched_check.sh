@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# The GPU path of issue 18, prepared for a device machine (one GPU): `sarl train` on ManiSkill's
+# The GPU-batched sim path (env.num_envs > 1), prepared for a device machine (one GPU): `sarl train` on ManiSkill's
 # batched GPU sim (env.num_envs=64 in one process, partial resets), a few episodes per env, then
-# decisions/s from the run's own summary. Untested until a session has a GPU (README says so).
+# decisions/s from the run's own summary. Untested until a session has a GPU (docs/install.md, "GPU notes", says so).
 #   bash scripts/gpu_batched_check.sh [out_dir]     (about 5 minutes; needs `make setup` first)
 set -euo pipefail
 OUT=${1:-${OUT:-outputs}/gpu_batched}

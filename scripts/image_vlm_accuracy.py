@@ -6,6 +6,8 @@ colour+shape detection recall/precision, left/right order agreement (pairs of ob
 detection, and the overlap of ImageVLM's and SceneVLM's top-4 proposals (noise=0) on the same states.
 
     python scripts/image_vlm_accuracy.py docs/results/image_vlm/accuracy.json --resets 10
+
+The measurement made with it on SARL-Bench v1's tasks is docs/results/archive/image_vlm/accuracy.json.
 """
 
 from __future__ import annotations

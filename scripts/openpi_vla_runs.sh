@@ -3,6 +3,7 @@
 # The same runs with FlowVLA in-process (vla=flow) and served over openpi's protocol (vla=openpi against
 # `sarl serve-vla vla=flow`): SARL on RightPlateAndBin and DSRL on PlaceCubeOnPlate (noise extension), seed 0,
 # 100 episodes, 20 evaluation layouts every 25 episodes. Then the per-query latency benchmark.
+# The runs made with it on SARL-Bench v1 (RightPlateAndBin-v1, PlaceCubeOnPlate-v1) are in docs/results/archive/openpi_vla/.
 cd "$(dirname "$0")/.."
 OUT=${1:-docs/results/openpi_vla}
 PORT=${PORT:-8811}
@@ -12,7 +13,7 @@ S=$!
 sleep 10
 COMMON="env.reward_mode=stage_progress eval.eval_every=25 eval.num_evaluations=20 logger.wandb=false video.enabled=false seed=0 resume=true"
 SARL="method=sarl task=SARL-RightPlateAndBin-v3 $COMMON"
-# DSRL at 4 gradient steps per transition (the paper's 20 is issue 23's): this run shows the protocol changes nothing.
+# DSRL at 4 gradient steps per transition (the grid runs the paper's 20): this run shows the protocol changes nothing.
 DSRL="method=dsrl task=SARL-PlaceCubeOnPlate-v2 train.multi_grad_step=4 $COMMON"
 .venv/bin/sarl train $SARL vla=flow out=$OUT/sarl-in-process > $OUT/sarl-in-process.log 2>&1 &
 A=$!

@@ -27,9 +27,11 @@ def _summary(method, seed, evals, learns=True, **extra):
             "method": method,
             "task": TASK,
             "seed": seed,
+            # what +experiment=grid (compare's default protocol) sets, SARL's per-method values included
             "env": {"reward_mode": "stage_progress"},
-            "eval": {"eval_every": 25, "num_evaluations": 20},
+            "eval": {"eval_every": 25, "num_evaluations": 20, **({"vlm_free": True} if method == "sarl" else {})},
             "train": {"num_episodes": 100, "multi_grad_step": 20},
+            **({"sac": {"discount": 0.5}} if method == "sarl" else {}),
         },
         **extra,
     }
@@ -90,6 +92,11 @@ def test_a_kept_run_must_match_the_settings_asked_for(grid):
     C._check_kept(s, C.run_overrides(cfg, TASK, "sarl", 0), d)  # same settings: fine
     cfg = load_config("compare", [f"task={TASK}", f"out={grid}", 'overrides.sarl=["train.multi_grad_step=4"]'])
     with pytest.raises(RunDirError, match="multi_grad_step"):
+        C._check_kept(s, C.run_overrides(cfg, TASK, "sarl", 0), d)
+    # A value the protocol's file sets (+experiment=grid: SARL's discount 0.5) is checked too.
+    s["config"]["sac"]["discount"] = None
+    cfg = load_config("compare", [f"task={TASK}", f"out={grid}"])
+    with pytest.raises(RunDirError, match="sac.discount: run has None, asked 0.5"):
         C._check_kept(s, C.run_overrides(cfg, TASK, "sarl", 0), d)
 
 

@@ -1,4 +1,4 @@
-"""Every bad config value of the README's table exits 2 with one line naming the key."""
+"""Every bad config value of the table in docs/configuration.md exits 2 with one line naming the key."""
 
 from pathlib import Path
 
@@ -49,9 +49,11 @@ def test_good_values_pass(tmp_path):
         validate(load_config("train", [f"method={method}"]), "train")
 
 
-def test_the_readme_lists_every_check():
-    readme = (Path(__file__).parents[1] / "README.md").read_text()
-    assert markdown_table() in readme, "README's table of config checks is stale: paste configs.checks.markdown_table()"
+def test_the_configuration_page_lists_every_check():
+    page = (Path(__file__).parents[1] / "docs" / "configuration.md").read_text()
+    assert markdown_table() in page, (
+        "docs/configuration.md's table of config checks is stale: paste configs.checks.markdown_table()"
+    )
 
 
 @pytest.mark.parametrize(

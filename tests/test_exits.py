@@ -232,6 +232,7 @@ def test_ctrl_c_stops_a_compare_its_run_checkpoints_and_the_same_command_ends_it
     grid = tmp_path / "grid"
     args = [
         "compare",
+        "protocol=null",  # the reference run's settings only (no +experiment)
         f"task={TASK}",
         "methods=[dsrl]",
         "seeds=[1]",

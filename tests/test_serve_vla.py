@@ -152,7 +152,7 @@ def _train(args: list[str]) -> tuple[str, dict]:
 def test_dsrl_over_the_socket_equals_in_process(flow_server, tmp_path):
     """`sarl train method=dsrl vla=openpi` against the served FlowVLA = `vla=flow` in-process, row
     for row: DSRL steers the served VLA through the noise extension. (SARL's 100-episode run both
-    ways is in docs/results/openpi_vla/; this keeps the suite short.)"""
+    ways, on SARL-Bench v1, is in docs/results/archive/openpi_vla/; this keeps the suite short.)"""
     port, _ = flow_server
     common = [
         "method=dsrl",

@@ -4,8 +4,8 @@ Hydra already refuses unknown keys and groups. These rules refuse values a run w
 divide by, silently ignore or fail on hours later (``eval.eval_every=0``, an unknown task id, a
 task without a decision length). Each bad input is one :class:`ConfigError` whose message names
 the key and what it allows; the CLI prints it as one line and exits 2. ``RULES`` is also the
-README's table (``tests/test_config_checks.py`` keeps the two equal and tries every rule's
-``bad`` example).
+table in ``docs/configuration.md`` (:func:`markdown_table`; ``tests/test_config_checks.py`` keeps
+the two equal and tries every rule's ``bad`` example).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ class ConfigError(ValueError):
 @dataclass(frozen=True)
 class Rule:
     key: str
-    allowed: str  # what the README and the error say is allowed
+    allowed: str  # what docs/configuration.md and the error say is allowed
     ok: Callable[[Any], bool]
     bad: str  # an example override value the rule refuses (tested)
     commands: tuple[str, ...] = ("train", "eval", "oracle", "compare")
@@ -144,7 +144,7 @@ RULES: tuple[Rule, ...] = (
     Rule("num_episodes", "an integer >= 1", _int(1), "0", ("compare",)),
     Rule("start_until_min", "null (no limit) or a number >= 0", lambda v: v is None or _nonneg_float(v), "-1", ("compare",)),
 )
-#: Checks that read more than one key or the task registry (README table rows too).
+#: Checks that read more than one key or the task registry (rows of the table in docs/configuration.md too).
 CROSS_CHECKS = (
     ("task", "a registered env id (train); an id, a list of ids or all (eval, oracle, compare)", "SARL-NoSuchTask-v1"),
     ("outer_policy.high_level_step", "set when the task has no decision length of its own (HIGH_LEVEL_STEP on its class)", None),
@@ -262,7 +262,7 @@ def _check_task(cfg: DictConfig, command: str) -> None:
 
 
 def markdown_table() -> str:
-    """The README's table of checks (one row per rule, then the cross-key checks)."""
+    """The table of checks in docs/configuration.md (one row per rule, then the cross-key checks)."""
     from ..cli import load_config
 
     defaults = {c: load_config(c, []) for c in ("train", "eval", "oracle", "compare", "serve-vlm", "serve-vla")}

@@ -1,6 +1,6 @@
 """SemanticSoftQLoss: discrete soft-Q over prompt-cache slots, masked, with a target ensemble.
 
-Exactly DESIGN.md section 3 (paper Algorithm 2):
+The paper's Algorithm 2 (docs/architecture.md, "The semantic soft-Q loss"):
 
 - ``sac.num_qs`` Q-heads with vmapped parameters over one shared encoder (each with a target
   copy, updated by :class:`torchrl.objectives.SoftUpdate` at ``sac.tau``);
@@ -8,8 +8,8 @@ Exactly DESIGN.md section 3 (paper Algorithm 2):
   with Q the online ensemble's mean (the same values the actor samples from);
 - ``V(s') = sum_{l' in mask(s')} pi(l'|s') * Qbar(s', l')``, Qbar the target ensemble reduced by
   ``sac.critic_reduction`` (``min`` or ``mean``);
-- ``y = r + gamma * (1 - terminated) * V(s')``, ``gamma = 1 - 1/H`` (H the task horizon in base
-  steps, paper Table "MDP definitions");
+- ``y = r + gamma * (1 - terminated) * V(s')``, ``gamma = 1 - 1/H`` by default (H the task
+  horizon in decisions, the semantic MDP's steps; paper Table "MDP definitions"), or ``sac.discount``;
 - loss = mean over members and batch of ``(Q_i(s, l) - y)^2``.
 
 The next mask comes from the replay buffer, so a backup never calls the VLM. Bootstrapping is cut

@@ -52,7 +52,7 @@ from .methods import METHODS
 
 LABELS = {"sarl": "SARL", "dsrl": "DSRL", "residual": "Residual RL", "icl_vlm": "ICL-VLM", "zero_shot": "zero-shot"}
 COLOURS = {"sarl": "C0", "dsrl": "C1", "residual": "C2", "icl_vlm": "C3", "zero_shot": "0.4"}
-#: What each SARL-Bench task tests (DESIGN.md section 4); the must-show margin is over multi-stage ones.
+#: What each SARL-Bench task tests (docs/sarl-bench.md); the must-show margin is over multi-stage ones.
 TASK_KIND = {
     "SARL-PlaceCubeOnPlate-v2": "single-stage",
     "SARL-HammerToPlateThenGrasp-v3": "multi-stage (unknown noun)",
@@ -88,18 +88,40 @@ def run_overrides(cfg: DictConfig, task: str, method: str, seed: int) -> list[st
     ]
 
 
+def expand_experiment(overrides: list[str]) -> list[str]:
+    """``overrides`` with ``+experiment=X`` replaced by the ``key=value`` of every value it changes
+    (for the overrides' method): what a config without the experiment needs to equal one with it."""
+    from ..cli import load_config
+
+    exp = [o for o in overrides if o.startswith("+experiment=")]
+    if not exp:
+        return list(overrides)
+    rest = [o for o in overrides if not o.startswith("+experiment=")]
+    method = [o for o in rest if o.startswith("method=")]
+    with_exp = _leaves(OmegaConf.to_container(load_config("train", [*exp, *method]), resolve=True))
+    without = _leaves(OmegaConf.to_container(load_config("train", method), resolve=True))
+    changed = [f"{k}={json.dumps(v) if isinstance(v, (list, dict)) else v}" for k, v in with_exp.items() if without.get(k) != v]
+    return [*changed, *rest]
+
+
+def _leaves(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_leaves(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 def _check_kept(summary: dict, overrides: list[str], where: Path) -> None:
     """A finished run from before run manifests (no ``run.json``) is reused only if its summary's
     config has the values asked for now."""
     conf = summary.get("config", {})
     bad = []
-    for o in overrides:
+    for o in expand_experiment(overrides):
         key, _, want = o.partition("=")
         key = key.lstrip("+")
-        if key == "experiment":
-            raise RunDirError(
-                f"{where} was made before run manifests existed, so it cannot be checked against +experiment={want}; move it away"
-            )
         if key in ("resume", "threads", "video.enabled", "eval.greedy_also"):  # they change no result
             continue
         node = conf

@@ -3,7 +3,7 @@
 ``method=zero_shot`` sends the task instruction at every decision (the paper's zero-shot
 baseline). ``method=prompt_oracle`` sends the task's hand-written sequence of atomic prompts,
 one per decision, then repeats the last one: whether SARL's search space holds a solution.
-Writes ``summary.json`` (DESIGN.md section 6 + stage rates, decisions, base steps, VLA queries,
+Writes ``summary.json`` (docs/architecture.md, "Run outputs"; + stage rates, decisions, base steps, VLA queries,
 steps/s), ``episodes.csv`` and optionally a video with the prompt written on the frames.
 """
 

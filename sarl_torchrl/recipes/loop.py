@@ -39,7 +39,7 @@ the learner bit-for-bit as they are (``tests/test_eval_isolation.py``). The one 
 exception is ``eval.grow_cache=true``: the sampled evaluation's new prompts then join the
 training cache (as in the paper's code, where one cache serves both).
 
-Outputs under ``out``: ``summary.json`` (DESIGN.md section 6 + wall time, environment steps),
+Outputs under ``out``: ``summary.json`` (docs/architecture.md, "Run outputs"; + wall time, environment steps),
 ``episodes.csv``, ``evals.csv``, ``curve.png``, ``video.mp4`` (final evaluation), TorchRL CSV logs
 and wandb's offline run.
 """

@@ -5,7 +5,7 @@ what a demo generator looks like. It runs like every method: :class:`~sarl_torch
 over ``ManiSkillEnv -> RewardSum`` with :class:`~sarl_torchrl.envs.oracle.OraclePolicy` (one
 base step per collector batch), on scheduled layouts: episode ``i`` is reset from seed
 ``EVAL_SEED_BASE + seed * TRAIN_SEED_STRIDE + i``, so ``seed=0`` scores the plan on the evaluation
-layouts every method is scored on. Writes ``summary.json`` (DESIGN.md section 6), one CSV row
+layouts every method is scored on. Writes ``summary.json`` (docs/architecture.md, "Run outputs"), one CSV row
 per episode, and optionally a captioned video of the first episodes.
 """
 

@@ -1,8 +1,8 @@
 """`sarl train method=sarl`: the loop of the paper's Algorithm 2 over TorchRL parts.
 
-Pipeline: ``ManiSkillEnv -> VLATransform (prompt text -> VLA -> base steps) ->
-SemanticActionSpace (cache, candidates, mask; slot -> prompt text) -> ActionMask -> StepCounter ->
-RewardSum``; a
+Pipeline: env worker(s) ``ManiSkillEnv -> VLATransform (prompt text -> VLA -> base steps) ->
+[StageProgressReward] -> [OraclePrompt] -> StepCounter -> RewardSum``, under ``SemanticActionSpace
+(cache, candidates, mask; slot -> prompt text) -> ActionMask`` in the learner's process; a
 :class:`~sarl_torchrl.modules.BoltzmannActor` over :class:`~sarl_torchrl.objectives.SemanticSoftQLoss`'s
 online ensemble; a ``TensorDictReplayBuffer`` of decisions with next-state masks; ``SoftUpdate``.
 

@@ -12,7 +12,7 @@ Pipeline: ``ManiSkillEnv -> VLATransform(prompt=instruction) -> DSRLNoise | Resi
 [StageProgressReward] -> StepCounter -> RewardSum``; :func:`~sarl_torchrl.modules.sac.make_sac_modules`
 (same encoder family as SARL); ``SACLoss`` with ``sac.num_qs`` critics (it reduces them by min,
 as the paper's tables say), target entropy ``-action_dim / 2`` unless ``sac.target_entropy`` is set,
-separate Adam optimizers at ``sac.actor_lr`` / ``sac.critic_lr`` / ``sac.temp_lr``; ``SoftUpdate``
+one fused Adam with three parameter groups at ``sac.actor_lr`` / ``sac.critic_lr`` / ``sac.temp_lr``; ``SoftUpdate``
 (all in :class:`~sarl_torchrl.recipes.learners.SACLearner`).
 Schedule, evaluation, checkpoints and outputs are :class:`~sarl_torchrl.recipes.loop.OuterLoopRun`'s.
 Warm-up episodes sample actions uniformly in ``[-1, 1]`` (i.e. uniformly over ``sac.action_range``);

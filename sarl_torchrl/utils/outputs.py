@@ -1,4 +1,4 @@
-"""Run outputs every command leaves: summary.json (DESIGN.md section 6), CSV rows, videos.
+"""Run outputs every command leaves: summary.json (docs/architecture.md, "Run outputs"), CSV rows, videos.
 
 Summaries and CSVs are written atomically (:mod:`~sarl_torchrl.utils.run_dir`): a crash leaves the
 previous file or the new one, so "summary.json exists" always means "the run finished".

@@ -26,7 +26,7 @@ from torch import nn
 from ..envs.tasks import objects as O
 from .base import VLA
 
-#: The checkpoint shipped in the repo (made by ``sarl pretrain-vla``; see the README).
+#: The checkpoint shipped in the repo (made by ``sarl pretrain-vla``; docs/vlas.md).
 DEFAULT_CHECKPOINT = Path(__file__).parent / "checkpoints" / "flow_vla.safetensors"
 EMBED_DIM = 384
 OBJ_FEATURES = 3 + 3 + 4 + 3 + len(O.COLOUR_NAMES) + len(O.SHAPES)

@@ -7,7 +7,7 @@ default) and answers it with the same :class:`~.lerobot_policy.LeRobotEndpoint` 
 
 It needs LeRobot importable in *this* environment, which LeRobot 0.4.4 does not allow (it pins
 ``torch<2.11``; we pin 2.13): until a LeRobot release supports our torch, serve the policy from
-LeRobot's own environment and use ``vla=openpi vla.preset=lerobot`` (README "Use your own VLA").
+LeRobot's own environment and use ``vla=openpi vla.preset=lerobot`` (docs/vlas.md, "LeRobot").
 No LeRobot policy has been run by this project: only the request/batch conversion is tested.
 """
 

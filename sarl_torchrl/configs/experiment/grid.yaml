@@ -3,9 +3,10 @@
 # makes one row's run; `sarl compare` gives the same file to every run (compare.yaml: experiment).
 # Departures from the paper's sim settings (plain `sarl train` keeps the paper's):
 env:
-  # Paper: sparse success reward. The stage-progress reward pays each finished stage of a
-  # multi-stage task (0.5 per stage, then 1 at success), so 100 episodes carry credit; with it
-  # SARL's default discount resolves to 0.5 (configs/method/sarl.yaml).
+  # Paper: sparse success reward. The stage-progress reward adds env.stage_bonus (1.0) for each
+  # stage a decision completes in order (transforms/stage_reward.py), so 100 episodes carry
+  # credit on the multi-stage tasks; with it SARL's default discount resolves to 0.5
+  # (configs/method/sarl.yaml).
   reward_mode: stage_progress
 eval:
   eval_every: 25            # paper (sim): 50; four points on a 100-episode curve

@@ -1,0 +1,178 @@
+"""Tables of results in the README and docs, generated from the results folders' summary.json files.
+
+A table of numbers from a results folder is a block between two markers::
+
+    <!-- results-table: docs/results/compare headline -->
+    ...generated...
+    <!-- /results-table -->
+
+``python scripts/results_tables.py`` rewrites every block in README.md and docs/**/*.md;
+``--check`` rewrites nothing and exits 1 naming each block that differs from its folder (a
+number edited by hand, or a folder that changed since), so no table can drift from its runs
+(``tests/test_results_tables.py``). Kinds:
+
+- ``runs``: any folder; one row per ``summary.json`` under it: what ran and its evaluations.
+- ``grid``: a ``sarl compare`` folder (its top-level summary.json has ``rows``); per task and
+  method, the success rate at each table episode as mean ± sd over seeds (sd: sample standard
+  deviation; a method that does not learn is evaluated once per seed).
+- ``headline``: a ``sarl compare`` folder; one row per task at its last table episode, the
+  methods as columns, and the prompt-oracle ceiling where the grid names one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+BLOCK = re.compile(r"(<!-- results-table: (\S+) (\w+) -->\n)(.*?)(<!-- /results-table -->)", re.S)
+METHOD_NAMES = {"sarl": "SARL", "dsrl": "DSRL", "residual": "Residual RL", "icl_vlm": "ICL-VLM", "zero_shot": "zero-shot"}
+HEADLINE_ORDER = ("sarl", "icl_vlm", "zero_shot", "dsrl", "residual")
+
+
+def _pct(v: float) -> str:
+    return f"{100 * v:.0f}"
+
+
+def spread(values: list[float]) -> str:
+    """``93 ± 3`` (percent; sample sd over seeds), or one value; the number of seeds is a column."""
+    if not values:
+        return "–"
+    a = np.asarray(values, dtype=float)
+    if a.size == 1:
+        return f"{_pct(a[0])}%"
+    return f"{_pct(a.mean())} ± {_pct(a.std(ddof=1))}%"
+
+
+def _summary(folder: Path) -> dict:
+    path = folder / "summary.json"
+    if not path.exists():
+        raise ValueError(f"{folder} has no summary.json")
+    return json.loads(path.read_text())
+
+
+def _grid_rows(folder: Path) -> tuple[dict, list[dict], list[int]]:
+    s = _summary(folder)
+    if "rows" not in s:
+        raise ValueError(f"{folder}/summary.json is not a sarl compare summary (no rows)")
+    episodes = sorted(int(k[2:]) for k in s["rows"][0] if re.fullmatch(r"ep\d+", k)) if s["rows"] else []
+    return s, s["rows"], episodes
+
+
+def table_grid(folder: Path) -> str:
+    _, rows, episodes = _grid_rows(folder)
+    head = ["task", "method", "seeds", *[f"ep {e}" for e in episodes]]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [f"`{r['task']}`", METHOD_NAMES.get(r["method"], r["method"]), str(r["seeds"])]
+        cells += [spread(r[f"ep{e}"]) for e in episodes]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def table_headline(folder: Path) -> str:
+    s, rows, episodes = _grid_rows(folder)
+    last = episodes[-1]
+    methods = [m for m in HEADLINE_ORDER if any(r["method"] == m for r in rows)]
+    ceiling = s.get("ceiling") or {}
+    tasks = list(dict.fromkeys(r["task"] for r in rows))
+    head = ["task", *[METHOD_NAMES[m] for m in methods], "prompt-oracle ceiling", "seeds"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for t in tasks:
+        by = {r["method"]: r for r in rows if r["task"] == t}
+        cells = [f"`{t}`"] + [spread(by[m][f"ep{last}"]) if m in by else "–" for m in methods]
+        c = ceiling.get(t)
+        cells.append(f"{_pct(c['rate'])}%" if c else "–")
+        cells.append(", ".join(sorted({str(r["seeds"]) for r in by.values()})))
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    sources = sorted({(c["episodes"], str(Path(c["source"]).parent.parent)) for c in ceiling.values() if c})
+    note = "; ".join(f"{n} layouts, `{src}`" for n, src in sources)
+    lines.append(
+        f"Success rate at training episode {last}, mean ± sd over seeds (sample sd). "
+        f"Ceiling: `sarl eval method=prompt_oracle`" + (f" ({note})." if note else ".")
+    )
+    return "\n".join(lines) + "\n"
+
+
+def table_runs(folder: Path) -> str:
+    paths = sorted(folder.rglob("summary.json"))
+    if not paths:
+        raise ValueError(f"{folder} holds no summary.json")
+    head = ["run", "command", "task", "method", "seed", "episodes", "evaluations (success, %)", "final"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for p in paths:
+        s = json.loads(p.read_text())
+        run = p.parent.relative_to(folder).as_posix() or "."
+        evals = s.get("evals") or []
+        curve = " / ".join(_pct(e["success_rate"]) for e in evals if e.get("success_rate") is not None) or "–"
+        final = s.get("final_success_rate")
+        final = f"{_pct(final)}%" if isinstance(final, (int, float)) else "–"
+        task = s.get("task")
+        task = f"`{task}`" if isinstance(task, str) else ("several" if task else "–")
+        seed = s.get("seed")
+        cells = [
+            f"`{run}`",
+            str(s.get("command", "–")),
+            task,
+            str(s.get("method") or "–"),
+            str(seed) if isinstance(seed, int) else "–",
+            str(s.get("episodes", "–")),
+            curve,
+            final,
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+KINDS = {"runs": table_runs, "grid": table_grid, "headline": table_headline}
+
+
+def render(folder: str, kind: str, root: Path = ROOT) -> str:
+    if kind not in KINDS:
+        raise ValueError(f"unknown table kind {kind!r}; kinds: {', '.join(KINDS)}")
+    return KINDS[kind](root / folder)
+
+
+def update(text: str, root: Path = ROOT) -> tuple[str, list[str]]:
+    """``text`` with every block regenerated, and the blocks that differed (``folder kind``)."""
+    stale: list[str] = []
+
+    def fill(m: re.Match) -> str:
+        body = render(m.group(2), m.group(3), root)
+        if body != m.group(4):
+            stale.append(f"{m.group(2)} {m.group(3)}")
+        return m.group(1) + body + m.group(5)
+
+    return BLOCK.sub(fill, text), stale
+
+
+def documents(root: Path = ROOT) -> list[Path]:
+    return [root / "README.md", *sorted((root / "docs").rglob("*.md"))]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--check", action="store_true", help="change nothing; exit 1 if a block differs from its folder")
+    ap.add_argument("files", nargs="*", type=Path, help="default: README.md and docs/**/*.md")
+    a = ap.parse_args(argv)
+    bad = []
+    for path in a.files or documents():
+        text = path.read_text()
+        new, stale = update(text)
+        bad += [f"{path}: {s}" for s in stale]
+        if stale and not a.check:
+            path.write_text(new)
+    if bad:
+        verb = "differ from their results folders" if a.check else "regenerated"
+        print(f"{len(bad)} table(s) {verb}:\n  " + "\n  ".join(bad), file=sys.stderr)
+    return 1 if bad and a.check else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -140,7 +140,7 @@ def _audit_script():
     from pathlib import Path
 
     spec = importlib.util.spec_from_file_location(
-        "sarl_decision_audit", Path(__file__).parents[1] / "scripts" / "sarl_decision_audit.py"
+        "sarl_decision_audit", Path(__file__).parents[1] / "experiments" / "decision_audit" / "sarl_decision_audit.py"
     )
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
@@ -149,8 +149,9 @@ def _audit_script():
 
 @pytest.mark.parametrize("vlm_free, greedy", [(False, False), (True, False), (False, True)])
 def test_the_last_evaluation_replays_from_the_checkpoint(runs, vlm_free, greedy):
-    """scripts/sarl_decision_audit.py: rebuilt from its checkpoint, a run plays its last evaluation pass again,
-    episode for episode (its own check against evals.csv raises otherwise), with the oracle's prompt at every decision."""
+    """experiments/decision_audit/sarl_decision_audit.py: rebuilt from its checkpoint, a run plays its last
+    evaluation pass again, episode for episode (its own check against evals.csv raises otherwise), with the
+    oracle's prompt at every decision."""
     audit = _audit_script()
     from sarl_torchrl.recipes.critic_check import loaded_run
 
@@ -166,25 +167,3 @@ def test_the_last_evaluation_replays_from_the_checkpoint(runs, vlm_free, greedy)
     rows[-1]["chosen"] = "wave at the camera"  # a replay that differs from the run is refused
     with pytest.raises(RuntimeError, match="replays as"):
         audit.check_against_evals_csv(run_dir, rows, 5, label)
-
-
-def test_a_failed_episode_is_charged_to_its_first_stuck_decision():
-    audit = _audit_script()
-    d = dict(oracle_offered=True, chose_oracle=True, advanced=True, success=False)
-    rows = [
-        {**d, "eval_episode": 0, "advanced": True},
-        {**d, "eval_episode": 0, "oracle_offered": False, "chose_oracle": False, "advanced": False},
-        {**d, "eval_episode": 0, "chose_oracle": True, "advanced": False},
-        {**d, "eval_episode": 1, "chose_oracle": False, "advanced": False},
-        {**d, "eval_episode": 2, "advanced": False},
-        {**d, "eval_episode": 3},
-        {**d, "eval_episode": 3},
-        {**d, "eval_episode": 4, "advanced": False},
-        {**d, "eval_episode": 4, "success": True},
-    ]
-    assert audit.charge(rows) == {
-        0: "not offered",
-        1: "offered, not chosen",
-        2: "chosen, VLA failed",
-        3: "every decision advanced",
-    }

@@ -194,7 +194,7 @@ def _leftmost_prompts(u) -> list[PromptStep]:
 
     colour = CUBES[int(u.target_cube[0])].split("_")[0]
     # "big", not "large": FlowVLA v4 puts the cube on the medium plate for "large" on 11 of the
-    # first 50 evaluation layouts, for "big" on 4 (scripts/leftmost_failures.py).
+    # first 50 evaluation layouts, for "big" on 4 (experiments/prompt_sequences/leftmost_failures.py).
     return pick_and_place(
         f"{colour}_cube", f"pick up the {colour} cube", "place it on the big plate", "target_cube_on_largest_plate"
     )

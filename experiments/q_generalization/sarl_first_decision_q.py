@@ -1,6 +1,6 @@
 """What a finished SARL run's Q-function says at the first decision of every stored episode (StackTower: green vs blue first).
 
-`python scripts/sarl_first_decision_q.py RUN_DIR` (the run must keep its checkpoint/). Prints, per
+`python experiments/q_generalization/sarl_first_decision_q.py RUN_DIR` (the run must keep its checkpoint/). Prints, per
 episode, the prompt taken, its discounted return and Q(green) / Q(blue), then how often Q prefers
 blue, by the ensemble mean, min and mean - std.
 """

@@ -1,4 +1,4 @@
-"""scripts/q_offline_variants.py: the conservative (CQL) term and ensemble-pessimistic acting, by hand."""
+"""experiments/decision_audit/q_offline_variants.py: the conservative (CQL) term and ensemble-pessimistic acting, by hand."""
 
 import math
 import sys
@@ -13,7 +13,9 @@ from torch import nn
 from sarl_torchrl.modules.q_network import FEATURES_KEY
 from sarl_torchrl.objectives import SemanticSoftQLoss
 
-sys.path.insert(0, str(Path(__file__).parents[1] / "scripts"))
+ROOT = Path(__file__).parents[2]
+sys.path.insert(0, str(Path(__file__).parent))  # the study's scripts
+sys.path.insert(0, str(ROOT / "tests"))  # the soft-Q loss test's batch and bias helpers
 from q_offline_variants import ConservativeSoftQLoss, acting_values, parse  # noqa: E402
 from test_soft_q_loss import batch, set_biases  # noqa: E402
 

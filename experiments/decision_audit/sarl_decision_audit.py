@@ -1,6 +1,6 @@
 """Where a finished SARL run loses its evaluation episodes: the candidates, the Q-function's choice, or the VLA.
 
-    python scripts/sarl_decision_audit.py OUT RUN_DIR [RUN_DIR ...] [--vlm-free] [--greedy]
+    python experiments/decision_audit/sarl_decision_audit.py OUT RUN_DIR [RUN_DIR ...] [--vlm-free] [--greedy]
 
 Each RUN_DIR must keep its ``checkpoint/`` (the run's state after its last evaluation). The
 script rebuilds the run, loads that state and replays its last evaluation pass: the same
@@ -288,7 +288,7 @@ def main() -> None:
         )
     report["by_task"] = {k: dict(v) for k, v in sorted(by_task.items())}
     report["command"] = (
-        "python scripts/sarl_decision_audit.py OUT RUN_DIR ..."
+        "python experiments/decision_audit/sarl_decision_audit.py OUT RUN_DIR ..."
         + (" --vlm-free" if args.vlm_free else "")
         + (" --greedy" if args.greedy else "")
         + (f" --episodes {args.episodes}" if args.episodes else "")

@@ -1,7 +1,7 @@
-"""One SARL variant of `scripts/sarl_v2_runs.sh` against the comparison grid's SARL runs of the same seeds.
+"""One SARL variant of `experiments/sarl_v2/sarl_v2_runs.sh` against the comparison grid's SARL runs of the same seeds.
 
-Usage: python scripts/sarl_v2_vs_grid.py VARIANT_DIR GRID_DIR
-  e.g. python scripts/sarl_v2_vs_grid.py docs/results/sarl_v2/stage_progress/one_hot+sac.critic_reduction-mean docs/results/compare_sarl_paper_discount
+Usage: python experiments/sarl_v2/sarl_v2_vs_grid.py VARIANT_DIR GRID_DIR
+  e.g. python experiments/sarl_v2/sarl_v2_vs_grid.py docs/results/sarl_v2/stage_progress/one_hot+sac.critic_reduction-mean docs/results/compare_sarl_paper_discount
   (a variant made at 1 - 1/H against the grid's SARL rows at 1 - 1/H; a variant of today's defaults: docs/results/compare)
 
 VARIANT_DIR holds TASK/seedS/ (`sarl_v2_runs.sh`), GRID_DIR TASK/sarl/seedS/ (`sarl compare`). Per task, for
@@ -114,7 +114,7 @@ def main(variant: Path, grid: Path) -> str:
     at = " / ".join(map(str, eps))
     md = "\n".join(
         [
-            f"`python scripts/sarl_v2_vs_grid.py {variant} {grid}`: success on the 20 evaluation layouts at {at} episodes "
+            f"`python experiments/sarl_v2/sarl_v2_vs_grid.py {variant} {grid}`: success on the 20 evaluation layouts at {at} episodes "
             f"(mean over the seeds; at the last evaluation per seed), the variant against the grid's SARL runs "
             f"(VLA checkpoint `{next(iter(table.values()))['vla'] if table else None}`).",
             "",

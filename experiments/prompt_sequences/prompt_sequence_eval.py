@@ -1,6 +1,6 @@
 """A fixed prompt sequence (one prompt per decision, the last repeating) on a task's first N evaluation layouts.
 
-`python scripts/prompt_sequence_eval.py TASK "prompt 1 | prompt 2 | ..." [N]` prints the success
+`python experiments/prompt_sequences/prompt_sequence_eval.py TASK "prompt 1 | prompt 2 | ..." [N]` prints the success
 rate and the stage rates, as JSON (FlowVLA, temperature 0, the task's own decision length).
 Used to find which phrasing of an atomic prompt FlowVLA follows best (docs/results/sarl_ceiling/).
 """

@@ -1,6 +1,6 @@
 """Which Q-function generalises to unseen layouts? Variants retrained on one run's replay buffer, each scored by real episodes.
 
-    python scripts/q_offline_variants.py OUT RUN_DIR [--variants ...] [--episodes 50] [--steps N]
+    python experiments/decision_audit/q_offline_variants.py OUT RUN_DIR [--variants ...] [--episodes 50] [--steps N]
 
 A full SARL run costs 15-50 minutes here and mixes two things: the data the policy collects and
 how well the Q-function ranks prompts on layouts it never saw. This holds the data fixed. From a
@@ -208,7 +208,7 @@ def main() -> None:
             "command": " ".join(
                 [
                     "python",
-                    "scripts/q_offline_variants.py",
+                    "experiments/decision_audit/q_offline_variants.py",
                     str(args.out),
                     str(args.run_dir),
                     "--variants",

@@ -1,6 +1,6 @@
 """Where a grid's StackTower SARL runs lose episodes, read from their files alone (no checkpoint needed).
 
-`python scripts/stack_tower_grid_failures.py docs/results/compare [OUT.json]` reads every
+`python experiments/stack_tower/stack_tower_grid_failures.py docs/results/compare [OUT.json]` reads every
 `SARL-StackTower-v2/sarl/seed*/` run: the last 25 training episodes' returns (stage 1 = green on
 red pays 1, the tower pays 2 more under `stage_progress`) and the prompt sequences of the last
 evaluation's failed episodes (`evals.csv`, primary pass), counted by pattern. `evals.csv` has no
@@ -68,7 +68,7 @@ def main() -> None:
     for r in res:  # update() keeps a pattern that totals 0; adding Counters would drop it
         totals.update({k: v for k, v in r["last_eval"].items() if k != "after_episode"})
     out = {
-        "command": "python scripts/stack_tower_grid_failures.py " + " ".join(sys.argv[1:]),
+        "command": "python experiments/stack_tower/stack_tower_grid_failures.py " + " ".join(sys.argv[1:]),
         "runs": res,
         "last_eval_totals": dict(totals),
     }

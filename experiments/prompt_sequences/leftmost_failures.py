@@ -1,6 +1,6 @@
 """Leftmost's prompt oracle on the first N evaluation layouts: where does the target cube end when the place fails?
 
-`python scripts/leftmost_failures.py [N] [PLACE_PROMPT]` (default "place it on the large plate")."""
+`python experiments/prompt_sequences/leftmost_failures.py [N] [PLACE_PROMPT]` (default "place it on the large plate")."""
 
 import json
 import sys

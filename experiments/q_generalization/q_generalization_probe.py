@@ -1,6 +1,6 @@
 """Does the semantic Q-function's first decision generalise to layouts it has not seen? (StackTower: green before blue.)
 
-`python scripts/q_generalization_probe.py RUN_DIR [--steps N] [--variants ...]` (the run must keep its
+`python experiments/q_generalization/q_generalization_probe.py RUN_DIR [--steps N] [--variants ...]` (the run must keep its
 checkpoint/). From the run's replay buffer, every 5th episode is held out; for each variant a fresh
 Q-function (same sizes, loss, optimiser, batch, target update as the run) is trained on the other
 episodes' transitions for N gradient steps, then read at the first state of every episode:
@@ -132,7 +132,7 @@ out = args.run_dir.parent / "q_generalization_probe.json"
 out.write_text(
     json.dumps(
         {
-            "command": " ".join(["python", "scripts/q_generalization_probe.py", *sys.argv[1:]]),
+            "command": " ".join(["python", "experiments/q_generalization/q_generalization_probe.py", *sys.argv[1:]]),
             "source_run": str(args.run_dir),
             "steps": args.steps,
             "rows": rows,

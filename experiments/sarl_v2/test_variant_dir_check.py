@@ -1,4 +1,4 @@
-"""scripts/variant_dir_check.py: a new seed never joins a variant directory made with other settings."""
+"""experiments/sarl_v2/variant_dir_check.py: a new seed never joins a variant directory made with other settings."""
 
 import importlib.util
 import json
@@ -7,9 +7,7 @@ from pathlib import Path
 from sarl_torchrl.cli import load_config
 from sarl_torchrl.utils.run_dir import make_manifest
 
-_spec = importlib.util.spec_from_file_location(
-    "variant_dir_check", Path(__file__).parents[1] / "scripts" / "variant_dir_check.py"
-)
+_spec = importlib.util.spec_from_file_location("variant_dir_check", Path(__file__).parent / "variant_dir_check.py")
 vdc = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(vdc)
 

@@ -1,6 +1,6 @@
 """Where many StackTower SARL runs leave the prompt oracle's plan, per decision and per layout.
 
-`python scripts/stack_tower_census.py OUT.json RUN_DIR [RUN_DIR ...]` reads each run's last
+`python experiments/stack_tower/stack_tower_census.py OUT.json RUN_DIR [RUN_DIR ...]` reads each run's last
 evaluation (`evals.csv`, primary pass; every run is evaluated on the same layouts) and counts, over
 all runs: failures per evaluation layout, and each failed episode by the first decision at which
 its prompts leave the oracle's four (green on red, then blue on green), with what was sent there.

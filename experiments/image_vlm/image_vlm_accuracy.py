@@ -5,7 +5,7 @@ Renders the "global" camera (256x256) at resets and at mid-episode states of the
 colour+shape detection recall/precision, left/right order agreement (pairs of objects), held-object
 detection, and the overlap of ImageVLM's and SceneVLM's top-4 proposals (noise=0) on the same states.
 
-    python scripts/image_vlm_accuracy.py docs/results/image_vlm/accuracy.json --resets 10
+    python experiments/image_vlm/image_vlm_accuracy.py docs/results/image_vlm/accuracy.json --resets 10
 
 The measurement made with it on SARL-Bench v1's tasks is docs/results/archive/image_vlm/accuracy.json.
 """

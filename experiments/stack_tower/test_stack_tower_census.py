@@ -1,13 +1,11 @@
-"""scripts/stack_tower_census.py: failures per layout and first deviation from the oracle's plan."""
+"""experiments/stack_tower/stack_tower_census.py: failures per layout and first deviation from the oracle's plan."""
 
 import importlib.util
 from pathlib import Path
 
 import pytest
 
-_spec = importlib.util.spec_from_file_location(
-    "stack_tower_census", Path(__file__).parents[1] / "scripts" / "stack_tower_census.py"
-)
+_spec = importlib.util.spec_from_file_location("stack_tower_census", Path(__file__).parent / "stack_tower_census.py")
 stc = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(stc)
 

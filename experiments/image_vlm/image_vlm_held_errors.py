@@ -1,6 +1,6 @@
 """Where ImageVLM's "what is in the gripper" goes wrong, state by state: from pixels only, and with the gripper reading.
 
-    python scripts/image_vlm_held_errors.py docs/results/image_vlm/held_errors.json
+    python experiments/image_vlm/image_vlm_held_errors.py docs/results/image_vlm/held_errors.json
 
 The same rendered states as ``image_vlm_accuracy.py`` (10 resets per task, and in 5 oracle episodes
 per task the state with an object lifted and the state just after its release). For each state:
@@ -68,7 +68,7 @@ def main(argv=None):
                 }
             )
     out = {
-        "command": "python scripts/image_vlm_held_errors.py " + " ".join(sys.argv[1:]),
+        "command": "python experiments/image_vlm/image_vlm_held_errors.py " + " ".join(sys.argv[1:]),
         "states": len(states),
         "counts": {k: dict(sorted(v.items())) for k, v in counts.items()},
         "gripper_opening_m": {k: {"min": min(v), "max": max(v), "n": len(v)} for k, v in sorted(widths.items())},

@@ -1,4 +1,4 @@
-"""StackTower prompt oracle on the first N evaluation layouts, then one more decision ("lift up"): where do failures come from? `python scripts/stack_tower_failures.py [N]`."""
+"""StackTower prompt oracle on the first N evaluation layouts, then one more decision ("lift up"): where do failures come from? `python experiments/stack_tower/stack_tower_failures.py [N]`."""
 
 import json
 import sys

@@ -1,6 +1,6 @@
 """SceneVLM's most plausible prompts along a fixed prompt sequence, and the chance that the wanted one is among 4 candidates.
 
-`python scripts/vlm_candidates_probe.py TASK "p1|p2|..."` (first 3 evaluation layouts, FlowVLA at temperature 0;
+`python experiments/prompt_sequences/vlm_candidates_probe.py TASK "p1|p2|..."` (first 3 evaluation layouts, FlowVLA at temperature 0;
 the chance is estimated from 4000 Gumbel-top-4 draws at SceneVLM's default noise 0.3).
 """
 

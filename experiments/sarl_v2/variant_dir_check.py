@@ -1,6 +1,6 @@
 """Refuse to start a `sarl_v2_runs.sh` run beside same-task runs made with other settings.
 
-Usage: python scripts/variant_dir_check.py SEED_DIR [OVERRIDE ...]   (the `sarl train` overrides, without out=)
+Usage: python experiments/sarl_v2/variant_dir_check.py SEED_DIR [OVERRIDE ...]   (the `sarl train` overrides, without out=)
 
 A variant directory is named by the overrides it was given, not by the defaults they were given
 against, so a default that changes (SARL's `sac.discount`, for one) would put a new seed beside old

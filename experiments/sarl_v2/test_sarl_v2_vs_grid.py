@@ -1,4 +1,4 @@
-"""scripts/sarl_v2_vs_grid.py: a `sarl_v2_runs.sh` variant against the grid's SARL runs of the same seeds."""
+"""experiments/sarl_v2/sarl_v2_vs_grid.py: a `sarl_v2_runs.sh` variant against the grid's SARL runs of the same seeds."""
 
 import importlib.util
 import json
@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-_spec = importlib.util.spec_from_file_location("sarl_v2_vs_grid", Path(__file__).parents[1] / "scripts" / "sarl_v2_vs_grid.py")
+_spec = importlib.util.spec_from_file_location("sarl_v2_vs_grid", Path(__file__).parent / "sarl_v2_vs_grid.py")
 vs = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(vs)
 

@@ -25,11 +25,13 @@ lint: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
+# Test processes (pytest-xdist); each test module stays on one, so module fixtures are built once.
+TEST_WORKERS ?= 2
 test: setup lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadscope
 
 test-fast: setup
-	$(BIN)/python -m pytest -m "not slow"
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadscope -m "not slow"
 
 # SARL with FlowVLA on RightPlateAndBin, state-Q, 100 training episodes (~10 min on 2 cores):
 # outputs/demo/curve.png (success vs episodes), summary.json, video.mp4 (chosen prompt on frames).

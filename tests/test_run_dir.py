@@ -50,6 +50,13 @@ def test_a_run_writes_its_manifest(finished):
     m = json.loads((finished / "run.json").read_text())
     assert m["command"] == "train" and m["config"]["train"]["multi_grad_step"] == 2
     assert len(m["digests"]["task_code"]) == 64 and m["wandb_id"]
+    import torch
+
+    env = m["environment"]  # recorded, not compared: another machine or library version may resume
+    assert env["packages"]["torch"] == torch.__version__ and env["python"].startswith("3.")
+    other = json.loads(json.dumps(m))
+    other["environment"]["packages"]["numpy"] = "0.0"
+    assert manifest_diff(other, m) == []
 
 
 def test_resume_with_a_changed_key_is_refused_with_a_diff(finished, tmp_path, capsys):

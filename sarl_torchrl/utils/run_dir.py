@@ -226,10 +226,61 @@ def artefact_digests(cfg) -> dict[str, str | None]:
     return out
 
 
+#: Distributions whose versions a run records (``environment``): what its numbers may depend on
+#: beyond its config and digests.
+RECORDED_PACKAGES = (
+    "torch",
+    "torchrl",
+    "tensordict",
+    "numpy",
+    "scipy",
+    "mani_skill",
+    "sapien",
+    "gymnasium",
+    "opencv-python-headless",
+    "sentence-transformers",
+    "transformers",
+)
+
+
+def run_environment() -> dict:
+    """Python, platform, CPU and the versions of :data:`RECORDED_PACKAGES`: recorded in every
+    manifest, never compared on resume (a run may move machines). Shipped runs have been seen to
+    depart from a re-run of the same code and config on another day; this is where to look first."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    def ver(name: str) -> str | None:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return None
+
+    cpu = None
+    try:
+        cpu = next(
+            (ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines() if ln.startswith("model name")),
+            None,
+        )
+    except OSError:
+        pass
+    return {
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "cpu": cpu,
+        "packages": {name: ver(name) for name in RECORDED_PACKAGES},
+    }
+
+
 def make_manifest(cfg, command: str) -> dict:
     from omegaconf import OmegaConf
 
-    return {"command": command, "config": OmegaConf.to_container(cfg, resolve=True), "digests": artefact_digests(cfg)}
+    return {
+        "command": command,
+        "config": OmegaConf.to_container(cfg, resolve=True),
+        "digests": artefact_digests(cfg),
+        "environment": run_environment(),
+    }
 
 
 def holds_run(out: Path) -> list[str]:

@@ -92,26 +92,17 @@ def expand_experiment(overrides: list[str]) -> list[str]:
     """``overrides`` with ``+experiment=X`` replaced by the ``key=value`` of every value it changes
     (for the overrides' method): what a config without the experiment needs to equal one with it."""
     from ..cli import load_config
+    from ..utils.run_dir import flatten
 
     exp = [o for o in overrides if o.startswith("+experiment=")]
     if not exp:
         return list(overrides)
     rest = [o for o in overrides if not o.startswith("+experiment=")]
     method = [o for o in rest if o.startswith("method=")]
-    with_exp = _leaves(OmegaConf.to_container(load_config("train", [*exp, *method]), resolve=True))
-    without = _leaves(OmegaConf.to_container(load_config("train", method), resolve=True))
+    with_exp = flatten(OmegaConf.to_container(load_config("train", [*exp, *method]), resolve=True))
+    without = flatten(OmegaConf.to_container(load_config("train", method), resolve=True))
     changed = [f"{k}={json.dumps(v) if isinstance(v, (list, dict)) else v}" for k, v in with_exp.items() if without.get(k) != v]
     return [*changed, *rest]
-
-
-def _leaves(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_leaves(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
 
 
 def _check_kept(summary: dict, overrides: list[str], where: Path) -> None:
@@ -198,7 +189,7 @@ class _Children:
                 proc.send_signal(signal.SIGINT)
 
 
-def _launch(cmd: list[str], d: Path, deadline: float | None = None, children: _Children | None = None) -> int | str | None:
+def _launch(cmd: list[str], d: Path, deadline: float | None, children: _Children) -> int | str | None:
     """Run one training process unless a live process writes that run; None = skipped,
     :data:`NOT_STARTED` = its turn came after ``deadline`` (``time.monotonic()``), :data:`STOPPED`
     = a stop was requested before its turn.
@@ -208,7 +199,6 @@ def _launch(cmd: list[str], d: Path, deadline: float | None = None, children: _C
     """
     from ..utils.run_dir import RunLock
 
-    children = _Children() if children is None else children
     if RunLock.held(d) or (d / "summary.json").exists():  # another compare runs or finished it
         return None
     if deadline is not None and time.monotonic() > deadline:

@@ -454,8 +454,13 @@ class OuterLoopRun:
             del self.frames[frames:]
             self._stop_here(before)
 
-    def _eval_due(self, episode: int) -> bool:
-        return episode % int(self.cfg.eval.eval_every) == 0 or episode == int(self.cfg.train.num_episodes)
+    def _evaluate_if_due(self, logger: RunLogger) -> None:
+        """The evaluation due after the episode just counted, unless it was already made."""
+        n_eps = int(self.cfg.train.num_episodes)
+        due = self.episode > 0 and (self.episode % int(self.cfg.eval.eval_every) == 0 or self.episode == n_eps)
+        if due and (not self.evals or self.evals[-1]["episode"] != self.episode):
+            ev = self._evaluate_or_stop(record=bool(self.cfg.video.enabled) and self.episode == n_eps)
+            logger.log({"eval/success_rate": ev["success_rate"]}, step=self.episode)
 
     def _train(self, manifest: dict) -> dict:
         cfg, tr = self.cfg, self.cfg.train
@@ -480,10 +485,7 @@ class OuterLoopRun:
         self.demos_done = True
         if cfg.eval.at_start and not self.evals:
             self._evaluate_or_stop(record=False)
-        if self.episode > 0 and self._eval_due(self.episode) and (not self.evals or self.evals[-1]["episode"] != self.episode):
-            # Resumed after a stop that abandoned this evaluation: make it now.
-            ev = self._evaluate_or_stop(record=bool(cfg.video.enabled) and self.episode == n_eps)
-            logger.log({"eval/success_rate": ev["success_rate"]}, step=self.episode)
+        self._evaluate_if_due(logger)  # resumed after a stop that abandoned this evaluation: make it now
         bar = tqdm(total=n_eps, initial=self.episode, desc=f"{self.method} {self.task}", unit="ep")
         policy = ModePolicy(self.acting_policy(), self.random_policy(), starts, self.env.action_spec)
         stream = EpisodeCollector(self.env, policy, base_seed=self.seed * TRAIN_SEED_STRIDE, next_index=self.next_index)
@@ -534,10 +536,7 @@ class OuterLoopRun:
                     logger.log(
                         {k: v for k, v in row.items() if isinstance(v, (int, float, bool)) and v is not None}, step=self.episode
                     )
-                    if self._eval_due(self.episode):
-                        if not self.evals or self.evals[-1]["episode"] != self.episode:
-                            ev = self._evaluate_or_stop(record=bool(cfg.video.enabled) and self.episode == n_eps)
-                            logger.log({"eval/success_rate": ev["success_rate"]}, step=self.episode)
+                    self._evaluate_if_due(logger)
                     bar.update(1)
                     bar.set_postfix(
                         success=row["success"],

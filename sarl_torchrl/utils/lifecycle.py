@@ -40,9 +40,9 @@ def track(obj, close: Callable | None = None):
     return obj
 
 
-def close_all() -> list[str]:
-    """Close every tracked part, newest first; a failing close is reported (returned and printed
-    to stderr), never raised, so one broken part cannot keep the others open."""
+def close_all() -> None:
+    """Close every tracked part, newest first; a failing close is reported on stderr, never
+    raised, so one broken part cannot keep the others open."""
     with _lock:
         items, _open[:] = list(_open), []
     errors = []
@@ -56,13 +56,6 @@ def close_all() -> list[str]:
             errors.append(f"{name}: {type(err).__name__}: {err}")
     for e in errors:
         print(f"sarl: closing {e}", file=sys.stderr)
-    return errors
-
-
-def open_count() -> int:
-    """How many tracked parts are still alive and unclosed (for tests)."""
-    with _lock:
-        return sum(ref() is not None for ref, _, _ in _open)
 
 
 @contextmanager
@@ -94,11 +87,10 @@ def stop_signals_end_the_block():
     """For a server whose loop handles SIGINT/SIGTERM itself (uvicorn): a signal it passes on
     after its graceful shutdown (uvicorn re-raises it) is absorbed here, so the command goes on to
     write its summary and exits 0 (a requested stop is a normal end)."""
-    received: list[int] = []
     main = threading.current_thread() is threading.main_thread()
-    previous = {s: signal.signal(s, lambda sig, _f: received.append(sig)) for s in StopRequest.SIGNALS} if main else {}
+    previous = {s: signal.signal(s, lambda _sig, _f: None) for s in StopRequest.SIGNALS} if main else {}
     try:
-        yield received
+        yield
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)

@@ -4,6 +4,8 @@ import warnings
 import pytest
 import torch
 
+import sarl_torchrl  # noqa: F401  before any torch operation: it pins the kernel width, as in every `sarl` process
+
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 torch.set_num_threads(1)
 warnings.filterwarnings("ignore", message=".*render device.*")

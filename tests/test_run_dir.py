@@ -54,9 +54,24 @@ def test_a_run_writes_its_manifest(finished):
 
     env = m["environment"]  # recorded, not compared: another machine or library version may resume
     assert env["packages"]["torch"] == torch.__version__ and env["python"].startswith("3.")
+    assert env["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability() and set(env["cpu_isa_env"]) == {
+        "ATEN_CPU_CAPABILITY",
+        "ONEDNN_MAX_CPU_ISA",
+    }
     other = json.loads(json.dumps(m))
     other["environment"]["packages"]["numpy"] = "0.0"
     assert manifest_diff(other, m) == []
+
+
+@pytest.mark.skipif(os.uname().machine not in ("x86_64", "AMD64"), reason="ATen's x86 kernel widths")
+def test_importing_the_package_pins_atens_kernel_width_unless_the_user_chose_one():
+    # The widest width the CPU has rounds differently from AVX2 (the shipped grid's): runs pin AVX2.
+    code = "import os, sarl_torchrl, torch; print(torch.backends.cpu.get_cpu_capability(), os.environ['ONEDNN_MAX_CPU_ISA'])"
+    env = {k: v for k, v in os.environ.items() if k not in ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA")}
+    pinned = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    chosen = {"ATEN_CPU_CAPABILITY": "default", "ONEDNN_MAX_CPU_ISA": "SSE41"}
+    chosen = subprocess.run([sys.executable, "-c", code], env={**env, **chosen}, capture_output=True, text=True, check=True)
+    assert pinned.stdout.split() == ["AVX2", "AVX2"] and chosen.stdout.split() == ["DEFAULT", "SSE41"]
 
 
 def test_resume_with_a_changed_key_is_refused_with_a_diff(finished, tmp_path, capsys):

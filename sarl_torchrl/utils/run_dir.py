@@ -268,6 +268,9 @@ def run_environment() -> dict:
         "python": platform.python_version(),
         "platform": platform.platform(),
         "cpu": cpu,
+        # Kernel widths change results in the last bit (sarl_torchrl.CPU_ISA).
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "cpu_isa_env": {name: os.environ.get(name) for name in ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA")},
         "packages": {name: ver(name) for name in RECORDED_PACKAGES},
     }
 

@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup vulkan lint test test-fast demo oracle-all premise pretrain-vla many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-sarl-paper-discount-results compare-prompt-embedding-results compare-prompt-grounded-results compare-sparse-results compare-image-vlm-results sarl-variants-table clean
+.PHONY: setup vulkan lint test test-fast test-long demo oracle-all premise pretrain-vla many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-sarl-paper-discount-results compare-prompt-embedding-results compare-prompt-grounded-results compare-sparse-results compare-image-vlm-results sarl-variants-table clean
 
 setup: $(STAMP) vulkan
 
@@ -28,10 +28,14 @@ lint: setup
 # Test processes (pytest-xdist); each test module stays on one, so module fixtures are built once.
 TEST_WORKERS ?= 2
 test: setup lint
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadscope
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadscope -m "not long"
 
 test-fast: setup
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadscope -m "not slow"
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadscope -m "not slow and not long"
+
+# What make test covers at a smaller scale, at full scale (the 5-kill chaos runs).
+test-long: setup
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadscope -m long
 
 # SARL with FlowVLA on RightPlateAndBin, state-Q, 100 training episodes (~10 min on 2 cores):
 # outputs/demo/curve.png (success vs episodes), summary.json, video.mp4 (chosen prompt on frames).

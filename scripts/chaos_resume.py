@@ -11,7 +11,7 @@ spread over the run - and resumed with ``resume=true`` after each kill. Then it 
 two runs' ``summary.json`` (all but wall time and the resumed flag), evaluation curve,
 ``episodes.csv``, ``evals.csv``, replay buffer, learner parameters and prompt cache. Writes
 ``DIR/chaos_report.json``; exits 1 if anything differs or a planned kill did not happen.
-``--small`` is the fast-suite version (SARL only, shorter run, two kills).
+``--small`` is `make test`'s version (SARL only, shorter run, four kills: each place once).
 """
 
 from __future__ import annotations
@@ -194,9 +194,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--kills", type=int, default=5)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--episodes", type=int, default=6)
-    ap.add_argument("--small", action="store_true", help="fast-suite version: sarl, 4 episodes, 2 kills")
+    ap.add_argument("--small", action="store_true", help="make test's version: sarl, 4 episodes, 4 kills (each place once)")
     a = ap.parse_args(argv)
-    methods, kills, episodes = (["sarl"], 2, 4) if a.small else (a.methods, a.kills, a.episodes)
+    methods, kills, episodes = (["sarl"], len(PHASES), 4) if a.small else (a.methods, a.kills, a.episodes)
     reports = [chaos(m, a.out, kills, a.seed, episodes) for m in methods]
     report = {
         "command": "python scripts/chaos_resume.py " + " ".join(argv if argv is not None else sys.argv[1:]),

@@ -1,8 +1,9 @@
 """Runs killed with SIGKILL at seeded moments and resumed end exactly like uninterrupted ones.
 
 `scripts/chaos_resume.py` does the work (reference run, kills through `SARL_KILL_AT`, resumes,
-comparison); the fast suite runs its 2-kill SARL version, the slow one the full 5 kills of a
-SARL and a DSRL run.
+comparison); `make test` runs its small version (a SARL run killed once at each of the four
+places), `make test-long` the full 5 kills of a SARL and a DSRL run. DSRL's resume equals its
+uninterrupted run in tests/test_exits.py as well (stopped inside an evaluation and the offline phase).
 """
 
 import json
@@ -38,11 +39,13 @@ def _check(report: dict, kills: int) -> None:
         }
 
 
-def test_two_kills_of_a_sarl_run_change_nothing(tmp_path):
-    _check(_chaos(tmp_path, "--small"), kills=2)
+def test_a_sarl_run_killed_at_each_place_changes_nothing(tmp_path):
+    report = _chaos(tmp_path, "--small")
+    _check(report, kills=4)
+    assert {k["place"] for k in report["runs"][0]["kills"]} == {"episode", "grad_step", "checkpoint_write", "evaluation"}
 
 
-@pytest.mark.slow
+@pytest.mark.long
 def test_five_kills_of_a_sarl_and_a_dsrl_run_change_nothing(tmp_path):
     report = _chaos(tmp_path, "--kills", "5")
     _check(report, kills=5)

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -147,7 +145,7 @@ def test_every_injected_fault_kind_is_survived_and_counted(tmp_path, frames):
 
 
 TINY = [
-    f"task={TASK}",
+    "task=SARL-PlaceCubeOnPlate-v2",  # two decisions an episode: the protocol, not the task, is tested
     "train.num_episodes=2",
     "train.learning_starts=1",
     "train.multi_grad_step=1",
@@ -163,22 +161,22 @@ TINY = [
 ]
 
 
-def _train(args, cwd):
-    env = {**os.environ, "SARL_TEST_KEY": SECRET}
-    r = subprocess.run(
-        [sys.executable, "-m", "sarl_torchrl.cli", "train", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=900
-    )
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert SECRET not in r.stdout + r.stderr
-    return r
+def _train(args, capfd):
+    """`sarl train` in this process (the server is the other process); nothing it prints shows the key."""
+    from sarl_torchrl.cli import main
+
+    assert main(["train", *args]) == 0
+    out = capfd.readouterr()
+    assert SECRET not in out.out + out.err
 
 
-def test_a_run_over_http_equals_the_in_process_vlm_leaks_no_key_and_replays(tmp_path):
+def test_a_run_over_http_equals_the_in_process_vlm_leaks_no_key_and_replays(tmp_path, monkeypatch, capfd):
+    monkeypatch.setenv("SARL_TEST_KEY", SECRET)
     with serve(tmp_path) as (url, _):
-        _train([*TINY, "vlm=chat", f"vlm.base_url={url}", "vlm.api_key_env=SARL_TEST_KEY", f"out={tmp_path / 'http'}"], tmp_path)
-    _train([*TINY, "vlm=image", f"out={tmp_path / 'local'}"], tmp_path)
+        _train([*TINY, "vlm=chat", f"vlm.base_url={url}", "vlm.api_key_env=SARL_TEST_KEY", f"out={tmp_path / 'http'}"], capfd)
+    _train([*TINY, "vlm=image", f"out={tmp_path / 'local'}"], capfd)
     transcript = tmp_path / "http" / "vlm_transcript.jsonl"
-    _train([*TINY, "vlm=replay", f"vlm.transcript={transcript}", f"out={tmp_path / 'replay'}"], tmp_path)
+    _train([*TINY, "vlm=replay", f"vlm.transcript={transcript}", f"out={tmp_path / 'replay'}"], capfd)
 
     def rows(name):
         return (tmp_path / name / "episodes.csv").read_text(), json.loads((tmp_path / name / "summary.json").read_text())

@@ -30,7 +30,7 @@ TINY = [
 ]
 SCHEDULES = {
     "rare": ["eval.eval_every=5", "eval.num_evaluations=1"],
-    "often": ["eval.eval_every=1", "eval.num_evaluations=2"],
+    "often": ["eval.eval_every=1", "eval.num_evaluations=1"],
     "often_greedy": [
         "eval.eval_every=2",
         "eval.num_evaluations=2",

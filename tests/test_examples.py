@@ -41,6 +41,9 @@ def test_a_task_module_outside_the_package_trains_and_evaluates(tmp_path):
             *task,
             "train.num_episodes=2",
             "train.learning_starts=1",
+            "train.multi_grad_step=2",  # the task plugs in; the learner's scale is not what is tested
+            "sac.num_qs=2",
+            "sac.batch_size=8",
             "eval.num_evaluations=1",
             "logger.wandb=false",
             "video.enabled=false",

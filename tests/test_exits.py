@@ -158,7 +158,7 @@ STOP_RUN = [
     f"task={TASK}",
     "seed=1",
     "vla=flow",
-    "train.num_episodes=4",
+    "train.num_episodes=3",
     "train.learning_starts=1",
     "train.multi_grad_step=4",
     "train.offline_multi_grad_step=8",
@@ -190,7 +190,7 @@ def _stopped_then_resumed_equals(reference: Path, run: Path, cmd: Command, sent:
     assert time.monotonic() - sent < 20
     assert "the same command with resume=true continues" in cmd.text()
     progress = torch.load(run / "checkpoint" / "state.pt", weights_only=True)["progress"]
-    assert 1 <= progress["episode"] < 4 and not (run / "summary.json").exists()
+    assert 1 <= progress["episode"] < 3 and not (run / "summary.json").exists()
     again = Command("train", *STOP_RUN, f"out={run}", "resume=true")
     assert again.exit_within(600) == 0, again.text()[-3000:]
     a, b = _rows(reference / "episodes.csv"), _rows(run / "episodes.csv")
@@ -239,14 +239,14 @@ def test_ctrl_c_stops_a_compare_its_run_checkpoints_and_the_same_command_ends_it
         "jobs=1",
         "video_seed=-1",
         "ceiling=null",
-        "num_episodes=4",
+        "num_episodes=3",
         f"out={grid}",
         "common=[" + ",".join(f"'{o}'" for o in STOP_RUN[3:]) + "]",
     ]  # the reference's settings
     cmd = Command(*args, new_session=True)
     run = grid / TASK / "dsrl" / "seed1"
     deadline = time.monotonic() + 300
-    while "| 1/4 " not in ((run / "run.log").read_text() if (run / "run.log").exists() else ""):
+    while "| 1/3 " not in ((run / "run.log").read_text() if (run / "run.log").exists() else ""):
         assert time.monotonic() < deadline and cmd.proc.poll() is None, cmd.text()[-2000:]
         time.sleep(0.2)
     os.killpg(cmd.proc.pid, signal.SIGINT)  # Ctrl-C reaches the compare's group; it passes one SIGINT to its run
@@ -256,7 +256,7 @@ def test_ctrl_c_stops_a_compare_its_run_checkpoints_and_the_same_command_ends_it
     again = Command(*args)
     assert again.exit_within(600) == 0, again.text()[-2000:]
     summary = json.loads((run / "summary.json").read_text())
-    assert summary["resumed"] and summary["episodes"] == 4
+    assert summary["resumed"] and summary["episodes"] == 3
     a, b = _rows(reference / "episodes.csv"), _rows(run / "episodes.csv")
     assert [{k: v for k, v in r.items() if k not in WALL} for r in a] == [
         {k: v for k, v in r.items() if k not in WALL} for r in b

@@ -1,6 +1,7 @@
 """Oracle plans and the `sarl oracle` command."""
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -84,13 +85,22 @@ def test_cli_rejects_bad_input(tmp_path, capsys):
         main(["oracle", "task=PickCube-v1", f"out={tmp_path}"])
 
 
-@pytest.mark.slow
+SWEEP = Path(__file__).parents[1] / "docs" / "results" / "oracle"  # `make oracle-all`: 20 seeded episodes per task
+SAME_AS_SWEEP = 10  # episodes re-played here
+
+
 @pytest.mark.parametrize("task", list(TASKS))
-def test_oracle_solves_each_task_in_90_percent_of_20_seeded_episodes(task, tmp_path):
-    assert main(["oracle", f"task={task}", "eval.num_evaluations=20", "seed=0", f"out={tmp_path}"]) == 0
+def test_the_shipped_oracle_sweep_solves_each_task_in_90_percent_and_is_todays(task, tmp_path):
+    """The sweep solves >= 90% of its 20 seeded episodes within the horizon, and its first 10 come
+    back row for row from today's task and oracle code (a changed task must re-make the sweep)."""
+    shipped = json.loads((SWEEP / task / "summary.json").read_text())
+    assert shipped["episodes"] == 20 and shipped["final_success_rate"] >= 0.9, shipped
+    assert shipped["max_length"] <= shipped["horizon"]
+    assert main(["oracle", f"task={task}", f"eval.num_evaluations={SAME_AS_SWEEP}", "seed=0", f"out={tmp_path}"]) == 0
     s = json.loads((tmp_path / "summary.json").read_text())
-    assert s["final_success_rate"] >= 0.9, s
-    assert s["max_length"] <= s["horizon"]
+    assert s["horizon"] == shipped["horizon"] and s["max_length"] <= s["horizon"]
+    today = (tmp_path / "episodes.csv").read_text().splitlines()
+    assert today == (SWEEP / task / "episodes.csv").read_text().splitlines()[: SAME_AS_SWEEP + 1]
 
 
 def test_closed_loop_prompt_oracle_retries_a_missed_step():

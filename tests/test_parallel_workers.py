@@ -4,11 +4,9 @@ Two worker processes, each reading its env's prompt from the tensordict, give th
 transitions as the same seeds and prompts run one after another in this process.
 """
 
-import functools
-
 import pytest
 import torch
-from torchrl.envs import ParallelEnv, TransformedEnv
+from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import step_mdp
 
 from sarl_torchrl.envs.maniskill import ManiSkillEnv
@@ -40,10 +38,21 @@ def _keep(td):
     }
 
 
-def test_two_workers_equal_the_same_seeds_run_one_after_another():
-    penv = ParallelEnv(2, [functools.partial(make_worker, s) for s in SEEDS])
+def make_seeded_worker(w: int):
+    return make_worker(SEEDS[w])
+
+
+def test_two_workers_equal_the_same_seeds_run_one_after_another_and_keep_the_learners_threads():
+    """Through make_workers (the recipes' path); TorchRL's ParallelEnv, left alone, would drop this
+    process to max(1, threads - workers) threads when its workers start."""
+    from sarl_torchrl.episodes import make_workers
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    penv = make_workers(make_seeded_worker, 2)
     try:
         td = penv.reset()
+        assert torch.get_num_threads() == 2
         parallel = []
         for t in range(3):
             set_strings(td, "vla_prompt", [PROMPTS[s][t] for s in SEEDS])
@@ -53,6 +62,7 @@ def test_two_workers_equal_the_same_seeds_run_one_after_another():
             td = step_mdp(td)
     finally:
         penv.close()
+        torch.set_num_threads(before)
     for w, seed in enumerate(SEEDS):
         env = make_worker(seed)
         try:
@@ -66,21 +76,6 @@ def test_two_workers_equal_the_same_seeds_run_one_after_another():
                 td = step_mdp(td)
         finally:
             env.close()
-
-
-def test_starting_workers_keeps_the_learners_threads():
-    """TorchRL's ParallelEnv, left alone, drops this process to max(1, threads - workers) threads."""
-    from sarl_torchrl.episodes import make_workers
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(2)
-    env = make_workers(make_worker, 2)  # worker w seeded w
-    try:
-        env.reset()
-        assert torch.get_num_threads() == 2
-    finally:
-        env.close()
-        torch.set_num_threads(before)
 
 
 # ---------------------------------------------------------------- the recipes on 2 workers
@@ -132,7 +127,9 @@ def test_train_on_two_workers(tmp_path, method):
     from sarl_torchrl.cli import main
 
     out = tmp_path / method
-    assert main(["train", f"method={method}", *TINY, "env.num_workers=2", f"out={out}"]) == 0
+    # Training on 2 workers; its evaluation in this process (evaluation on workers: the test above
+    # and tests/test_eval_isolation.py).
+    assert main(["train", f"method={method}", *TINY, "env.num_workers=2", "eval.num_workers=1", f"out={out}"]) == 0
     s = json.loads((out / "summary.json").read_text())
     rows = _csv(out / "episodes.csv")
     assert s["episodes"] == 4 and len(rows) == 4

@@ -143,7 +143,7 @@ def test_prompt_reading_heads_train_and_resume_exactly(tmp_path, q_head):
     cmd = [sys.executable, "-m", "sarl_torchrl.cli", *args, f"out={tmp_path / 'split'}"]
     killed = subprocess.run(cmd, env={**os.environ, "SARL_KILL_AT": "grad_step:8"}, capture_output=True)
     assert killed.returncode == -9
-    assert subprocess.run([*cmd, "resume=true"], capture_output=True).returncode == 0
+    assert main([*args, f"out={tmp_path / 'split'}", "resume=true"]) == 0  # resumed in this process
     whole, split = (json.loads((tmp_path / d / "summary.json").read_text()) for d in ("whole", "split"))
     assert whole["config"]["outer_policy"]["q_head"] == q_head and split["resumed"]
     assert (tmp_path / "whole" / "episodes.csv").read_text() == (tmp_path / "split" / "episodes.csv").read_text()

@@ -33,6 +33,8 @@ With ``num_envs == 1`` (the CPU sim's only option) the batch size is ``[]``, so 
 
 from __future__ import annotations
 
+import gc
+import os
 import warnings
 from typing import Literal
 
@@ -42,6 +44,26 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
 from torchrl.data.vla.schema import IMAGE_KEY, INSTRUCTION_KEY, STATE_KEY
 from torchrl.envs import EnvBase
+
+_FROZEN_IN: int | None = None  # the process whose heap _freeze_heap_once froze
+
+
+def _freeze_heap_once() -> None:
+    """Leave ManiSkill's per-rebuild garbage collections only the objects made since the first env.
+
+    ManiSkill runs a full ``gc.collect()`` at every scene rebuild (here each reset:
+    ``fresh_scene``), and a full collection walks every object the process holds: torch's,
+    torchrl's, a VLM's, a test session's. Measured 0.42 s a reset in a CLI run, a fifth of a short
+    DSRL run. Once per process, before its first scene, what exists is collected and then moved to
+    Python's permanent generation (``gc.freeze``); scenes and everything made later are collected
+    as before.
+    """
+    global _FROZEN_IN
+    if _FROZEN_IN != os.getpid():
+        gc.collect()
+        gc.freeze()
+        _FROZEN_IN = os.getpid()
+
 
 OBJECTS_KEY = ("observation", "objects")
 STATE_DIM = 8
@@ -147,6 +169,7 @@ class ManiSkillEnv(EnvBase):
         sizes |= {c: v for c, v in extra.items() if v is not None}
         if sizes:
             kwargs.setdefault("sensor_configs", {c: dict(width=v, height=v) for c, v in sizes.items()})
+        _freeze_heap_once()
         try:
             self._env = gym.make(env_id, **kwargs).unwrapped
         except gym.error.Error as err:

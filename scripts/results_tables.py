@@ -13,10 +13,17 @@ number edited by hand, or a folder that changed since), so no table can drift fr
 
 - ``runs``: any folder; one row per ``summary.json`` under it: what ran and its evaluations.
 - ``grid``: a ``sarl compare`` folder (its top-level summary.json has ``rows``); per task and
-  method, the success rate at each table episode as mean ± sd over seeds (sd: sample standard
+  method whose runs the folder holds, the success rate at each table episode as mean ± sd over seeds (sd: sample standard
   deviation; a method that does not learn is evaluated once per seed).
 - ``headline``: a ``sarl compare`` folder; one row per task at its last table episode, the
   methods as columns, and the prompt-oracle ceiling where the grid names one.
+- ``families``: ``sarl pretrain-vla`` runs (``family_success``); one row per skill family. A
+  folder that holds a ``summary.json`` is one run (with its scripted demos' rates, where
+  recorded); otherwise one column per run under it and their pool, weighted by each run's
+  segments per family (``eval.per_family``).
+- ``faults``: runs against a fault-injecting ``sarl serve-vlm``; one row per fault name, with what
+  each server run injected (``faults_injected``) and what each client run counted in training and
+  in evaluation and retried (``vlm_faults``).
 """
 
 from __future__ import annotations
@@ -60,8 +67,11 @@ def _grid_rows(folder: Path) -> tuple[dict, list[dict], list[int]]:
     s = _summary(folder)
     if "rows" not in s:
         raise ValueError(f"{folder}/summary.json is not a sarl compare summary (no rows)")
-    episodes = sorted(int(k[2:]) for k in s["rows"][0] if re.fullmatch(r"ep\d+", k)) if s["rows"] else []
-    return s, s["rows"], episodes
+    # Only the rows whose runs this folder holds: a task version's runs moved to the archive leave
+    # their row in the compare's aggregate, which is not edited by hand.
+    rows = [r for r in s["rows"] if (folder / r["task"] / r["method"]).is_dir()]
+    episodes = sorted(int(k[2:]) for k in rows[0] if re.fullmatch(r"ep\d+", k)) if rows else []
+    return s, rows, episodes
 
 
 def table_grid(folder: Path) -> str:
@@ -130,7 +140,57 @@ def table_runs(folder: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-KINDS = {"runs": table_runs, "grid": table_grid, "headline": table_headline}
+def table_families(folder: Path) -> str:
+    paths = [folder / "summary.json"] if (folder / "summary.json").exists() else sorted(folder.rglob("summary.json"))
+    runs = [(p.parent.relative_to(folder).as_posix() or ".", json.loads(p.read_text())) for p in paths]
+    runs = [(name, s) for name, s in runs if s.get("family_success")]
+    if not runs:
+        raise ValueError(f"{folder} holds no run with family_success")
+    n = {name: int(s["config"]["eval"]["per_family"]) for name, s in runs}
+    families = list(dict.fromkeys(f for _, s in runs for f in s["family_success"]))
+    head = ["family", *(f"`{name}` ({n[name]} each)" for name, _ in runs)]
+    pooled = len(runs) > 1
+    scripted = not pooled and runs[0][1].get("scripted_family_success")
+    head += [f"pooled ({sum(n.values())})"] if pooled else []
+    head += ["scripted demos kept"] if scripted else []
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for f in families:
+        rates = [s["family_success"].get(f) for _, s in runs]
+        cells = [f] + [f"{_pct(r)}%" if r is not None else "–" for r in rates]
+        if pooled:
+            have = [(r, n[name]) for r, (name, _) in zip(rates, runs) if r is not None]
+            cells.append(f"**{_pct(sum(r * k for r, k in have) / sum(k for _, k in have))}%**")
+        if scripted:
+            cells.append(f"{_pct(scripted[f])}%" if f in scripted else "–")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def table_faults(folder: Path) -> str:
+    columns: list[tuple[str, dict]] = []
+    for p in sorted(folder.rglob("summary.json")):
+        run, s = p.parent.relative_to(folder).as_posix() or ".", json.loads(p.read_text())
+        if s.get("faults_injected"):
+            columns.append((f"`{run}` injected", s["faults_injected"]))
+        for part, key in (("training", "training"), ("evaluation", "evaluation"), ("retries", "client_retries")):
+            if (s.get("vlm_faults") or {}).get(key):
+                columns.append((f"`{run}` {part}", s["vlm_faults"][key]))
+    if not columns:
+        raise ValueError(f"{folder} holds no run with faults_injected or vlm_faults")
+    names = sorted({n for _, counts in columns for n in counts})
+    lines = ["| fault | " + " | ".join(c for c, _ in columns) + " |", "|" + "---|" * (len(columns) + 1)]
+    for n in names:
+        lines.append(f"| {n} | " + " | ".join(str(counts.get(n, "–")) for _, counts in columns) + " |")
+    return "\n".join(lines) + "\n"
+
+
+KINDS = {
+    "runs": table_runs,
+    "grid": table_grid,
+    "headline": table_headline,
+    "families": table_families,
+    "faults": table_faults,
+}
 
 
 def render(folder: str, kind: str, root: Path = ROOT) -> str:

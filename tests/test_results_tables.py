@@ -38,3 +38,30 @@ def test_a_number_edited_by_hand_fails_the_check(tmp_path):
         [sys.executable, str(ROOT / "scripts" / "results_tables.py"), "--check", str(doc)], capture_output=True, text=True
     )
     assert r.returncode == 1 and "docs/results/compare headline" in r.stderr
+
+
+def test_families_pools_each_run_by_its_segments_per_family(tmp_path):
+    import json
+
+    for name, per_family, pick in (("a", 10, 0.5), ("b", 30, 0.9)):
+        (tmp_path / name).mkdir()
+        s = {"family_success": {"pick": pick}, "config": {"eval": {"per_family": per_family}}}
+        (tmp_path / name / "summary.json").write_text(json.dumps(s))
+    table = RT.table_families(tmp_path)
+    assert "| pick | 50% | 90% | **80%** |" in table  # (0.5 * 10 + 0.9 * 30) / 40
+    one = RT.table_families(tmp_path / "a")  # a folder holding a summary.json is one run: no pool
+    assert "pooled" not in one and "| pick | 50% |" in one
+
+
+def test_faults_lines_up_what_the_server_injected_and_the_client_counted(tmp_path):
+    import json
+
+    for name, s in (
+        ("server", {"faults_injected": {"timeout": 3, "empty": 2}}),
+        ("client", {"vlm_faults": {"training": {"empty": 1}, "evaluation": {"empty": 1}, "client_retries": {"timeout": 3}}}),
+    ):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "summary.json").write_text(json.dumps(s))
+    table = RT.table_faults(tmp_path).splitlines()
+    assert table[0] == "| fault | `client` training | `client` evaluation | `client` retries | `server` injected |"
+    assert table[2:] == ["| empty | 1 | 1 | – | 2 |", "| timeout | – | – | 3 | 3 |"]

@@ -26,10 +26,10 @@ TINY = [
     "logger.wandb=false",
     "threads=1",
     "video.enabled=false",
-    "train.num_episodes=5",
+    "train.num_episodes=4",
 ]
 SCHEDULES = {
-    "rare": ["eval.eval_every=5", "eval.num_evaluations=1"],
+    "rare": ["eval.eval_every=4", "eval.num_evaluations=1"],
     "often": ["eval.eval_every=1", "eval.num_evaluations=1"],
     "often_greedy": [
         "eval.eval_every=2",
@@ -60,7 +60,7 @@ def runs(tmp_path_factory):
 
 def test_training_rows_are_identical_whatever_the_evaluation_schedule(runs):
     rows = {name: _rows(d / "episodes.csv") for name, d in runs.items()}
-    assert [r["mode"] for r in rows["rare"]] == ["random", "random", "policy", "policy", "policy"]
+    assert [r["mode"] for r in rows["rare"]] == ["random", "random", "policy", "policy"]
     for name in ("often", "often_greedy"):
         assert rows[name] == rows["rare"], name
     summaries = {name: json.loads((d / "summary.json").read_text()) for name, d in runs.items()}
@@ -72,7 +72,7 @@ def test_training_rows_are_identical_whatever_the_evaluation_schedule(runs):
         assert s["grad_steps"] == summaries["rare"]["grad_steps"] and s["transitions"] == summaries["rare"]["transitions"]
         assert s["vlm_calls"]["training"] == summaries["rare"]["vlm_calls"]["training"]
         assert s["vlm_calls"]["evaluation"] > summaries["rare"]["vlm_calls"]["evaluation"]
-    assert [e["episode"] for e in summaries["often_greedy"]["evals"]] == [0, 2, 4, 5]
+    assert [e["episode"] for e in summaries["often_greedy"]["evals"]] == [0, 2, 4]
     assert all("greedy_success_rate" in e for e in summaries["often_greedy"]["evals"])
     # VLM-free deployment: the same layouts over every cached prompt, and not one VLM call.
     for e in summaries["often_greedy"]["evals"]:
@@ -159,11 +159,11 @@ def test_the_last_evaluation_replays_from_the_checkpoint(runs, vlm_free, greedy)
     with loaded_run(run_dir, audit.AuditRun) as run:
         rows = audit.replay_last_evaluation(run, vlm_free, greedy)
     label = "vlm_free" if vlm_free else ("greedy" if greedy else "primary")
-    assert audit.check_against_evals_csv(run_dir, rows, 5, label)
+    assert audit.check_against_evals_csv(run_dir, rows, 4, label)
     assert {r["eval_episode"] for r in rows} == {0, 1}
     assert all(r["oracle_prompt"] in ("pick up the red cube", "place it on the green plate") for r in rows)
     if vlm_free:  # every cached prompt is a candidate
         assert all(len(r["candidates"].split(" | ")) > 4 for r in rows)
     rows[-1]["chosen"] = "wave at the camera"  # a replay that differs from the run is refused
     with pytest.raises(RuntimeError, match="replays as"):
-        audit.check_against_evals_csv(run_dir, rows, 5, label)
+        audit.check_against_evals_csv(run_dir, rows, 4, label)

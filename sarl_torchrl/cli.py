@@ -12,6 +12,8 @@ from __future__ import annotations
 import json
 import sys
 
+from .configs import load_config  # noqa: F401  (also sarl_torchrl.cli.load_config, as before)
+
 COMMANDS = {
     "oracle": "sarl_torchrl.recipes.oracle",
     "eval": "sarl_torchrl.recipes.eval",
@@ -22,29 +24,6 @@ COMMANDS = {
     "serve-vla": "sarl_torchrl.vla.server",
 }
 USAGE = f"usage: sarl <command> [key=value ...]\ncommands: {', '.join(COMMANDS)}"
-
-
-def load_config(command: str, overrides: list[str]):
-    """The composed config of ``sarl <command> <overrides>``.
-
-    An experiment file (``+experiment=grid``: ``configs/experiment/grid.yaml``) may hold
-    ``per_method: {<method>: [key=value, ...]}``: those overrides are applied for the run's method
-    before the command line's own (so the command line wins), and the key is then dropped, so a
-    run's manifest holds the values it ran with and nothing else.
-    """
-    from hydra import compose, initialize_config_module
-    from omegaconf import open_dict
-
-    with initialize_config_module(config_module="sarl_torchrl.configs", version_base="1.3"):
-        cfg = compose(config_name=command, overrides=overrides)
-        per_method = cfg.get("per_method")
-        if per_method is not None:
-            extra = list(per_method.get(cfg.get("method"), None) or [])
-            if extra:
-                cfg = compose(config_name=command, overrides=[*extra, *overrides])
-            with open_dict(cfg):
-                del cfg["per_method"]
-        return cfg
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -11,9 +11,10 @@ Everything a user brings plugs in here, with no edit to the package:
   in their config directory, put on Hydra's search path with
   ``hydra.searchpath=[file:///abs/path/conf]`` (then ``vla=my_vla`` reads ``conf/vla/my_vla.yaml``).
 - A task's own settings are attributes of its class, with defaults: ``HIGH_LEVEL_STEP`` (base
-  steps per decision; ``None`` = the user must set ``outer_policy.high_level_step``) and an
-  optional ``prompt_oracle(self) -> list[str] | list[PromptStep]`` (the hand-written prompts that solve the
-  episode: ``sarl eval method=prompt_oracle``, SARL's candidate diagnostic, demos).
+  steps per decision; ``None`` = the user must set ``outer_policy.high_level_step``; read by
+  :func:`~sarl_torchrl.envs.maniskill.task_high_level_step`) and an optional
+  ``prompt_oracle(self) -> list[str] | list[PromptStep]`` / ``oracle_plan(self)`` (read by
+  :mod:`sarl_torchrl.envs.oracle`: the hand-written prompts or skills that solve the episode).
 """
 
 from __future__ import annotations
@@ -23,11 +24,11 @@ import importlib.util
 import inspect
 import sys
 from pathlib import Path
-from typing import Callable
 
 from omegaconf import DictConfig, OmegaConf
 
 from .configs.checks import ConfigError
+from .envs.maniskill import task_high_level_step
 from .utils.lifecycle import track
 
 
@@ -58,23 +59,6 @@ def import_user_modules(cfg: DictConfig) -> None:
                 raise ConfigError(f"env.imports: cannot import {name!r} ({err}); is it on PYTHONPATH?") from err
 
 
-def task_class(task: str):
-    """The registered ManiSkill env class of ``task`` (None if unknown)."""
-    from mani_skill.utils.registration import REGISTERED_ENVS
-
-    from .envs.maniskill import _import_tasks
-
-    _import_tasks()
-    spec = REGISTERED_ENVS.get(task)
-    return None if spec is None else spec.cls
-
-
-def task_high_level_step(task: str) -> int | None:
-    """The task's own decision length (``HIGH_LEVEL_STEP`` on its class), if it declares one."""
-    value = getattr(task_class(task), "HIGH_LEVEL_STEP", None)
-    return None if value is None else int(value)
-
-
 def high_level_step(cfg: DictConfig, task: str) -> int:
     """Base steps per decision: ``outer_policy.high_level_step``, else the task's own."""
     if cfg.outer_policy.high_level_step is not None:
@@ -86,35 +70,6 @@ def high_level_step(cfg: DictConfig, task: str) -> int:
             "of its own (HIGH_LEVEL_STEP), so set outer_policy.high_level_step=<base steps per decision>"
         )
     return hls
-
-
-def prompt_oracle(task: str) -> Callable[[object], list[str]] | None:
-    """The task's prompt-oracle sequence, as ``f(unwrapped_env) -> prompts`` (None if it has none)."""
-    cls = task_class(task)
-    if cls is not None and callable(getattr(cls, "prompt_oracle", None)):
-        return _call_prompt_oracle
-    from .envs.oracle import PROMPT_ORACLES
-
-    return PROMPT_ORACLES.get(task)
-
-
-def _call_prompt_oracle(unwrapped) -> list[str]:
-    return list(unwrapped.prompt_oracle())
-
-
-def oracle_plan(task: str):
-    """The task's scripted oracle plan, as ``f(unwrapped_env) -> [Skill]`` (None if it has none):
-    an ``oracle_plan`` method on the task class, else ``envs/oracle.py``'s ``ORACLE_PLANS``."""
-    cls = task_class(task)
-    if cls is not None and callable(getattr(cls, "oracle_plan", None)):
-        return _call_oracle_plan
-    from .envs.oracle import ORACLE_PLANS
-
-    return ORACLE_PLANS.get(task)
-
-
-def _call_oracle_plan(unwrapped) -> list:
-    return list(unwrapped.oracle_plan())
 
 
 def _target(group: str, cfg: DictConfig, builtin: dict[str, str]):

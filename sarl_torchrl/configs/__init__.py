@@ -17,3 +17,26 @@ def sarl_discount(reward_mode: str) -> float | None:
 
 
 OmegaConf.register_new_resolver("sarl_discount", sarl_discount, replace=True)
+
+
+def load_config(command: str, overrides: list[str]):
+    """The composed config of ``sarl <command> <overrides>``.
+
+    An experiment file (``+experiment=grid``: ``configs/experiment/grid.yaml``) may hold
+    ``per_method: {<method>: [key=value, ...]}``: those overrides are applied for the run's method
+    before the command line's own (so the command line wins), and the key is then dropped, so a
+    run's manifest holds the values it ran with and nothing else.
+    """
+    from hydra import compose, initialize_config_module
+    from omegaconf import open_dict
+
+    with initialize_config_module(config_module="sarl_torchrl.configs", version_base="1.3"):
+        cfg = compose(config_name=command, overrides=overrides)
+        per_method = cfg.get("per_method")
+        if per_method is not None:
+            extra = list(per_method.get(cfg.get("method"), None) or [])
+            if extra:
+                cfg = compose(config_name=command, overrides=[*extra, *overrides])
+            with open_dict(cfg):
+                del cfg["per_method"]
+        return cfg

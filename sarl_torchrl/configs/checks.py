@@ -250,8 +250,8 @@ def _check_task(cfg: DictConfig, command: str) -> None:
                 + ")"
             )
     if command in ("train", "eval") and "outer_policy" in cfg and cfg.outer_policy.get("high_level_step") is None:
+        from ..envs.maniskill import task_high_level_step
         from ..envs.tasks import TASKS
-        from ..factories import task_high_level_step
 
         for t in list(TASKS) if tasks == ["all"] else tasks:
             if task_high_level_step(t) is None:
@@ -263,7 +263,7 @@ def _check_task(cfg: DictConfig, command: str) -> None:
 
 def markdown_table() -> str:
     """The table of checks in docs/configuration.md (one row per rule, then the cross-key checks)."""
-    from ..cli import load_config
+    from . import load_config
 
     defaults = {c: load_config(c, []) for c in ("train", "eval", "oracle", "compare", "serve-vlm", "serve-vla")}
     lines = ["| key | commands | allowed | e.g. refused |", "|---|---|---|---|"]

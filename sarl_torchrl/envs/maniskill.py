@@ -85,6 +85,21 @@ def registered_horizon(env_id: str) -> int | None:
     return None if spec is None else spec.max_episode_steps
 
 
+def task_class(task: str):
+    """The registered ManiSkill env class of ``task`` (None if unknown)."""
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    _import_tasks()
+    spec = REGISTERED_ENVS.get(task)
+    return None if spec is None else spec.cls
+
+
+def task_high_level_step(task: str) -> int | None:
+    """The task's own decision length (``HIGH_LEVEL_STEP`` on its class), if it declares one."""
+    value = getattr(task_class(task), "HIGH_LEVEL_STEP", None)
+    return None if value is None else int(value)
+
+
 class ManiSkillEnv(EnvBase):
     """TorchRL env over a ManiSkill3 task.
 

@@ -5,7 +5,7 @@ at reset); it exists to show every task is solvable within its horizon and to ge
 :class:`OraclePolicy` runs a plan as a TensorDict module: ``policy(td)`` writes ``"action"``, so a
 TorchRL collector can drive it (``sarl oracle`` does, through
 :class:`~sarl_torchrl.episodes.EpisodeCollector`). A task outside this file declares its
-plan on its class (``oracle_plan(self) -> list[Skill]``, see :func:`~sarl_torchrl.factories.oracle_plan`).
+plan on its class (``oracle_plan(self) -> list[Skill]``, see :func:`oracle_plan`).
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.data import Composite
 
 from . import skills as S
+from .maniskill import task_class
 
 PlanFn = Callable[[object], list[S.Skill]]
 
@@ -64,8 +65,6 @@ class OraclePolicy(TensorDictModuleBase):
     def __init__(self, env, plan: PlanFn | None = None):
         super().__init__()
         if plan is None:
-            from ..factories import oracle_plan
-
             plan = oracle_plan(env.env_id)
             if plan is None:
                 raise KeyError(
@@ -226,3 +225,29 @@ PROMPT_ORACLES: dict[str, Callable[[object], list]] = {
         + pick_and_place("yellow_cube", "pick up the yellow cube", "put it in the bin", "yellow_cube_in_bin")
     ),
 }
+
+
+# ----------------------------------------------------------- a task's own oracles
+def prompt_oracle(task: str) -> Callable[[object], list[str]] | None:
+    """The task's prompt-oracle sequence, as ``f(unwrapped_env) -> prompts`` (None if it has none)."""
+    cls = task_class(task)
+    if cls is not None and callable(getattr(cls, "prompt_oracle", None)):
+        return _call_prompt_oracle
+    return PROMPT_ORACLES.get(task)
+
+
+def _call_prompt_oracle(unwrapped) -> list[str]:
+    return list(unwrapped.prompt_oracle())
+
+
+def oracle_plan(task: str):
+    """The task's scripted oracle plan, as ``f(unwrapped_env) -> [Skill]`` (None if it has none):
+    an ``oracle_plan`` method on the task class, else ``envs/oracle.py``'s ``ORACLE_PLANS``."""
+    cls = task_class(task)
+    if cls is not None and callable(getattr(cls, "oracle_plan", None)):
+        return _call_oracle_plan
+    return ORACLE_PLANS.get(task)
+
+
+def _call_oracle_plan(unwrapped) -> list:
+    return list(unwrapped.oracle_plan())

@@ -91,7 +91,7 @@ def run_overrides(cfg: DictConfig, task: str, method: str, seed: int) -> list[st
 def expand_experiment(overrides: list[str]) -> list[str]:
     """``overrides`` with ``+experiment=X`` replaced by the ``key=value`` of every value it changes
     (for the overrides' method): what a config without the experiment needs to equal one with it."""
-    from ..cli import load_config
+    from ..configs import load_config
     from ..utils.run_dir import flatten
 
     exp = [o for o in overrides if o.startswith("+experiment=")]
@@ -138,7 +138,7 @@ def _check_kept(summary: dict, overrides: list[str], where: Path) -> None:
 
 def planned_manifest(d: Path, overrides: list[str]) -> dict:
     """The manifest a ``sarl train`` with these overrides would write into run dir ``d``."""
-    from ..cli import load_config
+    from ..configs import load_config
     from ..utils.run_dir import make_manifest
 
     return make_manifest(load_config("train", [*overrides, f"out={d}"]), "train")

@@ -22,8 +22,9 @@ from tqdm import tqdm
 
 from sarl_torchrl.configs.checks import ConfigError
 from sarl_torchrl.envs.maniskill import ManiSkillEnv, registered_horizon
+from sarl_torchrl.envs.oracle import prompt_oracle
 from sarl_torchrl.episodes import EpisodeCollector, make_workers
-from sarl_torchrl.factories import check_parts, high_level_step, import_user_modules, make_vla, prompt_oracle, vla_cameras
+from sarl_torchrl.factories import check_parts, high_level_step, import_user_modules, make_vla, vla_cameras
 from sarl_torchrl.transforms.oracle_prompt import ORACLE_PROMPT_KEY, OraclePrompt
 from sarl_torchrl.transforms.vla import VLA_PROMPT_KEY, VLATransform
 from sarl_torchrl.utils.outputs import caption, write_run, write_summary

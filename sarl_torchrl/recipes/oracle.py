@@ -21,9 +21,9 @@ from torchrl.envs import Compose, RewardSum, Transform, TransformedEnv
 from tqdm import tqdm
 
 from ..envs.maniskill import ManiSkillEnv
-from ..envs.oracle import OraclePolicy
+from ..envs.oracle import OraclePolicy, oracle_plan
 from ..episodes import EpisodeCollector
-from ..factories import import_user_modules, oracle_plan
+from ..factories import import_user_modules
 from ..utils.outputs import caption, write_run, write_summary
 from .loop import EVAL_SEED_BASE, TRAIN_SEED_STRIDE
 

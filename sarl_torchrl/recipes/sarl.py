@@ -23,7 +23,8 @@ from torchrl.envs import ActionMask, RewardSum, StepCounter
 
 from ..configs.checks import ConfigError
 from ..data import collect_demos, make_replay_buffer, transition
-from ..factories import high_level_step, make_vlm, prompt_oracle, vlm_image_size
+from ..envs.oracle import prompt_oracle
+from ..factories import high_level_step, make_vlm, vlm_image_size
 from ..modules import BoltzmannActor, make_semantic_q
 from ..transforms.oracle_prompt import OraclePrompt
 from ..transforms.prompt_space import SemanticActionSpace

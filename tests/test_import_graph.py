@@ -90,3 +90,27 @@ def test_the_walker_finds_a_circle_through_a_function_level_import(tmp_path):
 
 def test_the_package_has_no_import_circles():
     assert circles(import_graph()) == []
+
+
+def private_imports(package: Path = PACKAGE, libraries: tuple[str, ...] = ("torchrl", "tensordict")) -> list[str]:
+    """``module: name`` for each import of a private name or module (a part starting with ``_``) of ``libraries``."""
+    found = []
+    for path in sorted(package.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ImportFrom) and not node.level and (node.module or "").split(".")[0] in libraries:
+                names = [node.module, *(f"{node.module}.{a.name}" for a in node.names)]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names if a.name.split(".")[0] in libraries]
+            else:
+                continue
+            found += [f"{module_name(path, package)}: {n}" for n in names if any(p.startswith("_") for p in n.split("."))]
+    return found
+
+
+def test_no_private_torchrl_or_tensordict_imports(tmp_path):
+    pkg = tmp_path / "sarl_torchrl"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "a.py").write_text("from torchrl.objectives.utils import _vmap_func, ValueEstimators\nimport torchrl.envs\n")
+    assert private_imports(pkg) == ["sarl_torchrl.a: torchrl.objectives.utils._vmap_func"]
+    assert private_imports() == []

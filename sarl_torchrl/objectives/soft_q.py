@@ -28,12 +28,23 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictParams
 from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule, ValueEstimators
-from torchrl.objectives.utils import _vmap_func
 
 from ..modules.actor import masked_softmax
 from ..modules.q_network import FEATURES_KEY
 
 REDUCTIONS = ("min", "mean")
+
+
+def ensemble_call(module, randomness: str):
+    """``(td, params) -> module(td)`` vmapped over a stack of parameters (dim 0), the input shared:
+    the ensemble of critics in one call. Public ``torch.vmap`` and ``TensorDict.to_module``: what
+    TorchRL's private ``objectives.utils._vmap_func`` does for its own losses."""
+
+    def call(td, params):
+        with params.to_module(module, preserve_module_state=False):
+            return module(td)
+
+    return torch.vmap(call, (None, 0), randomness=randomness)
 
 
 class SemanticSoftQLoss(LossModule):
@@ -101,7 +112,7 @@ class SemanticSoftQLoss(LossModule):
         self.num_qs, self.softmax_temp, self.critic_reduction = int(num_qs), float(softmax_temp), critic_reduction
         self.register_buffer("gamma", torch.tensor(float(gamma)))
         # "different" when a head holds dropout (sac.dropout_rate > 0): each critic draws its own mask
-        self._vmap_head = _vmap_func(self.qvalue_network, (None, 0), randomness=self.vmap_randomness)
+        self._vmap_head = ensemble_call(self.qvalue_network, randomness=self.vmap_randomness)
 
     def make_value_estimator(self, value_type: ValueEstimators = None, **hyperparams):
         # The target is computed in closed form in forward(); only the discount is a hyperparameter.

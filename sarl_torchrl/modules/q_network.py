@@ -19,13 +19,12 @@ from typing import Callable, Sequence
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
+from torchrl.data.vla.schema import IMAGE_KEY, STATE_KEY  # TorchRL's VLA vocabulary, one place
 
 from ..envs.maniskill import OBJECTS_KEY
 from .encoders import PixelEncoder, StateEncoder, TimeLeft
 
 FEATURES_KEY = "q_features"
-STATE_KEY = ("observation", "state")
-IMAGE_KEY = ("observation", "image")
 STEP_COUNT_KEY = "step_count"  # torchrl.envs.StepCounter's: decisions taken in the episode
 
 

@@ -40,6 +40,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import Binary, Categorical, Composite, NonTensor
+from torchrl.data.vla.schema import IMAGE_KEY, STATE_KEY  # TorchRL's VLA vocabulary, one place
 from torchrl.envs.transforms import Transform
 
 from ..envs.maniskill import OBJECTS_KEY
@@ -47,8 +48,6 @@ from ..vla.base import set_strings
 from ..vlm.base import VLM, Scene, VLMFault
 from .vla import VLA_PROMPT_KEY, VLM_IMAGE_KEY
 
-STATE_KEY = ("observation", "state")
-IMAGE_KEY = ("observation", "image")
 CANDIDATE_SEPARATOR = " | "
 
 

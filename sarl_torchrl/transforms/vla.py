@@ -35,14 +35,13 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.data import Categorical, Composite, NonTensor, Unbounded
+from torchrl.data.vla.schema import IMAGE_KEY, STATE_KEY  # TorchRL's VLA vocabulary, one place
 from torchrl.envs.transforms import Transform
 
 from ..envs.maniskill import OBJECTS_KEY
 from ..vla.base import NOISE_KEY, VLA, prompts_from, set_strings
 from .reset_home import ResetHomeController, is_reset_home
 
-STATE_KEY = ("observation", "state")
-IMAGE_KEY = ("observation", "image")
 #: The image rendered for the VLM only (at its own resolution; not an input of the Q-function, not stored in replay).
 VLM_IMAGE_KEY = ("observation", "vlm_image")
 _DONE_KEYS = ("done", "terminated", "truncated")

@@ -37,7 +37,6 @@ from torchrl.data import Composite
 from torchrl.envs import EnvBase, ParallelEnv
 from torchrl.envs.utils import ExplorationType
 
-from .transforms.oracle_prompt import ORACLE_PROMPT_KEY
 from .utils.lifecycle import close_at_worker_exit, ignore_stop_signals, track
 from .vla.base import prompts_from
 
@@ -106,6 +105,12 @@ class ModePolicy(TensorDictModuleBase):
         return td
 
 
+#: Per-decision booleans a transform may write (``(DIAGNOSTICS_KEY, name)``, at the state a decision
+#: is taken in); each finished episode lists them per decision under ``"diagnostics"``. The
+#: collector knows no names: e.g. SARL's ``oracle_in_candidates`` (transforms/prompt_space.py).
+DIAGNOSTICS_KEY = "diagnostics"
+
+
 @dataclass
 class _Running:
     """One env slot's episode in progress."""
@@ -114,7 +119,7 @@ class _Running:
     decisions: int = 0
     base_steps: int = 0
     prompts: list[str] = field(default_factory=list)
-    oracle_hits: list[int] = field(default_factory=list)
+    diagnostics: dict[str, list[bool]] = field(default_factory=dict)
     stages: dict[str, bool] = field(default_factory=dict)  # reached at some decision end
 
 
@@ -179,9 +184,9 @@ class EpisodeCollector:
             run.base_steps += int(nxt.get("base_steps")) if "base_steps" in nxt.keys() else 1
             if "prompt" in nxt.keys():
                 run.prompts.append(_one_string(nxt.get("prompt")))
-            if ORACLE_PROMPT_KEY in row.keys() and "candidates" in row.keys():
-                offered = _one_string(row.get("candidates")).split(" | ")
-                run.oracle_hits.append(int(_one_string(row.get(ORACLE_PROMPT_KEY)) in offered))
+            if DIAGNOSTICS_KEY in row.keys():
+                for k, v in row.get(DIAGNOSTICS_KEY).items():
+                    run.diagnostics.setdefault(k, []).append(bool(v.all()))
             if "stages" in nxt.keys():
                 for k, v in nxt.get("stages").items():
                     run.stages[k] = run.stages.get(k, False) or bool(v.any())
@@ -196,7 +201,7 @@ class EpisodeCollector:
                         "decisions": run.decisions,
                         "base_steps": run.base_steps,
                         "prompts": " | ".join(shown),
-                        "oracle_hits": run.oracle_hits,
+                        "diagnostics": run.diagnostics,
                         "stages": run.stages,
                     }
                 )

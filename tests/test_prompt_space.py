@@ -201,3 +201,42 @@ def test_vlm_free_deployment_offers_every_cached_prompt_without_a_call():
     space2.every_cached_prompt = True
     assert empty.reset()["action_mask"].tolist() == [True, False, False] and cache2[0] == "do the task"
     assert space2.num_vlm_calls == 0
+
+
+def test_the_oracle_diagnostic_is_a_boolean_of_the_candidate_list_not_of_their_joined_text():
+    """With an ``oracle_prompt`` in the observation, the space writes whether it is a candidate:
+    a prompt holding the separator " | " is one prompt, never two."""
+    from torchrl.envs.transforms import Transform
+
+    from sarl_torchrl.episodes import DIAGNOSTICS_KEY
+    from sarl_torchrl.transforms.prompt_space import ORACLE_IN_CANDIDATES
+
+    class Oracle(Transform):  # what OraclePrompt writes in a worker: here a fixed prompt
+        def __init__(self, prompt):
+            super().__init__(in_keys=[], out_keys=["oracle_prompt"])
+            self.prompt = prompt
+
+        def _call(self, td):
+            td.set_non_tensor("oracle_prompt", self.prompt)
+            return td
+
+        def _reset(self, td, td_reset):
+            return self._call(td_reset)
+
+        def transform_observation_spec(self, spec):
+            from torchrl.data import NonTensor
+
+            spec["oracle_prompt"] = NonTensor(shape=spec.shape, example_data="p")
+            return spec
+
+    class JoinedVLM(CountingVLM):
+        def _propose(self, image, instruction, n, scene):
+            return ["pick | place", "wave"][:n]
+
+    key = (DIAGNOSTICS_KEY, ORACLE_IN_CANDIDATES)
+    for oracle, expected in (("pick | place", True), ("pick", False), ("wave", True)):
+        space = SemanticActionSpace(JoinedVLM(), [""] * 4, "do the task", max_candidates=2)
+        env = TransformedEnv(TinyEnv(4), Compose(Oracle(oracle), space, ActionMask()))
+        assert key in env.observation_spec.keys(True)
+        td = env.reset()
+        assert td["candidates"] == "pick | place | wave" and td.get(key).item() is expected, oracle

@@ -27,7 +27,7 @@ from ..envs.oracle import prompt_oracle
 from ..factories import high_level_step, make_vlm, vlm_image_size
 from ..modules import BoltzmannActor, make_semantic_q
 from ..transforms.oracle_prompt import OraclePrompt
-from ..transforms.prompt_space import SemanticActionSpace
+from ..transforms.prompt_space import ORACLE_IN_CANDIDATES, SemanticActionSpace
 from ..transforms.stage_reward import StageProgressReward
 from ..transforms.vla import IMAGE_KEY, VLM_IMAGE_KEY, VLATransform
 from .learners import SoftQLearner
@@ -189,7 +189,7 @@ class SARLRun(OuterLoopRun):
         self.rb.extend(transition(td, mode, text=self.cfg.train.buffer_storage == "memory").unsqueeze(0))
 
     def episode_extras(self, finished):
-        hits = finished["oracle_hits"]  # per decision: was the oracle's prompt a candidate?
+        hits = [int(h) for h in finished["diagnostics"].get(ORACLE_IN_CANDIDATES, [])]  # per decision
         for t, hit in enumerate(hits):
             while len(self.diag["hits"]) <= t:
                 self.diag["hits"].append(0)

@@ -44,11 +44,16 @@ from torchrl.data.vla.schema import IMAGE_KEY, STATE_KEY  # TorchRL's VLA vocabu
 from torchrl.envs.transforms import Transform
 
 from ..envs.maniskill import OBJECTS_KEY
-from ..vla.base import set_strings
+from ..episodes import DIAGNOSTICS_KEY
+from ..vla.base import prompts_from, set_strings
 from ..vlm.base import VLM, Scene, VLMFault
+from .oracle_prompt import ORACLE_PROMPT_KEY
 from .vla import VLA_PROMPT_KEY, VLM_IMAGE_KEY
 
 CANDIDATE_SEPARATOR = " | "
+#: Is the prompt oracle's next prompt among the candidates? Written where an OraclePrompt
+#: transform (in the worker) gives ``"oracle_prompt"``: SARL's candidate diagnostic.
+ORACLE_IN_CANDIDATES = "oracle_in_candidates"
 
 
 class SemanticActionSpace(Transform):
@@ -228,6 +233,10 @@ class SemanticActionSpace(Transform):
             mask[i, slots] = True
         td.set(self.mask_key, mask.reshape(*shape, self.cache_size))
         set_strings(td, self.candidates_key, [CANDIDATE_SEPARATOR.join(self.cache[s] for s in self._prev[i]) for i in range(b)])
+        if ORACLE_PROMPT_KEY in td.keys():
+            oracle = prompts_from(td.get(ORACLE_PROMPT_KEY), b)
+            hit = [oracle[i] in (self.cache[s] for s in self._prev[i]) for i in range(b)]
+            td.set((DIAGNOSTICS_KEY, ORACLE_IN_CANDIDATES), torch.tensor(hit, device=td.device).reshape(shape))
         return td
 
     @property
@@ -291,6 +300,8 @@ class SemanticActionSpace(Transform):
         shape, dev = observation_spec.shape, observation_spec.device
         observation_spec[self.mask_key] = Binary(n=self.cache_size, shape=(*shape, self.cache_size), dtype=torch.bool, device=dev)
         observation_spec[self.candidates_key] = NonTensor(shape=shape, example_data="a | b", device=dev)
+        if ORACLE_PROMPT_KEY in observation_spec.keys():
+            observation_spec[DIAGNOSTICS_KEY, ORACLE_IN_CANDIDATES] = Categorical(2, shape=shape, dtype=torch.bool, device=dev)
         return observation_spec
 
     # -------------------------------------------------------------------- persistence

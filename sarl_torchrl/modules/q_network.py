@@ -29,6 +29,12 @@ STEP_COUNT_KEY = "step_count"  # torchrl.envs.StepCounter's: decisions taken in 
 
 
 def mlp(in_dim: int, hidden: Sequence[int], out_dim: int, layer_norm: bool = True, dropout: float = 0.0) -> nn.Sequential:
+    """Linear -> LayerNorm -> ReLU -> Dropout per hidden layer, then a Linear.
+
+    Not ``torchrl.modules.MLP``: it puts Dropout before the norm (Linear -> Dropout -> LayerNorm ->
+    ReLU), and 150 run manifests under docs/results trained with ``sac.dropout_rate`` 0.05-0.2, so it would change
+    their numbers. Without dropout the two build the same layers in the same order.
+    """
     layers, d = [], in_dim
     for h in hidden:
         layers.append(nn.Linear(d, h))

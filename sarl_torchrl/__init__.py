@@ -14,6 +14,17 @@ __version__ = "0.2.0.dev0"
 #: (docs/reproducibility.md). They take effect only if torch has run no operation yet; a run's
 #: manifest records ATen's width (``environment.torch_cpu_capability``) and both variables.
 CPU_ISA = {"ATEN_CPU_CAPABILITY": "avx2", "ONEDNN_MAX_CPU_ISA": "AVX2"}
-if _platform.machine().lower() in ("x86_64", "amd64"):
+
+
+def _has_avx2() -> bool:
+    """Whether the CPU reports AVX2 (Linux); unknown counts as no: ATen would run AVX2 code regardless."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            return any(line.startswith("flags") and " avx2" in line for line in f)
+    except OSError:
+        return False
+
+
+if _platform.machine().lower() in ("x86_64", "amd64") and _has_avx2():
     for _name, _value in CPU_ISA.items():
         _os.environ.setdefault(_name, _value)

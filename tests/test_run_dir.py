@@ -63,7 +63,10 @@ def test_a_run_writes_its_manifest(finished):
     assert manifest_diff(other, m) == []
 
 
-@pytest.mark.skipif(os.uname().machine not in ("x86_64", "AMD64"), reason="ATen's x86 kernel widths")
+@pytest.mark.skipif(
+    os.uname().machine not in ("x86_64", "AMD64") or not __import__("sarl_torchrl")._has_avx2(),
+    reason="pins ATen's x86 kernel width only where the CPU reports AVX2",
+)
 def test_importing_the_package_pins_atens_kernel_width_unless_the_user_chose_one():
     # The widest width the CPU has rounds differently from AVX2 (the shipped grid's): runs pin AVX2.
     code = "import os, sarl_torchrl, torch; print(torch.backends.cpu.get_cpu_capability(), os.environ['ONEDNN_MAX_CPU_ISA'])"

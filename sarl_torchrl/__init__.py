@@ -20,11 +20,13 @@ def _has_avx2() -> bool:
     """Whether the CPU reports AVX2 (Linux); unknown counts as no: ATen would run AVX2 code regardless."""
     try:
         with open("/proc/cpuinfo") as f:
-            return any(line.startswith("flags") and " avx2" in line for line in f)
+            return any(line.startswith("flags") and "avx2" in line.split() for line in f)
     except OSError:
         return False
 
 
+#: The values the user had set before this import (None: unset), recorded in run manifests.
+CPU_ISA_FROM_USER = {name: _os.environ.get(name) for name in CPU_ISA}
 if _platform.machine().lower() in ("x86_64", "amd64") and _has_avx2():
     for _name, _value in CPU_ISA.items():
         _os.environ.setdefault(_name, _value)

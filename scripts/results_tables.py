@@ -74,19 +74,31 @@ def _grid_rows(folder: Path) -> tuple[dict, list[dict], list[int]]:
     return s, rows, episodes
 
 
+def _left_out(folder: Path) -> str:
+    """The compare aggregate's rows whose runs this folder does not hold, named under the table."""
+    s = _summary(folder)
+    gone = [f"`{r['task']}` {METHOD_NAMES.get(r['method'], r['method'])}" for r in s["rows"]]
+    gone = [g for g, r in zip(gone, s["rows"]) if not (folder / r["task"] / r["method"]).is_dir()]
+    return f"\nNot listed (in `summary.json`, no runs in this folder): {', '.join(gone)}.\n" if gone else ""
+
+
 def table_grid(folder: Path) -> str:
     _, rows, episodes = _grid_rows(folder)
+    if not rows:
+        raise ValueError(f"{folder} holds none of its summary's runs")
     head = ["task", "method", "seeds", *[f"ep {e}" for e in episodes]]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         cells = [f"`{r['task']}`", METHOD_NAMES.get(r["method"], r["method"]), str(r["seeds"])]
         cells += [spread(r[f"ep{e}"]) for e in episodes]
         lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n" + _left_out(folder)
 
 
 def table_headline(folder: Path) -> str:
     s, rows, episodes = _grid_rows(folder)
+    if not rows:
+        raise ValueError(f"{folder} holds none of its summary's runs")
     last = episodes[-1]
     methods = [m for m in HEADLINE_ORDER if any(r["method"] == m for r in rows)]
     ceiling = s.get("ceiling") or {}
@@ -146,6 +158,9 @@ def table_families(folder: Path) -> str:
     runs = [(name, s) for name, s in runs if s.get("family_success")]
     if not runs:
         raise ValueError(f"{folder} holds no run with family_success")
+    missing = [name for name, s in runs if ((s.get("config") or {}).get("eval") or {}).get("per_family") is None]
+    if missing:
+        raise ValueError(f"{folder}: runs {missing} record no config.eval.per_family (segments per family)")
     n = {name: int(s["config"]["eval"]["per_family"]) for name, s in runs}
     families = list(dict.fromkeys(f for _, s in runs for f in s["family_success"]))
     head = ["family", *(f"`{name}` ({n[name]} each)" for name, _ in runs)]
@@ -159,7 +174,7 @@ def table_families(folder: Path) -> str:
         cells = [f] + [f"{_pct(r)}%" if r is not None else "–" for r in rates]
         if pooled:
             have = [(r, n[name]) for r, (name, _) in zip(rates, runs) if r is not None]
-            cells.append(f"**{_pct(sum(r * k for r, k in have) / sum(k for _, k in have))}%**")
+            cells.append(f"**{_pct(sum(r * k for r, k in have) / sum(k for _, k in have))}%**" if have else "–")
         if scripted:
             cells.append(f"{_pct(scripted[f])}%" if f in scripted else "–")
         lines.append("| " + " | ".join(cells) + " |")
@@ -170,17 +185,17 @@ def table_faults(folder: Path) -> str:
     columns: list[tuple[str, dict]] = []
     for p in sorted(folder.rglob("summary.json")):
         run, s = p.parent.relative_to(folder).as_posix() or ".", json.loads(p.read_text())
-        if s.get("faults_injected"):
+        if s.get("faults_injected") is not None:  # recorded, even if nothing was injected
             columns.append((f"`{run}` injected", s["faults_injected"]))
         for part, key in (("training", "training"), ("evaluation", "evaluation"), ("retries", "client_retries")):
-            if (s.get("vlm_faults") or {}).get(key):
+            if key in (s.get("vlm_faults") or {}):
                 columns.append((f"`{run}` {part}", s["vlm_faults"][key]))
     if not columns:
         raise ValueError(f"{folder} holds no run with faults_injected or vlm_faults")
     names = sorted({n for _, counts in columns for n in counts})
     lines = ["| fault | " + " | ".join(c for c, _ in columns) + " |", "|" + "---|" * (len(columns) + 1)]
     for n in names:
-        lines.append(f"| {n} | " + " | ".join(str(counts.get(n, "–")) for _, counts in columns) + " |")
+        lines.append(f"| {n} | " + " | ".join(str(counts.get(n, 0)) for _, counts in columns) + " |")  # recorded: 0
     return "\n".join(lines) + "\n"
 
 

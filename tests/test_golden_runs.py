@@ -11,6 +11,7 @@ import csv
 from pathlib import Path
 
 import pytest
+import torch
 
 from sarl_torchrl.cli import main
 
@@ -49,6 +50,9 @@ def _rows(path: Path) -> list[dict]:
         return [{k: v for k, v in r.items() if k not in WALL} for r in csv.DictReader(f)]
 
 
+@pytest.mark.skipif(
+    torch.backends.cpu.get_cpu_capability() != "AVX2", reason="recorded with torch's x86 kernels at AVX2 (sarl_torchrl.CPU_ISA)"
+)
 @pytest.mark.parametrize("method", list(RUNS))
 def test_a_short_run_equals_its_golden_rows(method, tmp_path):
     assert main([*golden_args(method), f"out={tmp_path}"]) == 0

@@ -2,7 +2,8 @@
 
 Every ``import`` and ``from ... import`` statement anywhere in a module (top level, inside
 functions and classes, under ``TYPE_CHECKING`` as well) is an edge from that module to the module it
-names (for ``from pkg import name``: ``pkg.name`` when that is a module, else ``pkg``). A strongly
+names (for ``from pkg import name``: ``pkg.name`` when that is a module, else ``pkg``) and to the
+packages above it, whose ``__init__`` runs first (but not to the importer's own packages). A strongly
 connected set of two or more modules is a circle.
 """
 
@@ -37,7 +38,12 @@ def import_graph(package: Path = PACKAGE) -> dict[str, set[str]]:
                 targets = [f"{origin}.{a.name}" if f"{origin}.{a.name}" in files else origin for a in node.names]
             else:
                 continue
-            graph[mod] |= {t for t in targets if t in files and t != mod}
+            for t in targets:
+                # Importing a.b.c runs a/__init__ and a/b/__init__ first: edges to those packages too,
+                # but not to the importer's own (already running) ancestors.
+                parts = t.split(".")
+                chain = [".".join(parts[:i]) for i in range(1, len(parts) + 1)]
+                graph[mod] |= {c for c in chain if c in files and c != mod and not mod.startswith(c + ".")}
     return graph
 
 
@@ -83,8 +89,15 @@ def test_the_walker_finds_a_circle_through_a_function_level_import(tmp_path):
     (pkg / "a.py").write_text("from .b import thing\n")
     (pkg / "b.py").write_text("def thing():\n    from sarl_torchrl import a\n")
     (pkg / "c.py").write_text("from . import a\n")
+    (pkg / "sub").mkdir()
+    (pkg / "sub" / "__init__.py").write_text("from . import leaf\n")  # in a package: its own submodule
+    (pkg / "sub" / "leaf.py").write_text("from ..c import a\n")  # level 2, a name that is not a module
+    (pkg / "d.py").write_text("from .sub.leaf import x\n")  # runs sub/__init__ first
     graph = import_graph(pkg)
     assert graph["sarl_torchrl.c"] == {"sarl_torchrl.a"}
+    assert graph["sarl_torchrl.sub"] == {"sarl_torchrl.sub.leaf"}
+    assert graph["sarl_torchrl.sub.leaf"] == {"sarl_torchrl.c"}  # not its own package
+    assert graph["sarl_torchrl.d"] == {"sarl_torchrl.sub", "sarl_torchrl.sub.leaf"}
     assert circles(graph) == [["sarl_torchrl.a", "sarl_torchrl.b"]]
 
 

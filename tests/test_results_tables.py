@@ -64,4 +64,4 @@ def test_faults_lines_up_what_the_server_injected_and_the_client_counted(tmp_pat
         (tmp_path / name / "summary.json").write_text(json.dumps(s))
     table = RT.table_faults(tmp_path).splitlines()
     assert table[0] == "| fault | `client` training | `client` evaluation | `client` retries | `server` injected |"
-    assert table[2:] == ["| empty | 1 | 1 | – | 2 |", "| timeout | – | – | 3 | 3 |"]
+    assert table[2:] == ["| empty | 1 | 1 | 0 | 2 |", "| timeout | 0 | 0 | 3 | 3 |"]

@@ -54,10 +54,8 @@ def test_a_run_writes_its_manifest(finished):
 
     env = m["environment"]  # recorded, not compared: another machine or library version may resume
     assert env["packages"]["torch"] == torch.__version__ and env["python"].startswith("3.")
-    assert env["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability() and set(env["cpu_isa_env"]) == {
-        "ATEN_CPU_CAPABILITY",
-        "ONEDNN_MAX_CPU_ISA",
-    }
+    assert env["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert set(env["cpu_isa_env"]) == set(env["cpu_isa_from_user"]) == {"ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA"}
     other = json.loads(json.dumps(m))
     other["environment"]["packages"]["numpy"] = "0.0"
     assert manifest_diff(other, m) == []

@@ -72,10 +72,11 @@ ImageMode = Literal["none", "step", "on_demand"]
 
 
 def _import_tasks() -> None:
-    # Registers mani_skill's own envs and SARL-Bench with gymnasium.
+    # Registers mani_skill's own envs, SARL-Bench and the VLA's pretraining scenes with gymnasium.
     import mani_skill.envs  # noqa: F401
 
     import sarl_torchrl.envs.tasks  # noqa: F401
+    import sarl_torchrl.envs.tasks.pretrain_scenes  # noqa: F401
 
 
 def registered_horizon(env_id: str) -> int | None:

@@ -33,6 +33,7 @@ from typing import Any
 
 import torch
 
+from .. import CPU_ISA_FROM_USER
 from .failpoints import failpoint
 
 MANIFEST = "run.json"
@@ -271,6 +272,7 @@ def run_environment() -> dict:
         # Kernel widths change results in the last bit (sarl_torchrl.CPU_ISA).
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "cpu_isa_env": {name: os.environ.get(name) for name in ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA")},
+        "cpu_isa_from_user": dict(CPU_ISA_FROM_USER),
         "packages": {name: ver(name) for name in RECORDED_PACKAGES},
     }
 

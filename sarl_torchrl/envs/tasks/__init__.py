@@ -1,8 +1,10 @@
 """SARL-Bench: multi-stage language tasks for ManiSkill3, built from primitives only.
 
 Importing this package registers the tasks with ManiSkill (``gym.make("SARL-...-v2")``).
-``TASKS`` maps each env id to its class; ``PRETRAIN_SCENES`` are the VLA's pretraining scenes
-(not benchmark tasks); :func:`selected_tasks` reads a ``task=`` value (an id, a list of ids or ``all``).
+``TASKS`` maps each env id to its class; :func:`selected_tasks` reads a ``task=`` value (an id, a
+list of ids or ``all``). The VLA's pretraining scenes (not benchmark tasks) register when
+``pretrain_scenes`` is imported (``ManiSkillEnv`` does it): they are built from the scripted skills,
+which read this package's ``objects``, so importing them here would be an import circle.
 """
 
 from collections.abc import Sequence
@@ -13,7 +15,6 @@ from .hammer_to_plate import HammerToPlateThenGraspEnv
 from .leftmost_to_largest import LeftmostCubeToLargestPlateEnv
 from .place_cube_on_plate import PlaceCubeOnPlateEnv
 from .plate_and_bin import RightPlateAndBinEnv
-from .pretrain_scenes import PRETRAIN_SCENES
 from .stack_tower import StackTowerEnv
 
 TASKS: dict[str, type[SARLBenchEnv]] = {
@@ -37,4 +38,4 @@ def selected_tasks(task) -> list[str]:
     raise ValueError(f"task must be an env id, a non-empty list of ids or 'all', got {task!r}")
 
 
-__all__ = ["SARLBenchEnv", "TASKS", "selected_tasks", "PRETRAIN_SCENES", *[c.__name__ for c in TASKS.values()]]
+__all__ = ["SARLBenchEnv", "TASKS", "selected_tasks", *[c.__name__ for c in TASKS.values()]]

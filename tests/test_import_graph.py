@@ -82,10 +82,17 @@ def circles(graph: dict[str, set[str]]) -> list[list[str]]:
     return found
 
 
-def test_the_walker_finds_a_circle_through_a_function_level_import(tmp_path):
+def planted(tmp_path: Path, files: dict[str, str]) -> Path:
+    """A package ``sarl_torchrl`` under ``tmp_path`` with these files (relative path -> source)."""
     pkg = tmp_path / "sarl_torchrl"
-    pkg.mkdir()
-    (pkg / "__init__.py").write_text("")
+    for rel, text in {"__init__.py": "", **files}.items():
+        (pkg / rel).parent.mkdir(parents=True, exist_ok=True)
+        (pkg / rel).write_text(text)
+    return pkg
+
+
+def test_the_walker_finds_a_circle_through_a_function_level_import(tmp_path):
+    pkg = planted(tmp_path, {})
     (pkg / "a.py").write_text("from .b import thing\n")
     (pkg / "b.py").write_text("def thing():\n    from sarl_torchrl import a\n")
     (pkg / "c.py").write_text("from . import a\n")
@@ -121,9 +128,6 @@ def private_imports(package: Path = PACKAGE, libraries: tuple[str, ...] = ("torc
 
 
 def test_no_private_torchrl_or_tensordict_imports(tmp_path):
-    pkg = tmp_path / "sarl_torchrl"
-    pkg.mkdir()
-    (pkg / "__init__.py").write_text("")
-    (pkg / "a.py").write_text("from torchrl.objectives.utils import _vmap_func, ValueEstimators\nimport torchrl.envs\n")
+    pkg = planted(tmp_path, {"a.py": "from torchrl.objectives.utils import _vmap_func, ValueEstimators\nimport torchrl.envs\n"})
     assert private_imports(pkg) == ["sarl_torchrl.a: torchrl.objectives.utils._vmap_func"]
     assert private_imports() == []

@@ -63,48 +63,53 @@ def _summary(folder: Path) -> dict:
     return json.loads(path.read_text())
 
 
-def _grid_rows(folder: Path) -> tuple[dict, list[dict], list[int]]:
+def _lines(head: list[str]) -> list[str]:
+    """A markdown table's header and separator."""
+    return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+
+
+def _runs(folder: Path) -> list[tuple[str, dict]]:
+    """``(run, summary)`` for every ``summary.json`` under ``folder`` (``run``: its relative path)."""
+    return [
+        (p.parent.relative_to(folder).as_posix() or ".", json.loads(p.read_text())) for p in sorted(folder.rglob("summary.json"))
+    ]
+
+
+def _grid_rows(folder: Path) -> tuple[dict, list[dict], list[int], list[dict]]:
+    """The compare summary, its rows whose runs this folder holds, their table episodes, and the
+    rows it holds no runs of (a task version's runs moved to the archive leave their row in the
+    compare's aggregate, which is not edited by hand)."""
     s = _summary(folder)
     if "rows" not in s:
         raise ValueError(f"{folder}/summary.json is not a sarl compare summary (no rows)")
-    # Only the rows whose runs this folder holds: a task version's runs moved to the archive leave
-    # their row in the compare's aggregate, which is not edited by hand.
-    rows = [r for r in s["rows"] if (folder / r["task"] / r["method"]).is_dir()]
-    episodes = sorted(int(k[2:]) for k in rows[0] if re.fullmatch(r"ep\d+", k)) if rows else []
-    return s, rows, episodes
-
-
-def _left_out(folder: Path) -> str:
-    """The compare aggregate's rows whose runs this folder does not hold, named under the table."""
-    s = _summary(folder)
-    gone = [f"`{r['task']}` {METHOD_NAMES.get(r['method'], r['method'])}" for r in s["rows"]]
-    gone = [g for g, r in zip(gone, s["rows"]) if not (folder / r["task"] / r["method"]).is_dir()]
-    return f"\nNot listed (in `summary.json`, no runs in this folder): {', '.join(gone)}.\n" if gone else ""
+    held = [(folder / r["task"] / r["method"]).is_dir() for r in s["rows"]]
+    rows = [r for r, h in zip(s["rows"], held) if h]
+    if not rows:
+        raise ValueError(f"{folder} holds none of its summary's runs")
+    episodes = sorted(int(k[2:]) for k in rows[0] if re.fullmatch(r"ep\d+", k))
+    return s, rows, episodes, [r for r, h in zip(s["rows"], held) if not h]
 
 
 def table_grid(folder: Path) -> str:
-    _, rows, episodes = _grid_rows(folder)
-    if not rows:
-        raise ValueError(f"{folder} holds none of its summary's runs")
-    head = ["task", "method", "seeds", *[f"ep {e}" for e in episodes]]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    _, rows, episodes, gone = _grid_rows(folder)
+    lines = _lines(["task", "method", "seeds", *[f"ep {e}" for e in episodes]])
     for r in rows:
         cells = [f"`{r['task']}`", METHOD_NAMES.get(r["method"], r["method"]), str(r["seeds"])]
         cells += [spread(r[f"ep{e}"]) for e in episodes]
         lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n" + _left_out(folder)
+    if gone:
+        names = ", ".join(f"`{r['task']}` {METHOD_NAMES.get(r['method'], r['method'])}" for r in gone)
+        lines += ["", f"Not listed (in `summary.json`, no runs in this folder): {names}."]
+    return "\n".join(lines) + "\n"
 
 
 def table_headline(folder: Path) -> str:
-    s, rows, episodes = _grid_rows(folder)
-    if not rows:
-        raise ValueError(f"{folder} holds none of its summary's runs")
+    s, rows, episodes, _ = _grid_rows(folder)
     last = episodes[-1]
     methods = [m for m in HEADLINE_ORDER if any(r["method"] == m for r in rows)]
     ceiling = s.get("ceiling") or {}
     tasks = list(dict.fromkeys(r["task"] for r in rows))
-    head = ["task", *[METHOD_NAMES[m] for m in methods], "prompt-oracle ceiling", "seeds"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines = _lines(["task", *[METHOD_NAMES[m] for m in methods], "prompt-oracle ceiling", "seeds"])
     for t in tasks:
         by = {r["method"]: r for r in rows if r["task"] == t}
         cells = [f"`{t}`"] + [spread(by[m][f"ep{last}"]) if m in by else "–" for m in methods]
@@ -123,14 +128,11 @@ def table_headline(folder: Path) -> str:
 
 
 def table_runs(folder: Path) -> str:
-    paths = sorted(folder.rglob("summary.json"))
-    if not paths:
+    runs = _runs(folder)
+    if not runs:
         raise ValueError(f"{folder} holds no summary.json")
-    head = ["run", "command", "task", "method", "seed", "episodes", "evaluations (success, %)", "final"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for p in paths:
-        s = json.loads(p.read_text())
-        run = p.parent.relative_to(folder).as_posix() or "."
+    lines = _lines(["run", "command", "task", "method", "seed", "episodes", "evaluations (success, %)", "final"])
+    for run, s in runs:
         evals = s.get("evals") or []
         curve = " / ".join(_pct(e["success_rate"]) for e in evals if e.get("success_rate") is not None) or "–"
         final = s.get("final_success_rate")
@@ -153,8 +155,7 @@ def table_runs(folder: Path) -> str:
 
 
 def table_families(folder: Path) -> str:
-    paths = [folder / "summary.json"] if (folder / "summary.json").exists() else sorted(folder.rglob("summary.json"))
-    runs = [(p.parent.relative_to(folder).as_posix() or ".", json.loads(p.read_text())) for p in paths]
+    runs = [(".", _summary(folder))] if (folder / "summary.json").exists() else _runs(folder)
     runs = [(name, s) for name, s in runs if s.get("family_success")]
     if not runs:
         raise ValueError(f"{folder} holds no run with family_success")
@@ -168,7 +169,7 @@ def table_families(folder: Path) -> str:
     scripted = not pooled and runs[0][1].get("scripted_family_success")
     head += [f"pooled ({sum(n.values())})"] if pooled else []
     head += ["scripted demos kept"] if scripted else []
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines = _lines(head)
     for f in families:
         rates = [s["family_success"].get(f) for _, s in runs]
         cells = [f] + [f"{_pct(r)}%" if r is not None else "–" for r in rates]
@@ -183,8 +184,7 @@ def table_families(folder: Path) -> str:
 
 def table_faults(folder: Path) -> str:
     columns: list[tuple[str, dict]] = []
-    for p in sorted(folder.rglob("summary.json")):
-        run, s = p.parent.relative_to(folder).as_posix() or ".", json.loads(p.read_text())
+    for run, s in _runs(folder):
         if s.get("faults_injected") is not None:  # recorded, even if nothing was injected
             columns.append((f"`{run}` injected", s["faults_injected"]))
         for part, key in (("training", "training"), ("evaluation", "evaluation"), ("retries", "client_retries")):
@@ -193,7 +193,7 @@ def table_faults(folder: Path) -> str:
     if not columns:
         raise ValueError(f"{folder} holds no run with faults_injected or vlm_faults")
     names = sorted({n for _, counts in columns for n in counts})
-    lines = ["| fault | " + " | ".join(c for c, _ in columns) + " |", "|" + "---|" * (len(columns) + 1)]
+    lines = _lines(["fault", *(c for c, _ in columns)])
     for n in names:
         lines.append(f"| {n} | " + " | ".join(str(counts.get(n, 0)) for _, counts in columns) + " |")  # recorded: 0
     return "\n".join(lines) + "\n"

@@ -18,8 +18,10 @@ disk must never be silently mixed, overwritten, half-written or able to execute 
 
 from __future__ import annotations
 
+import copy
 import datetime as _dt
 import fcntl
+import functools
 import hashlib
 import inspect
 import io
@@ -33,7 +35,7 @@ from typing import Any
 
 import torch
 
-from .. import CPU_ISA_FROM_USER
+from .. import CPU_ISA, CPU_ISA_FROM_USER
 from .failpoints import failpoint
 
 MANIFEST = "run.json"
@@ -245,9 +247,15 @@ RECORDED_PACKAGES = (
 
 
 def run_environment() -> dict:
-    """Python, platform, CPU and the versions of :data:`RECORDED_PACKAGES`: recorded in every
-    manifest, never compared on resume (a run may move machines). Shipped runs have been seen to
-    depart from a re-run of the same code and config on another day; this is where to look first."""
+    """Python, platform, CPU, torch's kernel widths and the versions of :data:`RECORDED_PACKAGES`:
+    recorded in every manifest, never compared on resume (a run may move machines); where to look
+    first when a re-run departs from a shipped run. Fixed for a process: read once
+    (``sarl compare`` plans a manifest per run)."""
+    return copy.deepcopy(_process_environment())
+
+
+@functools.cache
+def _process_environment() -> dict:
     import platform
     from importlib.metadata import PackageNotFoundError, version
 
@@ -271,7 +279,7 @@ def run_environment() -> dict:
         "cpu": cpu,
         # Kernel widths change results in the last bit (sarl_torchrl.CPU_ISA).
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
-        "cpu_isa_env": {name: os.environ.get(name) for name in ("ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA")},
+        "cpu_isa_env": {name: os.environ.get(name) for name in CPU_ISA},
         "cpu_isa_from_user": dict(CPU_ISA_FROM_USER),
         "packages": {name: ver(name) for name in RECORDED_PACKAGES},
     }

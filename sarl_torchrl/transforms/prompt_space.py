@@ -232,10 +232,11 @@ class SemanticActionSpace(Transform):
             mask[i] = False
             mask[i, slots] = True
         td.set(self.mask_key, mask.reshape(*shape, self.cache_size))
-        set_strings(td, self.candidates_key, [CANDIDATE_SEPARATOR.join(self.cache[s] for s in self._prev[i]) for i in range(b)])
+        offered = [[self.cache[s] for s in self._prev[i]] for i in range(b)]
+        set_strings(td, self.candidates_key, [CANDIDATE_SEPARATOR.join(o) for o in offered])
         if ORACLE_PROMPT_KEY in td.keys():
             oracle = prompts_from(td.get(ORACLE_PROMPT_KEY), b)
-            hit = [oracle[i] in (self.cache[s] for s in self._prev[i]) for i in range(b)]
+            hit = [oracle[i] in offered[i] for i in range(b)]
             td.set((DIAGNOSTICS_KEY, ORACLE_IN_CANDIDATES), torch.tensor(hit, device=td.device).reshape(shape))
         return td
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import sys
 
-from .configs import load_config  # noqa: F401  (also sarl_torchrl.cli.load_config, as before)
+from .configs import load_config
 
 COMMANDS = {
     "oracle": "sarl_torchrl.recipes.oracle",

@@ -92,14 +92,17 @@ def planted(tmp_path: Path, files: dict[str, str]) -> Path:
 
 
 def test_the_walker_finds_a_circle_through_a_function_level_import(tmp_path):
-    pkg = planted(tmp_path, {})
-    (pkg / "a.py").write_text("from .b import thing\n")
-    (pkg / "b.py").write_text("def thing():\n    from sarl_torchrl import a\n")
-    (pkg / "c.py").write_text("from . import a\n")
-    (pkg / "sub").mkdir()
-    (pkg / "sub" / "__init__.py").write_text("from . import leaf\n")  # in a package: its own submodule
-    (pkg / "sub" / "leaf.py").write_text("from ..c import a\n")  # level 2, a name that is not a module
-    (pkg / "d.py").write_text("from .sub.leaf import x\n")  # runs sub/__init__ first
+    pkg = planted(
+        tmp_path,
+        {
+            "a.py": "from .b import thing\n",
+            "b.py": "def thing():\n    from sarl_torchrl import a\n",
+            "c.py": "from . import a\n",
+            "sub/__init__.py": "from . import leaf\n",  # in a package: its own submodule
+            "sub/leaf.py": "from ..c import a\n",  # level 2, a name that is not a module
+            "d.py": "from .sub.leaf import x\n",  # runs sub/__init__ first
+        },
+    )
     graph = import_graph(pkg)
     assert graph["sarl_torchrl.c"] == {"sarl_torchrl.a"}
     assert graph["sarl_torchrl.sub"] == {"sarl_torchrl.sub.leaf"}

@@ -48,9 +48,9 @@ class OperatorPolicy(TensorDictModuleBase):
             if closed and self.scene_of is None:
                 raise ValueError("a closed-loop demo (PromptSteps) needs scene_of, the env it reads")
             self._episode = e
-            self.space.add_prompts(oracle_prompts(self._steps))
+            self.space.cache.add(oracle_prompts(self._steps))
         prompt = next_prompt(self._steps, self.scene_of() if self.scene_of is not None else None, t)
-        slot = self.space.add_prompts([prompt])[0]  # already cached: its slot
+        slot = self.space.cache.add([prompt])[0]  # already cached: its slot
         td.set("action", torch.tensor(slot))
         return td
 

@@ -14,7 +14,7 @@ pixel runs ten times slower on CPU for no reported gain.
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from typing import Sequence
 
 import torch
 from tensordict.nn import TensorDictModule
@@ -57,7 +57,7 @@ class PromptEmbeddingHead(nn.Module):
     prompt carries over to its paraphrases and to prompts that join the cache late. The output is
     ``[*B, k]`` like the one-hot head's, so the loss, the mask and the actor are unchanged.
 
-    ``prompts()`` returns the active cache (k strings, ``""`` for a free slot); :meth:`prepare`
+    ``prompts`` is the prompt cache (k strings, ``""`` for a free slot; read at each call); :meth:`prepare`
     embeds it (outside any ``vmap``: the encoder cannot run inside one) and the loss calls it
     before each ensemble pass. Free slots get a zero embedding (they are masked anyway).
     """
@@ -67,7 +67,7 @@ class PromptEmbeddingHead(nn.Module):
         in_dim: int,
         hidden_dims: Sequence[int],
         slots: int,
-        prompts: Callable[[], Sequence[str]],
+        prompts: Sequence[str],
         layer_norm: bool = True,
         dropout: float = 0.0,
         embed_dim: int = 384,
@@ -87,7 +87,7 @@ class PromptEmbeddingHead(nn.Module):
         self.table = torch.zeros(self.slots, self.embed_dim)  # not a parameter or buffer: shared by every member and the target
 
     def prepare(self) -> None:
-        cache = tuple(self._prompts())
+        cache = tuple(self._prompts)
         if len(cache) != self.slots:
             raise ValueError(f"the head has {self.slots} slots, the cache {len(cache)}")
         if cache == self._signature:
@@ -137,7 +137,7 @@ class PromptGroundedHead(PromptEmbeddingHead):
         in_dim: int,
         hidden_dims: Sequence[int],
         slots: int,
-        prompts: Callable[[], Sequence[str]],
+        prompts: Sequence[str],
         object_names: Sequence[str],
         layer_norm: bool = True,
         dropout: float = 0.0,
@@ -223,13 +223,13 @@ def make_semantic_q(
     dropout: float = 0.0,
     state_features: str = "geometry",
     q_head: str = "one_hot",
-    prompts: Callable[[], Sequence[str]] | None = None,
+    prompts: Sequence[str] | None = None,
     object_names: Sequence[str] | None = None,
     decision_horizon: int | None = None,
 ) -> tuple[TensorDictModule, TensorDictModule]:
     """(encoder, head) for ``obs="state"`` (proprio + objects) or ``obs="pixels"`` (image + proprio);
     ``q_head="one_hot"`` (the paper's: one output per slot), ``"prompt_embedding"``
-    (:class:`PromptEmbeddingHead`, reading the active cache through ``prompts()``) or
+    (:class:`PromptEmbeddingHead`, reading the prompt cache ``prompts``) or
     ``"prompt_grounded"`` (:class:`PromptGroundedHead`, also given the task's ``object_names``).
     ``decision_horizon`` (``outer_policy.time_aware``): the encoder also reads ``"step_count"`` and
     appends the share of decisions left (:class:`~sarl_torchrl.modules.encoders.TimeLeft`)."""
@@ -250,11 +250,11 @@ def make_semantic_q(
         net = mlp(enc.out_dim, hidden_dims, action_dim, layer_norm, dropout)
     elif q_head == "prompt_embedding":
         if prompts is None:
-            raise ValueError("q_head='prompt_embedding' needs prompts (a callable returning the active cache)")
+            raise ValueError("q_head='prompt_embedding' needs prompts (the prompt cache)")
         net = PromptEmbeddingHead(enc.out_dim, hidden_dims, action_dim, prompts, layer_norm, dropout)
     elif q_head == "prompt_grounded":
         if prompts is None or not object_names:
-            raise ValueError("q_head='prompt_grounded' needs prompts (a callable returning the active cache) and object_names")
+            raise ValueError("q_head='prompt_grounded' needs prompts (the prompt cache) and object_names")
         if obs != "state" or state_features == "raw":
             raise ValueError(
                 "q_head='prompt_grounded' reads object positions: it needs obs=state with geometry or relational features"

@@ -106,7 +106,7 @@ def run_prompting(
     policy. Returns the rows, frames (one worker: the first ``video.episodes`` episodes), the
     VLA (of this process) and the stack's facts.
     """
-    from .loop import EVAL_SEED_BASE
+    from .parts import EVAL_SEED_BASE
 
     n = int(cfg.eval.num_evaluations)
     if n < 1:

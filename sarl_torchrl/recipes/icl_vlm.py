@@ -143,3 +143,8 @@ def _sum_counts(dicts) -> dict[str, int]:
         for k, v in d.items():
             out[k] = out.get(k, 0) + v
     return out
+
+
+def main(cfg: DictConfig, manifest: dict) -> dict:
+    """One prompting-baseline run (``manifest`` unused: nothing to log or resume)."""
+    return PromptingRun(cfg).run()

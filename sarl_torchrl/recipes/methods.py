@@ -7,31 +7,25 @@
 
 from __future__ import annotations
 
+import importlib
+
 from omegaconf import DictConfig
 
-METHODS = ("sarl", "dsrl", "residual", "icl_vlm", "zero_shot")
+#: method -> the module whose ``main(cfg, manifest)`` runs it.
+SCRIPTS = {"sarl": ".sarl", "dsrl": ".steering", "residual": ".steering", "icl_vlm": ".icl_vlm", "zero_shot": ".icl_vlm"}
+METHODS = tuple(SCRIPTS)
 
 
-def make_run(cfg: DictConfig):
-    if cfg.method == "sarl":
-        from .sarl import SARLRun
-
-        return SARLRun(cfg)
-    if cfg.method in ("dsrl", "residual"):
-        from .steering import SteeringRun
-
-        return SteeringRun(cfg)
-    if cfg.method in ("icl_vlm", "zero_shot"):
-        from .icl_vlm import PromptingRun
-
-        return PromptingRun(cfg)
-    raise ValueError(f"unknown method {cfg.method!r}; choose one of {METHODS}")
+def script(method: str):
+    if method not in SCRIPTS:
+        raise ValueError(f"unknown method {method!r}; choose one of {METHODS}")
+    return importlib.import_module(SCRIPTS[method], __package__)
 
 
 def run(cfg: DictConfig) -> dict:
     """What the CLI calls for ``sarl train``: one writer per run directory, never an overwrite."""
     from ..utils.run_dir import claimed_run
 
+    main = script(str(cfg.method)).main  # an unknown method fails before the run directory is claimed
     with claimed_run(cfg.out, cfg, "train", resume=bool(cfg.resume)) as manifest:
-        job = make_run(cfg)
-        return job.train(manifest) if hasattr(job, "train") else job.run()
+        return main(cfg, manifest)

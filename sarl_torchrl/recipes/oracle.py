@@ -25,7 +25,7 @@ from ..envs.oracle import OraclePolicy, oracle_plan
 from ..episodes import EpisodeCollector
 from ..factories import import_user_modules
 from ..utils.outputs import caption, write_run, write_summary
-from .loop import EVAL_SEED_BASE, TRAIN_SEED_STRIDE
+from .parts import EVAL_SEED_BASE, TRAIN_SEED_STRIDE
 
 
 class _AfterStep(Transform):

@@ -1,14 +1,25 @@
-"""`sarl train method=sarl`: the loop of the paper's Algorithm 2 over TorchRL parts.
+"""`sarl train method=sarl`: the paper's Algorithm 2 over TorchRL parts, one script read top to bottom.
 
-Pipeline: env worker(s) ``ManiSkillEnv -> VLATransform (prompt text -> VLA -> base steps) ->
-[StageProgressReward] -> [OraclePrompt] -> StepCounter -> RewardSum``, under ``SemanticActionSpace
-(cache, candidates, mask; slot -> prompt text) -> ActionMask`` in the learner's process; a
-:class:`~sarl_torchrl.modules.BoltzmannActor` over :class:`~sarl_torchrl.objectives.SemanticSoftQLoss`'s
-online ensemble; a ``TensorDictReplayBuffer`` of decisions with next-state masks; ``SoftUpdate``.
+The env stack (:func:`make_sarl_env`, for training and evaluation alike): each env worker runs
+``ManiSkillEnv -> VLATransform (prompt text -> VLA -> base steps) -> [StageProgressReward] ->
+[OraclePrompt] -> StepCounter -> RewardSum`` (:func:`sarl_worker_transforms`); over the workers,
+in the learner's process, ``SemanticActionSpace (prompt cache, candidates, mask; slot -> prompt
+text) -> ActionMask``. The learner (:func:`make_sarl_learner`): a Boltzmann actor over
+:class:`~sarl_torchrl.objectives.SemanticSoftQLoss`'s online ensemble, one Adam, ``SoftUpdate``;
+a ``TensorDictReplayBuffer`` of decisions with their next state's mask.
 
-The schedule, evaluation, checkpoints and outputs are :class:`~sarl_torchrl.recipes.loop.OuterLoopRun`'s
-(paper Table "SARL hyperparameters"); SARL adds demo ingestion, the prompt cache in the
-checkpoint, VLM call counts and the candidate diagnostic to the summary.
+The schedule (paper Table "SARL hyperparameters"), in :func:`main`: ``train.human_demos`` demo
+episodes, ``train.learning_starts`` episodes of uniformly random candidates, then
+``train.offline_multi_grad_step`` gradient steps per transition so far and from then on
+``train.multi_grad_step`` after every new on-policy transition; an evaluation every
+``eval.eval_every`` episodes (:func:`evaluate`: on its own env stack, under its own random
+streams, with its own fork of the VLM; the prompt cache goes on as it was unless
+``eval.grow_cache``); a checkpoint every ``train.checkpoint_every`` episodes (``resume=true``
+continues from it). SIGINT/SIGTERM stops at the next safe point with a checkpoint (exit 130):
+the end of an episode (with several workers, any decision), a 50-step block of the offline
+phase, or at once inside an evaluation, which is made again at resume. Several workers: one
+decision of each env per batch (:mod:`~sarl_torchrl.episodes`); a resume restarts the episodes in
+progress.
 
 The *candidate diagnostic*: at each decision, is the prompt the task's prompt-oracle sequence
 would send there (envs/oracle.py, used for this log only) among the offered candidates?
@@ -19,265 +30,287 @@ from __future__ import annotations
 from pathlib import Path
 
 from omegaconf import DictConfig
-from torchrl.envs import ActionMask, RewardSum, StepCounter
+from torchrl.envs import ActionMask, Compose, EnvBase, RewardSum, StepCounter, TransformedEnv
 
 from ..configs.checks import ConfigError
 from ..data import collect_demos, make_replay_buffer, transition
+from ..data.prompt_cache import PromptCache
 from ..envs.oracle import prompt_oracle
+from ..episodes import EpisodeCollector, ModePolicy
 from ..factories import high_level_step, make_vlm, vlm_image_size
 from ..modules import BoltzmannActor, make_semantic_q
 from ..transforms.oracle_prompt import OraclePrompt
 from ..transforms.prompt_space import ORACLE_IN_CANDIDATES, SemanticActionSpace
 from ..transforms.stage_reward import StageProgressReward
 from ..transforms.vla import IMAGE_KEY, VLM_IMAGE_KEY, VLATransform
+from ..utils.failpoints import failpoint
+from ..utils.lifecycle import StopRequest
+from ..utils.rng import capture_rng, restore_rng
 from .learners import SoftQLearner
-from .loop import DEMO_SEED_BASE, EVAL_SEED_BASE, TRAIN_SEED_STRIDE, OuterLoopRun
+from .parts import DEMO_SEED_BASE, TRAIN_SEED_STRIDE, Task, make_task, make_workers_env, network_kwargs, start_run
+from .services import (
+    Checkpointer,
+    Evaluator,
+    Progress,
+    RunRecord,
+    Stopper,
+    Video,
+    episode_row,
+    evaluation_due,
+    evaluation_passes,
+    gradient_steps,
+    offline_blocks,
+)
 
-__all__ = ["SARLRun", "EVAL_SEED_BASE", "TRAIN_SEED_STRIDE", "DEMO_SEED_BASE"]
+
+def camera_size(cfg: DictConfig) -> int:
+    """The scene camera's side: the Q-function's pixels, or with a state Q-function and a VLM that reads images, the VLM's."""
+    size = vlm_image_size(cfg) if cfg.outer_policy.obs != "pixels" else None
+    return size or int(cfg.outer_policy.image_resolution[0])
 
 
-class SARLRun(OuterLoopRun):
-    """Everything one SARL run holds, so that it can be checkpointed and resumed whole."""
+def sarl_worker_transforms(cfg: DictConfig, base, vla, evaluation: bool, on_base_step=None) -> list:
+    """The transforms of each env worker (module level: worker processes build their stack from it)."""
+    op = cfg.outer_policy
+    pixels, vlm_size = op.obs == "pixels", vlm_image_size(cfg)
+    # The decision-end image: the Q-function's pixels (which a VLM that reads images reads too),
+    # or, with a state Q-function, an image for the VLM alone at its resolution.
+    vt = VLATransform(
+        vla,
+        high_level_step=high_level_step(cfg, cfg.task),
+        policy_chunk_size=int(op.policy_chunk_size),
+        render_image=pixels or vlm_size is not None,
+        image_key=IMAGE_KEY if pixels else VLM_IMAGE_KEY,
+        on_base_step=on_base_step,
+        episode_seeded=int(cfg.seed),
+    )
+    progress = cfg.env.reward_mode == "stage_progress"
+    rewards = [StageProgressReward(base.stage_names, float(cfg.env.stage_bonus))] if progress else []
+    # Training's candidate diagnostic reads the prompt the oracle sequence would send (one-env workers:
+    # with a batched GPU sim the diagnostic is off).
+    sequence = prompt_oracle(cfg.task) if not evaluation and int(cfg.env.get("num_envs", 1)) == 1 else None
+    oracle = [OraclePrompt(sequence)] if sequence is not None else []
+    return [vt, *rewards, *oracle, StepCounter(), RewardSum()]
 
-    method = "sarl"
 
-    def __init__(self, cfg: DictConfig):
-        if cfg.method != "sarl":
-            raise ValueError(f"SARLRun runs method=sarl, got {cfg.method!r}")
-        op, sac, tr = cfg.outer_policy, cfg.sac, cfg.train
-        vlm_size = vlm_image_size(cfg)
-        if op.obs == "pixels" and vlm_size is not None and vlm_size != int(op.image_resolution[0]):
-            raise ConfigError(
-                f"vlm.image_resolution={vlm_size} is not allowed with outer_policy.obs=pixels at "
-                f"outer_policy.image_resolution={int(op.image_resolution[0])}: one camera renders both (make them equal)"
-            )
-        super().__init__(cfg)
-        self.vlm = make_vlm(cfg, self.seed, record_to=Path(cfg.out) / "vlm_transcript.jsonl")
-        self.cache: list[str] = [""] * int(op.cache_size)
-        self.env = self.make_env(evaluation=False)
-        self.space = _find(self.env, SemanticActionSpace)
-        self.eval_vlm_calls = 0  # calls of the evaluation passes' VLM forks
-        self.eval_faults: dict[str, dict[str, int]] = {"faults": {}, "fallbacks": {}}  # the evaluation passes' VLM faults
-        # The prompts a prompt-embedding head reads: the training cache, or an evaluation pass's own copy.
-        self._q_prompts = self.cache
-        time_aware = bool(op.get("time_aware", False))
-        encoder, head = make_semantic_q(
-            int(op.action_dim),
-            **self.network_kwargs(),
-            q_head=str(op.get("q_head", "one_hot")),
-            prompts=lambda: self._q_prompts,
-            object_names=getattr(self.base, "object_names", ()),
-            decision_horizon=self.decision_horizon if time_aware else None,
-        )
-        self.learner = SoftQLearner(
-            encoder,
-            head,
-            num_qs=int(sac.num_qs),
-            softmax_temp=float(sac.softmax_temp),
-            gamma=self.gamma,
-            critic_reduction=str(sac.critic_reduction),
-            tau=float(sac.tau),
-            lr=float(sac.critic_lr),
-        )
-        if time_aware:  # the time left is in the state, so the horizon cut is terminal for the backup too
-            self.learner.loss.set_keys(terminated="done")
-        self.loss, self.updater, self.optim = self.learner.loss, self.learner.updater, self.learner.optim
-        self.actor = BoltzmannActor(self.loss.policy_values, float(sac.softmax_temp))
-        self.random_actor = BoltzmannActor(self.loss.policy_values, float(sac.softmax_temp), uniform=True)
-        self.rb = make_replay_buffer(
-            int(tr.buffer_size), int(sac.batch_size), storage=str(tr.buffer_storage), scratch_dir=self.out / "buffer_memmap"
-        )
-        self.oracle = prompt_oracle(self.task)
-        self.diag = {"hits": [], "counts": []}  # per decision index (checkpointed with the learner)
+def make_sarl_env(cfg: DictConfig, workers: EnvBase, cache: PromptCache, vlm, instruction: str, vlm_free: bool = False):
+    """SARL's env: the prompt space over the worker stacks ``workers`` (training's, or an evaluation pass's)."""
+    op = cfg.outer_policy
+    space = SemanticActionSpace(
+        vlm, cache, instruction, max_candidates=int(op.max_candidates), t_vlm=int(op.t_vlm), vlm_free=vlm_free
+    )
+    return TransformedEnv(workers, Compose(space, ActionMask()), auto_unwrap=False)
 
-    # ------------------------------------------------------------------ hooks
-    @staticmethod
-    def camera_size(cfg):
-        # With a state Q-function and a VLM that reads images, the camera renders for the VLM alone.
-        size = vlm_image_size(cfg) if cfg.outer_policy.obs != "pixels" else None
-        return size or OuterLoopRun.camera_size(cfg)
 
-    @staticmethod
-    def worker_transforms(cfg, base, vla, evaluation, on_base_step=None):
-        # The VLA reads the prompt text the semantic action space (in the learner's process) writes.
-        op = cfg.outer_policy
-        pixels, vlm_size = op.obs == "pixels", vlm_image_size(cfg)
-        # The decision-end image: the Q-function's pixels (which a VLM that reads images reads too),
-        # or, with a state Q-function, an image for the VLM alone at its resolution.
-        vt = VLATransform(
-            vla,
-            high_level_step=high_level_step(cfg, cfg.task),
-            policy_chunk_size=int(op.policy_chunk_size),
-            render_image=pixels or vlm_size is not None,
-            image_key=IMAGE_KEY if pixels else VLM_IMAGE_KEY,
-            on_base_step=on_base_step,
-            episode_seeded=int(cfg.seed),
-        )
-        extra = (
-            [StageProgressReward(base.stage_names, float(cfg.env.stage_bonus))] if cfg.env.reward_mode == "stage_progress" else []
-        )
-        # Training's candidate diagnostic: the prompt the oracle sequence would send (read in the worker).
-        # (One-env workers only: with a batched GPU sim the diagnostic is off.)
-        one = int(cfg.env.get("num_envs", 1)) == 1
-        sequence = prompt_oracle(cfg.task)
-        oracle = [OraclePrompt(sequence)] if sequence is not None and not evaluation and one else []
-        return [vt, *extra, *oracle, StepCounter(), RewardSum()]
+def prompt_space(env: EnvBase) -> SemanticActionSpace:
+    return next(t for t in env.transform if isinstance(t, SemanticActionSpace))
 
-    def outer_transforms(self, evaluation):
-        # Evaluation gets its own cache list and VLM (begin_evaluation fills them from training's).
-        cache, vlm = (list(self.cache), self.vlm.fork()) if evaluation else (self.cache, self.vlm)
-        op = self.cfg.outer_policy
-        space = SemanticActionSpace(vlm, cache, self.base.instruction, max_candidates=int(op.max_candidates), t_vlm=int(op.t_vlm))
-        return [space, ActionMask()]
 
-    @property
-    def eval_space(self) -> SemanticActionSpace:
-        return _find(self._eval_env, SemanticActionSpace)
+def make_sarl_learner(cfg: DictConfig, task: Task, cache: PromptCache) -> tuple[SoftQLearner, BoltzmannActor, BoltzmannActor]:
+    """The soft-Q learner over the cache's k slots, its Boltzmann actor and the uniform one of the warm-up episodes."""
+    op, sac = cfg.outer_policy, cfg.sac
+    time_aware = bool(op.get("time_aware", False))
+    encoder, head = make_semantic_q(
+        int(op.action_dim),
+        **network_kwargs(cfg, task.base),
+        q_head=str(op.get("q_head", "one_hot")),
+        prompts=cache,
+        object_names=getattr(task.base, "object_names", ()),
+        decision_horizon=task.decision_horizon if time_aware else None,
+    )
+    learner = SoftQLearner(
+        encoder,
+        head,
+        num_qs=int(sac.num_qs),
+        softmax_temp=float(sac.softmax_temp),
+        gamma=task.gamma,
+        critic_reduction=str(sac.critic_reduction),
+        tau=float(sac.tau),
+        lr=float(sac.critic_lr),
+    )
+    if time_aware:  # the time left is in the state, so the horizon cut is terminal for the backup too
+        learner.loss.set_keys(terminated="done")
+    temp = float(sac.softmax_temp)
+    return learner, BoltzmannActor(learner.loss.policy_values, temp), BoltzmannActor(learner.loss.policy_values, temp, uniform=True)
 
-    def begin_evaluation(self):
-        # A copy of the cache as it is now and a fork of the VLM (its randomness as it is now);
-        # the refresh clocks start afresh at each evaluation episode's reset.
-        space = self.eval_space
-        space.cache[:] = self.cache
-        space.vlm = self.vlm.fork()
-        self._eval_calls_before = space.vlm.num_calls
-        self._q_prompts = space.cache
 
-    def evaluate(self, record):
-        entry = super().evaluate(record)
-        n = int(entry["num_evaluations"])
-        entry["vlm_calls_per_episode"] = self._pass_calls[0] / n  # the primary (VLM-gated) pass
-        if bool(self.cfg.eval.get("vlm_free", False)):
-            # VLM-free deployment: the learned Q over every cached prompt, no VLM call; same layouts,
-            # isolated like every evaluation pass (training is unchanged).
-            with self.isolated_evaluation(primary=False) as env:
-                space = self.eval_space
-                space.every_cached_prompt = True
-                try:
-                    entry["vlm_free_success_rate"] = self._eval_pass(
-                        env, n, bool(self.cfg.eval.deterministic), record=False, label="vlm_free"
-                    )
-                finally:
-                    space.every_cached_prompt = False
-            entry["vlm_free_vlm_calls_per_episode"] = self._pass_calls[-1] / n
-        return entry
+class EvalCounts:
+    """The evaluation passes' VLM calls and faults (checkpointed with the learner)."""
 
-    def end_evaluation(self, primary):
-        space = self.eval_space
-        self._q_prompts = self.cache
-        calls = space.vlm.num_calls - self._eval_calls_before
-        self._pass_calls = [calls] if primary else [*getattr(self, "_pass_calls", []), calls]
-        self.eval_vlm_calls += calls
+    def __init__(self, state: dict | None = None):
+        state = state or {}
+        self.calls = int(state.get("eval_vlm_calls", 0))
+        self.faults = state.get("eval_faults", {"faults": {}, "fallbacks": {}})
+
+    def add(self, space: SemanticActionSpace, calls: int) -> None:
+        self.calls += calls
         for name in ("faults", "fallbacks"):
-            counts = getattr(space, name)
-            for k, v in counts.items():
-                self.eval_faults[name][k] = self.eval_faults[name].get(k, 0) + v
-            counts.clear()
-        if primary and bool(self.cfg.eval.grow_cache):
-            self.cache[:] = space.cache  # eval.grow_cache: its new prompts join the training cache
+            for k, v in getattr(space, name).items():
+                self.faults[name][k] = self.faults[name].get(k, 0) + v
 
-    def acting_policy(self):
-        return self.actor
+    def state(self) -> dict:
+        return {"eval_vlm_calls": self.calls, "eval_faults": self.faults}
 
-    def random_policy(self):
-        return self.random_actor
 
-    def learn(self, batch):
-        return self.learner.learn(batch)
+def evaluate(cfg, evaluator: Evaluator, actor, cache: PromptCache, vlm, instruction: str, progress: Progress, counts, record=False):
+    """One evaluation of the learned policy: each pass of :func:`~.services.evaluation_passes` on the fixed
+    layouts, isolated, its prompt space over the evaluation workers with a fork of ``vlm`` (its randomness
+    as it is now) and fresh refresh clocks; ``eval.vlm_free`` adds the pass over every cached prompt."""
+    n, rates, calls = int(cfg.eval.num_evaluations), {}, {}
+    for label, greedy in evaluation_passes(cfg, vlm_free=bool(cfg.eval.get("vlm_free", False))):
+        keep = label == "primary" and bool(cfg.eval.grow_cache)  # eval.grow_cache: its new prompts join the training cache
+        with evaluator.isolated(progress.episode) as workers, cache.trial(keep=keep):
+            env = make_sarl_env(cfg, workers, cache, vlm.fork(), instruction, vlm_free=label == "vlm_free")
+            space = prompt_space(env)
+            before = space.vlm.num_calls
+            rec = record and label == "primary"
+            rates[label] = evaluator.play(env, actor, greedy=greedy, label=label, after_episode=progress.episode, record=rec)
+            calls[label] = space.vlm.num_calls - before
+            counts.add(space, calls[label])
+    entry = {"episode": progress.episode, "env_steps": progress.env_steps, "success_rate": rates["primary"], "num_evaluations": n}
+    if "greedy" in rates:
+        entry["greedy_success_rate"] = rates["greedy"]
+    entry["vlm_calls_per_episode"] = calls["primary"] / n  # the primary (VLM-gated) pass
+    if "vlm_free" in rates:
+        entry["vlm_free_success_rate"], entry["vlm_free_vlm_calls_per_episode"] = rates["vlm_free"], calls["vlm_free"] / n
+    return entry
 
-    def store(self, td, mode):
-        self.rb.extend(transition(td, mode, text=self.cfg.train.buffer_storage == "memory").unsqueeze(0))
 
-    def episode_extras(self, finished):
-        hits = [int(h) for h in finished["diagnostics"].get(ORACLE_IN_CANDIDATES, [])]  # per decision
-        for t, hit in enumerate(hits):
-            while len(self.diag["hits"]) <= t:
-                self.diag["hits"].append(0)
-                self.diag["counts"].append(0)
-            self.diag["hits"][t] += hit
-            self.diag["counts"][t] += 1
-        return {"oracle_in_candidates": (sum(hits) / len(hits)) if hits else None}
+def main(cfg: DictConfig, manifest: dict) -> dict:
+    """One SARL run (``manifest``: its run directory's, from :func:`~sarl_torchrl.utils.run_dir.claimed_run`)."""
+    if cfg.method != "sarl":
+        raise ValueError(f"this script runs method=sarl, got {cfg.method!r}")
+    op, tr, out = cfg.outer_policy, cfg.train, Path(cfg.out)
+    vlm_size = vlm_image_size(cfg)
+    if op.obs == "pixels" and vlm_size is not None and vlm_size != int(op.image_resolution[0]):
+        raise ConfigError(
+            f"vlm.image_resolution={vlm_size} is not allowed with outer_policy.obs=pixels at "
+            f"outer_policy.image_resolution={int(op.image_resolution[0])}: one camera renders both (make them equal)"
+        )
+    start_run(cfg)
+    task = make_task(cfg, camera_size(cfg))
+    vlm = make_vlm(cfg, int(cfg.seed), record_to=out / "vlm_transcript.jsonl")
+    cache, video = PromptCache(int(op.cache_size)), Video()
+    workers = make_workers_env(cfg, sarl_worker_transforms, camera_size(cfg), evaluation=False, task=task, on_base_step=video.grabber)
+    env = make_sarl_env(cfg, workers, cache, vlm, task.base.instruction)
+    space = prompt_space(env)
+    learner, actor, random_actor = make_sarl_learner(cfg, task, cache)
+    rb = make_replay_buffer(int(tr.buffer_size), int(cfg.sac.batch_size), storage=str(tr.buffer_storage), scratch_dir=out / "buffer_memmap")
+    oracle = prompt_oracle(cfg.task)
+    diag, counts, demo_successes = {"hits": [], "counts": []}, EvalCounts(), None  # diag: per decision index
+    progress, checkpointer = Progress(), Checkpointer(out)
 
-    def row_extras(self):
-        return {"cache_filled": self.space.filled, "vlm_calls": self.vlm.num_calls}
+    def make_eval_workers():
+        vlm.fork()  # stream eval-1 belongs to the stack (no call; each pass forks its own), as recorded transcripts number them
+        return make_workers_env(cfg, sarl_worker_transforms, camera_size(cfg), evaluation=True, task=task, on_base_step=video.grabber)
 
-    def bar_extras(self):
-        return {"cache": f"{self.space.filled}/{self.space.cache_size}"}
-
-    def learner_state(self):
+    def state() -> dict:
         # The space as it was before the reset that started the episode after this checkpoint:
         # a resumed run's collector resets that episode again (see SemanticActionSpace._reset).
-        space = self.space.state_before_reset or self.space.get_extra_state()
-        return {
-            "loss": self.loss.state_dict(),
-            "optim": self.optim.state_dict(),
-            "space": space,
-            "diag": self.diag,
-            "eval_vlm_calls": self.eval_vlm_calls,
-            "eval_faults": self.eval_faults,
-        }
+        learned = {**learner.state_dict(), "space": space.state_before_reset or space.get_extra_state(), "diag": diag}
+        return {"learner": {**learned, **counts.state()}, "rng": capture_rng(task.vla), "progress": progress.state()}
 
-    def load_learner_state(self, state):
-        self.loss.load_state_dict(state["loss"])
-        self.optim.load_state_dict(state["optim"])
-        self.space.set_extra_state(state["space"])
-        self.diag = state["diag"]
-        self.eval_vlm_calls = int(state["eval_vlm_calls"])
-        self.eval_faults = state.get("eval_faults", {"faults": {}, "fallbacks": {}})
+    resumed = bool(cfg.resume) and checkpointer.path.exists()
+    if resumed:
+        saved = checkpointer.load(rb)
+        learner.load_state_dict(saved["learner"])
+        space.set_extra_state(saved["learner"]["space"])
+        diag, counts = saved["learner"]["diag"], EvalCounts(saved["learner"])
+        restore_rng(saved["rng"], task.vla)
+        progress.load(saved["progress"])
+    record = RunRecord(cfg, "sarl", progress, manifest["wandb_id"], resumed)
+    n_eps, starts = int(tr.num_episodes), int(tr.learning_starts)
+    policy = ModePolicy(actor, random_actor, starts, env.action_spec)
+    with StopRequest() as stop:
+        stopper = Stopper(stop, checkpointer, rb, record, n_eps)
+        evaluator = Evaluator(cfg, make_eval_workers, task.vla, progress.eval_rows, stop=stop, video=video)
+        stream = None
 
-    def ingest_demos(self, n):
-        if self.oracle is None:
-            raise ValueError(
-                f"train.human_demos needs an operator prompt sequence for {self.task} (a prompt_oracle method on its class)"
-            )
-        trans, ok = collect_demos(
-            self.env,
-            self.space,
-            lambda i: self.oracle(self.base.unwrapped),
-            n,
-            DEMO_SEED_BASE,
-            scene_of=lambda: self.base.unwrapped,
-        )
-        for t in trans:
-            if self.cfg.train.buffer_storage != "memory":
-                t = t.exclude(("next", "prompt"))  # memmap keeps no per-row text (data/replay.py)
-            self.rb.extend(t.unsqueeze(0))
-        self.demo_successes = ok
+        def evaluate_now(final: bool = False) -> None:
+            with stopper.abandonable(state(), video):
+                entry = evaluate(cfg, evaluator, actor, cache, vlm, task.base.instruction, progress, counts, final and bool(cfg.video.enabled))
+            record.evaluation(entry)
 
-    def summary_extras(self):
-        by_t = [h / c if c else None for h, c in zip(self.diag["hits"], self.diag["counts"])]
-        total_c = sum(self.diag["counts"])
-        out = {
-            "vlm": self.cfg.vlm.name,
-            "vlm_calls": {
-                "total": self.vlm.num_calls + self.eval_vlm_calls,
-                "training": self.vlm.num_calls,
-                "evaluation": self.eval_vlm_calls,
-                "in_td_updates": self.vlm_calls_in_updates,
-            },
-            "vlm_faults": {
-                "training": dict(self.space.faults),
-                "evaluation": dict(self.eval_faults["faults"]),
-                "fallbacks_training": dict(self.space.fallbacks),
-                "fallbacks_evaluation": dict(self.eval_faults["fallbacks"]),
-                "client_retries": dict(getattr(self.vlm, "retries", {})),
-            },  # ChatVLM: retried requests by reason
-            "eval_grow_cache": bool(self.cfg.eval.grow_cache),
-            "candidate_diagnostic": {
-                "oracle_prompt_in_candidates": sum(self.diag["hits"]) / total_c if total_c else None,
-                "by_decision": by_t,
-                "decisions": self.diag["counts"],
-                "note": "share of training decisions whose candidate set held the prompt-oracle's prompt for that decision",
-            }
-            if self.oracle is not None
-            else None,
-            "prompt_cache": list(self.cache),
-        }
-        if getattr(self, "demo_successes", None) is not None:
-            out["demo_successes"] = self.demo_successes
-        return out
-
-
-def _find(env, kind):
-    """The transform of type ``kind`` in ``env``'s stack."""
-    return next(t for t in env.transform if isinstance(t, kind))
+        try:
+            if not progress.demos_done and int(tr.human_demos) > 0:
+                if oracle is None:
+                    raise ValueError(f"train.human_demos needs an operator prompt sequence for {cfg.task} (a prompt_oracle method on its class)")
+                scene = lambda: task.base.unwrapped  # noqa: E731
+                trans, demo_successes = collect_demos(env, space, lambda i: oracle(scene()), int(tr.human_demos), DEMO_SEED_BASE, scene_of=scene)
+                for t in trans:  # memmap keeps no per-row text (data/replay.py)
+                    rb.extend((t if tr.buffer_storage == "memory" else t.exclude(("next", "prompt"))).unsqueeze(0))
+            progress.demos_done = True
+            if cfg.eval.at_start and not progress.evals:
+                evaluate_now()
+            if evaluation_due(cfg, progress):  # resumed after a stop that abandoned this evaluation
+                evaluate_now(progress.episode == n_eps)
+            stream = EpisodeCollector(env, policy, base_seed=int(cfg.seed) * TRAIN_SEED_STRIDE, next_index=progress.next_index)
+            stats = {}
+            while progress.episode < n_eps:
+                if progress.episode >= starts and not progress.offline_done:
+                    for k in offline_blocks(cfg, progress, len(rb)):
+                        stopper.check(state)
+                        gradient_steps(learner, rb, k, progress, vlm)
+                    progress.offline_done = True
+                failpoint("episode")
+                batch, finished = stream.step()
+                on_policy = 0
+                for g in range(stream.slots):
+                    mode = "random" if int(batch[g].get("episode_index")) < starts else "policy"
+                    rb.extend(transition(batch[g], mode, text=tr.buffer_storage == "memory").unsqueeze(0))
+                    progress.env_steps += int(batch[g].get(("next", "base_steps")))
+                    on_policy += mode == "policy"
+                if progress.offline_done and on_policy:
+                    stats = gradient_steps(learner, rb, int(tr.multi_grad_step) * on_policy, progress, vlm)
+                progress.next_index = stream.next_index()
+                for f in finished:
+                    if progress.episode >= n_eps:
+                        break  # another worker's episode, past the run's end
+                    hits = [int(h) for h in f["diagnostics"].get(ORACLE_IN_CANDIDATES, [])]  # per decision
+                    for t, hit in enumerate(hits):
+                        if len(diag["hits"]) <= t:
+                            diag["hits"].append(0)
+                            diag["counts"].append(0)
+                        diag["hits"][t] += hit
+                        diag["counts"][t] += 1
+                    before = {"cache_filled": cache.filled, "vlm_calls": vlm.num_calls}
+                    after = {"oracle_in_candidates": (sum(hits) / len(hits)) if hits else None, **stats}
+                    record.episode(episode_row(progress, f, starts, len(rb), before, after))
+                    if evaluation_due(cfg, progress):
+                        evaluate_now(progress.episode == n_eps)
+                    record.show(cache=f"{cache.filled}/{len(cache)}")
+                    if progress.episode % int(tr.checkpoint_every) == 0 or progress.episode == n_eps:
+                        checkpointer.save(state(), rb)
+                        record.write_episodes()
+                if progress.episode < n_eps and (finished or stream.slots > 1):
+                    stopper.check(state)  # where a checkpoint is exact: after an episode (one env), any decision (several)
+        finally:
+            if stream is not None:
+                stream.shutdown()
+            record.close()
+            env.close()
+            evaluator.close()
+    by_t = [h / c if c else None for h, c in zip(diag["hits"], diag["counts"])]
+    extras = {
+        "vlm": cfg.vlm.name,
+        "vlm_calls": {"total": vlm.num_calls + counts.calls, "training": vlm.num_calls, "evaluation": counts.calls, "in_td_updates": progress.vlm_calls_in_updates},
+        "vlm_faults": {
+            "training": dict(space.faults),
+            "evaluation": dict(counts.faults["faults"]),
+            "fallbacks_training": dict(space.fallbacks),
+            "fallbacks_evaluation": dict(counts.faults["fallbacks"]),
+            "client_retries": dict(getattr(vlm, "retries", {})),  # ChatVLM: retried requests by reason
+        },
+        "eval_grow_cache": bool(cfg.eval.grow_cache),
+        "candidate_diagnostic": None
+        if oracle is None
+        else {
+            "oracle_prompt_in_candidates": sum(diag["hits"]) / sum(diag["counts"]) if sum(diag["counts"]) else None,
+            "by_decision": by_t,
+            "decisions": diag["counts"],
+            "note": "share of training decisions whose candidate set held the prompt-oracle's prompt for that decision",
+        },
+        "prompt_cache": list(cache),
+        **({"demo_successes": demo_successes} if demo_successes is not None else {}),
+    }
+    return record.finish(task, extras, transitions=len(rb), frames=video.frames, resumed=resumed)

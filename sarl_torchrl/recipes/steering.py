@@ -1,4 +1,4 @@
-"""`sarl train method=dsrl|residual`: the action-space steering baselines, on TorchRL's own ``SACLoss``.
+"""`sarl train method=dsrl|residual`: the action-space steering baselines on TorchRL's own ``SACLoss``, one script.
 
 Both keep the VLA's prompt fixed to the task instruction (as every published DSRL / Residual RL
 evaluation does, paper Section 5) and learn a continuous outer action with stock SAC:
@@ -8,18 +8,21 @@ evaluation does, paper Section 5) and learn a continuous outer action with stock
 - **Residual RL** (``method=residual``): the action is a correction in ``sac.action_range`` added to
   the VLA's proposed actions, which the policy sees (:class:`~sarl_torchrl.transforms.residual.ResidualAction`).
 
-Pipeline: ``ManiSkillEnv -> VLATransform(prompt=instruction) -> DSRLNoise | ResidualAction ->
-[StageProgressReward] -> StepCounter -> RewardSum``; :func:`~sarl_torchrl.modules.sac.make_sac_modules`
-(same encoder family as SARL); ``SACLoss`` with ``sac.num_qs`` critics (it reduces them by min,
-as the paper's tables say), target entropy ``-action_dim / 2`` unless ``sac.target_entropy`` is set,
-one fused Adam with three parameter groups at ``sac.actor_lr`` / ``sac.critic_lr`` / ``sac.temp_lr``; ``SoftUpdate``
-(all in :class:`~sarl_torchrl.recipes.learners.SACLearner`).
-Schedule, evaluation, checkpoints and outputs are :class:`~sarl_torchrl.recipes.loop.OuterLoopRun`'s.
+The env (:func:`steering_worker_transforms`, training and evaluation alike): ``ManiSkillEnv ->
+VLATransform(prompt=instruction) -> DSRLNoise | ResidualAction -> [StageProgressReward] ->
+StepCounter -> RewardSum``. The learner (:func:`make_steering_learner`):
+:func:`~sarl_torchrl.modules.sac.make_sac_modules` (SARL's encoder family), ``SACLoss`` with
+``sac.num_qs`` critics (reduced by min, as the paper's tables say), target entropy
+``-action_dim / 2`` unless ``sac.target_entropy`` is set, one fused Adam with three parameter
+groups at ``sac.actor_lr`` / ``critic_lr`` / ``temp_lr``, ``SoftUpdate``. The schedule,
+evaluation, checkpoints and stop requests are SARL's (:mod:`~sarl_torchrl.recipes.sarl`).
 Warm-up episodes sample actions uniformly in ``[-1, 1]`` (i.e. uniformly over ``sac.action_range``);
 evaluation acts with the policy's mode when ``eval.deterministic`` (the default here).
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 from omegaconf import DictConfig
 from torchrl.collectors import RandomPolicy
@@ -27,124 +30,191 @@ from torchrl.envs import RewardSum, StepCounter
 
 from ..data import make_replay_buffer
 from ..envs.maniskill import OBJECTS_KEY
+from ..episodes import EpisodeCollector, ModePolicy
 from ..factories import high_level_step
 from ..modules.sac import make_sac_modules
 from ..transforms.noise import DSRLNoise
 from ..transforms.residual import ResidualAction
 from ..transforms.stage_reward import StageProgressReward
 from ..transforms.vla import IMAGE_KEY, STATE_KEY, VLATransform
+from ..utils.failpoints import failpoint
+from ..utils.lifecycle import StopRequest
+from ..utils.rng import capture_rng, restore_rng
 from ..vla.base import CHUNK_KEY
 from .learners import SACLearner
-from .loop import OuterLoopRun
+from .parts import TRAIN_SEED_STRIDE, Task, make_task, make_workers_env, network_kwargs, start_run
+from .services import (
+    Checkpointer,
+    Evaluator,
+    Progress,
+    RunRecord,
+    Stopper,
+    Video,
+    episode_row,
+    evaluation_due,
+    evaluation_passes,
+    gradient_steps,
+    offline_blocks,
+)
 
 METHODS = ("dsrl", "residual")
 
 
-class SteeringRun(OuterLoopRun):
-    """One DSRL or Residual RL run (see the module docstring)."""
+def steering_worker_transforms(cfg: DictConfig, base, vla, evaluation: bool, on_base_step=None) -> list:
+    """The transforms of each env worker (module level: worker processes build their stack from it)."""
+    op, sac = cfg.outer_policy, cfg.sac
+    instruction, hls = base.instruction, high_level_step(cfg, cfg.task)
+    vt = VLATransform(
+        vla,
+        instruction,
+        high_level_step=hls,
+        policy_chunk_size=int(op.policy_chunk_size),
+        render_image=op.obs == "pixels",
+        on_base_step=on_base_step,
+        episode_seeded=int(cfg.seed),
+    )
+    lo, hi = (float(x) for x in sac.action_range)
+    if cfg.method == "dsrl":
+        outer = DSRLNoise(vla.noise_shape, mode=str(op.noise_mode), action_range=(lo, hi), action_magnitude=float(op.action_magnitude))
+    else:
+        outer = ResidualAction(vla, instruction, hls, action_range=(lo, hi))
+    progress = cfg.env.reward_mode == "stage_progress"
+    rewards = [StageProgressReward(base.stage_names, float(cfg.env.stage_bonus))] if progress else []
+    return [vt, outer, *rewards, StepCounter(), RewardSum()]
 
-    def __init__(self, cfg: DictConfig):
-        if cfg.method not in METHODS:
-            raise ValueError(f"SteeringRun runs method in {METHODS}, got {cfg.method!r}")
-        self.method = str(cfg.method)
-        super().__init__(cfg)
-        op, sac, tr = cfg.outer_policy, cfg.sac, cfg.train
-        self.env = self.make_env(evaluation=False)
-        dim = int(self.env.action_spec.shape[-1])  # the outer action DSRLNoise / ResidualAction define (in each worker)
-        extra = {CHUNK_KEY: dim} if self.method == "residual" else {}
-        if op.action_dim is not None and int(op.action_dim) != dim:
-            raise ValueError(
-                f"outer_policy.action_dim={op.action_dim} but {self.method} here acts in {dim} dims; "
-                "set it to null (derived) or to that value"
-            )
-        self.action_dim = dim
-        self.actor, qvalue = make_sac_modules(dim, extra_keys=extra, **self.network_kwargs())
-        self.target_entropy = float(sac.target_entropy) if sac.target_entropy is not None else -dim / 2.0
-        self.learner = SACLearner(
-            self.actor,
-            qvalue,
-            action_spec=self.env.action_spec,
-            num_qs=int(sac.num_qs),
-            gamma=self.gamma,
-            tau=float(sac.tau),
-            alpha_init=float(sac.init_temperature),
-            target_entropy=self.target_entropy,
-            actor_lr=float(sac.actor_lr),
-            critic_lr=float(sac.critic_lr),
-            temp_lr=float(sac.temp_lr),
+
+def target_entropy(cfg: DictConfig, dim: int) -> float:
+    return float(cfg.sac.target_entropy) if cfg.sac.target_entropy is not None else -dim / 2.0
+
+
+def make_steering_learner(cfg: DictConfig, task: Task, env) -> tuple[SACLearner, object, list]:
+    """TorchRL's SACLoss over the outer action ``env`` defines, its actor, and the keys a stored transition keeps."""
+    op, sac = cfg.outer_policy, cfg.sac
+    dim = int(env.action_spec.shape[-1])  # the outer action DSRLNoise / ResidualAction define (in each worker)
+    if op.action_dim is not None and int(op.action_dim) != dim:
+        raise ValueError(
+            f"outer_policy.action_dim={op.action_dim} but {cfg.method} here acts in {dim} dims; set it to null (derived) or to that value"
         )
-        self.loss, self.optim, self.updater = self.learner.loss, self.learner.optim, self.learner.updater
-        self.rb = make_replay_buffer(
-            int(tr.buffer_size), int(sac.batch_size), storage=str(tr.buffer_storage), scratch_dir=self.out / "buffer_memmap"
-        )
-        obs = [STATE_KEY, OBJECTS_KEY] + ([IMAGE_KEY] if self.pixels else []) + ([CHUNK_KEY] if extra else [])
-        text = [("next", "prompt")] if tr.buffer_storage == "memory" else []  # memmap: one string per key (data/replay.py)
-        self.keys = [
-            *obs,
-            "action",
-            *[("next", k) for k in obs],
-            ("next", "reward"),
-            ("next", "done"),
-            ("next", "terminated"),
-            ("next", "truncated"),
-            *text,
-        ]
+    extra = {CHUNK_KEY: dim} if cfg.method == "residual" else {}
+    actor, qvalue = make_sac_modules(dim, extra_keys=extra, **network_kwargs(cfg, task.base))
+    learner = SACLearner(
+        actor,
+        qvalue,
+        action_spec=env.action_spec,
+        num_qs=int(sac.num_qs),
+        gamma=task.gamma,
+        tau=float(sac.tau),
+        alpha_init=float(sac.init_temperature),
+        target_entropy=target_entropy(cfg, dim),
+        actor_lr=float(sac.actor_lr),
+        critic_lr=float(sac.critic_lr),
+        temp_lr=float(sac.temp_lr),
+    )
+    obs = [STATE_KEY, OBJECTS_KEY] + ([IMAGE_KEY] if op.obs == "pixels" else []) + ([CHUNK_KEY] if extra else [])
+    text = [("next", "prompt")] if cfg.train.buffer_storage == "memory" else []  # memmap: one string per key (data/replay.py)
+    done = [("next", k) for k in ("reward", "done", "terminated", "truncated")]
+    return learner, actor, [*obs, "action", *[("next", k) for k in obs], *done, *text]
 
-    # ------------------------------------------------------------------ hooks
-    @staticmethod
-    def worker_transforms(cfg, base, vla, evaluation, on_base_step=None):
-        op, sac = cfg.outer_policy, cfg.sac
-        instruction, hls = base.instruction, high_level_step(cfg, cfg.task)
-        vt = VLATransform(
-            vla,
-            instruction,
-            high_level_step=hls,
-            policy_chunk_size=int(op.policy_chunk_size),
-            render_image=op.obs == "pixels",
-            on_base_step=on_base_step,
-            episode_seeded=int(cfg.seed),
-        )
-        lo, hi = (float(x) for x in sac.action_range)
-        if cfg.method == "dsrl":
-            outer = DSRLNoise(
-                vla.noise_shape, mode=str(op.noise_mode), action_range=(lo, hi), action_magnitude=float(op.action_magnitude)
-            )
-        else:
-            outer = ResidualAction(vla, instruction, hls, action_range=(lo, hi))
-        rewards = (
-            [StageProgressReward(base.stage_names, float(cfg.env.stage_bonus))] if cfg.env.reward_mode == "stage_progress" else []
-        )
-        return [vt, outer, *rewards, StepCounter(), RewardSum()]
 
-    def acting_policy(self):
-        return self.actor
+def evaluate(cfg: DictConfig, evaluator: Evaluator, actor, progress: Progress, record: bool = False) -> dict:
+    """One evaluation of the learned policy: each pass of :func:`~.services.evaluation_passes`, isolated."""
+    rates = {}
+    for label, greedy in evaluation_passes(cfg):
+        with evaluator.isolated(progress.episode) as env:
+            rec = record and label == "primary"
+            rates[label] = evaluator.play(env, actor, greedy=greedy, label=label, after_episode=progress.episode, record=rec)
+    entry = {"episode": progress.episode, "env_steps": progress.env_steps, "success_rate": rates["primary"]}
+    entry["num_evaluations"] = int(cfg.eval.num_evaluations)
+    return {**entry, **({"greedy_success_rate": rates["greedy"]} if "greedy" in rates else {})}
 
-    def random_policy(self):
-        # Warm-up: uniform over the outer action's box.
-        return RandomPolicy(self.env.action_spec)
 
-    def learn(self, batch):
-        return self.learner.learn(batch)
+def main(cfg: DictConfig, manifest: dict) -> dict:
+    """One DSRL or Residual RL run (``manifest``: its run directory's, from :func:`~sarl_torchrl.utils.run_dir.claimed_run`)."""
+    if cfg.method not in METHODS:
+        raise ValueError(f"this script runs method in {METHODS}, got {cfg.method!r}")
+    tr, out, size = cfg.train, Path(cfg.out), int(cfg.outer_policy.image_resolution[0])
+    if int(tr.human_demos) > 0:
+        raise ValueError(f"method={cfg.method} cannot ingest train.human_demos")
+    start_run(cfg)
+    task, video = make_task(cfg, size), Video(lambda prompts: f"{cfg.method} on prompt: {prompts[0]}")
+    env = make_workers_env(cfg, steering_worker_transforms, size, evaluation=False, task=task, on_base_step=video.grabber)
+    learner, actor, keys = make_steering_learner(cfg, task, env)
+    rb = make_replay_buffer(int(tr.buffer_size), int(cfg.sac.batch_size), storage=str(tr.buffer_storage), scratch_dir=out / "buffer_memmap")
+    progress, checkpointer = Progress(), Checkpointer(out)
 
-    def store(self, td, mode):
-        self.rb.extend(td.select(*self.keys).clone().unsqueeze(0))
+    def state() -> dict:
+        return {"learner": learner.state_dict(), "rng": capture_rng(task.vla), "progress": progress.state()}
 
-    def frame_label(self, prompts):
-        return f"{self.method} on prompt: {prompts[0]}"
+    resumed = bool(cfg.resume) and checkpointer.path.exists()
+    if resumed:
+        saved = checkpointer.load(rb)
+        learner.load_state_dict(saved["learner"])
+        restore_rng(saved["rng"], task.vla)
+        progress.load(saved["progress"])
+    record = RunRecord(cfg, str(cfg.method), progress, manifest["wandb_id"], resumed)
+    n_eps, starts = int(tr.num_episodes), int(tr.learning_starts)
+    policy = ModePolicy(actor, RandomPolicy(env.action_spec), starts, env.action_spec)  # warm-up: uniform over the box
+    with StopRequest() as stop:
+        stopper = Stopper(stop, checkpointer, rb, record, n_eps)
+        make_eval_env = lambda: make_workers_env(cfg, steering_worker_transforms, size, evaluation=True, task=task, on_base_step=video.grabber)  # noqa: E731
+        evaluator = Evaluator(cfg, make_eval_env, task.vla, progress.eval_rows, stop=stop, video=video)
+        stream = None
 
-    def learner_state(self):
-        return self.learner.state_dict()
+        def evaluate_now(final: bool = False) -> None:
+            with stopper.abandonable(state(), video):
+                entry = evaluate(cfg, evaluator, actor, progress, final and bool(cfg.video.enabled))
+            record.evaluation(entry)
 
-    def load_learner_state(self, state):
-        self.learner.load_state_dict(state)
-
-    def summary_extras(self):
-        op = self.cfg.outer_policy
-        return {
-            "action_dim": self.action_dim,
-            "target_entropy": self.target_entropy,
-            "action_range": list(self.cfg.sac.action_range),
-            "policy_chunk_size": int(op.policy_chunk_size),
-            "noise_mode": str(op.noise_mode) if self.method == "dsrl" else None,
-            "alpha": float(self.loss.log_alpha.detach().exp()),
-        }
+        try:
+            progress.demos_done = True
+            if cfg.eval.at_start and not progress.evals:
+                evaluate_now()
+            if evaluation_due(cfg, progress):  # resumed after a stop that abandoned this evaluation
+                evaluate_now(progress.episode == n_eps)
+            stream = EpisodeCollector(env, policy, base_seed=int(cfg.seed) * TRAIN_SEED_STRIDE, next_index=progress.next_index)
+            stats = {}
+            while progress.episode < n_eps:
+                if progress.episode >= starts and not progress.offline_done:
+                    for k in offline_blocks(cfg, progress, len(rb)):
+                        stopper.check(state)
+                        gradient_steps(learner, rb, k, progress)
+                    progress.offline_done = True
+                failpoint("episode")
+                batch, finished = stream.step()
+                on_policy = 0
+                for g in range(stream.slots):
+                    mode = "random" if int(batch[g].get("episode_index")) < starts else "policy"
+                    rb.extend(batch[g].select(*keys).clone().unsqueeze(0))
+                    progress.env_steps += int(batch[g].get(("next", "base_steps")))
+                    on_policy += mode == "policy"
+                if progress.offline_done and on_policy:
+                    stats = gradient_steps(learner, rb, int(tr.multi_grad_step) * on_policy, progress)
+                progress.next_index = stream.next_index()
+                for f in finished:
+                    if progress.episode >= n_eps:
+                        break  # another worker's episode, past the run's end
+                    record.episode(episode_row(progress, f, starts, len(rb), {}, stats))
+                    if evaluation_due(cfg, progress):
+                        evaluate_now(progress.episode == n_eps)
+                    record.show()
+                    if progress.episode % int(tr.checkpoint_every) == 0 or progress.episode == n_eps:
+                        checkpointer.save(state(), rb)
+                        record.write_episodes()
+                if progress.episode < n_eps and (finished or stream.slots > 1):
+                    stopper.check(state)  # where a checkpoint is exact: after an episode (one env), any decision (several)
+        finally:
+            if stream is not None:
+                stream.shutdown()
+            record.close()
+            env.close()
+            evaluator.close()
+    op, dim = cfg.outer_policy, int(env.action_spec.shape[-1])
+    extras = {
+        "action_dim": dim,
+        "target_entropy": target_entropy(cfg, dim),
+        "action_range": list(cfg.sac.action_range),
+        "policy_chunk_size": int(op.policy_chunk_size),
+        "noise_mode": str(op.noise_mode) if cfg.method == "dsrl" else None,
+        "alpha": float(learner.loss.log_alpha.detach().exp()),
+    }
+    return record.finish(task, extras, transitions=len(rb), frames=video.frames, resumed=resumed)

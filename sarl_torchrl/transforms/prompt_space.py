@@ -43,6 +43,7 @@ from torchrl.data import Binary, Categorical, Composite, NonTensor
 from torchrl.data.vla.schema import IMAGE_KEY, STATE_KEY  # TorchRL's VLA vocabulary, one place
 from torchrl.envs.transforms import Transform
 
+from ..data.prompt_cache import PromptCache
 from ..envs.maniskill import OBJECTS_KEY
 from ..episodes import DIAGNOSTICS_KEY
 from ..vla.base import prompts_from, set_strings
@@ -61,10 +62,13 @@ class SemanticActionSpace(Transform):
 
     Args:
         vlm: the candidate proposer.
-        cache: the prompt cache (length k; ``""`` = free slot), owned by this transform.
+        cache: the prompt cache C (:class:`~sarl_torchrl.data.prompt_cache.PromptCache`, or its k
+            slot strings), which this transform fills.
         instruction: the task instruction the VLM is given.
         max_candidates: ``outer_policy.max_candidates``.
         t_vlm: refresh period in decisions (``t_vlm``; 1 = refresh every decision).
+        vlm_free: VLM-free deployment (``eval.vlm_free``): the candidate set is every cached
+            prompt, and the VLM is never asked.
         mask_key, action_key, candidates_key: output / checked keys.
         prompt_key: where the chosen prompt's text is written for the VLA transform.
     """
@@ -72,18 +76,18 @@ class SemanticActionSpace(Transform):
     def __init__(
         self,
         vlm: VLM,
-        cache: list[str],
+        cache: PromptCache | Sequence[str],
         instruction: str,
         *,
         max_candidates: int,
         t_vlm: int = 1,
+        vlm_free: bool = False,
         mask_key: NestedKey = "action_mask",
         action_key: NestedKey = "action",
         candidates_key: NestedKey = "candidates",
         prompt_key: NestedKey = VLA_PROMPT_KEY,
     ):
-        if len(cache) < 1:
-            raise ValueError("the prompt cache needs at least one slot")
+        cache = cache if isinstance(cache, PromptCache) else PromptCache(cache)
         if max_candidates < 1 or t_vlm < 1:
             raise ValueError(f"max_candidates and t_vlm must be >= 1, got {max_candidates}, {t_vlm}")
         super().__init__(
@@ -92,8 +96,7 @@ class SemanticActionSpace(Transform):
         self.prompt_key = prompt_key
         self.vlm, self.cache, self.instruction = vlm, cache, instruction
         self.max_candidates, self.t_vlm = int(max_candidates), int(t_vlm)
-        #: VLM-free deployment (``eval.vlm_free``): the candidate set is every cached prompt, no VLM call.
-        self.every_cached_prompt = False
+        self.vlm_free = bool(vlm_free)
         self.mask_key, self.action_key, self.candidates_key = mask_key, action_key, candidates_key
         self._t: list[int] = []  # per env: 1-based index of the decision about to be taken
         self._prev: list[list[int]] = []  # per env: the current candidate slots
@@ -111,40 +114,9 @@ class SemanticActionSpace(Transform):
         finally:
             self._operator = False
 
-    # -------------------------------------------------------------------- the cache
     @property
     def cache_size(self) -> int:
         return len(self.cache)
-
-    @property
-    def filled(self) -> int:
-        return sum(1 for p in self.cache if p)
-
-    @property
-    def full(self) -> bool:
-        return self.filled >= self.cache_size
-
-    def index(self, prompt: str) -> int | None:
-        try:
-            return self.cache.index(prompt)
-        except ValueError:
-            return None
-
-    def add_prompts(self, prompts: Sequence[str]) -> list[int]:
-        """Put prompts into free slots (demo prompts join C); returns their slots."""
-        slots = []
-        for p in prompts:
-            p = " ".join(p.split())
-            if not p:
-                raise ValueError("empty prompt")
-            i = self.index(p)
-            if i is None:
-                if self.full:
-                    raise ValueError(f"prompt cache is full ({self.cache_size}); cannot add {p!r}")
-                i = self.cache.index("")
-                self.cache[i] = p
-            slots.append(i)
-        return slots
 
     # -------------------------------------------------------------------- candidates
     def _scene(self, td: TensorDictBase, b: int, i: int) -> tuple[torch.Tensor | None, Scene | None]:
@@ -168,15 +140,15 @@ class SemanticActionSpace(Transform):
         and their new prompts join it in env order; an env whose proposals all found the cache
         full meanwhile, or every env once it is full, selects from the cache.
         """
-        if self.every_cached_prompt:
+        if self.vlm_free:
             # VLM-free deployment: every cached prompt is a candidate and the VLM is never asked.
-            slots = [s for s, p in enumerate(self.cache) if p] or self.add_prompts([" ".join(self.instruction.split())])
+            slots = [s for s, p in enumerate(self.cache) if p] or self.cache.add([self.instruction])
             return {i: list(slots) for i in envs}
         out = {i: self._prev[i] for i in envs if not self._due(i)}
         due = [i for i in envs if self._due(i)]
         seen = {i: self._scene(td, b, i) for i in due}
         select = list(due)
-        if due and not self.full:
+        if due and not self.cache.full:
             proposals = self.vlm.propose_batch(
                 [seen[i][0] for i in due], self.instruction, self.max_candidates, scenes=[seen[i][1] for i in due]
             )
@@ -186,9 +158,9 @@ class SemanticActionSpace(Transform):
                     out[i] = self._fallback(i, props)
                     continue
                 for p in props:
-                    if self.index(p) is None and not self.full:
+                    if self.cache.slot(p) is None and not self.cache.full:
                         self.cache[self.cache.index("")] = p
-                slots = [s for s in (self.index(p) for p in props) if s is not None]
+                slots = [s for s in (self.cache.slot(p) for p in props) if s is not None]
                 if slots:
                     out[i] = slots
                 else:
@@ -199,7 +171,7 @@ class SemanticActionSpace(Transform):
                 [seen[i][0] for i in select], self.instruction, cache, self.max_candidates, scenes=[seen[i][1] for i in select]
             )
             for i, c in zip(select, chosen):
-                out[i] = self._fallback(i, c) if isinstance(c, VLMFault) else [self.index(p) for p in c]
+                out[i] = self._fallback(i, c) if isinstance(c, VLMFault) else [self.cache.slot(p) for p in c]
         return out
 
     def _fallback(self, i: int, fault: VLMFault) -> list[int]:
@@ -209,9 +181,9 @@ class SemanticActionSpace(Transform):
             kind, slots = "previous_candidates", list(self._prev[i])
         else:
             instruction = " ".join(self.instruction.split())
-            slot = self.index(instruction)
-            if slot is None and not self.full:
-                slot = self.add_prompts([instruction])[0]
+            slot = self.cache.slot(instruction)
+            if slot is None and not self.cache.full:
+                slot = self.cache.add([instruction])[0]
             if slot is not None:
                 kind, slots = "instruction", [slot]
             else:
@@ -326,6 +298,6 @@ class SemanticActionSpace(Transform):
 
     def __repr__(self) -> str:
         return (
-            f"{type(self).__name__}(cache={self.filled}/{self.cache_size}, max_candidates={self.max_candidates}, "
+            f"{type(self).__name__}(cache={self.cache.filled}/{self.cache_size}, max_candidates={self.max_candidates}, "
             f"t_vlm={self.t_vlm}, vlm={type(self.vlm).__name__})"
         )

@@ -1,0 +1,145 @@
+"""The ``make_*`` helpers every method's script builds its run from (TorchRL's ``sota-implementations`` ``utils.py``).
+
+- :func:`start_run`: seeds, threads, the user's modules and the config checks, before anything is built;
+- :func:`make_task`: the run's VLA, a ManiSkillEnv describing the task, and the numbers the
+  schedule derives from it (decision length, horizon in decisions, discount);
+- :func:`make_workers_env`: ``env.num_workers`` (evaluation: ``eval.num_workers``) stacks of a
+  method's worker transforms over their own ManiSkillEnv: the one stack in this process, or a
+  ``ParallelEnv`` of processes. A method's script puts its learner-side transforms (SARL's prompt
+  space) over it, in the one function that builds its env for training and evaluation alike;
+- :func:`network_kwargs`: the encoder/MLP settings every learner's networks take.
+
+The episode seeds: training episode ``e`` of seed ``s`` is reset from ``s * TRAIN_SEED_STRIDE + e``,
+evaluation episode ``i`` from ``EVAL_SEED_BASE + i`` (the same layouts for every method and seed),
+demo episode ``i`` from ``DEMO_SEED_BASE + i``.
+"""
+
+from __future__ import annotations
+
+import functools
+import random
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import torch
+from omegaconf import DictConfig
+from torchrl.envs import Compose, EnvBase, TransformedEnv
+
+from ..configs.checks import validate
+from ..envs.maniskill import ManiSkillEnv
+from ..episodes import make_workers
+from ..factories import check_parts, high_level_step, import_user_modules, make_vla, vla_cameras
+
+TRAIN_SEED_STRIDE = 100_003
+EVAL_SEED_BASE = 7_000_000
+DEMO_SEED_BASE = 9_000_000
+
+#: ``worker_transforms(cfg, base, vla, evaluation, on_base_step) -> list``: a method's transforms over
+#: each worker's ManiSkillEnv; a module-level function, so worker processes can build their stack from it.
+WorkerTransforms = Callable[..., list]
+
+
+def start_run(cfg: DictConfig, command: str = "train") -> None:
+    """Seed torch, NumPy and Python from ``seed``, set ``threads``, import ``env.imports``, check the config."""
+    seed = int(cfg.seed)
+    torch.manual_seed(seed)
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.set_num_threads(int(cfg.threads))
+    import_user_modules(cfg)  # env.imports: the user's task modules
+    validate(cfg, command)  # the CLI's checks, also for runs built in Python (ConfigError is a ValueError)
+
+
+@dataclass
+class Task:
+    """The task as a run sees it. With one worker, ``base`` is the env the run steps; with several,
+    it only describes the task (specs, instruction, stages, horizon) and each worker makes its own."""
+
+    vla: object
+    base: ManiSkillEnv
+    high_level_step: int  # base steps per decision
+    horizon: int  # in base steps
+    decision_horizon: int  # H in the high-level MDP's own steps: paper Table "MDP Definition"
+    gamma: float  # sac.discount, else 1 - 1/H
+
+
+def make_task(cfg: DictConfig, camera_size: int) -> Task:
+    vla = make_vla(cfg, int(cfg.seed))
+    base = make_base_env(cfg, image_size=camera_size, vla=vla)
+    check_parts(vla, base)
+    hls, horizon = high_level_step(cfg, cfg.task), int(base.max_episode_steps)
+    dh = -(-horizon // hls)
+    gamma = float(cfg.sac.discount) if cfg.sac.discount is not None else 1.0 - 1.0 / dh
+    return Task(vla, base, hls, horizon, dh, gamma)
+
+
+def make_base_env(cfg: DictConfig, worker: int = 0, image_size: int | None = None, vla=None) -> ManiSkillEnv:
+    """The run's ManiSkillEnv (a stage-progress reward is computed on top of the sparse one):
+    ``env.num_envs`` sims in one process (ManiSkill's GPU sim batches them), as worker ``worker``,
+    its camera at ``image_size`` (default: the Q-function's ``outer_policy.image_resolution``),
+    with the cameras ``vla`` reads."""
+    reward = "sparse" if cfg.env.reward_mode == "stage_progress" else cfg.env.reward_mode
+    n = int(cfg.env.get("num_envs", 1))
+    size = int(cfg.outer_policy.image_resolution[0]) if image_size is None else int(image_size)
+    # device="cpu": the tensordicts live where the learner and the VLA do (a GPU sim's tensors are moved).
+    return ManiSkillEnv(
+        cfg.task,
+        num_envs=n,
+        sim_backend=cfg.env.sim_backend,
+        reward_mode=reward,
+        image_size=size,
+        slot_offset=worker * n,
+        device="cpu",
+        camera_sizes=None if vla is None else vla_cameras(vla),
+    )
+
+
+def make_workers_env(
+    cfg: DictConfig,
+    worker_transforms: WorkerTransforms,
+    camera_size: int,
+    *,
+    evaluation: bool,
+    task: Task,
+    on_base_step: Callable[[ManiSkillEnv], Callable] | None = None,
+) -> EnvBase:
+    """A method's worker stacks (see the module docstring). With one worker the stack runs in this
+    process, over ``task.base`` for training or a new ManiSkillEnv for evaluation, and
+    ``on_base_step(base)`` gives its VLA transform's per-base-step callback (video); worker
+    processes each build their own VLA and record nothing."""
+    n = int(cfg.eval.get("num_workers") or cfg.env.get("num_workers", 1)) if evaluation else int(cfg.env.get("num_workers", 1))
+    if n == 1:
+        base = make_base_env(cfg, image_size=camera_size, vla=task.vla) if evaluation else task.base
+        grab = None if on_base_step is None else on_base_step(base)
+        return TransformedEnv(base, Compose(*worker_transforms(cfg, base, task.vla, evaluation, grab)))
+    return make_workers(functools.partial(_build_worker, worker_transforms, camera_size, cfg, evaluation), n)
+
+
+def _build_worker(worker_transforms: WorkerTransforms, camera_size: int, cfg: DictConfig, evaluation: bool, worker: int):
+    """Env worker ``worker``'s stack, in its own process: its ManiSkillEnv, its VLA, the method's worker transforms."""
+    torch.set_num_threads(int(cfg.threads))
+    import_user_modules(cfg)  # a spawned worker: the user's tasks register here too
+    vla = make_vla(cfg, int(cfg.seed))
+    base = make_base_env(cfg, worker=worker, image_size=camera_size, vla=vla)
+    return TransformedEnv(base, Compose(*worker_transforms(cfg, base, vla, evaluation)))
+
+
+def network_kwargs(cfg: DictConfig, base: ManiSkillEnv) -> dict:
+    """The encoder/MLP settings every learner's networks take (paper keys ``sac.*``, ``outer_policy.*``)."""
+    op, sac = cfg.outer_policy, cfg.sac
+    pixels = op.obs == "pixels"
+    return dict(
+        obs=op.obs,
+        num_objects=None if pixels else base.observation_spec["observation", "objects"].shape[-2],
+        image_size=int(op.image_resolution[0]),
+        hidden_dims=list(sac.hidden_dims),
+        cnn_features=list(sac.cnn_features),
+        cnn_strides=list(sac.cnn_strides),
+        cnn_padding=str(sac.cnn_padding),
+        cnn_latent_dim=int(sac.cnn_latent_dim),
+        state_dim=int(op.state_dim),
+        layer_norm=bool(sac.layer_norm),
+        dropout=float(sac.dropout_rate),
+        state_features=str(op.state_features),
+    )

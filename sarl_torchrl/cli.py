@@ -60,7 +60,9 @@ def main(argv: list[str] | None = None) -> int:
         with owned():
             import_user_modules(cfg)  # env.imports: the user's tasks register before the checks look them up
             validate(cfg, command)
-            summary = importlib.import_module(COMMANDS[command]).run(cfg)
+            module = importlib.import_module(COMMANDS[command])
+            # sarl eval run=DIR: a trained run's settings are the defaults, so it needs what was given
+            summary = module.run(cfg, overrides) if command == "eval" else module.run(cfg)
     except (ConfigError, RunDirError) as err:
         print(f"sarl {command}: {err}", file=sys.stderr)
         return 2

@@ -154,10 +154,11 @@ def test_the_last_evaluation_replays_from_the_checkpoint(runs, vlm_free, greedy)
     oracle's prompt at every decision."""
     audit = _audit_script()
     from sarl_torchrl.recipes.critic_check import loaded_run
+    from sarl_torchrl.recipes.sarl import make_sarl_run
 
     run_dir = runs["often_greedy"]
-    with loaded_run(run_dir, audit.AuditRun) as run:
-        rows = audit.replay_last_evaluation(run, vlm_free, greedy)
+    with loaded_run(run_dir, make_sarl_run) as (cfg, run):
+        rows = audit.replay_last_evaluation(cfg, run, vlm_free, greedy)
     label = "vlm_free" if vlm_free else ("greedy" if greedy else "primary")
     assert audit.check_against_evals_csv(run_dir, rows, 4, label)
     assert {r["eval_episode"] for r in rows} == {0, 1}
@@ -167,3 +168,25 @@ def test_the_last_evaluation_replays_from_the_checkpoint(runs, vlm_free, greedy)
     rows[-1]["chosen"] = "wave at the camera"  # a replay that differs from the run is refused
     with pytest.raises(RuntimeError, match="replays as"):
         audit.check_against_evals_csv(run_dir, rows, 4, label)
+
+
+def test_sarl_eval_run_makes_the_runs_last_evaluation_again_and_new_ones(runs, tmp_path, capsys):
+    """`sarl eval run=DIR`: with the run's own settings, its last evaluation's rows (every pass) come back as they
+    are in evals.csv; new layouts, another seed and greedy acting are an evaluation of the same policy."""
+    run_dir = runs["often_greedy"]
+    assert main(["eval", f"run={run_dir}", f"out={tmp_path / 'again'}"]) == 0
+    last = [r for r in _rows(run_dir / "evals.csv") if r["after_episode"] == "4"]
+    assert [r["pass"] for r in last] == ["primary"] * 2 + ["greedy"] * 2 + ["vlm_free"] * 2
+    assert _rows(tmp_path / "again" / "evals.csv") == last
+    s = json.loads((tmp_path / "again" / "summary.json").read_text())
+    run_s = json.loads((run_dir / "summary.json").read_text())
+    assert s["command"] == "eval" and s["method"] == "sarl" and s["after_episode"] == 4
+    assert s["evals"][0] == {**run_s["evals"][-1]}
+    new = ["eval.first_layout=2", "eval.num_evaluations=3", "eval.deterministic=true", "seed=5"]
+    assert main(["eval", f"run={run_dir}", *new, f"out={tmp_path / 'new'}"]) == 0
+    rows = _rows(tmp_path / "new" / "evals.csv")
+    assert [(r["pass"], r["greedy"]) for r in rows] == [("primary", "True")] * 3 + [("vlm_free", "True")] * 3
+    assert "layouts 2..4" in json.loads((tmp_path / "new" / "summary.json").read_text())["layouts"]
+    assert main(["eval", f"run={run_dir}", "task=SARL-StackTower-v2", f"out={tmp_path / 'bad'}"]) == 2
+    assert "not allowed with run=DIR" in capsys.readouterr().err
+    assert main(["eval", "eval.vlm_free=true", f"out={tmp_path / 'bad2'}"]) == 2  # a trained run's setting, without one

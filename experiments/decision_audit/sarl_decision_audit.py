@@ -4,7 +4,7 @@
 
 Each RUN_DIR must keep its ``checkpoint/`` (the run's state after its last evaluation). The
 script rebuilds the run, loads that state and replays its last evaluation pass: the same
-layouts, the same random streams (``OuterLoopRun.isolated_evaluation`` seeds them from the run's
+layouts, the same random streams (``recipes.services.Evaluator.isolated`` seeds them from the run's
 seed and episode), so the episodes are the ones in the run's ``evals.csv``, which it checks
 prompt for prompt. The one addition is the task's closed-loop prompt oracle, read in the worker
 (``OraclePrompt``, which draws no random number), so every decision is logged with the prompt
@@ -45,7 +45,9 @@ from torchrl.envs.utils import ExplorationType
 from sarl_torchrl.envs.oracle import plan_step
 from sarl_torchrl.episodes import EpisodeCollector
 from sarl_torchrl.recipes.critic_check import loaded_run
-from sarl_torchrl.recipes.sarl import EVAL_SEED_BASE, TRAIN_SEED_STRIDE, SARLRun
+from sarl_torchrl.recipes.parts import EVAL_SEED_BASE, TRAIN_SEED_STRIDE, make_workers_env
+from sarl_torchrl.recipes.sarl import camera_size, make_sarl_env, make_sarl_run, sarl_worker_transforms
+from sarl_torchrl.recipes.services import Evaluator
 from sarl_torchrl.transforms.oracle_prompt import ORACLE_PROMPT_KEY, OraclePrompt
 from sarl_torchrl.transforms.prompt_space import CANDIDATE_SEPARATOR
 from sarl_torchrl.transforms.vla import base_env_of
@@ -73,48 +75,41 @@ class OracleStep(OraclePrompt):
         return observation_spec
 
 
-class AuditRun(SARLRun):
-    """A SARL run whose evaluation workers also carry the prompt oracle, with its step index."""
-
-    @staticmethod
-    def worker_transforms(cfg, base, vla, evaluation, on_base_step=None):
-        ts = SARLRun.worker_transforms(cfg, base, vla, False, on_base_step)
-        return [OracleStep(t.sequence_of) if isinstance(t, OraclePrompt) else t for t in ts]
+def audit_worker_transforms(cfg, base, vla, evaluation, on_base_step=None):
+    """SARL's worker transforms, the prompt oracle (with its step index) in evaluation workers too."""
+    ts = sarl_worker_transforms(cfg, base, vla, False, on_base_step)
+    return [OracleStep(t.sequence_of) if isinstance(t, OraclePrompt) else t for t in ts]
 
 
 def _text(value) -> str:
     return prompts_from(value, 1)[0]
 
 
-def catch_up_training_reset(run: SARLRun) -> None:
-    """Put the training VLM where it was when the run evaluated.
+def replay_last_evaluation(cfg, run, vlm_free: bool, greedy: bool = False) -> list[dict]:
+    """The run's last evaluation pass again (or its greedy twin), one dict per decision: ``run`` is
+    :func:`~sarl_torchrl.recipes.sarl.make_sarl_run`'s, its checkpoint loaded; the evaluation workers
+    carry the oracle (:func:`audit_worker_transforms`), as :func:`~sarl_torchrl.recipes.sarl.evaluate_checkpoint` does otherwise."""
+    if run.progress.episode > 0:  # the training reset the run evaluated after (see evaluate_checkpoint)
+        before = run.vlm.num_calls
+        base_seed = int(cfg.seed) * TRAIN_SEED_STRIDE
+        EpisodeCollector(run.env, run.actor, base_seed=base_seed, next_index=run.progress.next_index).shutdown()
+        if run.vlm.num_calls == before:
+            raise RuntimeError("the training reset made no VLM call: the replay would not start where the run's evaluation did")
 
-    A checkpoint keeps the prompt space as it was *before* the reset that started the next
-    training episode (a resumed run's collector makes that reset again), but the run evaluated
-    after it, with a fork of the VLM as that reset left it. Building a collector over the
-    training env makes the same reset (same episode, same seed), and so the same VLM call.
-    """
-    before = run.vlm.num_calls
-    stream = EpisodeCollector(run.env, run.acting_policy(), base_seed=run.seed * TRAIN_SEED_STRIDE, next_index=run.next_index)
-    stream.shutdown()
-    if run.vlm.num_calls == before:
-        raise RuntimeError("the training reset made no VLM call: the replay would not start where the run's evaluation did")
+    def workers():
+        run.vlm.fork()  # as SARLRun.eval_workers: stream eval-1 is the stack's
+        return make_workers_env(cfg, audit_worker_transforms, camera_size(cfg), evaluation=True, task=run.task)
 
-
-def replay_last_evaluation(run: SARLRun, vlm_free: bool, greedy: bool = False) -> list[dict]:
-    """The run's last evaluation pass again (or its greedy twin), one dict per decision."""
-    catch_up_training_reset(run)
-    n = int(run.cfg.eval.num_evaluations)
-    greedy = greedy or bool(run.cfg.eval.deterministic)
+    n = int(cfg.eval.num_evaluations)
+    greedy = greedy or bool(cfg.eval.deterministic)
     rows: list[dict] = []
-    # The primary pass is isolated as primary; the others as the later passes they are.
-    with run.isolated_evaluation(primary=not vlm_free and greedy == bool(run.cfg.eval.deterministic)) as env:
-        space = run.eval_space
-        space.every_cached_prompt = vlm_free
-        cache = space.cache
+    evaluator = Evaluator(cfg, workers, run.task.vla, [])
+    with evaluator.isolated(run.progress.episode) as inner, run.cache.trial():
+        env = make_sarl_env(cfg, inner, run.cache, run.vlm.fork(), run.task.base.instruction, vlm_free=vlm_free)
+        cache = run.cache
         stream = EpisodeCollector(
             env,
-            run.acting_policy(),
+            run.actor,
             base_seed=EVAL_SEED_BASE,
             exploration=ExplorationType.DETERMINISTIC if greedy else ExplorationType.RANDOM,
         )
@@ -158,7 +153,7 @@ def replay_last_evaluation(run: SARLRun, vlm_free: bool, greedy: bool = False) -
                 done_eps.update(f["episode_index"] for f in finished if f["episode_index"] < n)
         finally:
             stream.shutdown()
-            space.every_cached_prompt = False
+            evaluator.close()
     return rows
 
 
@@ -245,11 +240,11 @@ def main() -> None:
         summary = json.loads((run_dir / "summary.json").read_text())
         if summary.get("method") != "sarl":
             raise SystemExit(f"{run_dir} is a {summary.get('method')!r} run; this audits SARL runs")
-        with loaded_run(run_dir, AuditRun) as run:
-            after = run.episode
+        with loaded_run(run_dir, make_sarl_run) as (cfg, run):
+            after = run.progress.episode
             if args.episodes:
-                run.cfg.eval.num_evaluations = args.episodes
-            rows = replay_last_evaluation(run, args.vlm_free, args.greedy)
+                cfg.eval.num_evaluations = args.episodes
+            rows = replay_last_evaluation(cfg, run, args.vlm_free, args.greedy)
         checked = check_against_evals_csv(run_dir, rows, after, label, missing_ok=args.greedy)
         causes = charge(rows)
         key = f"{summary['task']}/{variant_of(summary)}/seed{summary['seed']}"

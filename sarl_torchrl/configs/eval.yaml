@@ -2,11 +2,14 @@
 #   method=zero_shot      the task instruction at every decision
 #   method=prompt_oracle  the per-task sequence of atomic prompts (envs/oracle.py PROMPT_ORACLES)
 # `method` is the config group configs/method/ (shared with sarl train), so it is chosen there.
+#   run=DIR               a trained run's learned policy (sarl, dsrl, residual), from DIR/checkpoint: its own
+#                         settings are the defaults; seed, eval.*, video.*, env.num_workers and threads may be given
 defaults:
   - vla: flow
   - _self_
   - method: zero_shot
 command: eval
+run: null                 # a training run's directory: evaluate its learned policy (see above)
 task: SARL-PlaceCubeOnPlate-v2   # an env id, or "all"
 seed: 0
 out: outputs/eval
@@ -22,6 +25,11 @@ env:
   image_size: 64
 eval:
   num_evaluations: 50
+  first_layout: 0         # episode i is evaluation layout first_layout + i (seed EVAL_SEED_BASE + first_layout + i)
+  deterministic: null     # run=DIR only (null: the run's own): greedy over the mask instead of sampling
+  greedy_also: null       # run=DIR only: also a greedy pass on the same layouts
+  vlm_free: null          # run=DIR only (sarl): also a VLM-free pass (candidates = every cached prompt)
+  num_workers: null       # run=DIR only: evaluation env workers (null: env.num_workers)
 video:
   enabled: false          # DIR/video.mp4 of the first `video.episodes` episodes, prompt on frames
   episodes: 2

@@ -28,6 +28,7 @@ from torchrl.objectives.value.functional import reward2go
 
 from ..transforms.noise import neutral_action
 from ..utils.run_dir import atomic_write_json
+from .services import Checkpointer
 
 
 def returns_to_go(reward: torch.Tensor, done: torch.Tensor, gamma: float) -> torch.Tensor:
@@ -117,42 +118,40 @@ def _mode_vs_neutral(loss, data: TensorDictBase, mode: torch.Tensor, neutral: fl
 
 
 @contextlib.contextmanager
-def loaded_run(run_dir: Path, run_cls):
-    """A finished run rebuilt from its ``summary.json`` with its last checkpoint loaded (its env closed after).
-
-    The rebuilt run writes into a scratch directory: its own outputs are not wanted."""
+def loaded_run(run_dir: Path, make_run):
+    """A training run rebuilt from its manifest's config by ``make_run`` (e.g. :func:`~.sarl.make_sarl_run`),
+    its last checkpoint loaded, buffer included; its env is closed after. It writes into a scratch directory."""
     run_dir = Path(run_dir)
-    summary = json.loads((run_dir / "summary.json").read_text())
     ckpt = run_dir / "checkpoint" / "state.pt"
     if not ckpt.exists():
         raise FileNotFoundError(f"{ckpt} is missing: this reads the run's last checkpoint (kept out of git)")
-    cfg = OmegaConf.create(summary["config"])
+    cfg = OmegaConf.create(json.loads((run_dir / "run.json").read_text())["config"])
     with tempfile.TemporaryDirectory() as scratch:
         cfg.out, cfg.resume, cfg.video.enabled = scratch, False, False
-        run = run_cls(cfg)
+        run = make_run(cfg)
         try:
-            run.load(ckpt)  # weights_only: nothing in run_dir can execute code
-            yield run
+            run.load(Checkpointer(run_dir).load(run.rb))  # weights_only: nothing in run_dir can execute code
+            yield cfg, run
         finally:
             run.env.close()
 
 
 def check_run(run_dir: Path) -> dict:
     """Rebuild a finished steering run from its summary, load its checkpoint, write critic_check.json."""
-    from .steering import METHODS, SteeringRun
+    from .steering import METHODS, make_steering_run
 
     run_dir = Path(run_dir)
     summary = json.loads((run_dir / "summary.json").read_text())
     if summary.get("method") not in METHODS:
         raise ValueError(f"{run_dir} is a {summary.get('method')!r} run; the critic check reads dsrl / residual runs")
-    with loaded_run(run_dir, SteeringRun) as run:
+    with loaded_run(run_dir, make_steering_run) as (cfg, run):
         report = {
             "run": str(run_dir),
             "task": summary["task"],
             "method": summary["method"],
             "seed": summary["seed"],
             "final_success_rate": summary["final_success_rate"],
-            **check(run.loss, run.actor, run.rb[:], float(run.gamma), neutral=neutral_action(run.cfg.sac.action_range)),
+            **check(run.learner.loss, run.actor, run.rb[:], run.task.gamma, neutral=neutral_action(cfg.sac.action_range)),
         }
     atomic_write_json(run_dir / "critic_check.json", report)
     return report

@@ -133,7 +133,7 @@ def run_prompting(
     videos = int(cfg.video.episodes) if bool(cfg.video.enabled) and workers == 1 else 0
     results: dict[int, dict] = {}
     t0 = time.perf_counter()
-    stream = EpisodeCollector(env, policy, base_seed=EVAL_SEED_BASE)
+    stream = EpisodeCollector(env, policy, base_seed=EVAL_SEED_BASE + int(cfg.eval.get("first_layout", 0) or 0))
     bar = tqdm(total=n, desc=desc or task, unit="ep")
     try:
         while len(results) < n:
@@ -230,12 +230,83 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
     return write_run(out, summary, rows, run["frames"], fps=int(cfg.video.fps))
 
 
-def run(cfg: DictConfig) -> dict:
+#: What ``sarl eval run=DIR`` may set; everything else is the run's own (it defines the policy).
+TRAINED_RUN_KEYS = ("seed", "threads", "out", "eval.", "video.", "env.num_workers")
+TRAINED_ONLY = ("deterministic", "greedy_also", "vlm_free", "num_workers")
+
+
+def run(cfg: DictConfig, overrides: list[str] = ()) -> dict:
     """What the CLI calls: one writer per output directory, which must not hold a run already."""
     from sarl_torchrl.utils.run_dir import claimed_run
 
+    if cfg.get("run") is None:
+        given = [k for k in TRAINED_ONLY if cfg.eval.get(k) is not None]
+        if given:
+            raise ConfigError(f"eval.{given[0]} is a trained run's setting: it needs run=DIR")
+        with claimed_run(cfg.out, cfg, "eval"):
+            return _run(cfg)
+    run_dir = Path(cfg.run)
+    given = [o for o in overrides if not o.startswith(("run=", "out="))]
+    bad = [o for o in given if not o.lstrip("+").startswith(TRAINED_RUN_KEYS)]
+    if bad:
+        raise ConfigError(
+            f"{bad[0]} is not allowed with run=DIR: the run's own settings define its policy (allowed: {', '.join(TRAINED_RUN_KEYS)})"
+        )
     with claimed_run(cfg.out, cfg, "eval"):
-        return _run(cfg)
+        return evaluate_trained_run(run_dir, Path(cfg.out), [o.lstrip("+") for o in given])
+
+
+def evaluate_trained_run(run_dir: Path, out: Path, overrides: list[str]) -> dict:
+    """``sarl eval run=DIR``: the learned policy of a training run's last checkpoint, evaluated as the run
+    evaluates (its isolation, passes and ``evals.csv`` rows) under its own settings but ``overrides``.
+
+    With no overrides it makes the run's last evaluation again (the checkpoint is written after it)."""
+    import json
+
+    from omegaconf import OmegaConf, open_dict
+
+    from sarl_torchrl.recipes.methods import script
+    from sarl_torchrl.utils.outputs import write_csv, write_video
+    from sarl_torchrl.utils.run_dir import RunDirError, load_state
+
+    manifest_path, ckpt = run_dir / "run.json", run_dir / "checkpoint" / "state.pt"
+    for p in (manifest_path, ckpt):
+        if not p.exists():
+            raise RunDirError(f"run={run_dir}: {p.name} is missing (a training run keeps run.json and checkpoint/state.pt)")
+    run_cfg = OmegaConf.create(json.loads(manifest_path.read_text())["config"])
+    if run_cfg.get("method") not in ("sarl", "dsrl", "residual"):
+        raise ConfigError(
+            f"run={run_dir} is a method={run_cfg.get('method')} run; run=DIR evaluates sarl, dsrl and residual runs"
+        )
+    with open_dict(run_cfg):
+        run_cfg.out, run_cfg.resume, run_cfg.video.enabled = str(out), False, False
+        cfg = OmegaConf.merge(run_cfg, OmegaConf.from_dotlist(overrides))
+    mod = script(str(run_cfg.method))
+    loaded = (mod.make_sarl_run if run_cfg.method == "sarl" else mod.make_steering_run)(run_cfg)
+    loaded.load(load_state(ckpt))  # weights_only: nothing in run_dir can execute code; the buffer is not needed
+    rows: list[dict] = []
+    entry = mod.evaluate_checkpoint(run_cfg, cfg, loaded, rows, record=bool(cfg.video.enabled))
+    write_csv(out / "evals.csv", rows)
+    if loaded.video.frames:
+        write_video(out / "video.mp4", loaded.video.frames, fps=int(cfg.video.fps))
+    first = int(cfg.eval.get("first_layout", 0) or 0)
+    summary = {
+        "command": "eval",
+        "task": run_cfg.task,
+        "method": run_cfg.method,
+        "seed": int(cfg.seed),
+        "run": str(run_dir),
+        "after_episode": loaded.progress.episode,
+        "episodes": int(cfg.eval.num_evaluations),
+        "evals": [entry],
+        "final_success_rate": entry["success_rate"],
+        "vla": run_cfg.vla.name,
+        "vla_checkpoint": loaded.task.vla.checkpoint_digest,
+        "layouts": f"evaluation layouts {first}..{first + int(cfg.eval.num_evaluations) - 1} (seed EVAL_SEED_BASE + layout)",
+        "config": OmegaConf.to_container(cfg, resolve=True),
+    }
+    write_summary(out, summary)
+    return summary
 
 
 def _run(cfg: DictConfig) -> dict:

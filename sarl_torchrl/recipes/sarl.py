@@ -27,6 +27,7 @@ would send there (envs/oracle.py, used for this log only) among the offered cand
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from omegaconf import DictConfig
@@ -131,7 +132,11 @@ def make_sarl_learner(cfg: DictConfig, task: Task, cache: PromptCache) -> tuple[
     if time_aware:  # the time left is in the state, so the horizon cut is terminal for the backup too
         learner.loss.set_keys(terminated="done")
     temp = float(sac.softmax_temp)
-    return learner, BoltzmannActor(learner.loss.policy_values, temp), BoltzmannActor(learner.loss.policy_values, temp, uniform=True)
+    return (
+        learner,
+        BoltzmannActor(learner.loss.policy_values, temp),
+        BoltzmannActor(learner.loss.policy_values, temp, uniform=True),
+    )
 
 
 class EvalCounts:
@@ -152,21 +157,21 @@ class EvalCounts:
         return {"eval_vlm_calls": self.calls, "eval_faults": self.faults}
 
 
-def evaluate(cfg, evaluator: Evaluator, actor, cache: PromptCache, vlm, instruction: str, progress: Progress, counts, record=False):
+def evaluate(cfg: DictConfig, evaluator: Evaluator, run: "SARLRun", record: bool = False) -> dict:
     """One evaluation of the learned policy: each pass of :func:`~.services.evaluation_passes` on the fixed
     layouts, isolated, its prompt space over the evaluation workers with a fork of ``vlm`` (its randomness
     as it is now) and fresh refresh clocks; ``eval.vlm_free`` adds the pass over every cached prompt."""
-    n, rates, calls = int(cfg.eval.num_evaluations), {}, {}
+    n, rates, calls, cache, progress = int(cfg.eval.num_evaluations), {}, {}, run.cache, run.progress
     for label, greedy in evaluation_passes(cfg, vlm_free=bool(cfg.eval.get("vlm_free", False))):
         keep = label == "primary" and bool(cfg.eval.grow_cache)  # eval.grow_cache: its new prompts join the training cache
         with evaluator.isolated(progress.episode) as workers, cache.trial(keep=keep):
-            env = make_sarl_env(cfg, workers, cache, vlm.fork(), instruction, vlm_free=label == "vlm_free")
+            env = make_sarl_env(cfg, workers, cache, run.vlm.fork(), run.task.base.instruction, vlm_free=label == "vlm_free")
             space = prompt_space(env)
             before = space.vlm.num_calls
             rec = record and label == "primary"
-            rates[label] = evaluator.play(env, actor, greedy=greedy, label=label, after_episode=progress.episode, record=rec)
+            rates[label] = evaluator.play(env, run.actor, greedy=greedy, label=label, after_episode=progress.episode, record=rec)
             calls[label] = space.vlm.num_calls - before
-            counts.add(space, calls[label])
+            run.counts.add(space, calls[label])
     entry = {"episode": progress.episode, "env_steps": progress.env_steps, "success_rate": rates["primary"], "num_evaluations": n}
     if "greedy" in rates:
         entry["greedy_success_rate"] = rates["greedy"]
@@ -176,10 +181,58 @@ def evaluate(cfg, evaluator: Evaluator, actor, cache: PromptCache, vlm, instruct
     return entry
 
 
-def main(cfg: DictConfig, manifest: dict) -> dict:
-    """One SARL run (``manifest``: its run directory's, from :func:`~sarl_torchrl.utils.run_dir.claimed_run`)."""
-    if cfg.method != "sarl":
-        raise ValueError(f"this script runs method=sarl, got {cfg.method!r}")
+@dataclass
+class SARLRun:
+    """The parts of one SARL run (built by :func:`make_sarl_run`, in the order the random streams expect)."""
+
+    task: Task
+    vlm: object
+    cache: PromptCache
+    video: Video
+    env: EnvBase  # training's: the prompt space over the worker stacks
+    space: SemanticActionSpace
+    learner: SoftQLearner
+    actor: BoltzmannActor
+    random_actor: BoltzmannActor
+    rb: object
+    diag: dict = field(default_factory=lambda: {"hits": [], "counts": []})  # the candidate diagnostic, per decision index
+    counts: EvalCounts = field(default_factory=EvalCounts)
+    progress: Progress = field(default_factory=Progress)
+
+    def eval_workers(self, cfg: DictConfig) -> EnvBase:
+        """The evaluation passes' worker stacks (:class:`~.services.Evaluator` builds them at its first pass)."""
+        self.vlm.fork()  # stream eval-1 belongs to the stack (no call; each pass forks its own), as recorded transcripts number them
+        return make_workers_env(
+            cfg, sarl_worker_transforms, camera_size(cfg), evaluation=True, task=self.task, on_base_step=self.video.grabber
+        )
+
+    def count_candidates(self, finished: dict) -> float | None:
+        """Add a finished episode's decisions to the candidate diagnostic; its share of hits."""
+        hits = [int(h) for h in finished["diagnostics"].get(ORACLE_IN_CANDIDATES, [])]  # per decision
+        for t, hit in enumerate(hits):
+            if len(self.diag["hits"]) <= t:
+                self.diag["hits"].append(0)
+                self.diag["counts"].append(0)
+            self.diag["hits"][t] += hit
+            self.diag["counts"][t] += 1
+        return (sum(hits) / len(hits)) if hits else None
+
+    def state(self) -> dict:
+        """The checkpoint (but the buffer). The space as it was before the reset that started the episode
+        after this checkpoint: a resumed run's collector resets that episode again (SemanticActionSpace._reset)."""
+        space = self.space.state_before_reset or self.space.get_extra_state()
+        learned = {**self.learner.state_dict(), "space": space, "diag": self.diag, **self.counts.state()}
+        return {"learner": learned, "rng": capture_rng(self.task.vla), "progress": self.progress.state()}
+
+    def load(self, saved: dict) -> None:
+        self.learner.load_state_dict(saved["learner"])
+        self.space.set_extra_state(saved["learner"]["space"])
+        self.diag, self.counts = saved["learner"]["diag"], EvalCounts(saved["learner"])
+        restore_rng(saved["rng"], self.task.vla)
+        self.progress.load(saved["progress"])
+
+
+def make_sarl_run(cfg: DictConfig) -> SARLRun:
     op, tr, out = cfg.outer_policy, cfg.train, Path(cfg.out)
     vlm_size = vlm_image_size(cfg)
     if op.obs == "pixels" and vlm_size is not None and vlm_size != int(op.image_resolution[0]):
@@ -191,54 +244,106 @@ def main(cfg: DictConfig, manifest: dict) -> dict:
     task = make_task(cfg, camera_size(cfg))
     vlm = make_vlm(cfg, int(cfg.seed), record_to=out / "vlm_transcript.jsonl")
     cache, video = PromptCache(int(op.cache_size)), Video()
-    workers = make_workers_env(cfg, sarl_worker_transforms, camera_size(cfg), evaluation=False, task=task, on_base_step=video.grabber)
+    workers = make_workers_env(
+        cfg, sarl_worker_transforms, camera_size(cfg), evaluation=False, task=task, on_base_step=video.grabber
+    )
     env = make_sarl_env(cfg, workers, cache, vlm, task.base.instruction)
-    space = prompt_space(env)
     learner, actor, random_actor = make_sarl_learner(cfg, task, cache)
-    rb = make_replay_buffer(int(tr.buffer_size), int(cfg.sac.batch_size), storage=str(tr.buffer_storage), scratch_dir=out / "buffer_memmap")
-    oracle = prompt_oracle(cfg.task)
-    diag, counts, demo_successes = {"hits": [], "counts": []}, EvalCounts(), None  # diag: per decision index
-    progress, checkpointer = Progress(), Checkpointer(out)
+    rb = make_replay_buffer(
+        int(tr.buffer_size), int(cfg.sac.batch_size), storage=str(tr.buffer_storage), scratch_dir=out / "buffer_memmap"
+    )
+    return SARLRun(task, vlm, cache, video, env, prompt_space(env), learner, actor, random_actor, rb)
 
-    def make_eval_workers():
-        vlm.fork()  # stream eval-1 belongs to the stack (no call; each pass forks its own), as recorded transcripts number them
-        return make_workers_env(cfg, sarl_worker_transforms, camera_size(cfg), evaluation=True, task=task, on_base_step=video.grabber)
 
-    def state() -> dict:
-        # The space as it was before the reset that started the episode after this checkpoint:
-        # a resumed run's collector resets that episode again (see SemanticActionSpace._reset).
-        learned = {**learner.state_dict(), "space": space.state_before_reset or space.get_extra_state(), "diag": diag}
-        return {"learner": {**learned, **counts.state()}, "rng": capture_rng(task.vla), "progress": progress.state()}
+def ingest_demos(cfg: DictConfig, run: SARLRun, oracle) -> list[bool]:
+    """``train.human_demos`` operator episodes into the buffer (their prompts join the cache); their successes."""
+    if oracle is None:
+        raise ValueError(
+            f"train.human_demos needs an operator prompt sequence for {cfg.task} (a prompt_oracle method on its class)"
+        )
+    scene = lambda: run.task.base.unwrapped  # noqa: E731
+    n = int(cfg.train.human_demos)
+    trans, successes = collect_demos(run.env, run.space, lambda i: oracle(scene()), n, DEMO_SEED_BASE, scene_of=scene)
+    for t in trans:  # memmap keeps no per-row text (data/replay.py)
+        run.rb.extend((t if cfg.train.buffer_storage == "memory" else t.exclude(("next", "prompt"))).unsqueeze(0))
+    return successes
 
+
+def evaluate_checkpoint(run_cfg: DictConfig, cfg: DictConfig, run: SARLRun, rows: list, record: bool = False) -> dict:
+    """``sarl eval run=DIR``: the evaluation of a loaded checkpoint (``cfg``: the run's config with the
+    evaluation's overrides); its rows go to ``rows``. With the run's own settings, the run's last evaluation again."""
+    if run.progress.episode > 0:
+        # The checkpoint holds the prompt space as it was before the reset that started the next training
+        # episode; the run evaluated after that reset (and its VLM call). A collector over the training env makes it again.
+        base_seed = int(run_cfg.seed) * TRAIN_SEED_STRIDE
+        EpisodeCollector(run.env, run.actor, base_seed=base_seed, next_index=run.progress.next_index).shutdown()
+    evaluator = Evaluator(cfg, lambda: run.eval_workers(cfg), run.task.vla, rows, video=run.video)
+    try:
+        return evaluate(cfg, evaluator, run, record)
+    finally:
+        evaluator.close()
+        run.env.close()
+
+
+def summary_extras(cfg: DictConfig, run: SARLRun, has_oracle: bool, demo_successes) -> dict:
+    """SARL's keys of ``summary.json``: VLM calls and faults, the candidate diagnostic, the final cache."""
+    by_t = [h / c if c else None for h, c in zip(run.diag["hits"], run.diag["counts"])]
+    return {
+        "vlm": cfg.vlm.name,
+        "vlm_calls": {
+            "total": run.vlm.num_calls + run.counts.calls,
+            "training": run.vlm.num_calls,
+            "evaluation": run.counts.calls,
+            "in_td_updates": run.progress.vlm_calls_in_updates,
+        },
+        "vlm_faults": {
+            "training": dict(run.space.faults),
+            "evaluation": dict(run.counts.faults["faults"]),
+            "fallbacks_training": dict(run.space.fallbacks),
+            "fallbacks_evaluation": dict(run.counts.faults["fallbacks"]),
+            "client_retries": dict(getattr(run.vlm, "retries", {})),  # ChatVLM: retried requests by reason
+        },
+        "eval_grow_cache": bool(cfg.eval.grow_cache),
+        "candidate_diagnostic": None
+        if not has_oracle
+        else {
+            "oracle_prompt_in_candidates": sum(run.diag["hits"]) / sum(run.diag["counts"]) if sum(run.diag["counts"]) else None,
+            "by_decision": by_t,
+            "decisions": run.diag["counts"],
+            "note": "share of training decisions whose candidate set held the prompt-oracle's prompt for that decision",
+        },
+        "prompt_cache": list(run.cache),
+        **({"demo_successes": demo_successes} if demo_successes is not None else {}),
+    }
+
+
+def main(cfg: DictConfig, manifest: dict) -> dict:
+    """One SARL run (``manifest``: its run directory's, from :func:`~sarl_torchrl.utils.run_dir.claimed_run`)."""
+    if cfg.method != "sarl":
+        raise ValueError(f"this script runs method=sarl, got {cfg.method!r}")
+    tr, out = cfg.train, Path(cfg.out)
+    run = make_sarl_run(cfg)
+    task, vlm, cache, video, env, learner, rb = run.task, run.vlm, run.cache, run.video, run.env, run.learner, run.rb
+    oracle, demo_successes, progress, checkpointer = prompt_oracle(cfg.task), None, run.progress, Checkpointer(out)
     resumed = bool(cfg.resume) and checkpointer.path.exists()
     if resumed:
-        saved = checkpointer.load(rb)
-        learner.load_state_dict(saved["learner"])
-        space.set_extra_state(saved["learner"]["space"])
-        diag, counts = saved["learner"]["diag"], EvalCounts(saved["learner"])
-        restore_rng(saved["rng"], task.vla)
-        progress.load(saved["progress"])
+        run.load(checkpointer.load(rb))
     record = RunRecord(cfg, "sarl", progress, manifest["wandb_id"], resumed)
     n_eps, starts = int(tr.num_episodes), int(tr.learning_starts)
-    policy = ModePolicy(actor, random_actor, starts, env.action_spec)
+    policy = ModePolicy(run.actor, run.random_actor, starts, env.action_spec)
     with StopRequest() as stop:
         stopper = Stopper(stop, checkpointer, rb, record, n_eps)
-        evaluator = Evaluator(cfg, make_eval_workers, task.vla, progress.eval_rows, stop=stop, video=video)
+        evaluator = Evaluator(cfg, lambda: run.eval_workers(cfg), task.vla, progress.eval_rows, stop=stop, video=video)
         stream = None
 
         def evaluate_now(final: bool = False) -> None:
-            with stopper.abandonable(state(), video):
-                entry = evaluate(cfg, evaluator, actor, cache, vlm, task.base.instruction, progress, counts, final and bool(cfg.video.enabled))
+            with stopper.abandonable(run.state(), video):
+                entry = evaluate(cfg, evaluator, run, final and bool(cfg.video.enabled))
             record.evaluation(entry)
 
         try:
             if not progress.demos_done and int(tr.human_demos) > 0:
-                if oracle is None:
-                    raise ValueError(f"train.human_demos needs an operator prompt sequence for {cfg.task} (a prompt_oracle method on its class)")
-                scene = lambda: task.base.unwrapped  # noqa: E731
-                trans, demo_successes = collect_demos(env, space, lambda i: oracle(scene()), int(tr.human_demos), DEMO_SEED_BASE, scene_of=scene)
-                for t in trans:  # memmap keeps no per-row text (data/replay.py)
-                    rb.extend((t if tr.buffer_storage == "memory" else t.exclude(("next", "prompt"))).unsqueeze(0))
+                demo_successes = ingest_demos(cfg, run, oracle)
             progress.demos_done = True
             if cfg.eval.at_start and not progress.evals:
                 evaluate_now()
@@ -249,7 +354,7 @@ def main(cfg: DictConfig, manifest: dict) -> dict:
             while progress.episode < n_eps:
                 if progress.episode >= starts and not progress.offline_done:
                     for k in offline_blocks(cfg, progress, len(rb)):
-                        stopper.check(state)
+                        stopper.check(run.state)
                         gradient_steps(learner, rb, k, progress, vlm)
                     progress.offline_done = True
                 failpoint("episode")
@@ -266,51 +371,22 @@ def main(cfg: DictConfig, manifest: dict) -> dict:
                 for f in finished:
                     if progress.episode >= n_eps:
                         break  # another worker's episode, past the run's end
-                    hits = [int(h) for h in f["diagnostics"].get(ORACLE_IN_CANDIDATES, [])]  # per decision
-                    for t, hit in enumerate(hits):
-                        if len(diag["hits"]) <= t:
-                            diag["hits"].append(0)
-                            diag["counts"].append(0)
-                        diag["hits"][t] += hit
-                        diag["counts"][t] += 1
                     before = {"cache_filled": cache.filled, "vlm_calls": vlm.num_calls}
-                    after = {"oracle_in_candidates": (sum(hits) / len(hits)) if hits else None, **stats}
+                    after = {"oracle_in_candidates": run.count_candidates(f), **stats}
                     record.episode(episode_row(progress, f, starts, len(rb), before, after))
                     if evaluation_due(cfg, progress):
                         evaluate_now(progress.episode == n_eps)
                     record.show(cache=f"{cache.filled}/{len(cache)}")
                     if progress.episode % int(tr.checkpoint_every) == 0 or progress.episode == n_eps:
-                        checkpointer.save(state(), rb)
+                        checkpointer.save(run.state(), rb)
                         record.write_episodes()
                 if progress.episode < n_eps and (finished or stream.slots > 1):
-                    stopper.check(state)  # where a checkpoint is exact: after an episode (one env), any decision (several)
+                    stopper.check(run.state)  # where a checkpoint is exact: after an episode (one env), any decision (several)
         finally:
             if stream is not None:
                 stream.shutdown()
             record.close()
             env.close()
             evaluator.close()
-    by_t = [h / c if c else None for h, c in zip(diag["hits"], diag["counts"])]
-    extras = {
-        "vlm": cfg.vlm.name,
-        "vlm_calls": {"total": vlm.num_calls + counts.calls, "training": vlm.num_calls, "evaluation": counts.calls, "in_td_updates": progress.vlm_calls_in_updates},
-        "vlm_faults": {
-            "training": dict(space.faults),
-            "evaluation": dict(counts.faults["faults"]),
-            "fallbacks_training": dict(space.fallbacks),
-            "fallbacks_evaluation": dict(counts.faults["fallbacks"]),
-            "client_retries": dict(getattr(vlm, "retries", {})),  # ChatVLM: retried requests by reason
-        },
-        "eval_grow_cache": bool(cfg.eval.grow_cache),
-        "candidate_diagnostic": None
-        if oracle is None
-        else {
-            "oracle_prompt_in_candidates": sum(diag["hits"]) / sum(diag["counts"]) if sum(diag["counts"]) else None,
-            "by_decision": by_t,
-            "decisions": diag["counts"],
-            "note": "share of training decisions whose candidate set held the prompt-oracle's prompt for that decision",
-        },
-        "prompt_cache": list(cache),
-        **({"demo_successes": demo_successes} if demo_successes is not None else {}),
-    }
+    extras = summary_extras(cfg, run, oracle is not None, demo_successes)
     return record.finish(task, extras, transitions=len(rb), frames=video.frames, resumed=resumed)

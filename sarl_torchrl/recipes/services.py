@@ -170,7 +170,8 @@ class Evaluator:
         """
         n = int(self.cfg.eval.num_evaluations)
         exploration = ExplorationType.DETERMINISTIC if greedy else ExplorationType.RANDOM
-        stream = EpisodeCollector(env, policy, base_seed=EVAL_SEED_BASE, exploration=exploration)
+        base_seed = EVAL_SEED_BASE + int(self.cfg.eval.get("first_layout", 0) or 0)  # sarl eval run=DIR eval.first_layout=K
+        stream = EpisodeCollector(env, policy, base_seed=base_seed, exploration=exploration)
         results: dict[int, dict] = {}
         videos = int(self.cfg.video.episodes) if record and self.video is not None and self.workers == 1 else 0
         try:

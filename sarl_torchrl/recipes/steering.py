@@ -22,11 +22,12 @@ evaluation acts with the policy's mode when ``eval.deterministic`` (the default 
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from omegaconf import DictConfig
 from torchrl.collectors import RandomPolicy
-from torchrl.envs import RewardSum, StepCounter
+from torchrl.envs import EnvBase, RewardSum, StepCounter
 
 from ..data import make_replay_buffer
 from ..envs.maniskill import OBJECTS_KEY
@@ -75,7 +76,9 @@ def steering_worker_transforms(cfg: DictConfig, base, vla, evaluation: bool, on_
     )
     lo, hi = (float(x) for x in sac.action_range)
     if cfg.method == "dsrl":
-        outer = DSRLNoise(vla.noise_shape, mode=str(op.noise_mode), action_range=(lo, hi), action_magnitude=float(op.action_magnitude))
+        outer = DSRLNoise(
+            vla.noise_shape, mode=str(op.noise_mode), action_range=(lo, hi), action_magnitude=float(op.action_magnitude)
+        )
     else:
         outer = ResidualAction(vla, instruction, hls, action_range=(lo, hi))
     progress = cfg.env.reward_mode == "stage_progress"
@@ -128,40 +131,78 @@ def evaluate(cfg: DictConfig, evaluator: Evaluator, actor, progress: Progress, r
     return {**entry, **({"greedy_success_rate": rates["greedy"]} if "greedy" in rates else {})}
 
 
-def main(cfg: DictConfig, manifest: dict) -> dict:
-    """One DSRL or Residual RL run (``manifest``: its run directory's, from :func:`~sarl_torchrl.utils.run_dir.claimed_run`)."""
+@dataclass
+class SteeringRun:
+    """The parts of one DSRL / Residual RL run (built by :func:`make_steering_run`, in the order the random streams expect)."""
+
+    task: Task
+    video: Video
+    env: EnvBase
+    learner: SACLearner
+    actor: object
+    keys: list  # what a stored transition keeps
+    rb: object
+    progress: Progress = field(default_factory=Progress)
+
+    def state(self) -> dict:
+        """The checkpoint (but the buffer)."""
+        return {"learner": self.learner.state_dict(), "rng": capture_rng(self.task.vla), "progress": self.progress.state()}
+
+    def load(self, saved: dict) -> None:
+        self.learner.load_state_dict(saved["learner"])
+        restore_rng(saved["rng"], self.task.vla)
+        self.progress.load(saved["progress"])
+
+    def eval_workers(self, cfg: DictConfig) -> EnvBase:
+        size = int(cfg.outer_policy.image_resolution[0])
+        return make_workers_env(
+            cfg, steering_worker_transforms, size, evaluation=True, task=self.task, on_base_step=self.video.grabber
+        )
+
+
+def make_steering_run(cfg: DictConfig) -> SteeringRun:
     if cfg.method not in METHODS:
         raise ValueError(f"this script runs method in {METHODS}, got {cfg.method!r}")
-    tr, out, size = cfg.train, Path(cfg.out), int(cfg.outer_policy.image_resolution[0])
+    tr, size = cfg.train, int(cfg.outer_policy.image_resolution[0])
     if int(tr.human_demos) > 0:
         raise ValueError(f"method={cfg.method} cannot ingest train.human_demos")
     start_run(cfg)
     task, video = make_task(cfg, size), Video(lambda prompts: f"{cfg.method} on prompt: {prompts[0]}")
     env = make_workers_env(cfg, steering_worker_transforms, size, evaluation=False, task=task, on_base_step=video.grabber)
     learner, actor, keys = make_steering_learner(cfg, task, env)
-    rb = make_replay_buffer(int(tr.buffer_size), int(cfg.sac.batch_size), storage=str(tr.buffer_storage), scratch_dir=out / "buffer_memmap")
-    progress, checkpointer = Progress(), Checkpointer(out)
+    scratch = Path(cfg.out) / "buffer_memmap"
+    rb = make_replay_buffer(int(tr.buffer_size), int(cfg.sac.batch_size), storage=str(tr.buffer_storage), scratch_dir=scratch)
+    return SteeringRun(task, video, env, learner, actor, keys, rb)
 
-    def state() -> dict:
-        return {"learner": learner.state_dict(), "rng": capture_rng(task.vla), "progress": progress.state()}
 
+def evaluate_checkpoint(run_cfg: DictConfig, cfg: DictConfig, run: SteeringRun, rows: list, record: bool = False) -> dict:
+    """``sarl eval run=DIR``: the evaluation of a loaded checkpoint (see :func:`~.sarl.evaluate_checkpoint`)."""
+    evaluator = Evaluator(cfg, lambda: run.eval_workers(cfg), run.task.vla, rows, video=run.video)
+    try:
+        return evaluate(cfg, evaluator, run.actor, run.progress, record)
+    finally:
+        evaluator.close()
+        run.env.close()
+
+
+def main(cfg: DictConfig, manifest: dict) -> dict:
+    """One DSRL or Residual RL run (``manifest``: its run directory's, from :func:`~sarl_torchrl.utils.run_dir.claimed_run`)."""
+    run = make_steering_run(cfg)
+    task, video, env, learner, actor, rb, progress = run.task, run.video, run.env, run.learner, run.actor, run.rb, run.progress
+    tr, checkpointer = cfg.train, Checkpointer(Path(cfg.out))
     resumed = bool(cfg.resume) and checkpointer.path.exists()
     if resumed:
-        saved = checkpointer.load(rb)
-        learner.load_state_dict(saved["learner"])
-        restore_rng(saved["rng"], task.vla)
-        progress.load(saved["progress"])
+        run.load(checkpointer.load(rb))
     record = RunRecord(cfg, str(cfg.method), progress, manifest["wandb_id"], resumed)
     n_eps, starts = int(tr.num_episodes), int(tr.learning_starts)
     policy = ModePolicy(actor, RandomPolicy(env.action_spec), starts, env.action_spec)  # warm-up: uniform over the box
     with StopRequest() as stop:
         stopper = Stopper(stop, checkpointer, rb, record, n_eps)
-        make_eval_env = lambda: make_workers_env(cfg, steering_worker_transforms, size, evaluation=True, task=task, on_base_step=video.grabber)  # noqa: E731
-        evaluator = Evaluator(cfg, make_eval_env, task.vla, progress.eval_rows, stop=stop, video=video)
+        evaluator = Evaluator(cfg, lambda: run.eval_workers(cfg), task.vla, progress.eval_rows, stop=stop, video=video)
         stream = None
 
         def evaluate_now(final: bool = False) -> None:
-            with stopper.abandonable(state(), video):
+            with stopper.abandonable(run.state(), video):
                 entry = evaluate(cfg, evaluator, actor, progress, final and bool(cfg.video.enabled))
             record.evaluation(entry)
 
@@ -176,7 +217,7 @@ def main(cfg: DictConfig, manifest: dict) -> dict:
             while progress.episode < n_eps:
                 if progress.episode >= starts and not progress.offline_done:
                     for k in offline_blocks(cfg, progress, len(rb)):
-                        stopper.check(state)
+                        stopper.check(run.state)
                         gradient_steps(learner, rb, k, progress)
                     progress.offline_done = True
                 failpoint("episode")
@@ -184,7 +225,7 @@ def main(cfg: DictConfig, manifest: dict) -> dict:
                 on_policy = 0
                 for g in range(stream.slots):
                     mode = "random" if int(batch[g].get("episode_index")) < starts else "policy"
-                    rb.extend(batch[g].select(*keys).clone().unsqueeze(0))
+                    rb.extend(batch[g].select(*run.keys).clone().unsqueeze(0))
                     progress.env_steps += int(batch[g].get(("next", "base_steps")))
                     on_policy += mode == "policy"
                 if progress.offline_done and on_policy:
@@ -198,10 +239,10 @@ def main(cfg: DictConfig, manifest: dict) -> dict:
                         evaluate_now(progress.episode == n_eps)
                     record.show()
                     if progress.episode % int(tr.checkpoint_every) == 0 or progress.episode == n_eps:
-                        checkpointer.save(state(), rb)
+                        checkpointer.save(run.state(), rb)
                         record.write_episodes()
                 if progress.episode < n_eps and (finished or stream.slots > 1):
-                    stopper.check(state)  # where a checkpoint is exact: after an episode (one env), any decision (several)
+                    stopper.check(run.state)  # where a checkpoint is exact: after an episode (one env), any decision (several)
         finally:
             if stream is not None:
                 stream.shutdown()

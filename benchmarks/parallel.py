@@ -66,7 +66,7 @@ def run(env: TransformedEnv, decisions: int) -> tuple[int, float]:
     ratio swung between 1.4 and 2.0 from one run to the next.
     """
     space = env.transform[0]
-    slot = space.add_prompts([space.instruction])[0]
+    slot = space.cache.add([space.instruction])[0]
     td = env.reset()
     taken, t0 = 0, time.perf_counter()
     for _ in range(decisions):

@@ -126,8 +126,8 @@ def test_each_env_gets_its_own_candidates_and_the_vlm_is_asked_once_per_decision
 def test_chosen_slots_travel_as_text_and_reset_home_runs_for_its_envs_only():
     env, base, vla, space = make()
     td = env.reset()
-    space.add_prompts(["reset to home"])
-    home = space.index("reset to home")
+    space.cache.add(["reset to home"])
+    home = space.cache.slot("reset to home")
     choice = torch.tensor([space._prev[0][0], home, space._prev[2][1]])
     with space.operator():  # any cached prompt (the home prompt is not a candidate yet)
         out = env.step(td.set("action", choice))

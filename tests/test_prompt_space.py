@@ -7,6 +7,7 @@ from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import ActionMask, Compose, EnvBase, TransformedEnv
 from torchrl.envs.utils import step_mdp
 
+from sarl_torchrl.data.prompt_cache import PromptCache
 from sarl_torchrl.transforms.prompt_space import SemanticActionSpace
 from sarl_torchrl.vlm.base import VLM
 
@@ -66,9 +67,9 @@ class TinyEnv(EnvBase):
         pass
 
 
-def make(k=6, n=2, t_vlm=1, length=4):
-    cache = [""] * k
-    space = SemanticActionSpace(CountingVLM(), cache, "do the task", max_candidates=n, t_vlm=t_vlm)
+def make(k=6, n=2, t_vlm=1, length=4, vlm_free=False, cache=None):
+    cache = PromptCache(k) if cache is None else cache
+    space = SemanticActionSpace(CountingVLM(), cache, "do the task", max_candidates=n, t_vlm=t_vlm, vlm_free=vlm_free)
     env = TransformedEnv(TinyEnv(k, length), Compose(space, ActionMask()))
     return env, space, cache
 
@@ -80,7 +81,7 @@ def test_fill_then_select_and_mask_matches_candidates():
     assert td["candidates"] == "p0 | p1"
     td = step_mdp(env.step(td.set("action", torch.tensor(1))))
     td = step_mdp(env.step(td.set("action", torch.tensor(3))))
-    assert space.full and cache == ["p0", "p1", "p2", "p3", "p4", "p5"]
+    assert cache.full and cache == ["p0", "p1", "p2", "p3", "p4", "p5"]
     td = step_mdp(env.step(td.set("action", torch.tensor(5))))
     # Full: the VLM only selects from the cache (CountingVLM picks the last two).
     assert space.candidates() == ["p5", "p4"] and td["action_mask"].nonzero().squeeze(-1).tolist() == [4, 5]
@@ -119,10 +120,16 @@ def test_actions_outside_the_mask_are_rejected_and_rand_action_respects_it():
 def test_demo_prompts_join_the_cache_and_a_full_cache_refuses_new_ones():
     env, space, cache = make(k=3, n=1)
     env.reset()
-    assert space.add_prompts(["pick up the red cube", "p0"]) == [1, 0]
-    assert space.add_prompts(["put it in the bin"]) == [2]
+    assert cache.add(["pick up the red cube", "p0"]) == [1, 0]
+    assert cache.add(["put it in the  bin"]) == [2] and cache[2] == "put it in the bin"
     with pytest.raises(ValueError, match="full"):
-        space.add_prompts(["one more"])
+        cache.add(["one more"])
+    with cache.trial():  # an evaluation pass's prompts are dropped afterwards, unless kept (eval.grow_cache)
+        cache[0] = "scratch"
+    assert cache[0] == "p0"
+    with cache.trial(keep=True):
+        cache[0] = "kept"
+    assert cache[0] == "kept"
 
 
 def test_state_dict_restores_cache_in_place_and_the_clock():
@@ -166,7 +173,7 @@ class FaultyVLM(CountingVLM):
 
 
 def test_a_faulted_request_falls_back_and_the_run_goes_on():
-    cache = [""] * 4
+    cache = PromptCache(4)
     space = SemanticActionSpace(FaultyVLM({1, 3, 5}), cache, "do the task", max_candidates=2)
     env = TransformedEnv(TinyEnv(4, length=4), Compose(space, ActionMask()))
     td = env.reset()  # call 1 faults at the episode's first decision: the instruction is the candidate
@@ -177,7 +184,7 @@ def test_a_faulted_request_falls_back_and_the_run_goes_on():
     td = step_mdp(env.step(td.set("action", torch.tensor(1))))  # call 3 faults: the previous candidates stay
     assert space.candidates() == ["p0", "p1"] and td["action_mask"].tolist() == [False, True, True, False]
     td = step_mdp(env.step(td.set("action", torch.tensor(2))))  # call 4 proposes p2 (the cache fills), p3 does not fit
-    assert space.full
+    assert cache.full
     env.step(td.set("action", torch.tensor(space.cache.index(space.candidates()[0]))))  # call 5 (select) faults
     assert space.faults == {"timeout": 2, "not_in_cache": 1}
     assert space.fallbacks == {"instruction": 1, "previous_candidates": 2}
@@ -190,15 +197,15 @@ def test_vlm_free_deployment_offers_every_cached_prompt_without_a_call():
     td = env.reset()
     td = step_mdp(env.step(td.set("action", torch.tensor(1))))  # cache: p0..p3
     calls = space.num_vlm_calls
-    space.every_cached_prompt = True
+    env, space, _ = make(k=6, n=2, vlm_free=True, cache=cache)  # VLM-free deployment: a prompt space of its own over the cache
+    space.vlm.num_calls = calls
     td = env.reset()
     assert td["action_mask"].tolist() == [True, True, True, True, False, False]
     assert space.candidates() == ["p0", "p1", "p2", "p3"]
     td = env.step(td.set("action", torch.tensor(3)))
     assert td["next", "action_mask"].tolist() == [True, True, True, True, False, False]
     assert space.num_vlm_calls == calls and cache == ["p0", "p1", "p2", "p3", "", ""]
-    empty, space2, cache2 = make(k=3, n=2)
-    space2.every_cached_prompt = True
+    empty, space2, cache2 = make(k=3, n=2, vlm_free=True)
     assert empty.reset()["action_mask"].tolist() == [True, False, False] and cache2[0] == "do the task"
     assert space2.num_vlm_calls == 0
 

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from sarl_torchrl.cli import load_config, main
-from sarl_torchrl.recipes.sarl import SARLRun
+from sarl_torchrl.recipes.sarl import make_sarl_run
 from sarl_torchrl.utils.run_dir import load_state
 
 TINY = [
@@ -78,10 +78,11 @@ def test_a_time_aware_run_stores_the_decision_count_and_ends_backups_at_the_cut(
     cut = rows["next.truncated"][:n, 0]
     assert torch.equal(t_next[cut], torch.full_like(t_next[cut], s["decision_horizon"]))
     for aware, cut_key in ((True, "done"), (False, "terminated")):  # the loss's backup ends at the cut only when time-aware
-        run = SARLRun(
+        run = make_sarl_run(
             load_config("train", [*TINY, f"outer_policy.time_aware={str(aware).lower()}", f"out={tmp_path / str(aware)}"])
         )
-        assert run.loss.tensor_keys.terminated == cut_key and ("step_count" in run.loss.encoder.in_keys) is aware
+        loss = run.learner.loss
+        assert loss.tensor_keys.terminated == cut_key and ("step_count" in loss.encoder.in_keys) is aware
         run.env.close()
 
 

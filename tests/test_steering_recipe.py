@@ -7,7 +7,7 @@ import torch
 from torchrl.objectives import SACLoss
 
 from sarl_torchrl.cli import load_config, main
-from sarl_torchrl.recipes.methods import make_run
+from sarl_torchrl.recipes.steering import make_steering_run
 
 TINY = [
     "task=SARL-PlaceCubeOnPlate-v2",
@@ -35,10 +35,13 @@ def test_recipe_runs_a_few_episodes_with_torchrls_sac(tmp_path, method, dim):
     assert s["transitions"] > 0 and s["grad_steps"] > 0 and s["env_steps"] >= s["transitions"] * 1
     assert [e["episode"] for e in s["evals"]] == [3] and s["evals"][0]["env_steps"] == s["env_steps"]
     assert (out / "curve.png").exists() and (out / "episodes.csv").exists()
+    # sarl eval run=DIR makes the run's last evaluation again from its checkpoint
+    assert main(["eval", f"run={out}", f"out={tmp_path / 'again'}"]) == 0
+    assert _csv(tmp_path / "again" / "evals.csv") == _csv(out / "evals.csv")
     cfg = load_config("train", [f"method={method}", *TINY, f"out={tmp_path / 'x'}"])
-    run = make_run(cfg)
-    assert type(run.loss) is SACLoss  # the stock loss, not a copy
-    assert run.loss.num_qvalue_nets == 2
+    run = make_steering_run(cfg)
+    assert type(run.learner.loss) is SACLoss  # the stock loss, not a copy
+    assert run.learner.loss.num_qvalue_nets == 2
     run.env.close()
 
 
@@ -48,14 +51,14 @@ def test_the_recipes_learner_finds_a_bandits_best_action(tmp_path, method):
     whose reward peaks at a = 0.5: the policy's mode must head there (the wiring learns, not just runs).
     A low ``sac.init_temperature``: these rewards are small, and at 1.0 the entropy bonus outweighs them."""
     cfg = load_config("train", [f"method={method}", *TINY, "sac.batch_size=64", "sac.init_temperature=0.01", f"out={tmp_path}"])
-    run = make_run(cfg)
+    run = make_steering_run(cfg)
     try:
         torch.manual_seed(0)
         obs_keys = [k for k in run.keys if k != "action" and not (isinstance(k, tuple) and k[0] == "next")]
         obs = run.env.reset().select(*obs_keys)
-        n, target = 512, torch.full((run.action_dim,), 0.5)
+        n, target = 512, torch.full((run.env.action_spec.shape[-1],), 0.5)
         data = obs.unsqueeze(0).expand(n).clone()
-        data["action"] = torch.rand(n, run.action_dim) * 2 - 1
+        data["action"] = torch.rand(n, run.env.action_spec.shape[-1]) * 2 - 1
         data["next"] = obs.unsqueeze(0).expand(n).clone()
         data["next", "reward"] = -((data["action"] - target) ** 2).mean(-1, keepdim=True)
         data["next", "done"] = data["next", "terminated"] = torch.ones(n, 1, dtype=torch.bool)
@@ -67,7 +70,7 @@ def test_the_recipes_learner_finds_a_bandits_best_action(tmp_path, method):
 
         before = miss()
         for _ in range(300):
-            run.learn(data[torch.randint(0, n, (64,))])
+            run.learner.learn(data[torch.randint(0, n, (64,))])
         assert miss() < 0.5 * before
     finally:
         run.env.close()
@@ -94,3 +97,10 @@ def test_bad_settings_are_errors(tmp_path, capsys):
         main(["train", "method=residual", *TINY, "outer_policy.action_dim=7", f"out={tmp_path}"])
     assert main(["train", "method=residual", *TINY, "sac.critic_reduction=mean", f"out={tmp_path}"]) == 2
     assert "sac.critic_reduction" in capsys.readouterr().err
+
+
+def _csv(path):
+    import csv
+
+    with open(path) as f:
+        return list(csv.DictReader(f))

@@ -1,11 +1,15 @@
 """DSRL with TorchRL's stock SACLoss: steer a flow VLA through its initial noise, in one short script.
 
-    python examples/dsrl_stock_sac.py [--task SARL-PlaceCubeOnPlate-v2] [--episodes 20] [--warmup 5]
+    python examples/dsrl_stock_sac.py [--task SARL-PlaceCubeOnPlate-v2] [--episodes 20] [--warmup 25] [--evals 10]
 
-env -> VLATransform (fixed prompt: the task instruction) -> DSRLNoise (the SAC action, in
-[-1, 1]^d, becomes the VLA's initial noise) -> TorchRL Collector -> TensorDictReplayBuffer ->
-``torchrl.objectives.SACLoss`` with Adam and SoftUpdate. Nothing here is ours but the env, the
-VLA and the two transforms; ``sarl train method=dsrl`` is the same around the paper's schedule.
+env -> VLATransform (fixed prompt: the task instruction; one decision = the task's HIGH_LEVEL_STEP
+base steps) -> DSRLNoise (the SAC action, in [-1, 1]^d, becomes the VLA's initial noise) ->
+TorchRL Collector -> TensorDictReplayBuffer -> ``torchrl.objectives.SACLoss`` (``sac.num_qs``
+critics) with Adam and SoftUpdate. The numbers are ``sarl train method=dsrl``'s (read from its
+config): uniform random noise for ``train.learning_starts`` episodes, then
+``train.offline_multi_grad_step`` steps per transition so far and ``train.multi_grad_step`` per new
+one. At the end the policy's mode is evaluated on the fixed evaluation layouts, a rollout per layout.
+Nothing here is ours but the env, the VLA and the two transforms.
 """
 
 from __future__ import annotations
@@ -13,14 +17,16 @@ from __future__ import annotations
 import argparse
 
 import torch
-from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import Compose, RewardSum, StepCounter, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from sarl_torchrl.envs.maniskill import OBJECTS_KEY, ManiSkillEnv
+from sarl_torchrl.configs import load_config
+from sarl_torchrl.envs.maniskill import ManiSkillEnv, task_high_level_step
 from sarl_torchrl.modules.sac import make_sac_modules
+from sarl_torchrl.recipes.parts import EVAL_SEED_BASE, network_kwargs
 from sarl_torchrl.transforms.noise import DSRLNoise
 from sarl_torchrl.transforms.vla import VLATransform
 from sarl_torchrl.vla.flow import FlowVLA
@@ -38,41 +44,62 @@ KEEP = [
 ]
 
 
+def make_env(cfg, vla) -> TransformedEnv:
+    base, op = ManiSkillEnv(cfg.task), cfg.outer_policy
+    vt = VLATransform(
+        vla, base.instruction, high_level_step=task_high_level_step(cfg.task), policy_chunk_size=int(op.policy_chunk_size)
+    )
+    noise = DSRLNoise(vla.noise_shape, mode=str(op.noise_mode), action_magnitude=float(op.action_magnitude))
+    return TransformedEnv(base, Compose(vt, noise, StepCounter(), RewardSum()))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--task", default="SARL-PlaceCubeOnPlate-v2")
     ap.add_argument("--episodes", type=int, default=20)
-    ap.add_argument("--warmup", type=int, default=5, help="episodes of uniform random noise first")
-    ap.add_argument("--utd", type=int, default=4, help="gradient steps per new decision")
+    ap.add_argument(
+        "--warmup", type=int, default=None, help="episodes of uniform random noise first (default: train.learning_starts)"
+    )
+    ap.add_argument("--utd", type=int, default=None, help="gradient steps per new decision (default: train.multi_grad_step)")
+    ap.add_argument("--evals", type=int, default=10, help="evaluation layouts at the end")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
+    cfg = load_config("train", ["method=dsrl", f"task={a.task}", f"seed={a.seed}"])  # the CLI's defaults
+    sac, tr = cfg.sac, cfg.train
+    warmup = int(tr.learning_starts) if a.warmup is None else a.warmup
+    utd = int(tr.multi_grad_step) if a.utd is None else a.utd
     torch.manual_seed(a.seed)
-    base = ManiSkillEnv(a.task)
-    base.set_seed(a.seed)
     vla = FlowVLA.load(seed=a.seed)
-    env = TransformedEnv(
-        base,
-        Compose(
-            VLATransform(vla, base.instruction, high_level_step=10, policy_chunk_size=5),
-            DSRLNoise(vla.noise_shape, mode="repeated"),  # one noise row repeated over the chunk (the paper's)
-            StepCounter(),
-            RewardSum(),
-        ),
-    )
-    dim = env.action_spec.shape[-1]
+    env = make_env(cfg, vla)
+    env.set_seed(a.seed)
+    dim, decisions_per_episode = env.action_spec.shape[-1], -(-env.base_env.max_episode_steps // task_high_level_step(a.task))
 
-    actor, qvalue = make_sac_modules(dim, obs="state", num_objects=env.observation_spec[OBJECTS_KEY].shape[-2])
-    loss = SACLoss(actor, qvalue, num_qvalue_nets=2, loss_function="l2", target_entropy=-dim / 2, action_spec=env.action_spec)
-    loss.make_value_estimator(gamma=0.99)
-    optims = [
-        torch.optim.Adam(list(p.flatten_keys().values()), lr=lr)
-        for p, lr in ((loss.actor_network_params, 1e-4), (loss.qvalue_network_params, 3e-4))
+    actor, qvalue = make_sac_modules(dim, **network_kwargs(cfg, env.base_env))
+    target_entropy = float(sac.target_entropy) if sac.target_entropy is not None else -dim / 2
+    loss = SACLoss(
+        actor, qvalue, num_qvalue_nets=int(sac.num_qs), loss_function="l2", alpha_init=float(sac.init_temperature),
+        target_entropy=target_entropy, action_spec=env.action_spec,
+    )  # fmt: skip
+    loss.make_value_estimator(gamma=float(sac.discount) if sac.discount is not None else 1 - 1 / decisions_per_episode)
+    groups = [
+        {"params": list(loss.actor_network_params.flatten_keys().values()), "lr": float(sac.actor_lr)},
+        {"params": list(loss.qvalue_network_params.flatten_keys().values()), "lr": float(sac.critic_lr)},
+        {"params": [loss.log_alpha], "lr": float(sac.temp_lr)},
     ]
-    optims.append(torch.optim.Adam([loss.log_alpha], lr=3e-4))
-    target_update = SoftUpdate(loss, tau=0.005)
-    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10_000), batch_size=64)
+    optim = torch.optim.Adam(groups)
+    target_update = SoftUpdate(loss, tau=float(sac.tau))
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(int(tr.buffer_size)), batch_size=int(sac.batch_size))
 
-    policy = WarmupThenActor(actor, env.action_spec)
+    def learn(steps: int) -> None:
+        for _ in range(steps):
+            out = loss(rb.sample())
+            optim.zero_grad()
+            (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
+            optim.step()
+            target_update.step()
+
+    episodes, successes = 0, []
+    policy = lambda td: td.set("action", env.action_spec.rand()) if episodes < warmup else actor(td)  # noqa: E731
     collector = Collector(
         env,
         policy,
@@ -82,19 +109,11 @@ def main(argv=None) -> int:
         trust_policy=True,
         auto_register_policy_transforms=False,
     )
-    episodes, successes = 0, []
     for batch in collector:
         step = batch.reshape(-1)[0]
         rb.extend(step.select(*KEEP).unsqueeze(0))
-        if episodes >= a.warmup:
-            for _ in range(a.utd):
-                out = loss(rb.sample())
-                for opt in optims:
-                    opt.zero_grad()
-                (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
-                for opt in optims:
-                    opt.step()
-                target_update.step()
+        if episodes >= warmup:
+            learn(utd)
         if bool(step["next", "done"]):
             episodes += 1
             successes.append(bool(step["next", "success"]))
@@ -102,27 +121,20 @@ def main(argv=None) -> int:
                 f"episode {episodes:3d}  success {int(successes[-1])}  alpha {float(loss.log_alpha.detach().exp()):.3f}",
                 flush=True,
             )
-            policy.warm = episodes < a.warmup
+            if episodes == warmup:
+                learn(int(tr.offline_multi_grad_step) * len(rb))  # learning starts: steps per transition so far
             if episodes >= a.episodes:
                 break
     collector.shutdown()
     print(f"done: {episodes} episodes, {len(rb)} transitions, success {sum(successes) / len(successes):.0%}")
+
+    eval_env, wins = make_env(cfg, vla), 0  # the policy's mode (eval.deterministic) on the layouts seeded EVAL_SEED_BASE + i
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for i in range(a.evals):
+            eval_env.set_seed(EVAL_SEED_BASE + i)
+            wins += bool(eval_env.rollout(decisions_per_episode, actor, break_when_any_done=True)["next", "success"][-1])
+    print(f"eval: {wins}/{a.evals} layouts solved ({wins / max(a.evals, 1):.0%})")
     return 0
-
-
-class WarmupThenActor(TensorDictModuleBase):
-    """Uniform random noise while ``warm``, then the SAC actor (sampling; greedy under DETERMINISTIC)."""
-
-    def __init__(self, actor, action_spec):
-        super().__init__()
-        self.actor, self.action_spec, self.warm = actor, action_spec, True
-        self.in_keys, self.out_keys = actor.in_keys, ["action"]
-
-    def forward(self, td):
-        if self.warm:
-            td.set("action", self.action_spec.rand())
-            return td
-        return self.actor(td)
 
 
 if __name__ == "__main__":

@@ -43,10 +43,12 @@ from sarl_torchrl.modules.actor import BoltzmannActor
 from sarl_torchrl.modules.q_network import make_semantic_q
 from sarl_torchrl.objectives import SemanticSoftQLoss
 from sarl_torchrl.recipes.critic_check import loaded_run
+from sarl_torchrl.recipes.parts import network_kwargs
+from sarl_torchrl.recipes.sarl import make_sarl_run
 from sarl_torchrl.recipes.learners import SoftQLearner
 
 sys.path.insert(0, str(Path(__file__).parent))
-from sarl_decision_audit import CAUSES, AuditRun, charge, replay_last_evaluation, variant_of  # noqa: E402
+from sarl_decision_audit import CAUSES, charge, replay_last_evaluation, variant_of  # noqa: E402
 
 POSITION_KEYS = (
     (("observation", "state"), ("next", "observation", "state")),
@@ -137,11 +139,11 @@ def acting_values(loss: SemanticSoftQLoss, pessimism: float):
     return values
 
 
-def train_variant(run, spec: dict, seed: int) -> SemanticSoftQLoss:
+def train_variant(cfg, run, spec: dict, seed: int) -> SemanticSoftQLoss:
     """A fresh Q-function trained on the run's buffer (its loss module, which holds the critics)."""
     torch.manual_seed(seed)
-    cfg, sac = run.cfg, run.cfg.sac
-    kw = run.network_kwargs()
+    sac = cfg.sac
+    kw = network_kwargs(cfg, run.task.base)
     if spec["state_features"]:
         kw["state_features"] = spec["state_features"]
     if spec["dropout"] is not None:
@@ -151,13 +153,13 @@ def train_variant(run, spec: dict, seed: int) -> SemanticSoftQLoss:
         int(cfg.outer_policy.action_dim),
         **kw,
         q_head=head,
-        prompts=lambda: run._q_prompts,
-        object_names=getattr(run.base, "object_names", ()),
+        prompts=run.cache,
+        object_names=getattr(run.task.base, "object_names", ()),
     )
     kw_learn = dict(
         num_qs=int(sac.num_qs),
         softmax_temp=float(sac.softmax_temp),
-        gamma=float(run.gamma),
+        gamma=run.task.gamma,
         critic_reduction=str(sac.critic_reduction),
         tau=float(sac.tau),
         lr=float(sac.critic_lr),
@@ -192,11 +194,11 @@ def main() -> None:
     steps = args.steps or int(summary["grad_steps"])
     for variant in args.variants:
         spec = parse(variant, steps)
-        with loaded_run(args.run_dir, AuditRun) as run:
-            run.cfg.eval.num_evaluations = args.episodes
-            loss = train_variant(run, spec, args.seed) if spec["retrain"] else run.learner.loss
-            run.actor = BoltzmannActor(acting_values(loss, spec["pessimism"]), float(run.cfg.sac.softmax_temp))
-            rows = replay_last_evaluation(run, vlm_free=False)
+        with loaded_run(args.run_dir, make_sarl_run) as (cfg, run):
+            cfg.eval.num_evaluations = args.episodes
+            loss = train_variant(cfg, run, spec, args.seed) if spec["retrain"] else run.learner.loss
+            run.actor = BoltzmannActor(acting_values(loss, spec["pessimism"]), float(cfg.sac.softmax_temp))
+            rows = replay_last_evaluation(cfg, run, vlm_free=False)
         causes = charge(rows)
         eps = len({r["eval_episode"] for r in rows})
         report["rows"][variant] = {

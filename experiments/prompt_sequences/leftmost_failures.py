@@ -12,7 +12,7 @@ from torchrl.envs import Compose, TransformedEnv
 
 from sarl_torchrl.envs.maniskill import ManiSkillEnv
 from sarl_torchrl.envs.tasks.leftmost_to_largest import CUBES, PLATES
-from sarl_torchrl.recipes.loop import EVAL_SEED_BASE
+from sarl_torchrl.recipes.parts import EVAL_SEED_BASE
 from sarl_torchrl.transforms.vla import VLATransform
 from sarl_torchrl.vla.flow import FlowVLA
 

@@ -15,7 +15,7 @@ from torchrl.envs import Compose, TransformedEnv  # noqa: E402
 
 from sarl_torchrl.envs.maniskill import ManiSkillEnv  # noqa: E402
 from sarl_torchrl.envs.tasks import TASKS  # noqa: E402
-from sarl_torchrl.recipes.loop import EVAL_SEED_BASE  # noqa: E402
+from sarl_torchrl.recipes.parts import EVAL_SEED_BASE  # noqa: E402
 from sarl_torchrl.transforms.vla import VLATransform  # noqa: E402
 from sarl_torchrl.vla.flow import FlowVLA  # noqa: E402
 

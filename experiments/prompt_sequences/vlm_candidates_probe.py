@@ -15,7 +15,7 @@ from torchrl.envs import Compose, TransformedEnv
 
 from sarl_torchrl.envs.maniskill import ManiSkillEnv
 from sarl_torchrl.envs.tasks import TASKS
-from sarl_torchrl.recipes.loop import EVAL_SEED_BASE
+from sarl_torchrl.recipes.parts import EVAL_SEED_BASE
 from sarl_torchrl.transforms.vla import VLATransform
 from sarl_torchrl.vla.flow import FlowVLA
 from sarl_torchrl.vlm.base import Scene

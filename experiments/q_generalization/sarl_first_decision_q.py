@@ -11,23 +11,23 @@ from pathlib import Path
 import torch
 
 from sarl_torchrl.recipes.critic_check import episode_starts, loaded_run, returns_to_go
-from sarl_torchrl.recipes.sarl import SARLRun
+from sarl_torchrl.recipes.sarl import make_sarl_run
 
 run_dir = Path(sys.argv[1])
-with loaded_run(run_dir, SARLRun) as run:
+with loaded_run(run_dir, make_sarl_run) as (cfg, run):
     data = run.rb[:]
     n = data.shape[0]
     cache = list(run.cache)
     done = data["next", "done"].reshape(n)
     first = episode_starts(done)
-    rtg = returns_to_go(data["next", "reward"], done, float(run.gamma))
+    rtg = returns_to_go(data["next", "reward"], done, run.task.gamma)
     with torch.no_grad():
-        q = run.loss.action_values(data.clone()).mean(0)  # [n, k]
+        q = run.learner.loss.action_values(data.clone()).mean(0)  # [n, k]
     mask = data["action_mask"].bool()
     idx = torch.nonzero(first).reshape(-1)
     g = cache.index("pick up the green cube")
     b = cache.index("pick up the blue cube")
-    print("gamma", run.gamma, "transitions", n, "episodes", len(idx))
+    print("gamma", run.task.gamma, "transitions", n, "episodes", len(idx))
     rows = []
     for i in idx.tolist():
         a = int(data["action"][i])
@@ -55,7 +55,7 @@ with loaded_run(run_dir, SARLRun) as run:
         print(name, "taken", int(took.sum()), "mean rtg when taken %.3f" % float(rtg[idx][took].mean()) if took.any() else "")
 
     with torch.no_grad():
-        qa = run.loss.action_values(data.clone())  # [E, n, k]
+        qa = run.learner.loss.action_values(data.clone())  # [E, n, k]
     for name, j in (("green", g), ("blue", b)):
         qe = qa[:, idx, j]
         print(

@@ -14,7 +14,7 @@ episodes ``g, g + S, g + 2S, ...``, each reset from its own seed) and write ``"e
 into every tensordict, and the VLA's sampling restarts from each episode's seed. So N workers
 play exactly the episodes one env would play one after another.
 
-What a collector does not express, and the training loop (:mod:`~sarl_torchrl.recipes.loop`) does around it, in the paper's
+What a collector does not express, and the training scripts (:mod:`~sarl_torchrl.recipes.sarl`) do around it, in the paper's
 episode terms: the schedule counts *finished episodes* (``learning_starts`` random episodes,
 evaluation every ``eval_every``, checkpoints); a decision is random or on-policy by its
 episode's index (:class:`ModePolicy`); gradient steps follow each batch

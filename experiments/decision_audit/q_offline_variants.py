@@ -43,9 +43,9 @@ from sarl_torchrl.modules.actor import BoltzmannActor
 from sarl_torchrl.modules.q_network import make_semantic_q
 from sarl_torchrl.objectives import SemanticSoftQLoss
 from sarl_torchrl.recipes.critic_check import loaded_run
+from sarl_torchrl.recipes.learners import SoftQLearner
 from sarl_torchrl.recipes.parts import network_kwargs
 from sarl_torchrl.recipes.sarl import make_sarl_run
-from sarl_torchrl.recipes.learners import SoftQLearner
 
 sys.path.insert(0, str(Path(__file__).parent))
 from sarl_decision_audit import CAUSES, charge, replay_last_evaluation, variant_of  # noqa: E402

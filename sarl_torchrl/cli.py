@@ -19,7 +19,7 @@ COMMANDS = {
     "eval": "sarl_torchrl.recipes.eval",
     "pretrain-vla": "sarl_torchrl.vla.pretrain",
     "train": "sarl_torchrl.recipes.methods",
-    "compare": "sarl_torchrl.recipes.compare",
+    "compare": "sarl_torchrl.grid.compare",
     "serve-vlm": "sarl_torchrl.vlm.server",
     "serve-vla": "sarl_torchrl.vla.server",
 }

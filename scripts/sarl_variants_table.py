@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sarl_torchrl.recipes.compare import collect, curve
+from sarl_torchrl.grid.compare import collect, curve
 
 THRESHOLD = 0.8
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sarl_torchrl.cli import load_config, main
-from sarl_torchrl.recipes import compare as C
+from sarl_torchrl.grid import compare as C
 from sarl_torchrl.utils.run_dir import RunDirError
 
 TASK = "SARL-RightPlateAndBin-v3"

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sarl_torchrl.recipes.compare import run_dir
+from sarl_torchrl.grid.compare import run_dir
 from sarl_torchrl.utils.run_dir import MANIFEST, differing_keys, read_json
 
 

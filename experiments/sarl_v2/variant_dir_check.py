@@ -14,7 +14,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from sarl_torchrl.recipes.compare import planned_manifest
+from sarl_torchrl.grid.compare import planned_manifest
 from sarl_torchrl.utils.run_dir import MANIFEST, differing_keys, read_json
 
 

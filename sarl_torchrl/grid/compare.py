@@ -48,7 +48,7 @@ from tqdm import tqdm
 from ..utils.lifecycle import RunInterrupted, StopRequest
 from ..utils.outputs import write_summary
 from ..utils.run_dir import RunDirError, read_json
-from .methods import METHODS
+from ..recipes.methods import METHODS
 
 LABELS = {"sarl": "SARL", "dsrl": "DSRL", "residual": "Residual RL", "icl_vlm": "ICL-VLM", "zero_shot": "zero-shot"}
 COLOURS = {"sarl": "C0", "dsrl": "C1", "residual": "C2", "icl_vlm": "C3", "zero_shot": "0.4"}

@@ -1,25 +1,19 @@
 """Episodes from a TorchRL collector: one decision per env per batch, over 1 or N env workers.
 
-Every learning method's training and evaluation runs through :class:`EpisodeCollector`: a TorchRL
-:class:`~torchrl.collectors.Collector` over the method's env stack, ``frames_per_batch`` = the
-number of envs, so each batch is one decision of every env; an env whose episode ends is reset in
-the same round trip (``step_and_maybe_reset``) while the others go on. The env is either one
-in-process stack (``env.num_workers=1``) or a ``ParallelEnv`` of worker processes, each running
-``ManiSkillEnv -> VLATransform -> ...`` (:func:`make_workers`), under transforms that live in
-the learner's process (SARL's prompt cache and VLM: one cache whatever the number of workers).
+Every method's training and evaluation runs through :class:`EpisodeCollector`: a TorchRL
+:class:`~torchrl.collectors.Collector` over the method's env stack with ``frames_per_batch`` = the
+number of envs, so each batch is one decision of every env, and an env whose episode ends is reset
+in the same round trip while the others go on. The env is one in-process stack or a ``ParallelEnv``
+of worker processes (:func:`make_workers`), under transforms of the learner's process (SARL's prompt
+space: one cache whatever the number of workers).
 
-Which episode an env plays is data, not history: the envs follow an episode schedule
-(:meth:`~sarl_torchrl.envs.maniskill.ManiSkillEnv.schedule_episodes`; slot ``g`` of ``S`` plays
-episodes ``g, g + S, g + 2S, ...``, each reset from its own seed) and write ``"episode_index"``
-into every tensordict, and the VLA's sampling restarts from each episode's seed. So N workers
-play exactly the episodes one env would play one after another.
-
-What a collector does not express, and the training scripts (:mod:`~sarl_torchrl.recipes.sarl`) do around it, in the paper's
-episode terms: the schedule counts *finished episodes* (``learning_starts`` random episodes,
-evaluation every ``eval_every``, checkpoints); a decision is random or on-policy by its
-episode's index (:class:`ModePolicy`); gradient steps follow each batch
-(``multi_grad_step`` per new on-policy transition). The batch size of 1 decision per env keeps
-the paper's update-after-every-transition order exactly for one worker.
+Which episode an env plays is data, not history: slot ``g`` of ``S`` plays episodes ``g, g + S, ...``
+(:meth:`~sarl_torchrl.envs.maniskill.ManiSkillEnv.schedule_episodes`), each reset from its own seed,
+and writes ``"episode_index"`` into every tensordict; the VLA's sampling restarts from each episode's
+seed. So N workers play exactly the episodes one env plays one after another. What a collector does
+not express (counting finished episodes for the schedule, random or on-policy by episode index:
+:class:`ModePolicy`, gradient steps after each batch) the training scripts do around it; one decision
+per batch keeps the paper's update-after-every-transition order for one worker.
 """
 
 from __future__ import annotations

@@ -120,6 +120,9 @@ def test_check_run_refuses_other_methods_and_missing_checkpoints(tmp_path):
     (tmp_path / "summary.json").write_text(json.dumps({"method": "sarl"}))
     with pytest.raises(ValueError, match="dsrl / residual"):
         check_run(tmp_path)
+    from sarl_torchrl.utils.run_dir import RunDirError
+
     (tmp_path / "summary.json").write_text(json.dumps({"method": "dsrl"}))
-    with pytest.raises(FileNotFoundError, match="state.pt"):
+    (tmp_path / "run.json").write_text(json.dumps({"config": {"method": "dsrl"}}))
+    with pytest.raises(RunDirError, match="state.pt is missing"):
         check_run(tmp_path)

@@ -154,10 +154,9 @@ def test_the_last_evaluation_replays_from_the_checkpoint(runs, vlm_free, greedy)
     oracle's prompt at every decision."""
     audit = _audit_script()
     from sarl_torchrl.recipes.critic_check import loaded_run
-    from sarl_torchrl.recipes.sarl import make_sarl_run
 
     run_dir = runs["often_greedy"]
-    with loaded_run(run_dir, make_sarl_run) as (cfg, run):
+    with loaded_run(run_dir) as (cfg, run):
         rows = audit.replay_last_evaluation(cfg, run, vlm_free, greedy)
     label = "vlm_free" if vlm_free else ("greedy" if greedy else "primary")
     assert audit.check_against_evals_csv(run_dir, rows, 4, label)

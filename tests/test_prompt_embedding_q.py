@@ -22,7 +22,7 @@ FEAT = 10  # the state encoder's feature size with one object row
 def _loss(head_kind: str, cache: list[str]):
     encoder = TensorDictModule(nn.Identity(), in_keys=[("observation", "x")], out_keys=[FEATURES_KEY])
     state_encoder, head = make_semantic_q(
-        len(cache), obs="state", num_objects=1, hidden_dims=[64, 64], q_head=head_kind, prompts=lambda: cache
+        len(cache), obs="state", num_objects=1, hidden_dims=[64, 64], q_head=head_kind, prompts=cache
     )
     assert state_encoder.module.out_dim == FEAT  # the heads read the state encoder's features; here they are given directly
     return SemanticSoftQLoss(encoder, head, num_qs=2, softmax_temp=0.1, gamma=0.9, critic_reduction="mean")

@@ -31,7 +31,7 @@ def _loss(q_head: str, cache: list[str], names=NAMES[:3]):
         num_objects=len(names),
         hidden_dims=[64, 64],
         q_head=q_head,
-        prompts=lambda: cache,
+        prompts=cache,
         object_names=names,
     )
     return SemanticSoftQLoss(encoder, head, num_qs=2, softmax_temp=0.1, gamma=0.9, critic_reduction="mean")
@@ -45,7 +45,7 @@ def test_prompts_are_grounded_to_the_objects_they_name():
         num_objects=4,
         hidden_dims=[32, 32],
         q_head="prompt_grounded",
-        prompts=lambda: cache,
+        prompts=cache,
         object_names=NAMES,
     )
     net: PromptGroundedHead = head.module
@@ -63,7 +63,7 @@ def test_prompts_are_grounded_to_the_objects_they_name():
 def test_object_features_by_hand():
     cache = ["pick up the red cube"]
     encoder, head = make_semantic_q(
-        1, obs="state", num_objects=4, hidden_dims=[32, 32], q_head="prompt_grounded", prompts=lambda: cache, object_names=NAMES
+        1, obs="state", num_objects=4, hidden_dims=[32, 32], q_head="prompt_grounded", prompts=cache, object_names=NAMES
     )
     pos = torch.tensor([[[0.0, -0.1, 0.02], [0.0, 0.05, 0.02], [0.1, 0.2, 0.06], [0.3, 0.0, 0.0]]])
     td = TensorDict({"observation": _state(pos)}, [1])
@@ -132,14 +132,14 @@ def test_what_one_colour_learns_carries_to_the_others(seed):
 
 def test_bad_settings_are_refused():
     with pytest.raises(ValueError, match="object_names"):
-        make_semantic_q(4, obs="state", num_objects=3, q_head="prompt_grounded", prompts=lambda: [""] * 4)
+        make_semantic_q(4, obs="state", num_objects=3, q_head="prompt_grounded", prompts=[""] * 4)
     with pytest.raises(ValueError, match="geometry or relational"):
         make_semantic_q(
             4,
             obs="state",
             num_objects=3,
             q_head="prompt_grounded",
-            prompts=lambda: [""] * 4,
+            prompts=[""] * 4,
             object_names=NAMES[:3],
             state_features="raw",
         )

@@ -45,7 +45,6 @@ from sarl_torchrl.objectives import SemanticSoftQLoss
 from sarl_torchrl.recipes.critic_check import loaded_run
 from sarl_torchrl.recipes.learners import SoftQLearner
 from sarl_torchrl.recipes.parts import network_kwargs
-from sarl_torchrl.recipes.sarl import make_sarl_run
 
 sys.path.insert(0, str(Path(__file__).parent))
 from sarl_decision_audit import CAUSES, charge, replay_last_evaluation, variant_of  # noqa: E402
@@ -194,7 +193,7 @@ def main() -> None:
     steps = args.steps or int(summary["grad_steps"])
     for variant in args.variants:
         spec = parse(variant, steps)
-        with loaded_run(args.run_dir, make_sarl_run) as (cfg, run):
+        with loaded_run(args.run_dir) as (cfg, run):
             cfg.eval.num_evaluations = args.episodes
             loss = train_variant(cfg, run, spec, args.seed) if spec["retrain"] else run.learner.loss
             run.actor = BoltzmannActor(acting_values(loss, spec["pessimism"]), float(cfg.sac.softmax_temp))

@@ -46,7 +46,7 @@ from sarl_torchrl.envs.oracle import plan_step
 from sarl_torchrl.episodes import EpisodeCollector
 from sarl_torchrl.recipes.critic_check import loaded_run
 from sarl_torchrl.recipes.parts import EVAL_SEED_BASE, TRAIN_SEED_STRIDE, make_workers_env
-from sarl_torchrl.recipes.sarl import camera_size, make_sarl_env, make_sarl_run, sarl_worker_transforms
+from sarl_torchrl.recipes.sarl import camera_size, make_sarl_env, sarl_worker_transforms
 from sarl_torchrl.recipes.services import Evaluator
 from sarl_torchrl.transforms.oracle_prompt import ORACLE_PROMPT_KEY, OraclePrompt
 from sarl_torchrl.transforms.prompt_space import CANDIDATE_SEPARATOR
@@ -240,7 +240,7 @@ def main() -> None:
         summary = json.loads((run_dir / "summary.json").read_text())
         if summary.get("method") != "sarl":
             raise SystemExit(f"{run_dir} is a {summary.get('method')!r} run; this audits SARL runs")
-        with loaded_run(run_dir, make_sarl_run) as (cfg, run):
+        with loaded_run(run_dir) as (cfg, run):
             after = run.progress.episode
             if args.episodes:
                 cfg.eval.num_evaluations = args.episodes

@@ -27,7 +27,6 @@ from sarl_torchrl.objectives import SemanticSoftQLoss
 from sarl_torchrl.recipes.critic_check import episode_starts, loaded_run, returns_to_go
 from sarl_torchrl.recipes.learners import SoftQLearner
 from sarl_torchrl.recipes.parts import network_kwargs
-from sarl_torchrl.recipes.sarl import make_sarl_run
 
 
 class MCMixLoss(SemanticSoftQLoss):
@@ -47,7 +46,7 @@ ap.add_argument("--variants", nargs="+", default=["base", "dropout=0.1", "wd=0.0
 ap.add_argument("--seed", type=int, default=0)
 args = ap.parse_args()
 
-with loaded_run(args.run_dir, make_sarl_run) as (cfg, run):
+with loaded_run(args.run_dir) as (cfg, run):
     data, cache, kw, gamma = run.rb[:].clone(), list(run.cache), network_kwargs(cfg, run.task.base), run.task.gamma
 
 n = data.shape[0]

@@ -11,10 +11,9 @@ from pathlib import Path
 import torch
 
 from sarl_torchrl.recipes.critic_check import episode_starts, loaded_run, returns_to_go
-from sarl_torchrl.recipes.sarl import make_sarl_run
 
 run_dir = Path(sys.argv[1])
-with loaded_run(run_dir, make_sarl_run) as (cfg, run):
+with loaded_run(run_dir) as (cfg, run):
     data = run.rb[:]
     n = data.shape[0]
     cache = list(run.cache)

@@ -45,10 +45,10 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from ..recipes.methods import METHODS
 from ..utils.lifecycle import RunInterrupted, StopRequest
 from ..utils.outputs import write_summary
 from ..utils.run_dir import RunDirError, read_json
-from ..recipes.methods import METHODS
 
 LABELS = {"sarl": "SARL", "dsrl": "DSRL", "residual": "Residual RL", "icl_vlm": "ICL-VLM", "zero_shot": "zero-shot"}
 COLOURS = {"sarl": "C0", "dsrl": "C1", "residual": "C2", "icl_vlm": "C3", "zero_shot": "0.4"}

@@ -22,13 +22,12 @@ import tempfile
 from pathlib import Path
 
 import torch
-from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 from torchrl.objectives.value.functional import reward2go
 
 from ..transforms.noise import neutral_action
 from ..utils.run_dir import atomic_write_json
-from .services import Checkpointer
+from .methods import rebuild
 
 
 def returns_to_go(reward: torch.Tensor, done: torch.Tensor, gamma: float) -> torch.Tensor:
@@ -118,19 +117,12 @@ def _mode_vs_neutral(loss, data: TensorDictBase, mode: torch.Tensor, neutral: fl
 
 
 @contextlib.contextmanager
-def loaded_run(run_dir: Path, make_run):
-    """A training run rebuilt from its manifest's config by ``make_run`` (e.g. :func:`~.sarl.make_sarl_run`),
-    its last checkpoint loaded, buffer included; its env is closed after. It writes into a scratch directory."""
-    run_dir = Path(run_dir)
-    ckpt = run_dir / "checkpoint" / "state.pt"
-    if not ckpt.exists():
-        raise FileNotFoundError(f"{ckpt} is missing: this reads the run's last checkpoint (kept out of git)")
-    cfg = OmegaConf.create(json.loads((run_dir / "run.json").read_text())["config"])
+def loaded_run(run_dir: Path):
+    """A training run rebuilt with its last checkpoint, buffer included (:func:`~.methods.rebuild`), writing
+    into a scratch directory: ``(cfg, run)``; its env is closed after."""
     with tempfile.TemporaryDirectory() as scratch:
-        cfg.out, cfg.resume, cfg.video.enabled = scratch, False, False
-        run = make_run(cfg)
+        cfg, _, run = rebuild(run_dir, Path(scratch), buffer=True)
         try:
-            run.load(Checkpointer(run_dir).load(run.rb))  # weights_only: nothing in run_dir can execute code
             yield cfg, run
         finally:
             run.env.close()
@@ -138,13 +130,13 @@ def loaded_run(run_dir: Path, make_run):
 
 def check_run(run_dir: Path) -> dict:
     """Rebuild a finished steering run from its summary, load its checkpoint, write critic_check.json."""
-    from .steering import METHODS, make_steering_run
+    from .steering import METHODS
 
     run_dir = Path(run_dir)
     summary = json.loads((run_dir / "summary.json").read_text())
     if summary.get("method") not in METHODS:
         raise ValueError(f"{run_dir} is a {summary.get('method')!r} run; the critic check reads dsrl / residual runs")
-    with loaded_run(run_dir, make_steering_run) as (cfg, run):
+    with loaded_run(run_dir) as (cfg, run):
         report = {
             "run": str(run_dir),
             "task": summary["task"],

@@ -15,20 +15,23 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import Compose, RewardSum, StepCounter, TransformedEnv
 from tqdm import tqdm
 
-from sarl_torchrl.configs.checks import ConfigError
-from sarl_torchrl.envs.maniskill import ManiSkillEnv, registered_horizon
-from sarl_torchrl.envs.oracle import prompt_oracle
-from sarl_torchrl.episodes import EpisodeCollector, make_workers
-from sarl_torchrl.factories import check_parts, high_level_step, import_user_modules, make_vla, vla_cameras
-from sarl_torchrl.transforms.oracle_prompt import ORACLE_PROMPT_KEY, OraclePrompt
-from sarl_torchrl.transforms.vla import VLA_PROMPT_KEY, VLATransform
-from sarl_torchrl.utils.outputs import caption, write_run, write_summary
-from sarl_torchrl.vla.base import prompts_from, set_strings
+from ..configs.checks import ConfigError
+from ..envs.maniskill import ManiSkillEnv, registered_horizon
+from ..envs.oracle import prompt_oracle
+from ..episodes import EpisodeCollector, make_workers
+from ..factories import check_parts, high_level_step, import_user_modules, make_vla, vla_cameras
+from ..transforms.oracle_prompt import ORACLE_PROMPT_KEY, OraclePrompt
+from ..transforms.vla import VLA_PROMPT_KEY, VLATransform
+from ..utils.outputs import caption, write_csv, write_run, write_summary, write_video
+from ..utils.run_dir import claimed_run
+from ..vla.base import prompts_from, set_strings
+from .methods import rebuild
+from .parts import EVAL_SEED_BASE, each_task
 
 METHODS = ("zero_shot", "prompt_oracle")
 
@@ -106,8 +109,6 @@ def run_prompting(
     policy. Returns the rows, frames (one worker: the first ``video.episodes`` episodes), the
     VLA (of this process) and the stack's facts.
     """
-    from .parts import EVAL_SEED_BASE
-
     n = int(cfg.eval.num_evaluations)
     if n < 1:
         raise ValueError(f"eval.num_evaluations must be >= 1, got {n}")
@@ -232,17 +233,16 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
 
 #: What ``sarl eval run=DIR`` may set; everything else is the run's own (it defines the policy).
 TRAINED_RUN_KEYS = ("seed", "threads", "out", "eval.", "video.", "env.num_workers")
-TRAINED_ONLY = ("deterministic", "greedy_also", "vlm_free", "num_workers")
+TRAINED_ONLY = ("eval.deterministic", "eval.greedy_also", "eval.vlm_free", "eval.num_workers")
 
 
 def run(cfg: DictConfig, overrides: list[str] = ()) -> dict:
     """What the CLI calls: one writer per output directory, which must not hold a run already."""
-    from sarl_torchrl.utils.run_dir import claimed_run
-
+    keys = [o.lstrip("+").split("=")[0] for o in overrides]
     if cfg.get("run") is None:
-        given = [k for k in TRAINED_ONLY if cfg.eval.get(k) is not None]
+        given = [k for k in keys if k in TRAINED_ONLY]
         if given:
-            raise ConfigError(f"eval.{given[0]} is a trained run's setting: it needs run=DIR")
+            raise ConfigError(f"{given[0]} is a trained run's setting: it needs run=DIR")
         with claimed_run(cfg.out, cfg, "eval"):
             return _run(cfg)
     run_dir = Path(cfg.run)
@@ -261,29 +261,8 @@ def evaluate_trained_run(run_dir: Path, out: Path, overrides: list[str]) -> dict
     evaluates (its isolation, passes and ``evals.csv`` rows) under its own settings but ``overrides``.
 
     With no overrides it makes the run's last evaluation again (the checkpoint is written after it)."""
-    import json
-
-    from omegaconf import OmegaConf, open_dict
-
-    from sarl_torchrl.recipes.methods import script
-    from sarl_torchrl.utils.outputs import write_csv, write_video
-    from sarl_torchrl.utils.run_dir import RunDirError, load_state
-
-    manifest_path, ckpt = run_dir / "run.json", run_dir / "checkpoint" / "state.pt"
-    for p in (manifest_path, ckpt):
-        if not p.exists():
-            raise RunDirError(f"run={run_dir}: {p.name} is missing (a training run keeps run.json and checkpoint/state.pt)")
-    run_cfg = OmegaConf.create(json.loads(manifest_path.read_text())["config"])
-    if run_cfg.get("method") not in ("sarl", "dsrl", "residual"):
-        raise ConfigError(
-            f"run={run_dir} is a method={run_cfg.get('method')} run; run=DIR evaluates sarl, dsrl and residual runs"
-        )
-    with open_dict(run_cfg):
-        run_cfg.out, run_cfg.resume, run_cfg.video.enabled = str(out), False, False
-        cfg = OmegaConf.merge(run_cfg, OmegaConf.from_dotlist(overrides))
-    mod = script(str(run_cfg.method))
-    loaded = (mod.make_sarl_run if run_cfg.method == "sarl" else mod.make_steering_run)(run_cfg)
-    loaded.load(load_state(ckpt))  # weights_only: nothing in run_dir can execute code; the buffer is not needed
+    run_cfg, mod, loaded = rebuild(run_dir, out)
+    cfg = OmegaConf.merge(run_cfg, OmegaConf.from_dotlist(overrides))
     rows: list[dict] = []
     entry = mod.evaluate_checkpoint(run_cfg, cfg, loaded, rows, record=bool(cfg.video.enabled))
     write_csv(out / "evals.csv", rows)
@@ -310,36 +289,7 @@ def evaluate_trained_run(run_dir: Path, out: Path, overrides: list[str]) -> dict
 
 
 def _run(cfg: DictConfig) -> dict:
-    from sarl_torchrl.envs.tasks import selected_tasks
-
-    out = Path(cfg.out)
     if isinstance(cfg.task, str) and cfg.task != "all":
-        return run_task(cfg.task, cfg, out)
-    per_task = {t: run_task(t, cfg, out / t) for t in selected_tasks(cfg.task)}  # one directory per task, as for all
-    n = int(cfg.eval.num_evaluations)
-    mean = float(np.mean([s["final_success_rate"] for s in per_task.values()]))
-    summary = {
-        "command": "eval",
-        "task": cfg.task if isinstance(cfg.task, str) else list(per_task),
-        "method": cfg.method,
-        "seed": int(cfg.seed),
-        "episodes": n * len(per_task),
-        "evals": [{"episode": 0, "success_rate": mean, "num_evaluations": n * len(per_task)}],
-        "final_success_rate": mean,
-        "vla": cfg.vla.name,
-        "per_task": {
-            t: {
-                k: s[k]
-                for k in (
-                    "final_success_rate",
-                    "stage_rates_at_decision_ends",
-                    "mean_decisions",
-                    "high_level_step",
-                    "wall_time_s",
-                )
-            }
-            for t, s in per_task.items()
-        },
-    }
-    write_summary(out, summary)
-    return summary
+        return run_task(cfg.task, cfg, Path(cfg.out))
+    keys = ("final_success_rate", "stage_rates_at_decision_ends", "mean_decisions", "high_level_step", "wall_time_s")
+    return each_task(cfg, run_task, "eval", str(cfg.method), keys, at=0, vla=cfg.vla.name)

@@ -74,67 +74,58 @@ class ICLPolicy(TensorDictModuleBase):
         return set_strings(td, VLA_PROMPT_KEY, prompts)
 
 
-class PromptingRun:
-    """Evaluation-only run of a prompting baseline (see the module docstring)."""
+def main(cfg: DictConfig, manifest: dict) -> dict:
+    """One evaluation-only run of a prompting baseline (``manifest`` unused: nothing to log or resume)."""
+    if cfg.method not in METHODS:
+        raise ValueError(f"this script runs method in {METHODS}, got {cfg.method!r}")
+    method, out, task, seed = str(cfg.method), Path(cfg.out), cfg.task, int(cfg.seed)
+    torch.manual_seed(seed)
+    torch.set_num_threads(int(cfg.threads))
+    vlm = make_vlm(cfg, seed, record_to=out / "vlm_transcript.jsonl") if method == "icl_vlm" else None
+    # A VLM that reads images gets one at its resolution; the scripted one perceives the scene rows instead.
+    vlm_size = vlm_image_size(cfg) if vlm is not None else None
+    policies = []
 
-    def __init__(self, cfg: DictConfig):
-        if cfg.method not in METHODS:
-            raise ValueError(f"PromptingRun runs method in {METHODS}, got {cfg.method!r}")
-        self.cfg, self.method = cfg, str(cfg.method)
-        self.out, self.task, self.seed = Path(cfg.out), cfg.task, int(cfg.seed)
-        torch.manual_seed(self.seed)
-        torch.set_num_threads(int(cfg.threads))
-        self.vlm = None
-        if self.method == "icl_vlm":
-            self.vlm = make_vlm(cfg, self.seed, record_to=Path(cfg.out) / "vlm_transcript.jsonl")
+    def policy_of(instruction):
+        policies.append(ICLPolicy(vlm, instruction) if vlm is not None else SendPrompt(instruction))
+        return policies[-1]
 
-    def run(self) -> dict:
-        cfg = self.cfg
-        # A VLM that reads images gets one at its resolution; the scripted one perceives the scene rows instead.
-        vlm_size = vlm_image_size(cfg) if self.vlm is not None else None
-        render = vlm_size is not None
-        policies = []
-
-        def policy_of(instruction):
-            policies.append(ICLPolicy(self.vlm, instruction) if self.vlm is not None else SendPrompt(instruction))
-            return policies[-1]
-
-        run = run_prompting(
-            self.task,
-            cfg,
-            policy_of,
-            reward_mode="sparse",
-            image_size=vlm_size or int(cfg.outer_policy.image_resolution[0]),
-            render=render,
-            desc=f"{self.method} {self.task}",
-        )
-        rows, n = run["rows"], len(run["rows"])
-        rate = float(np.mean([r["success"] for r in rows]))
-        summary = {
-            "command": "train",
-            "task": self.task,
-            "method": self.method,
-            "seed": self.seed,
-            "episodes": 0,
-            "evals": [{"episode": 0, "env_steps": 0, "success_rate": rate, "num_evaluations": n}],
-            "final_success_rate": rate,
-            "learns": False,
-            "vla": cfg.vla.name,
-            "vla_checkpoint": run["vla"].checkpoint_digest,
-            "vlm": cfg.vlm.name if self.vlm is not None else None,
-            "vlm_calls": {"total": self.vlm.num_calls if self.vlm is not None else 0, "in_td_updates": 0},
-            "vlm_faults": _sum_counts(p.faults for p in policies if hasattr(p, "faults")),
-            "vlm_fallbacks": _sum_counts(p.fallbacks for p in policies if hasattr(p, "fallbacks")),
-            "high_level_step": high_level_step(cfg, self.task),
-            "horizon": registered_horizon(self.task),
-            "env_workers": run["workers"],
-            "mean_decisions": float(np.mean([r["decisions"] for r in rows])),
-            "eval_base_steps": sum(r["base_steps"] for r in rows),
-            "prompt_sequence_example": rows[0]["prompts"],
-            "wall_time_s": run["wall"],
-            "config": OmegaConf.to_container(cfg, resolve=True),
-        }
-        return write_run(self.out, summary, rows, run["frames"], fps=int(cfg.video.fps))
+    run = run_prompting(
+        task,
+        cfg,
+        policy_of,
+        reward_mode="sparse",
+        image_size=vlm_size or int(cfg.outer_policy.image_resolution[0]),
+        render=vlm_size is not None,
+        desc=f"{method} {task}",
+    )
+    rows, n = run["rows"], len(run["rows"])
+    rate = float(np.mean([r["success"] for r in rows]))
+    summary = {
+        "command": "train",
+        "task": task,
+        "method": method,
+        "seed": seed,
+        "episodes": 0,
+        "evals": [{"episode": 0, "env_steps": 0, "success_rate": rate, "num_evaluations": n}],
+        "final_success_rate": rate,
+        "learns": False,
+        "vla": cfg.vla.name,
+        "vla_checkpoint": run["vla"].checkpoint_digest,
+        "vlm": cfg.vlm.name if vlm is not None else None,
+        "vlm_calls": {"total": vlm.num_calls if vlm is not None else 0, "in_td_updates": 0},
+        "vlm_faults": _sum_counts(p.faults for p in policies if hasattr(p, "faults")),
+        "vlm_fallbacks": _sum_counts(p.fallbacks for p in policies if hasattr(p, "fallbacks")),
+        "high_level_step": high_level_step(cfg, task),
+        "horizon": registered_horizon(task),
+        "env_workers": run["workers"],
+        "mean_decisions": float(np.mean([r["decisions"] for r in rows])),
+        "eval_base_steps": sum(r["base_steps"] for r in rows),
+        "prompt_sequence_example": rows[0]["prompts"],
+        "wall_time_s": run["wall"],
+        "config": OmegaConf.to_container(cfg, resolve=True),
+    }
+    return write_run(out, summary, rows, run["frames"], fps=int(cfg.video.fps))
 
 
 def _sum_counts(dicts) -> dict[str, int]:
@@ -143,8 +134,3 @@ def _sum_counts(dicts) -> dict[str, int]:
         for k, v in d.items():
             out[k] = out.get(k, 0) + v
     return out
-
-
-def main(cfg: DictConfig, manifest: dict) -> dict:
-    """One prompting-baseline run (``manifest`` unused: nothing to log or resume)."""
-    return PromptingRun(cfg).run()

@@ -1,21 +1,12 @@
-"""The learners' gradient steps, apart from the runs that own them (so ``benchmarks/learner.py`` times the real thing).
+"""The learners' gradient steps, apart from the scripts that own them (so ``benchmarks/learner.py`` times the real thing).
 
-- :class:`SACLearner`: DSRL / Residual RL's TorchRL ``SACLoss`` (``num_qvalue_nets`` critics, min
-  reduction, TD(0) target), one Adam with a param group per loss part (``sac.actor_lr`` /
-  ``critic_lr`` / ``temp_lr``) and ``SoftUpdate`` at ``sac.tau``;
-- :class:`SoftQLearner`: SARL's :class:`~sarl_torchrl.objectives.SemanticSoftQLoss`, one Adam at
-  ``sac.critic_lr``, ``SoftUpdate``.
-
-``learn(batch)`` is one gradient step and returns the loss tensordict (nothing is read back to
-the host there: the loop converts the last step's scalars once per transition).
-
-Speed, without changing a step's result beyond float32 rounding (``tests/test_learners.py``
-compares with the plain set-up; ``benchmarks/learner.py`` times both against hand-written PyTorch):
-
-- the Adams run ``fused=True`` (one kernel over all of a network's tensors; the CPU default is
-  the per-tensor loop, ``foreach`` still launches ~6 kernels per tensor: 1.5 ms of a 38 ms DSRL step);
-- :class:`ForeachSoftUpdate` is ``SoftUpdate`` with its parameter lists flattened once, so a step
-  is one ``torch._foreach_lerp_`` per network, as ``TensorDict.lerp_`` does, minus the lookups.
+:class:`SACLearner` (DSRL / Residual RL): TorchRL's ``SACLoss``, one Adam with a param group per
+loss part (``sac.actor_lr`` / ``critic_lr`` / ``temp_lr``), ``SoftUpdate`` at ``sac.tau``.
+:class:`SoftQLearner` (SARL): :class:`~sarl_torchrl.objectives.SemanticSoftQLoss`, one Adam at
+``sac.critic_lr``, ``SoftUpdate``. ``learn(batch)`` is one step and returns the loss tensordict.
+For speed, without changing a step beyond float32 rounding (``tests/test_learners.py``): the Adams
+run ``fused=True`` (the CPU default loops over tensors: 1.5 ms of a 38 ms DSRL step), and
+:class:`ForeachSoftUpdate` lists the parameter pairs once, one ``torch._foreach_lerp_`` per network.
 """
 
 from __future__ import annotations

@@ -8,12 +8,15 @@
 from __future__ import annotations
 
 import importlib
+from pathlib import Path
 
 from omegaconf import DictConfig
 
 #: method -> the module whose ``main(cfg, manifest)`` runs it.
 SCRIPTS = {"sarl": ".sarl", "dsrl": ".steering", "residual": ".steering", "icl_vlm": ".icl_vlm", "zero_shot": ".icl_vlm"}
 METHODS = tuple(SCRIPTS)
+#: The learning methods: their script's function that builds a run's parts (with ``state()`` / ``load()``).
+MAKE_RUN = {"sarl": "make_sarl_run", "dsrl": "make_steering_run", "residual": "make_steering_run"}
 
 
 def script(method: str):
@@ -29,3 +32,31 @@ def run(cfg: DictConfig) -> dict:
     main = script(str(cfg.method)).main  # an unknown method fails before the run directory is claimed
     with claimed_run(cfg.out, cfg, "train", resume=bool(cfg.resume)) as manifest:
         return main(cfg, manifest)
+
+
+def rebuild(run_dir: Path, out: Path, *, buffer: bool = False) -> tuple[DictConfig, object, object]:
+    """A training run rebuilt from its ``run.json`` config (writing into ``out``), its last checkpoint loaded
+    (with ``weights_only``: nothing in ``run_dir`` can execute code; the replay buffer too if ``buffer``).
+    Returns its config, its script's module and the run's parts."""
+    import json
+
+    from omegaconf import OmegaConf, open_dict
+
+    from ..configs.checks import ConfigError
+    from ..utils.run_dir import RunDirError, load_state
+    from .services import Checkpointer
+
+    run_dir = Path(run_dir)
+    for p in (run_dir / "run.json", run_dir / "checkpoint" / "state.pt"):
+        if not p.exists():
+            raise RunDirError(f"run={run_dir}: {p.name} is missing (a training run keeps run.json and checkpoint/state.pt)")
+    cfg = OmegaConf.create(json.loads((run_dir / "run.json").read_text())["config"])
+    if cfg.get("method") not in MAKE_RUN:
+        raise ConfigError(f"run={run_dir} is a method={cfg.get('method')} run: only {', '.join(MAKE_RUN)} runs learn a policy")
+    with open_dict(cfg):
+        cfg.out, cfg.resume, cfg.video.enabled = str(out), False, False
+    mod = script(str(cfg.method))
+    run = getattr(mod, MAKE_RUN[str(cfg.method)])(cfg)
+    checkpointer = Checkpointer(run_dir)
+    run.load(checkpointer.load(run.rb) if buffer else load_state(checkpointer.path))
+    return cfg, mod, run

@@ -24,8 +24,8 @@ from ..envs.maniskill import ManiSkillEnv
 from ..envs.oracle import OraclePolicy, oracle_plan
 from ..episodes import EpisodeCollector
 from ..factories import import_user_modules
-from ..utils.outputs import caption, write_run, write_summary
-from .parts import EVAL_SEED_BASE, TRAIN_SEED_STRIDE
+from ..utils.outputs import caption, write_run
+from .parts import EVAL_SEED_BASE, TRAIN_SEED_STRIDE, each_task
 
 
 class _AfterStep(Transform):
@@ -113,32 +113,15 @@ def run(cfg: DictConfig) -> dict:
 
 
 def _run(cfg: DictConfig) -> dict:
-    from sarl_torchrl.envs.tasks import TASKS, selected_tasks
+    from sarl_torchrl.envs.tasks import TASKS
 
     import_user_modules(cfg)
-    out = Path(cfg.out)
     if not isinstance(cfg.task, str) or cfg.task == "all":
-        per_task = {t: run_oracle_task(t, cfg, out / t) for t in selected_tasks(cfg.task)}  # one directory per task
-        rates = [s["final_success_rate"] for s in per_task.values()]
-        n = int(cfg.eval.num_evaluations)
-        summary = {
-            "command": "oracle",
-            "task": cfg.task if isinstance(cfg.task, str) else list(per_task),
-            "method": "oracle",
-            "seed": int(cfg.seed),
-            "episodes": n * len(per_task),
-            "evals": [{"episode": n, "success_rate": float(np.mean(rates)), "num_evaluations": n * len(per_task)}],
-            "final_success_rate": float(np.mean(rates)),
-            "per_task": {
-                t: {k: s[k] for k in ("final_success_rate", "mean_length", "max_length", "horizon", "base_steps_per_s")}
-                for t, s in per_task.items()
-            },
-        }
-        write_summary(out, summary)
-        return summary
+        keys = ("final_success_rate", "mean_length", "max_length", "horizon", "base_steps_per_s")
+        return each_task(cfg, run_oracle_task, "oracle", "oracle", keys, at=int(cfg.eval.num_evaluations))
     if oracle_plan(cfg.task) is None:
         raise SystemExit(
             f"no oracle plan for task {cfg.task!r} (declare oracle_plan(self) on its class); "
             f"tasks with one: all, {', '.join(TASKS)}"
         )
-    return run_oracle_task(cfg.task, cfg, out)
+    return run_oracle_task(cfg.task, cfg, Path(cfg.out))

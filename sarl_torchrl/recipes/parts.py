@@ -19,6 +19,7 @@ from __future__ import annotations
 import functools
 import random
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -143,3 +144,27 @@ def network_kwargs(cfg: DictConfig, base: ManiSkillEnv) -> dict:
         dropout=float(sac.dropout_rate),
         state_features=str(op.state_features),
     )
+
+
+def each_task(cfg: DictConfig, run_task: Callable, command: str, method: str, keys: tuple, *, at: int, **extra) -> dict:
+    """``task=all`` (or a list): ``run_task(task, cfg, out / task)`` for each, one directory per task, and
+    ``out/summary.json`` with their mean success rate (its ``evals`` entry at episode ``at``) and ``keys`` of each."""
+    from ..envs.tasks import selected_tasks
+    from ..utils.outputs import write_summary
+
+    out, n = Path(cfg.out), int(cfg.eval.num_evaluations)
+    per_task = {t: run_task(t, cfg, out / t) for t in selected_tasks(cfg.task)}
+    mean = float(np.mean([s["final_success_rate"] for s in per_task.values()]))
+    summary = {
+        "command": command,
+        "task": cfg.task if isinstance(cfg.task, str) else list(per_task),
+        "method": method,
+        "seed": int(cfg.seed),
+        "episodes": n * len(per_task),
+        "evals": [{"episode": at, "success_rate": mean, "num_evaluations": n * len(per_task)}],
+        "final_success_rate": mean,
+        **extra,
+        "per_task": {t: {k: s[k] for k in keys} for t, s in per_task.items()},
+    }
+    write_summary(out, summary)
+    return summary

@@ -1,28 +1,14 @@
 """`sarl train method=sarl`: the paper's Algorithm 2 over TorchRL parts, one script read top to bottom.
 
-The env stack (:func:`make_sarl_env`, for training and evaluation alike): each env worker runs
-``ManiSkillEnv -> VLATransform (prompt text -> VLA -> base steps) -> [StageProgressReward] ->
-[OraclePrompt] -> StepCounter -> RewardSum`` (:func:`sarl_worker_transforms`); over the workers,
-in the learner's process, ``SemanticActionSpace (prompt cache, candidates, mask; slot -> prompt
-text) -> ActionMask``. The learner (:func:`make_sarl_learner`): a Boltzmann actor over
-:class:`~sarl_torchrl.objectives.SemanticSoftQLoss`'s online ensemble, one Adam, ``SoftUpdate``;
-a ``TensorDictReplayBuffer`` of decisions with their next state's mask.
-
-The schedule (paper Table "SARL hyperparameters"), in :func:`main`: ``train.human_demos`` demo
-episodes, ``train.learning_starts`` episodes of uniformly random candidates, then
-``train.offline_multi_grad_step`` gradient steps per transition so far and from then on
-``train.multi_grad_step`` after every new on-policy transition; an evaluation every
-``eval.eval_every`` episodes (:func:`evaluate`: on its own env stack, under its own random
-streams, with its own fork of the VLM; the prompt cache goes on as it was unless
-``eval.grow_cache``); a checkpoint every ``train.checkpoint_every`` episodes (``resume=true``
-continues from it). SIGINT/SIGTERM stops at the next safe point with a checkpoint (exit 130):
-the end of an episode (with several workers, any decision), a 50-step block of the offline
-phase, or at once inside an evaluation, which is made again at resume. Several workers: one
-decision of each env per batch (:mod:`~sarl_torchrl.episodes`); a resume restarts the episodes in
-progress.
-
-The *candidate diagnostic*: at each decision, is the prompt the task's prompt-oracle sequence
-would send there (envs/oracle.py, used for this log only) among the offered candidates?
+Each env worker runs ``ManiSkillEnv -> VLATransform -> [StageProgressReward] -> [OraclePrompt] ->
+StepCounter -> RewardSum`` (:func:`sarl_worker_transforms`); over the workers, in the learner's
+process, ``SemanticActionSpace (prompt cache, candidates, mask) -> ActionMask`` (:func:`make_sarl_env`,
+for training and every evaluation pass alike). The learner: a Boltzmann actor over
+:class:`~sarl_torchrl.objectives.SemanticSoftQLoss`'s online ensemble, one Adam, ``SoftUpdate``; a
+replay buffer of decisions with their next state's mask. :func:`main` runs the schedule of the
+paper's Table "SARL hyperparameters" (docs/architecture.md, "The training loop and the method recipes").
+The *candidate diagnostic*: at each training decision, is the prompt the task's prompt-oracle
+sequence would send there (envs/oracle.py, for this log only) among the offered candidates?
 """
 
 from __future__ import annotations

@@ -1,22 +1,11 @@
-"""The services a training script constructs and calls: progress, checkpoints, evaluation, video, outputs.
+"""The services a training script constructs and calls; none knows a method, each is handed what it needs.
 
-None of them knows a method: a script hands each what it needs (its env builder, its policy, its
-learner's state) and reads back plain values.
-
-- :class:`Progress`: where a run is (episodes, gradient and env steps, rows, evaluations); what
-  a checkpoint's ``progress`` holds.
-- :class:`Checkpointer`: ``out/checkpoint/state.pt``, one file written atomically with the replay
-  buffer beside the script's state; read back with ``weights_only=True``.
-- :class:`Evaluator`: evaluation in isolation. Its episodes run in their own env stack (built at
-  the first evaluation) and under their own random streams: torch, NumPy, Python and the VLA's
-  generator are seeded from ``(EVAL_SEED_BASE, seed, episode)`` for each pass and put back
-  afterwards, so ``eval.eval_every``, ``eval.num_evaluations`` and ``eval.greedy_also`` leave
-  every training row, the replay buffer and the learner bit for bit as they are
-  (``tests/test_eval_isolation.py``). A stop request during a pass abandons it
-  (:class:`EvaluationAbandoned`).
-- :class:`Video`: frames of the final evaluation's first episodes (one worker: worker processes do not record).
-- :class:`RunRecord`: the logger (TorchRL CSV, wandb offline), the progress bar, ``episodes.csv``,
-  and at the end ``evals.csv``, ``video.mp4``, ``curve.png`` and ``summary.json``.
+:class:`Progress` (where a run is: a checkpoint's ``progress``), :class:`Checkpointer` (one atomic
+file with the replay buffer), :class:`Evaluator` (evaluation in isolation: its own env stack and
+random streams, seeded from ``(EVAL_SEED_BASE, seed, episode)`` for each pass and put back after,
+so evaluation leaves training bit for bit as it is: ``tests/test_eval_isolation.py``),
+:class:`Video`, :class:`RunRecord` (logs, progress bar, the run's files), :class:`Stopper` (a stop
+request served at a safe point), and the schedule's arithmetic.
 """
 
 from __future__ import annotations

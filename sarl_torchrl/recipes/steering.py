@@ -1,23 +1,14 @@
 """`sarl train method=dsrl|residual`: the action-space steering baselines on TorchRL's own ``SACLoss``, one script.
 
 Both keep the VLA's prompt fixed to the task instruction (as every published DSRL / Residual RL
-evaluation does, paper Section 5) and learn a continuous outer action with stock SAC:
-
-- **DSRL** (``method=dsrl``): the action is the VLA's initial noise
-  (:class:`~sarl_torchrl.transforms.noise.DSRLNoise`; ``outer_policy.noise_mode`` repeated | full);
-- **Residual RL** (``method=residual``): the action is a correction in ``sac.action_range`` added to
-  the VLA's proposed actions, which the policy sees (:class:`~sarl_torchrl.transforms.residual.ResidualAction`).
-
-The env (:func:`steering_worker_transforms`, training and evaluation alike): ``ManiSkillEnv ->
-VLATransform(prompt=instruction) -> DSRLNoise | ResidualAction -> [StageProgressReward] ->
-StepCounter -> RewardSum``. The learner (:func:`make_steering_learner`):
-:func:`~sarl_torchrl.modules.sac.make_sac_modules` (SARL's encoder family), ``SACLoss`` with
-``sac.num_qs`` critics (reduced by min, as the paper's tables say), target entropy
-``-action_dim / 2`` unless ``sac.target_entropy`` is set, one fused Adam with three parameter
-groups at ``sac.actor_lr`` / ``critic_lr`` / ``temp_lr``, ``SoftUpdate``. The schedule,
-evaluation, checkpoints and stop requests are SARL's (:mod:`~sarl_torchrl.recipes.sarl`).
-Warm-up episodes sample actions uniformly in ``[-1, 1]`` (i.e. uniformly over ``sac.action_range``);
-evaluation acts with the policy's mode when ``eval.deterministic`` (the default here).
+evaluation does, paper Section 5) and learn a continuous outer action with stock SAC: **DSRL**'s is
+the VLA's initial noise (:class:`~sarl_torchrl.transforms.noise.DSRLNoise`), **Residual RL**'s a
+correction in ``sac.action_range`` added to the VLA's proposed actions, which the policy sees
+(:class:`~sarl_torchrl.transforms.residual.ResidualAction`). The learner: ``SACLoss`` with
+``sac.num_qs`` critics (reduced by min), target entropy ``-action_dim / 2`` unless
+``sac.target_entropy``, one fused Adam with a param group per part, ``SoftUpdate``. The schedule is
+SARL's (:mod:`~sarl_torchrl.recipes.sarl`); the warm-up samples uniformly in ``[-1, 1]``; evaluation
+acts with the policy's mode under ``eval.deterministic`` (the default here).
 """
 
 from __future__ import annotations

@@ -3,6 +3,13 @@
 Under TorchRL's deterministic exploration type (``set_exploration_type(ExplorationType.DETERMINISTIC)``
 or ``MODE``) it acts greedily over the mask instead; with ``uniform=True`` it samples uniformly
 among the candidates (the ``train.learning_starts`` episodes).
+
+Why not TorchRL's ``ProbabilisticActor`` over a ``MaskedCategorical``: both draw from the global
+generator, and measured here they drew the same slots, but ``MaskedCategorical``'s probabilities
+differ from this softmax by up to 8e-10, and a multinomial draw over other last bits may pick
+another slot: every shipped number would then be in question (issue 60's rule: a TorchRL part that
+could move a random stream is adopted only with a full-run proof). ``action_probs`` is also what
+the decision audit reads.
 """
 
 from __future__ import annotations

@@ -180,7 +180,10 @@ def test_sarl_eval_run_makes_the_runs_last_evaluation_again_and_new_ones(runs, t
     s = json.loads((tmp_path / "again" / "summary.json").read_text())
     run_s = json.loads((run_dir / "summary.json").read_text())
     assert s["command"] == "eval" and s["method"] == "sarl" and s["after_episode"] == 4
-    assert s["evals"][0] == {**run_s["evals"][-1]}
+    assert s["evals"][0] == run_s["evals"][-1]
+    manifest = json.loads((tmp_path / "again" / "run.json").read_text())  # the evaluation's own, naming the run
+    assert manifest["command"] == "eval" and manifest["config"]["run"] == str(run_dir)
+    assert manifest["config"]["task"] == run_s["task"] and manifest["config"]["sac"] == run_s["config"]["sac"]
     new = ["eval.first_layout=2", "eval.num_evaluations=3", "eval.deterministic=true", "seed=5"]
     assert main(["eval", f"run={run_dir}", *new, f"out={tmp_path / 'new'}"]) == 0
     rows = _rows(tmp_path / "new" / "evals.csv")

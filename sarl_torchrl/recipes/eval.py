@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import Compose, RewardSum, StepCounter, TransformedEnv
 from tqdm import tqdm
@@ -30,7 +30,7 @@ from ..transforms.vla import VLA_PROMPT_KEY, VLATransform
 from ..utils.outputs import caption, write_csv, write_run, write_summary, write_video
 from ..utils.run_dir import claimed_run
 from ..vla.base import prompts_from, set_strings
-from .methods import rebuild
+from .methods import rebuild, run_config
 from .parts import EVAL_SEED_BASE, each_task
 
 METHODS = ("zero_shot", "prompt_oracle")
@@ -246,23 +246,28 @@ def run(cfg: DictConfig, overrides: list[str] = ()) -> dict:
         with claimed_run(cfg.out, cfg, "eval"):
             return _run(cfg)
     run_dir = Path(cfg.run)
-    given = [o for o in overrides if not o.startswith(("run=", "out="))]
-    bad = [o for o in given if not o.lstrip("+").startswith(TRAINED_RUN_KEYS)]
+    given = [o.lstrip("+") for o in overrides if not o.startswith(("run=", "out="))]
+    bad = [o for o in given if not o.startswith(TRAINED_RUN_KEYS)]
     if bad:
         raise ConfigError(
             f"{bad[0]} is not allowed with run=DIR: the run's own settings define its policy (allowed: {', '.join(TRAINED_RUN_KEYS)})"
         )
-    with claimed_run(cfg.out, cfg, "eval"):
-        return evaluate_trained_run(run_dir, Path(cfg.out), [o.lstrip("+") for o in given])
+    # The evaluation's config: the run's, with what was given (and where it writes): its manifest and summary say so.
+    ecfg = run_config(run_dir)
+    with open_dict(ecfg):
+        ecfg.merge_with(OmegaConf.from_dotlist(given))
+        ecfg.command, ecfg.run, ecfg.out, ecfg.resume = "eval", str(run_dir), str(cfg.out), False
+    with claimed_run(cfg.out, ecfg, "eval"):
+        return evaluate_trained_run(run_dir, ecfg)
 
 
-def evaluate_trained_run(run_dir: Path, out: Path, overrides: list[str]) -> dict:
+def evaluate_trained_run(run_dir: Path, cfg: DictConfig) -> dict:
     """``sarl eval run=DIR``: the learned policy of a training run's last checkpoint, evaluated as the run
-    evaluates (its isolation, passes and ``evals.csv`` rows) under its own settings but ``overrides``.
-
-    With no overrides it makes the run's last evaluation again (the checkpoint is written after it)."""
+    evaluates (its isolation, passes and ``evals.csv`` rows) under ``cfg`` (the run's config with the
+    evaluation's keys). With the run's own settings it makes the run's last evaluation again
+    (the checkpoint is written after it)."""
+    out = Path(cfg.out)
     run_cfg, mod, loaded = rebuild(run_dir, out)
-    cfg = OmegaConf.merge(run_cfg, OmegaConf.from_dotlist(overrides))
     rows: list[dict] = []
     entry = mod.evaluate_checkpoint(run_cfg, cfg, loaded, rows, record=bool(cfg.video.enabled))
     write_csv(out / "evals.csv", rows)

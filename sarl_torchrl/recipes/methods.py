@@ -34,17 +34,14 @@ def run(cfg: DictConfig) -> dict:
         return main(cfg, manifest)
 
 
-def rebuild(run_dir: Path, out: Path, *, buffer: bool = False) -> tuple[DictConfig, object, object]:
-    """A training run rebuilt from its ``run.json`` config (writing into ``out``), its last checkpoint loaded
-    (with ``weights_only``: nothing in ``run_dir`` can execute code; the replay buffer too if ``buffer``).
-    Returns its config, its script's module and the run's parts."""
+def run_config(run_dir: Path) -> DictConfig:
+    """A training run's config, from its ``run.json``; the run must keep its checkpoint and have learned."""
     import json
 
-    from omegaconf import OmegaConf, open_dict
+    from omegaconf import OmegaConf
 
     from ..configs.checks import ConfigError
-    from ..utils.run_dir import RunDirError, load_state
-    from .services import Checkpointer
+    from ..utils.run_dir import RunDirError
 
     run_dir = Path(run_dir)
     for p in (run_dir / "run.json", run_dir / "checkpoint" / "state.pt"):
@@ -53,6 +50,19 @@ def rebuild(run_dir: Path, out: Path, *, buffer: bool = False) -> tuple[DictConf
     cfg = OmegaConf.create(json.loads((run_dir / "run.json").read_text())["config"])
     if cfg.get("method") not in MAKE_RUN:
         raise ConfigError(f"run={run_dir} is a method={cfg.get('method')} run: only {', '.join(MAKE_RUN)} runs learn a policy")
+    return cfg
+
+
+def rebuild(run_dir: Path, out: Path, *, buffer: bool = False) -> tuple[DictConfig, object, object]:
+    """A training run rebuilt from its :func:`run_config` (writing into ``out``), its last checkpoint loaded
+    (with ``weights_only``: nothing in ``run_dir`` can execute code; the replay buffer too if ``buffer``).
+    Returns its config, its script's module and the run's parts."""
+    from omegaconf import open_dict
+
+    from ..utils.run_dir import load_state
+    from .services import Checkpointer
+
+    cfg = run_config(run_dir)
     with open_dict(cfg):
         cfg.out, cfg.resume, cfg.video.enabled = str(out), False, False
     mod = script(str(cfg.method))

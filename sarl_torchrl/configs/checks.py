@@ -100,6 +100,7 @@ RULES: tuple[Rule, ...] = (
     Rule("train.checkpoint_every", "an integer >= 1", _int(1), "0", TRAIN),
     Rule("eval.eval_every", "an integer >= 1", _int(1), "0", TRAIN),
     Rule("eval.num_evaluations", "an integer >= 1", _int(1), "0", RUNS),
+    Rule("eval.first_layout", "an integer >= 0", _int(0), "-1", ("eval",)),
     Rule("eval.deterministic", "true or false", _bool, "2", TRAIN),
     Rule("eval.greedy_also", "true or false", _bool, "yes please", TRAIN),
     Rule("eval.grow_cache", "true or false", _bool, "sometimes", TRAIN),

@@ -1,1 +1,1 @@
-"""Composable run loops behind the `sarl` commands."""
+"""The scripts behind `sarl train`, `sarl eval` and `sarl oracle`, and the parts and services they share."""

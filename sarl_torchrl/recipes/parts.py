@@ -109,12 +109,18 @@ def make_workers_env(
     process, over ``task.base`` for training or a new ManiSkillEnv for evaluation, and
     ``on_base_step(base)`` gives its VLA transform's per-base-step callback (video); worker
     processes each build their own VLA and record nothing."""
-    n = int(cfg.eval.get("num_workers") or cfg.env.get("num_workers", 1)) if evaluation else int(cfg.env.get("num_workers", 1))
+    n = num_workers(cfg, evaluation)
     if n == 1:
         base = make_base_env(cfg, image_size=camera_size, vla=task.vla) if evaluation else task.base
         grab = None if on_base_step is None else on_base_step(base)
         return TransformedEnv(base, Compose(*worker_transforms(cfg, base, task.vla, evaluation, grab)))
     return make_workers(functools.partial(_build_worker, worker_transforms, camera_size, cfg, evaluation), n)
+
+
+def num_workers(cfg: DictConfig, evaluation: bool = False) -> int:
+    """``env.num_workers``; for evaluation ``eval.num_workers`` if set (evaluation is isolated, so it may use more)."""
+    n = cfg.eval.get("num_workers") if evaluation else None
+    return int(n or cfg.env.get("num_workers", 1))
 
 
 def _build_worker(worker_transforms: WorkerTransforms, camera_size: int, cfg: DictConfig, evaluation: bool, worker: int):

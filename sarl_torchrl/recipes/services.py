@@ -34,7 +34,7 @@ from ..utils.outputs import caption, write_csv, write_summary, write_video
 from ..utils.rng import capture_rng, restore_rng
 from ..utils.run_dir import RunDirError, load_state, save_state
 from ..utils.run_logging import RunLogger, plot_curve
-from .parts import EVAL_SEED_BASE
+from .parts import EVAL_SEED_BASE, num_workers
 
 
 class EvaluationAbandoned(Exception):
@@ -132,7 +132,7 @@ class Evaluator:
         self.stop: StopRequest | None = stop
         self.video = video
         self.env: EnvBase | None = None
-        self.workers = int(cfg.eval.get("num_workers") or cfg.env.get("num_workers", 1))
+        self.workers = num_workers(cfg, evaluation=True)
 
     @contextmanager
     def isolated(self, episode: int):

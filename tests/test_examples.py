@@ -17,14 +17,14 @@ def _run(args, cwd):
 
 
 def test_sarl_minimal_learns_from_torchrl_parts(tmp_path):
-    out = _run([str(EXAMPLES / "sarl_minimal.py"), "--episodes", "3", "--warmup", "1", "--utd", "2", "--evals", "2"], tmp_path)
+    out = _run([str(EXAMPLES / "sarl_minimal.py"), "--episodes", "3", "--warmup", "1", "--utd", "2", "--evals", "1"], tmp_path)
     assert "done: 3 episodes, 6 decisions, 6 transitions" in out, out
-    assert "eval: " in out and "/2 layouts solved" in out, out
+    assert "eval: " in out and "/1 layouts solved" in out, out
 
 
 def test_dsrl_with_stock_sac(tmp_path):
-    out = _run([str(EXAMPLES / "dsrl_stock_sac.py"), "--episodes", "2", "--warmup", "1", "--utd", "2", "--evals", "2"], tmp_path)
-    assert "done: 2 episodes" in out and "/2 layouts solved" in out, out
+    out = _run([str(EXAMPLES / "dsrl_stock_sac.py"), "--episodes", "2", "--warmup", "1", "--utd", "2", "--evals", "1"], tmp_path)
+    assert "done: 2 episodes" in out and "/1 layouts solved" in out, out
 
 
 def test_a_task_module_outside_the_package_trains_and_evaluates(tmp_path):

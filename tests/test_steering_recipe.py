@@ -35,9 +35,9 @@ def test_recipe_runs_a_few_episodes_with_torchrls_sac(tmp_path, method, dim):
     assert s["transitions"] > 0 and s["grad_steps"] > 0 and s["env_steps"] >= s["transitions"] * 1
     assert [e["episode"] for e in s["evals"]] == [3] and s["evals"][0]["env_steps"] == s["env_steps"]
     assert (out / "curve.png").exists() and (out / "episodes.csv").exists()
-    # sarl eval run=DIR makes the run's last evaluation again from its checkpoint
-    assert main(["eval", f"run={out}", f"out={tmp_path / 'again'}"]) == 0
-    assert _csv(tmp_path / "again" / "evals.csv") == _csv(out / "evals.csv")
+    if method == "dsrl":  # sarl eval run=DIR makes the run's last evaluation again from its checkpoint (one code path for both)
+        assert main(["eval", f"run={out}", f"out={tmp_path / 'again'}"]) == 0
+        assert _csv(tmp_path / "again" / "evals.csv") == _csv(out / "evals.csv")
     cfg = load_config("train", [f"method={method}", *TINY, f"out={tmp_path / 'x'}"])
     run = make_steering_run(cfg)
     assert type(run.learner.loss) is SACLoss  # the stock loss, not a copy

@@ -18,20 +18,20 @@ import torch
 from omegaconf import DictConfig, OmegaConf, open_dict
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import Compose, RewardSum, StepCounter, TransformedEnv
-from tqdm import tqdm
 
 from ..configs.checks import ConfigError
 from ..envs.maniskill import ManiSkillEnv, registered_horizon
 from ..envs.oracle import prompt_oracle
-from ..episodes import EpisodeCollector, make_workers
+from ..episodes import make_workers
 from ..factories import check_parts, high_level_step, import_user_modules, make_vla, vla_cameras
 from ..transforms.oracle_prompt import ORACLE_PROMPT_KEY, OraclePrompt
 from ..transforms.vla import VLA_PROMPT_KEY, VLATransform
-from ..utils.outputs import caption, write_csv, write_run, write_summary, write_video
+from ..utils.outputs import write_csv, write_run, write_summary, write_video
 from ..utils.run_dir import claimed_run
 from ..vla.base import prompts_from, set_strings
 from .methods import rebuild, run_config
-from .parts import EVAL_SEED_BASE, each_task
+from .parts import each_task
+from .services import Evaluator, Video
 
 METHODS = ("zero_shot", "prompt_oracle")
 
@@ -81,7 +81,7 @@ def _prompting_worker(
         high_level_step=high_level_step(cfg, task),
         policy_chunk_size=int(cfg.outer_policy.policy_chunk_size),
         render_image=render,
-        on_base_step=on_base_step,
+        on_base_step=None if on_base_step is None else on_base_step(base),  # Video.grabber: frames of this base env
         episode_seeded=int(cfg.seed),
     )
     check_parts(vla, base)
@@ -109,20 +109,11 @@ def run_prompting(
     policy. Returns the rows, frames (one worker: the first ``video.episodes`` episodes), the
     VLA (of this process) and the stack's facts.
     """
-    n = int(cfg.eval.num_evaluations)
-    if n < 1:
-        raise ValueError(f"eval.num_evaluations must be >= 1, got {n}")
-    workers = int(cfg.env.get("num_workers", 1))
-    frames: list = []
-    recording = {"on": False, "ep": 0}
-    vla = make_vla(cfg, int(cfg.seed))
+    if int(cfg.eval.num_evaluations) < 1:
+        raise ValueError(f"eval.num_evaluations must be >= 1, got {cfg.eval.num_evaluations}")
+    workers, video, vla = int(cfg.env.get("num_workers", 1)), Video(), make_vla(cfg, int(cfg.seed))
     if workers == 1:
-
-        def grab(sent, _next):  # called only after `env` below exists
-            if recording["on"]:
-                frames.append(caption(env.base_env.render_frame().cpu().numpy(), f"ep {recording['ep']}  prompt: {sent[0]}"))
-
-        env = _prompting_worker(task, cfg, reward_mode, image_size, render, oracle, 0, vla=vla, on_base_step=grab)
+        env = _prompting_worker(task, cfg, reward_mode, image_size, render, oracle, 0, vla=vla, on_base_step=video.grabber)
         instruction, vt = env.base_env.instruction, env.transform[0]
     else:
         env = make_workers(functools.partial(_prompting_worker, task, cfg, reward_mode, image_size, render, oracle), workers)
@@ -130,41 +121,21 @@ def run_prompting(
         check_parts(vla, meta)
         instruction, vt = meta.instruction, None
         meta.close()
-    policy = policy_of(instruction)
-    videos = int(cfg.video.episodes) if bool(cfg.video.enabled) and workers == 1 else 0
-    results: dict[int, dict] = {}
     t0 = time.perf_counter()
-    stream = EpisodeCollector(env, policy, base_seed=EVAL_SEED_BASE + int(cfg.eval.get("first_layout", 0) or 0))
-    bar = tqdm(total=n, desc=desc or task, unit="ep")
-    try:
-        while len(results) < n:
-            i = stream.running[0].index
-            recording.update(on=i < videos, ep=i)
-            with torch.no_grad():
-                _, finished = stream.step()
-            for f in finished:
-                if f["episode_index"] < n:
-                    results[f["episode_index"]] = f
-                    bar.update(1)
+    try:  # no isolation: nothing trains here; the run's own streams are the evaluation's
+        player = Evaluator(cfg, None, vla, [], video=video)
+        record = bool(cfg.video.enabled)
+        results = player.episodes(env, policy_of(instruction), greedy=False, record=record, title="ep", desc=desc or task)
     finally:
-        bar.close()
-        stream.shutdown()
         env.close()
+    keep = ("success", "decisions", "base_steps", "return", "prompts")
     rows = [
-        {
-            "episode": i,
-            "success": results[i]["success"],
-            "decisions": results[i]["decisions"],
-            "base_steps": results[i]["base_steps"],
-            "return": results[i]["return"],
-            "prompts": results[i]["prompts"],
-            **{f"stage_{k}": v for k, v in results[i]["stages"].items()},
-        }
-        for i in range(n)
+        {"episode": i, **{k: r[k] for k in keep}, **{f"stage_{k}": v for k, v in r["stages"].items()}}
+        for i, r in enumerate(results)
     ]
     return {
         "rows": rows,
-        "frames": frames,
+        "frames": video.frames,
         "vla": vla,
         "wall": time.perf_counter() - t0,
         "workers": workers,

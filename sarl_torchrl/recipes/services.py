@@ -151,18 +151,20 @@ class Evaluator:
         finally:
             restore_rng(saved, self.vla)
 
-    def play(self, env: EnvBase, policy, *, greedy: bool, label: str, after_episode: int, record: bool = False) -> float:
-        """Episodes ``0..eval.num_evaluations-1`` of the fixed layouts under ``policy``; their rows go to
-        ``rows`` (``pass`` = ``label``: ``primary``, ``greedy``, ``vlm_free``); returns the success rate.
-
-        With several workers, a worker may start an episode past the last before the others end; those are dropped.
-        """
+    def episodes(
+        self, env: EnvBase, policy, *, greedy: bool, record: bool = False, title: str = "eval ep", desc=None
+    ) -> list[dict]:
+        """The finished records (:class:`~sarl_torchrl.episodes.EpisodeCollector`'s) of episodes
+        ``0..eval.num_evaluations-1`` of the fixed layouts under ``policy``; the first ``video.episodes``
+        are filmed if ``record`` (one worker), ``desc`` shows a progress bar. With several workers, a worker
+        may start an episode past the last before the others end; those are dropped."""
         n = int(self.cfg.eval.num_evaluations)
+        base_seed = EVAL_SEED_BASE + int(self.cfg.eval.get("first_layout", 0) or 0)  # eval.first_layout=K: new layouts
         exploration = ExplorationType.DETERMINISTIC if greedy else ExplorationType.RANDOM
-        base_seed = EVAL_SEED_BASE + int(self.cfg.eval.get("first_layout", 0) or 0)  # sarl eval run=DIR eval.first_layout=K
         stream = EpisodeCollector(env, policy, base_seed=base_seed, exploration=exploration)
         results: dict[int, dict] = {}
         videos = int(self.cfg.video.episodes) if record and self.video is not None and self.workers == 1 else 0
+        bar = None if desc is None else tqdm(total=n, desc=desc, unit="ep")
         try:
             while len(results) < n:
                 failpoint("evaluation")
@@ -170,21 +172,31 @@ class Evaluator:
                     raise EvaluationAbandoned
                 i = stream.running[0].index
                 if self.video is not None:
-                    self.video.on, self.video.title = i < videos, f"eval ep {i}"
+                    self.video.on, self.video.title = i < videos, f"{title} {i}"
                 with torch.no_grad():
                     _, finished = stream.step()
-                results.update({f["episode_index"]: f for f in finished if f["episode_index"] < n})
+                done = {f["episode_index"]: f for f in finished if f["episode_index"] < n}
+                results.update(done)
+                if bar is not None:
+                    bar.update(len(done))
         finally:
             stream.shutdown()
+            if bar is not None:
+                bar.close()
             if self.video is not None:
                 self.video.on = False
-        for i in range(n):
-            r = results[i]
-            keep = ("success", "decisions", "prompts")
+        return [results[i] for i in range(n)]
+
+    def play(self, env: EnvBase, policy, *, greedy: bool, label: str, after_episode: int, record: bool = False) -> float:
+        """:meth:`episodes`, their rows appended to ``rows`` (``pass`` = ``label``: ``primary``, ``greedy``,
+        ``vlm_free``); returns the success rate."""
+        results = self.episodes(env, policy, greedy=greedy, record=record)
+        keep = ("success", "decisions", "prompts")
+        for i, r in enumerate(results):
             self.rows.append(
                 {"after_episode": after_episode, "eval_episode": i, **{k: r[k] for k in keep}, "greedy": greedy, "pass": label}
             )
-        return float(np.mean([results[i]["success"] for i in range(n)]))
+        return float(np.mean([r["success"] for r in results]))
 
     def close(self) -> None:
         if self.env is not None:

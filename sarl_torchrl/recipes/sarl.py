@@ -13,6 +13,7 @@ sequence would send there (envs/oracle.py, for this log only) among the offered 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -47,6 +48,7 @@ from .services import (
     evaluation_passes,
     gradient_steps,
     offline_blocks,
+    store_decisions,
 )
 
 
@@ -317,6 +319,7 @@ def main(cfg: DictConfig, manifest: dict) -> dict:
     record = RunRecord(cfg, "sarl", progress, manifest["wandb_id"], resumed)
     n_eps, starts = int(tr.num_episodes), int(tr.learning_starts)
     policy = ModePolicy(run.actor, run.random_actor, starts, env.action_spec)
+    to_stored = functools.partial(transition, text=tr.buffer_storage == "memory")  # memmap keeps no per-row text
     with StopRequest() as stop:
         stopper = Stopper(stop, checkpointer, rb, record, n_eps)
         evaluator = Evaluator(cfg, lambda: run.eval_workers(cfg), task.vla, progress.eval_rows, stop=stop, video=video)
@@ -345,12 +348,7 @@ def main(cfg: DictConfig, manifest: dict) -> dict:
                     progress.offline_done = True
                 failpoint("episode")
                 batch, finished = stream.step()
-                on_policy = 0
-                for g in range(stream.slots):
-                    mode = "random" if int(batch[g].get("episode_index")) < starts else "policy"
-                    rb.extend(transition(batch[g], mode, text=tr.buffer_storage == "memory").unsqueeze(0))
-                    progress.env_steps += int(batch[g].get(("next", "base_steps")))
-                    on_policy += mode == "policy"
+                on_policy = store_decisions(batch, rb, progress, starts, to_stored)
                 if progress.offline_done and on_policy:
                     stats = gradient_steps(learner, rb, int(tr.multi_grad_step) * on_policy, progress, vlm)
                 progress.next_index = stream.next_index()

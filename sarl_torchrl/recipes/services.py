@@ -323,6 +323,18 @@ def gradient_steps(learner, rb, n: int, progress: Progress, vlm=None) -> dict:
     return {} if stats is None else {k: float(v.detach()) for k, v in stats.items() if v.numel() == 1}
 
 
+def store_decisions(batch, rb, progress: Progress, starts: int, to_stored: Callable) -> int:
+    """Each env's decision of ``batch`` into ``rb`` (``to_stored(td, mode)``: what the buffer keeps of it), its
+    base steps counted; returns how many were on-policy (episodes from ``starts`` on: the rest are random)."""
+    on_policy = 0
+    for td in (batch[g] for g in range(batch.shape[0])):
+        mode = "random" if int(td.get("episode_index")) < starts else "policy"
+        rb.extend(to_stored(td, mode).unsqueeze(0))
+        progress.env_steps += int(td.get(("next", "base_steps")))
+        on_policy += mode == "policy"
+    return on_policy
+
+
 def episode_row(progress: Progress, finished: dict, starts: int, buffer: int, before: dict, after: dict) -> dict:
     """Count a finished training episode; its ``episodes.csv`` row (``before``/``after``: the method's columns)."""
     progress.episode += 1

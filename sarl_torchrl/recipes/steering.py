@@ -47,6 +47,7 @@ from .services import (
     evaluation_passes,
     gradient_steps,
     offline_blocks,
+    store_decisions,
 )
 
 METHODS = ("dsrl", "residual")
@@ -213,12 +214,7 @@ def main(cfg: DictConfig, manifest: dict) -> dict:
                     progress.offline_done = True
                 failpoint("episode")
                 batch, finished = stream.step()
-                on_policy = 0
-                for g in range(stream.slots):
-                    mode = "random" if int(batch[g].get("episode_index")) < starts else "policy"
-                    rb.extend(batch[g].select(*run.keys).clone().unsqueeze(0))
-                    progress.env_steps += int(batch[g].get(("next", "base_steps")))
-                    on_policy += mode == "policy"
+                on_policy = store_decisions(batch, rb, progress, starts, lambda td, mode: td.select(*run.keys).clone())
                 if progress.offline_done and on_policy:
                     stats = gradient_steps(learner, rb, int(tr.multi_grad_step) * on_policy, progress)
                 progress.next_index = stream.next_index()

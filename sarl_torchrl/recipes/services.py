@@ -115,17 +115,10 @@ class Video:
 
 
 class Evaluator:
-    """Evaluation passes in isolation (see the module docstring).
-
-    Args:
-        cfg: the run's config (``seed``, ``eval.*``, ``video.episodes``).
-        make_env: builds the evaluation env stack (called once, inside the first isolated region:
-            building it may draw random numbers).
-        vla: the VLA of this process, whose generator is isolated too.
-        rows: where each pass's ``evals.csv`` rows are appended.
-        stop: the run's stop request (None: never abandoned).
-        video: where the first ``video.episodes`` episodes of a recorded pass go.
-    """
+    """Evaluation passes in isolation (see the module docstring). ``make_env`` builds the evaluation
+    env stack, once, inside the first isolated region (building it may draw random numbers); ``vla``'s
+    generator is isolated too; each pass's ``evals.csv`` rows go to ``rows``; a ``stop`` request abandons
+    a pass; ``video`` films the first ``video.episodes`` episodes of a recorded one."""
 
     def __init__(self, cfg: DictConfig, make_env: Callable[[], EnvBase], vla, rows: list, *, stop=None, video=None):
         self.cfg, self.make_env, self.vla, self.rows = cfg, make_env, vla, rows

@@ -1,11 +1,15 @@
 """How well ImageVLM perceives SARL-Bench scenes from pixels, against the privileged object rows.
 
 Renders the "global" camera (256x256) at resets and at mid-episode states of the oracle plan
-(an object lifted in the gripper; the state after it is put down), and reports per attribute:
-colour+shape detection recall/precision, left/right order agreement (pairs of objects), held-object
-detection, and the overlap of ImageVLM's and SceneVLM's top-4 proposals (noise=0) on the same states.
+(an object lifted in the gripper; the state after it is put down; with ``--every K``, every K-th
+base step of those episodes too), and reports per attribute: colour+shape detection
+recall/precision (overall and per shape), the table-position error of each matched object (mm,
+median and 95th percentile; the object rows' xy against the back-projected blob), left/right order
+agreement (pairs of objects), held-object detection, and the overlap of ImageVLM's and SceneVLM's
+top-4 proposals (noise=0) on the same states. Yaw is not estimated (the pseudo rows carry none).
 
     python experiments/image_vlm/image_vlm_accuracy.py docs/results/image_vlm/accuracy.json --resets 10
+    python experiments/image_vlm/image_vlm_accuracy.py docs/results/perception/imagevlm_baseline.json --resets 20 --episodes 8 --every 10
 
 The measurement made with it on SARL-Bench v1's tasks is docs/results/archive/image_vlm/accuracy.json.
 """
@@ -74,6 +78,8 @@ def evaluate(states, instruction_of):
                 top4_same=0,
                 top1_same=0,
                 by_kind={},
+                pos_err_mm=[],
+                by_shape={},
             ),
         )
         gt, held = _gt(objects, state)
@@ -85,6 +91,12 @@ def evaluate(states, instruction_of):
         t["gt"] += len(gt)
         t["det"] += len(dets)
         t["matched"] += len(m)
+        t["pos_err_mm"] += [1000 * float(np.hypot(gt[i][2] - dets[j].xy[0], gt[i][3] - dets[j].xy[1])) for i, j in m]
+        for shape in {g[1] for g in gt} | {d.shape for d in dets}:
+            b = t["by_shape"].setdefault(shape, dict(gt=0, det=0, matched=0))
+            b["gt"] += sum(g[1] == shape for g in gt)
+            b["det"] += sum(d.shape == shape for d in dets)
+            b["matched"] += sum(gt[i][1] == shape for i, _ in m)
         cg = sorted(g[0] for g in gt)
         cd = [d.colour for d in dets]
         t["colour_gt"] += len(cg)
@@ -115,8 +127,15 @@ def evaluate(states, instruction_of):
 
 def summarise(per_task):
     def agg(ts):
-        s = {k: sum(t[k] for t in ts) for k in ts[0] if k != "by_kind"}
+        s = {k: sum(t[k] for t in ts) for k in ts[0] if k not in ("by_kind", "pos_err_mm", "by_shape")}
         n = max(s["states"], 1)
+        err = np.array([e for t in ts for e in t["pos_err_mm"]])
+        shapes: dict[str, dict] = {}
+        for t in ts:
+            for shape, b in t["by_shape"].items():
+                acc = shapes.setdefault(shape, dict(gt=0, det=0, matched=0))
+                for k in acc:
+                    acc[k] += b[k]
         return {
             "states": s["states"],
             "colour_shape_recall": s["matched"] / max(s["gt"], 1),
@@ -131,14 +150,22 @@ def summarise(per_task):
             "top4_overlap_with_scene_vlm": s["top4_overlap"] / n,
             "top4_same_set_as_scene_vlm": s["top4_same"] / n,
             "top1_same_as_scene_vlm": s["top1_same"] / n,
+            "position_error_mm_median": float(np.median(err)) if len(err) else None,
+            "position_error_mm_p95": float(np.percentile(err, 95)) if len(err) else None,
+            "yaw_error": None,  # not estimated: ImageVLM's pseudo rows carry the identity rotation
+            "by_shape": {
+                k: {"objects": b["gt"], "recall": b["matched"] / max(b["gt"], 1), "precision": b["matched"] / max(b["det"], 1)}
+                for k, b in sorted(shapes.items())
+            },
         }
 
     return {"overall": agg(list(per_task.values())), "per_task": {k: agg([v]) for k, v in per_task.items()}}
 
 
-def collect(resets: int, episodes: int, size: int, log=print):
+def collect(resets: int, episodes: int, size: int, log=print, every: int = 0):
     """(task, kind, image, objects, state) at ``resets`` resets per task and two mid-episode states
-    (lifted in the gripper; after it is put down) in each of the first ``episodes`` episodes."""
+    (lifted in the gripper; after it is put down) in each of the first ``episodes`` episodes; with
+    ``every`` > 0 also every ``every``-th base step of those episodes (kind ``step``), played to their end."""
     from sarl_torchrl.envs.maniskill import ManiSkillEnv
     from sarl_torchrl.envs.oracle import OraclePolicy
     from sarl_torchrl.envs.tasks import TASKS
@@ -160,9 +187,11 @@ def collect(resets: int, episodes: int, size: int, log=print):
             policy = OraclePolicy(env)
             policy.reset()
             lifted = released = False
-            for _ in range(env.max_episode_steps):
+            for k in range(env.max_episode_steps):
                 td = env.step(policy(td))["next"]
                 o, s = td["observation", "objects"], td["observation", "state"]
+                if every and (k + 1) % every == 0:
+                    out.append((task, "step", env.render_image(), o.clone(), s.clone()))
                 h = G.held_object(s, o)
                 if not lifted and h is not None and float(o[h, 2]) > 0.06:
                     out.append((task, "held", env.render_image(), o.clone(), s.clone()))
@@ -170,7 +199,7 @@ def collect(resets: int, episodes: int, size: int, log=print):
                 elif lifted and not released and h is None and float(s[7]) > 0.07:
                     out.append((task, "released", env.render_image(), o.clone(), s.clone()))
                     released = True
-                if released or bool(td["done"]):
+                if (released and not every) or bool(td["done"]):
                     break
         env.close()
         log(f"{task}: {sum(1 for x in out if x[0] == task)} states in {time.time() - t0:.0f}s")
@@ -183,10 +212,11 @@ def main(argv=None):
     p.add_argument("--resets", type=int, default=10, help="resets per task")
     p.add_argument("--episodes", type=int, default=5, help="episodes per task with mid-episode states")
     p.add_argument("--size", type=int, default=256, help="image side")
+    p.add_argument("--every", type=int, default=0, help="also every K-th base step of those episodes (0: off)")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     t0 = time.time()
-    states, instr = collect(args.resets, args.episodes, args.size, log=lambda m: print(m, flush=True))
+    states, instr = collect(args.resets, args.episodes, args.size, log=lambda m: print(m, flush=True), every=args.every)
     print(f"{len(states)} states rendered; perceiving...", flush=True)
     res = summarise(evaluate(states, instr))
     res["config"] = {
@@ -195,7 +225,8 @@ def main(argv=None):
         "image_size": args.size,
         "seeds": f"1000..{1000 + args.resets - 1}",
         "camera": "global",
-        "kinds": {k: sum(1 for s in states if s[1] == k) for k in ("reset", "held", "released")},
+        "every": args.every,
+        "kinds": {k: sum(1 for s in states if s[1] == k) for k in ("reset", "held", "released", "step")},
         "seconds": round(time.time() - t0, 1),
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

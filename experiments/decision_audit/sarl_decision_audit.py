@@ -45,8 +45,8 @@ from torchrl.envs.utils import ExplorationType
 from sarl_torchrl.envs.oracle import plan_step
 from sarl_torchrl.episodes import EpisodeCollector
 from sarl_torchrl.recipes.critic_check import loaded_run
-from sarl_torchrl.recipes.parts import EVAL_SEED_BASE, TRAIN_SEED_STRIDE, make_workers_env
-from sarl_torchrl.recipes.sarl import camera_size, make_sarl_env, sarl_worker_transforms
+from sarl_torchrl.recipes.parts import EVAL_SEED_BASE
+from sarl_torchrl.recipes.sarl import make_sarl_env, sarl_worker_transforms
 from sarl_torchrl.recipes.services import Evaluator
 from sarl_torchrl.transforms.oracle_prompt import ORACLE_PROMPT_KEY, OraclePrompt
 from sarl_torchrl.transforms.prompt_space import CANDIDATE_SEPARATOR
@@ -89,21 +89,14 @@ def replay_last_evaluation(cfg, run, vlm_free: bool, greedy: bool = False) -> li
     """The run's last evaluation pass again (or its greedy twin), one dict per decision: ``run`` is
     :func:`~sarl_torchrl.recipes.sarl.make_sarl_run`'s, its checkpoint loaded; the evaluation workers
     carry the oracle (:func:`audit_worker_transforms`), as :func:`~sarl_torchrl.recipes.sarl.evaluate_checkpoint` does otherwise."""
-    if run.progress.episode > 0:  # the training reset the run evaluated after (see evaluate_checkpoint)
-        before = run.vlm.num_calls
-        base_seed = int(cfg.seed) * TRAIN_SEED_STRIDE
-        EpisodeCollector(run.env, run.actor, base_seed=base_seed, next_index=run.progress.next_index).shutdown()
-        if run.vlm.num_calls == before:
-            raise RuntimeError("the training reset made no VLM call: the replay would not start where the run's evaluation did")
-
-    def workers():
-        run.vlm.fork()  # as SARLRun.eval_workers: stream eval-1 is the stack's
-        return make_workers_env(cfg, audit_worker_transforms, camera_size(cfg), evaluation=True, task=run.task)
-
+    before = run.vlm.num_calls
+    run.catch_up(int(cfg.seed))  # the training reset the run evaluated after
+    if run.progress.episode > 0 and run.vlm.num_calls == before:
+        raise RuntimeError("the training reset made no VLM call: the replay would not start where the run's evaluation did")
     n = int(cfg.eval.num_evaluations)
     greedy = greedy or bool(cfg.eval.deterministic)
     rows: list[dict] = []
-    evaluator = Evaluator(cfg, workers, run.task.vla, [])
+    evaluator = Evaluator(cfg, lambda: run.eval_workers(cfg, audit_worker_transforms), run.task.vla, [])
     with evaluator.isolated(run.progress.episode) as inner, run.cache.trial():
         env = make_sarl_env(cfg, inner, run.cache, run.vlm.fork(), run.task.base.instruction, vlm_free=vlm_free)
         cache = run.cache

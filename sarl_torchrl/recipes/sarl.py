@@ -187,12 +187,22 @@ class SARLRun:
     counts: EvalCounts = field(default_factory=EvalCounts)
     progress: Progress = field(default_factory=Progress)
 
-    def eval_workers(self, cfg: DictConfig) -> EnvBase:
+    def eval_workers(self, cfg: DictConfig, worker_transforms=sarl_worker_transforms) -> EnvBase:
         """The evaluation passes' worker stacks (:class:`~.services.Evaluator` builds them at its first pass)."""
         self.vlm.fork()  # stream eval-1 belongs to the stack (no call; each pass forks its own), as recorded transcripts number them
         return make_workers_env(
-            cfg, sarl_worker_transforms, camera_size(cfg), evaluation=True, task=self.task, on_base_step=self.video.grabber
+            cfg, worker_transforms, camera_size(cfg), evaluation=True, task=self.task, on_base_step=self.video.grabber
         )
+
+    def catch_up(self, seed: int) -> None:
+        """After loading a checkpoint, make the training reset the run's last evaluation came after.
+
+        The checkpoint holds the prompt space as it was before the reset that started the next training
+        episode; the run evaluated after that reset (and its VLM call). A collector over the training env
+        makes the same reset (same episode, same seed) again."""
+        if self.progress.episode > 0:
+            base_seed = int(seed) * TRAIN_SEED_STRIDE
+            EpisodeCollector(self.env, self.actor, base_seed=base_seed, next_index=self.progress.next_index).shutdown()
 
     def count_candidates(self, finished: dict) -> float | None:
         """Add a finished episode's decisions to the candidate diagnostic; its share of hits."""
@@ -260,11 +270,7 @@ def ingest_demos(cfg: DictConfig, run: SARLRun, oracle) -> list[bool]:
 def evaluate_checkpoint(run_cfg: DictConfig, cfg: DictConfig, run: SARLRun, rows: list, record: bool = False) -> dict:
     """``sarl eval run=DIR``: the evaluation of a loaded checkpoint (``cfg``: the run's config with the
     evaluation's overrides); its rows go to ``rows``. With the run's own settings, the run's last evaluation again."""
-    if run.progress.episode > 0:
-        # The checkpoint holds the prompt space as it was before the reset that started the next training
-        # episode; the run evaluated after that reset (and its VLM call). A collector over the training env makes it again.
-        base_seed = int(run_cfg.seed) * TRAIN_SEED_STRIDE
-        EpisodeCollector(run.env, run.actor, base_seed=base_seed, next_index=run.progress.next_index).shutdown()
+    run.catch_up(int(run_cfg.seed))
     evaluator = Evaluator(cfg, lambda: run.eval_workers(cfg), run.task.vla, rows, video=run.video)
     try:
         return evaluate(cfg, evaluator, run, record)

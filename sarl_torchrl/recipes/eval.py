@@ -30,7 +30,7 @@ from ..utils.outputs import write_csv, write_run, write_summary, write_video
 from ..utils.run_dir import claimed_run
 from ..vla.base import prompts_from, set_strings
 from .methods import rebuild, run_config
-from .parts import each_task
+from .parts import each_task, first_layout
 from .services import Evaluator, Video
 
 METHODS = ("zero_shot", "prompt_oracle")
@@ -209,15 +209,14 @@ TRAINED_ONLY = ("eval.deterministic", "eval.greedy_also", "eval.vlm_free", "eval
 
 def run(cfg: DictConfig, overrides: list[str] = ()) -> dict:
     """What the CLI calls: one writer per output directory, which must not hold a run already."""
-    keys = [o.lstrip("+").split("=")[0] for o in overrides]
+    given = [o.lstrip("+") for o in overrides if not o.startswith(("run=", "out="))]
     if cfg.get("run") is None:
-        given = [k for k in keys if k in TRAINED_ONLY]
-        if given:
-            raise ConfigError(f"{given[0]} is a trained run's setting: it needs run=DIR")
+        trained = [o.split("=")[0] for o in given if o.split("=")[0] in TRAINED_ONLY]
+        if trained:
+            raise ConfigError(f"{trained[0]} is a trained run's setting: it needs run=DIR")
         with claimed_run(cfg.out, cfg, "eval"):
             return _run(cfg)
     run_dir = Path(cfg.run)
-    given = [o.lstrip("+") for o in overrides if not o.startswith(("run=", "out="))]
     bad = [o for o in given if not o.startswith(TRAINED_RUN_KEYS)]
     if bad:
         raise ConfigError(
@@ -244,7 +243,7 @@ def evaluate_trained_run(run_dir: Path, cfg: DictConfig) -> dict:
     write_csv(out / "evals.csv", rows)
     if loaded.video.frames:
         write_video(out / "video.mp4", loaded.video.frames, fps=int(cfg.video.fps))
-    first = int(cfg.eval.get("first_layout", 0) or 0)
+    first = first_layout(cfg)
     summary = {
         "command": "eval",
         "task": run_cfg.task,

@@ -123,6 +123,12 @@ def num_workers(cfg: DictConfig, evaluation: bool = False) -> int:
     return int(n or cfg.env.get("num_workers", 1))
 
 
+def first_layout(cfg: DictConfig) -> int:
+    """The first evaluation layout (``eval.first_layout``; 0 where a config has no such key): episode ``i`` of
+    an evaluation is reset from seed ``EVAL_SEED_BASE + first_layout + i``."""
+    return int(cfg.eval.get("first_layout") or 0)
+
+
 def _build_worker(worker_transforms: WorkerTransforms, camera_size: int, cfg: DictConfig, evaluation: bool, worker: int):
     """Env worker ``worker``'s stack, in its own process: its ManiSkillEnv, its VLA, the method's worker transforms."""
     torch.set_num_threads(int(cfg.threads))

@@ -34,7 +34,7 @@ from ..utils.outputs import caption, write_csv, write_summary, write_video
 from ..utils.rng import capture_rng, restore_rng
 from ..utils.run_dir import RunDirError, load_state, save_state
 from ..utils.run_logging import RunLogger, plot_curve
-from .parts import EVAL_SEED_BASE, num_workers
+from .parts import EVAL_SEED_BASE, first_layout, num_workers
 
 
 class EvaluationAbandoned(Exception):
@@ -152,7 +152,7 @@ class Evaluator:
         are filmed if ``record`` (one worker), ``desc`` shows a progress bar. With several workers, a worker
         may start an episode past the last before the others end; those are dropped."""
         n = int(self.cfg.eval.num_evaluations)
-        base_seed = EVAL_SEED_BASE + int(self.cfg.eval.get("first_layout", 0) or 0)  # eval.first_layout=K: new layouts
+        base_seed = EVAL_SEED_BASE + first_layout(self.cfg)  # eval.first_layout=K: new layouts
         exploration = ExplorationType.DETERMINISTIC if greedy else ExplorationType.RANDOM
         stream = EpisodeCollector(env, policy, base_seed=base_seed, exploration=exploration)
         results: dict[int, dict] = {}

@@ -37,6 +37,10 @@ def test_zero_shot_sends_the_instruction(tmp_path):
     s = json.loads((tmp_path / "summary.json").read_text())
     assert set(s["prompt_sequence_example"].split(" | ")) == {"stack the red, green and blue cubes, red at the bottom"}
     assert s["final_success_rate"] == 0.0  # the compound instruction falls into a wrong mode
+    assert "EVAL_SEED_BASE + i" in s["layouts"]
+    args = ["eval", "method=zero_shot", "vla=skill", "task=SARL-PlaceCubeOnPlate-v2", "eval.num_evaluations=1"]
+    assert main([*args, "eval.first_layout=5", f"out={tmp_path / 'later'}"]) == 0  # new layouts: the summary says which
+    assert "EVAL_SEED_BASE + 5 + i" in json.loads((tmp_path / "later" / "summary.json").read_text())["layouts"]
 
 
 def test_a_task_list_runs_each_task_into_its_own_directory(tmp_path):

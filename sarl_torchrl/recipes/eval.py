@@ -196,7 +196,9 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
         "env_workers": run["workers"],
         "wall_time_s": wall,
         "base_steps_per_s": base_total / wall,
-        "layouts": "evaluation layouts: episode i reset with seed EVAL_SEED_BASE + i, as in every method's evaluation",
+        "layouts": "evaluation layouts: episode i reset with seed EVAL_SEED_BASE + i, as in every method's evaluation"
+        if not first_layout(cfg)
+        else f"evaluation layouts from {first_layout(cfg)}: episode i reset with seed EVAL_SEED_BASE + {first_layout(cfg)} + i",
         "prompt_sequence_example": rows[0]["prompts"],
     }
     return write_run(out, summary, rows, run["frames"], fps=int(cfg.video.fps))

@@ -329,8 +329,10 @@ class ManiSkillEnv(EnvBase):
         """The env's sensor cameras (what :meth:`render_cameras` can render)."""
         return tuple(self._env._sensors)
 
-    def render_cameras(self, names) -> dict[str, torch.Tensor]:
-        """Render the named cameras now (one scene update): name -> uint8 ``[*B, 3, H, W]``."""
+    def render_cameras(self, names, depth: bool = False) -> dict[str, torch.Tensor]:
+        """Render the named cameras now (one scene update): name -> uint8 ``[*B, 3, H, W]``; with
+        ``depth``, name -> ``(rgb, depth)``, depth int16 ``[*B, 1, H, W]`` in millimetres along the
+        optical axis (what an RGB-D camera gives; ~5 ms more a frame here)."""
         u = self._env
         for obj in getattr(u, "_hidden_objects", ()):
             obj.hide_visual()
@@ -341,8 +343,9 @@ class ManiSkillEnv(EnvBase):
                 raise KeyError(f"{self.env_id} has no camera {name!r}; cameras: {tuple(u._sensors)}")
             cam = u._sensors[name]
             cam.capture()
-            rgb = cam.get_obs(rgb=True, depth=False, position=False, segmentation=False)["rgb"]
-            out[name] = self._unbatch(rgb[..., :3].permute(0, 3, 1, 2).contiguous())
+            obs = cam.get_obs(rgb=True, depth=depth, position=False, segmentation=False)
+            rgb = self._unbatch(obs["rgb"][..., :3].permute(0, 3, 1, 2).contiguous())
+            out[name] = (rgb, self._unbatch(obs["depth"].permute(0, 3, 1, 2).contiguous())) if depth else rgb
         return out
 
     def joint_positions(self) -> torch.Tensor:

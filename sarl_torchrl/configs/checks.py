@@ -110,7 +110,11 @@ RULES: tuple[Rule, ...] = (
     Rule("outer_policy.t_vlm", "an integer >= 1", _int(1), "0", TRAIN),
     Rule("outer_policy.high_level_step", "null (the task's own) or an integer >= 1", _opt_int(1), "0", ("train", "eval")),
     Rule("outer_policy.policy_chunk_size", "an integer >= 1", _int(1), "0", ("train", "eval")),
-    Rule("outer_policy.obs", "state or pixels", _one_of("state", "pixels"), "rgb", TRAIN),
+    Rule("outer_policy.obs", "state, perceived or pixels", _one_of("state", "perceived", "pixels"), "rgb", TRAIN),
+    Rule("env.observation", "state or camera", _one_of("state", "camera"), "depth", RUNS),
+    Rule("perception.vla", "null (when env.observation=camera), true or false", lambda v: v is None or _bool(v), "1", RUNS),
+    Rule("perception.every", "decision or query", _one_of("decision", "query"), "step", RUNS),
+    Rule("perception.image_size", "an integer >= 128 (perception is tuned on 256 px frames)", _int(128), "64", RUNS),
     Rule(
         "outer_policy.q_head",
         "one_hot, prompt_embedding or prompt_grounded",
@@ -155,6 +159,12 @@ CROSS_CHECKS = (
     ("env.num_workers", "1 with train.human_demos > 0 (demos run in this process)", "2"),
     ("env.num_envs", "1 unless env.sim_backend=gpu (ManiSkill's CPU sim runs one env per process)", "4"),
     ("vla", "a VLA with an initial noise (flow) for method=dsrl", "skill"),
+    (
+        "env.observation",
+        "camera only with parts that read no simulator state: outer_policy.obs=perceived, perception.vla "
+        "null or true, a VLM that reads no object rows (not vlm=scene)",
+        None,
+    ),
 )
 
 
@@ -202,6 +212,8 @@ def validate(cfg: DictConfig, command: str) -> None:
             raise ConfigError(f"{rule.key}={_show(v)} is not allowed: it must be {rule.allowed}")
     if command in ("train", "eval", "oracle", "compare") and "task" in cfg:
         _check_task(cfg, command)
+    if command in ("train", "eval"):
+        _check_firewall(cfg, command)
     method = cfg.get("method") if command == "train" else None
     if method in ("dsrl", "residual") and cfg.sac.critic_reduction != "min":
         raise ConfigError(
@@ -232,6 +244,37 @@ def validate(cfg: DictConfig, command: str) -> None:
             raise ConfigError(
                 f"outer_policy.action_dim={cfg.outer_policy.action_dim} is not allowed: for method=sarl it must "
                 f"equal outer_policy.cache_size={cfg.outer_policy.cache_size} (one-hot over the cache)"
+            )
+
+
+def _check_firewall(cfg: DictConfig, command: str) -> None:
+    """``env.observation=camera``: refuse, naming it, each part that would read the simulator's object rows."""
+    camera = OmegaConf.select(cfg, "env.observation", default="state") == "camera"
+    obs = OmegaConf.select(cfg, "outer_policy.obs", default=None) if command == "train" else None
+    perceived_vla = OmegaConf.select(cfg, "perception.vla", default=None)
+    if camera and obs == "state" and cfg.get("method") in ("sarl", "dsrl", "residual"):
+        raise ConfigError(
+            "outer_policy.obs=state is not allowed with env.observation=camera: it reads the simulator's object rows, "
+            "which stay in the simulator; use outer_policy.obs=perceived"
+        )
+    if camera and perceived_vla is False:
+        raise ConfigError(
+            "perception.vla=false is not allowed with env.observation=camera: the VLA would read the simulator's "
+            "object rows; leave it null"
+        )
+    perceiving = camera or obs == "perceived" or bool(perceived_vla)
+    if perceiving and obs == "pixels":
+        raise ConfigError(
+            "outer_policy.obs=pixels is not allowed with perception (env.observation=camera, perception.vla=true): "
+            "the scene camera then renders at perception.image_size, not the Q-function's 64 px"
+        )
+    if camera and "vlm" in cfg and cfg.get("method") in ("sarl", "icl_vlm"):
+        from ..factories import vlm_class
+
+        if getattr(vlm_class(cfg), "reads_objects", False):
+            raise ConfigError(
+                f"vlm={cfg.vlm.get('name', cfg.vlm.get('_target_'))} is not allowed with env.observation=camera: "
+                f"{vlm_class(cfg).__name__} reads the simulator's object rows; use vlm=image (pixels) or a served VLM"
             )
 
 

@@ -23,6 +23,11 @@ env:
   imports: []              # modules (dotted names or .py paths) imported first: a user's @register_env tasks
   reward_mode: sparse
   image_size: 64
+  observation: state        # state: the simulator's object rows leave the env | camera: only what a real robot has (train.yaml)
+perception:                 # object rows from the scene camera's RGB-D (as in train.yaml)
+  vla: null                 # null = when env.observation=camera
+  every: decision           # decision | query
+  image_size: 256
 eval:
   num_evaluations: 50
   first_layout: 0         # episode i is evaluation layout first_layout + i (seed EVAL_SEED_BASE + first_layout + i)

@@ -26,7 +26,8 @@ outer_policy:
   noise_mode: repeated      # dsrl: repeated (one noise row over the chunk, the paper's) | full (the whole chunk's noise)
   action_magnitude: 1.0     # dsrl: noise = action_magnitude * (action scaled to sac.action_range)
   t_vlm: 1                  # refresh candidates every t_vlm decisions
-  obs: state                # state: proprio + object rows (fast on CPU) | pixels: 64x64 "global" camera + proprio
+  obs: state                # state: proprio + the simulator's object rows (fast on CPU) | perceived: proprio + the rows perception
+                            # estimates from the camera (env.observation=camera needs it or pixels) | pixels: 64x64 "global" camera + proprio
   state_features: geometry  # obs=state: geometry (positions, TCP offsets, in dm) | relational (+ object-object offsets) | raw (proprio + whole rows)
   q_head: one_hot           # sarl: one_hot (the paper's: one Q output per cache slot) | prompt_embedding (Q(s, e(l)) over the
                             # prompt's frozen MiniLM embedding: what is learned carries to paraphrases and late prompts)
@@ -82,6 +83,12 @@ env:
   imports: []              # modules (dotted names or .py paths) imported first: a user's @register_env tasks
   reward_mode: sparse       # sparse (success) | stage_progress (+ stage_bonus per stage a decision completes) | dense | normalized_dense
   stage_bonus: 1.0
+  observation: state        # state: the simulator's object rows leave the env (privileged) | camera: only what a real robot has
+                            # (camera images, proprio, instruction, reward, done, success); object rows come from perception
+perception:                 # object rows from the scene camera's RGB-D (sarl_torchrl/perception; docs/results/perception)
+  vla: null                 # the VLA reads perceived rows: null = when env.observation=camera; true under state: only the VLA camera-only
+  every: decision           # a frame per decision, tracked with proprio between VLA queries | query: a frame at every VLA query
+  image_size: 256           # the scene camera's side while perceiving (a VLM that reads images reads the same camera)
 logger:
   wandb: true               # offline (WANDB_MODE=offline), under <out>/wandb
   project: sarl-torchrl

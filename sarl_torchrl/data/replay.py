@@ -27,7 +27,7 @@ from tensordict import TensorDictBase, is_tensor_collection
 from torchrl.data import LazyMemmapStorage, LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
 
-OBS_KEYS = (("observation", "state"), ("observation", "objects"), ("observation", "image"))
+OBS_KEYS = (("observation", "state"), ("observation", "objects"), ("observation", "perceived_objects"), ("observation", "image"))
 TRANSITION_KEYS = (
     *OBS_KEYS,
     "step_count",

@@ -12,7 +12,7 @@ Output keys use TorchRL's VLA vocabulary (:mod:`torchrl.data.vla.schema`):
   gripper width (1).
 - ``("observation", "objects")``: float ``[*B, N, 12]``, object-centric privileged state of
   SARL-Bench tasks (pose, half size, colour id, shape id); absent for envs that have no
-  ``object_features()``.
+  ``object_features()``, and with ``observation="camera"`` (the firewall: no simulator state leaves).
 - ``("observation", "image")``: uint8 ``[*B, 3, H, W]`` from the scene camera (``camera``,
   "global" in SARL-Bench), only when ``image="step"``. With ``image="on_demand"`` the image is
   not in the specs and :meth:`ManiSkillEnv.render_image` produces it when a caller (the VLA
@@ -66,9 +66,12 @@ def _freeze_heap_once() -> None:
 
 
 OBJECTS_KEY = ("observation", "objects")
+#: Object rows estimated from the camera (:class:`~sarl_torchrl.transforms.perception.PerceptionTransform`), same format.
+PERCEIVED_KEY = ("observation", "perceived_objects")
 STATE_DIM = 8
 
 ImageMode = Literal["none", "step", "on_demand"]
+Observation = Literal["state", "camera"]
 
 
 def _import_tasks() -> None:
@@ -129,6 +132,11 @@ class ManiSkillEnv(EnvBase):
         camera_sizes: cameras a VLA reads (name -> square side, or None for the camera's own):
             SARL-Bench's wrist camera ``"hand"`` is built only when asked for (default side 128);
             a camera the env does not have is an error.
+        observation: ``"state"`` (the simulator's object rows leave the env, privileged) or
+            ``"camera"``: what leaves it is what a real robot has (proprio, the instruction, images
+            rendered on demand, reward, done, success); object rows then come from perception
+            (:class:`~sarl_torchrl.transforms.perception.PerceptionTransform`). The task's reward
+            and success code still read the simulator, as a real robot's success detector would.
     """
 
     def __init__(
@@ -149,7 +157,10 @@ class ManiSkillEnv(EnvBase):
         fresh_scene: bool = True,
         slot_offset: int = 0,
         camera_sizes: dict[str, int | None] | None = None,
+        observation: Observation = "state",
     ):
+        if observation not in ("state", "camera"):
+            raise ValueError(f"observation must be 'state' or 'camera', got {observation!r}")
         if image not in ("none", "step", "on_demand"):
             raise ValueError(f"image must be 'none', 'step' or 'on_demand', got {image!r}")
         if num_envs < 1:
@@ -213,7 +224,8 @@ class ManiSkillEnv(EnvBase):
                 warnings.warn(f"{env_id} has no language instruction; using the env id", stacklevel=2)
                 instruction = env_id
         self.instruction = instruction
-        self.has_objects = hasattr(u, "object_features")
+        self.has_objects = hasattr(u, "object_features")  # the task can give privileged object rows
+        self.observation: Observation = observation
 
         batch = torch.Size([]) if num_envs == 1 else torch.Size([num_envs])
         super().__init__(device=device if device is not None else u.device, batch_size=batch)
@@ -266,7 +278,7 @@ class ManiSkillEnv(EnvBase):
         b = self.batch_size
         dev = self.device
         obs = {STATE_KEY[1]: Unbounded((*b, STATE_DIM), device=dev)}
-        if self.has_objects:
+        if self.has_objects and self.observation == "state":
             n = len(self._env.OBJECTS) if hasattr(self._env, "OBJECTS") else self._env.object_features().shape[1]
             obs[OBJECTS_KEY[1]] = Unbounded((*b, n, 12), device=dev)
         if self.image_mode == "step":
@@ -363,7 +375,7 @@ class ManiSkillEnv(EnvBase):
         u = self._env
         info = u.evaluate() if info is None else info
         obs = {"state": self.proprio()}
-        if self.has_objects:
+        if self.has_objects and self.observation == "state":
             obs["objects"] = self._unbatch(u.object_features())
         if self.image_mode == "step":
             obs["image"] = self.render_image()

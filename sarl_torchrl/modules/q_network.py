@@ -21,7 +21,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.data.vla.schema import IMAGE_KEY, STATE_KEY  # TorchRL's VLA vocabulary, one place
 
-from ..envs.maniskill import OBJECTS_KEY
+from ..envs.maniskill import OBJECTS_KEY, PERCEIVED_KEY
 from .encoders import PixelEncoder, StateEncoder, TimeLeft
 
 FEATURES_KEY = "q_features"
@@ -207,6 +207,11 @@ class PromptGroundedHead(PromptEmbeddingHead):
         return base + self.out(hidden).squeeze(-1)
 
 
+def objects_key(obs: str):
+    """Where a Q-function reading ``obs`` finds its object rows: the simulator's, or the perceived ones."""
+    return PERCEIVED_KEY if obs == "perceived" else OBJECTS_KEY
+
+
 def make_semantic_q(
     action_dim: int,
     *,
@@ -227,22 +232,24 @@ def make_semantic_q(
     object_names: Sequence[str] | None = None,
     decision_horizon: int | None = None,
 ) -> tuple[TensorDictModule, TensorDictModule]:
-    """(encoder, head) for ``obs="state"`` (proprio + objects) or ``obs="pixels"`` (image + proprio);
+    """(encoder, head) for ``obs="state"`` (proprio + the simulator's object rows), ``obs="perceived"``
+    (proprio + the perceived rows, :data:`~sarl_torchrl.transforms.perception.PERCEIVED_KEY`) or
+    ``obs="pixels"`` (image + proprio);
     ``q_head="one_hot"`` (the paper's: one output per slot), ``"prompt_embedding"``
     (:class:`PromptEmbeddingHead`, reading the prompt cache ``prompts``) or
     ``"prompt_grounded"`` (:class:`PromptGroundedHead`, also given the task's ``object_names``).
     ``decision_horizon`` (``outer_policy.time_aware``): the encoder also reads ``"step_count"`` and
     appends the share of decisions left (:class:`~sarl_torchrl.modules.encoders.TimeLeft`)."""
-    if obs == "state":
+    if obs in ("state", "perceived"):
         if num_objects is None:
-            raise ValueError("obs='state' needs num_objects")
+            raise ValueError(f"obs={obs!r} needs num_objects")
         enc = StateEncoder(num_objects, state_dim, features=state_features)
-        encoder = TensorDictModule(enc, in_keys=[STATE_KEY, OBJECTS_KEY], out_keys=[FEATURES_KEY])
+        encoder = TensorDictModule(enc, in_keys=[STATE_KEY, objects_key(obs)], out_keys=[FEATURES_KEY])
     elif obs == "pixels":
         enc = PixelEncoder(image_size, cnn_features, cnn_strides, cnn_padding, cnn_latent_dim, state_dim)
         encoder = TensorDictModule(enc, in_keys=[IMAGE_KEY, STATE_KEY], out_keys=[FEATURES_KEY])
     else:
-        raise ValueError(f"obs must be 'state' or 'pixels', got {obs!r}")
+        raise ValueError(f"obs must be 'state', 'perceived' or 'pixels', got {obs!r}")
     if decision_horizon is not None:  # appended last: PromptGroundedHead reads the geometry at the front
         enc = TimeLeft(enc, decision_horizon)
         encoder = TensorDictModule(enc, in_keys=[*encoder.in_keys, STEP_COUNT_KEY], out_keys=[FEATURES_KEY])
@@ -255,7 +262,7 @@ def make_semantic_q(
     elif q_head == "prompt_grounded":
         if prompts is None or not object_names:
             raise ValueError("q_head='prompt_grounded' needs prompts (the prompt cache) and object_names")
-        if obs != "state" or state_features == "raw":
+        if obs == "pixels" or state_features == "raw":
             raise ValueError(
                 "q_head='prompt_grounded' reads object positions: it needs obs=state with geometry or relational features"
             )

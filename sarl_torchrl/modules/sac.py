@@ -24,9 +24,8 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 
-from ..envs.maniskill import OBJECTS_KEY
 from .encoders import PixelEncoder, StateEncoder
-from .q_network import IMAGE_KEY, STATE_KEY, mlp
+from .q_network import IMAGE_KEY, STATE_KEY, mlp, objects_key
 
 
 class FlatMLP(nn.Module):
@@ -123,14 +122,14 @@ def _features(
     cnn: dict,
     extra: dict[NestedKey, int],
 ) -> tuple[ObservationFeatures, list[NestedKey]]:
-    if obs == "state":
+    if obs in ("state", "perceived"):
         if num_objects is None:
-            raise ValueError("obs='state' needs num_objects")
-        enc, keys = StateEncoder(num_objects, state_dim, features=state_features), [STATE_KEY, OBJECTS_KEY]
+            raise ValueError(f"obs={obs!r} needs num_objects")
+        enc, keys = StateEncoder(num_objects, state_dim, features=state_features), [STATE_KEY, objects_key(obs)]
     elif obs == "pixels":
         enc, keys = PixelEncoder(image_size, state_dim=state_dim, **cnn), [IMAGE_KEY, STATE_KEY]
     else:
-        raise ValueError(f"obs must be 'state' or 'pixels', got {obs!r}")
+        raise ValueError(f"obs must be 'state', 'perceived' or 'pixels', got {obs!r}")
     return ObservationFeatures(enc, list(extra.values())), keys + list(extra)
 
 

@@ -30,7 +30,7 @@ from ..utils.outputs import write_csv, write_run, write_summary, write_video
 from ..utils.run_dir import claimed_run
 from ..vla.base import prompts_from, set_strings
 from .methods import rebuild, run_config
-from .parts import each_task, first_layout
+from .parts import each_task, first_layout, observation, perception_transforms, scene_camera_size, vla_objects_key
 from .services import Evaluator, Video
 
 METHODS = ("zero_shot", "prompt_oracle")
@@ -72,9 +72,10 @@ def _prompting_worker(
         task,
         sim_backend=cfg.env.sim_backend,
         reward_mode=reward_mode,
-        image_size=image_size,
+        image_size=scene_camera_size(cfg, image_size),
         slot_offset=worker,
         camera_sizes=vla_cameras(vla),
+        observation=observation(cfg),
     )
     vt = VLATransform(
         vla,
@@ -83,10 +84,11 @@ def _prompting_worker(
         render_image=render,
         on_base_step=None if on_base_step is None else on_base_step(base),  # Video.grabber: frames of this base env
         episode_seeded=int(cfg.seed),
+        objects_key=vla_objects_key(cfg),
     )
     check_parts(vla, base)
     extra = [OraclePrompt(prompt_oracle(task))] if oracle else []
-    return TransformedEnv(base, Compose(vt, *extra, StepCounter(), RewardSum()))
+    return TransformedEnv(base, Compose(*perception_transforms(cfg, base, task), vt, *extra, StepCounter(), RewardSum()))
 
 
 def run_prompting(
@@ -114,7 +116,7 @@ def run_prompting(
     workers, video, vla = int(cfg.env.get("num_workers", 1)), Video(), make_vla(cfg, int(cfg.seed))
     if workers == 1:
         env = _prompting_worker(task, cfg, reward_mode, image_size, render, oracle, 0, vla=vla, on_base_step=video.grabber)
-        instruction, vt = env.base_env.instruction, env.transform[0]
+        instruction, vt = env.base_env.instruction, next(t for t in env.transform if isinstance(t, VLATransform))
     else:
         env = make_workers(functools.partial(_prompting_worker, task, cfg, reward_mode, image_size, render, oracle), workers)
         meta = ManiSkillEnv(task, sim_backend=cfg.env.sim_backend)  # the task's facts, in this process

@@ -31,6 +31,7 @@ from ..utils.outputs import write_run
 from ..vla.base import set_strings
 from ..vlm.base import Scene, Turn, VLMFault
 from .eval import SendPrompt, run_prompting
+from .parts import scene_objects_key
 
 METHODS = ("icl_vlm", "zero_shot")
 
@@ -39,10 +40,10 @@ class ICLPolicy(TensorDictModuleBase):
     """ICL-VLM as a policy: per env, the VLM picks the next command from the instruction, the
     current observation and that episode's earlier (image, command) turns."""
 
-    def __init__(self, vlm, instruction: str):
+    def __init__(self, vlm, instruction: str, objects_key=OBJECTS_KEY):
         super().__init__()
-        self.vlm, self.instruction = vlm, instruction
-        self.in_keys, self.out_keys = [STATE_KEY, OBJECTS_KEY, "episode_index"], [VLA_PROMPT_KEY]
+        self.vlm, self.instruction, self.objects_key = vlm, instruction, objects_key
+        self.in_keys, self.out_keys = [STATE_KEY, objects_key, "episode_index"], [VLA_PROMPT_KEY]
         self._turns: dict[int, tuple[int, list[Turn]]] = {}  # env -> (episode index, its turns)
         self.faults: dict[str, int] = {}  # VLM faults by kind
         self.fallbacks: dict[str, int] = {}  # what the faulted decisions sent instead
@@ -50,7 +51,7 @@ class ICLPolicy(TensorDictModuleBase):
     def forward(self, td):
         b = int(td.batch_size.numel())
         episode = td.get("episode_index").reshape(-1)
-        objects = td.get(OBJECTS_KEY).reshape(b, *td.get(OBJECTS_KEY).shape[-2:])
+        objects = td.get(self.objects_key).reshape(b, *td.get(self.objects_key).shape[-2:])
         state = td.get(STATE_KEY).reshape(b, -1)
         image = td.get(IMAGE_KEY, None)
         image = None if image is None else image.reshape(b, *image.shape[-3:])
@@ -87,7 +88,7 @@ def main(cfg: DictConfig, manifest: dict) -> dict:
     policies = []
 
     def policy_of(instruction):
-        policies.append(ICLPolicy(vlm, instruction) if vlm is not None else SendPrompt(instruction))
+        policies.append(ICLPolicy(vlm, instruction, scene_objects_key(cfg)) if vlm is not None else SendPrompt(instruction))
         return policies[-1]
 
     run = run_prompting(

@@ -27,8 +27,8 @@ import torch
 from omegaconf import DictConfig
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
-from ..configs.checks import validate
-from ..envs.maniskill import ManiSkillEnv
+from ..configs.checks import ConfigError, validate
+from ..envs.maniskill import OBJECTS_KEY, PERCEIVED_KEY, ManiSkillEnv
 from ..episodes import make_workers
 from ..factories import check_parts, high_level_step, import_user_modules, make_vla, vla_cameras
 
@@ -82,7 +82,7 @@ def make_base_env(cfg: DictConfig, worker: int = 0, image_size: int | None = Non
     with the cameras ``vla`` reads."""
     reward = "sparse" if cfg.env.reward_mode == "stage_progress" else cfg.env.reward_mode
     n = int(cfg.env.get("num_envs", 1))
-    size = int(cfg.outer_policy.image_resolution[0]) if image_size is None else int(image_size)
+    size = scene_camera_size(cfg, int(cfg.outer_policy.image_resolution[0]) if image_size is None else int(image_size))
     # device="cpu": the tensordicts live where the learner and the VLA do (a GPU sim's tensors are moved).
     return ManiSkillEnv(
         cfg.task,
@@ -93,6 +93,7 @@ def make_base_env(cfg: DictConfig, worker: int = 0, image_size: int | None = Non
         slot_offset=worker * n,
         device="cpu",
         camera_sizes=None if vla is None else vla_cameras(vla),
+        observation=observation(cfg),
     )
 
 
@@ -144,7 +145,7 @@ def network_kwargs(cfg: DictConfig, base: ManiSkillEnv) -> dict:
     pixels = op.obs == "pixels"
     return dict(
         obs=op.obs,
-        num_objects=None if pixels else base.observation_spec["observation", "objects"].shape[-2],
+        num_objects=None if pixels else len(base.object_names) or base.observation_spec[OBJECTS_KEY].shape[-2],
         image_size=int(op.image_resolution[0]),
         hidden_dims=list(sac.hidden_dims),
         cnn_features=list(sac.cnn_features),
@@ -180,3 +181,65 @@ def each_task(cfg: DictConfig, run_task: Callable, command: str, method: str, ke
     }
     write_summary(out, summary)
     return summary
+
+
+# ---------------------------------------------------------------------------------------- perception
+def observation(cfg: DictConfig) -> str:
+    """``env.observation``: ``state`` (the simulator's object rows leave the env) or ``camera`` (the firewall)."""
+    return str(cfg.env.get("observation", "state"))
+
+
+def vla_perceives(cfg: DictConfig) -> bool:
+    """Whether the VLA reads perceived rows (``perception.vla``; null: under ``env.observation=camera``)."""
+    v = (cfg.get("perception") or {}).get("vla")
+    return observation(cfg) == "camera" if v is None else bool(v)
+
+
+def perceives(cfg: DictConfig) -> bool:
+    """Whether a part of the run reads perceived rows (the VLA, or the Q-function with ``outer_policy.obs=perceived``)."""
+    return observation(cfg) == "camera" or vla_perceives(cfg) or cfg.get("outer_policy", {}).get("obs") == "perceived"
+
+
+def vla_objects_key(cfg: DictConfig):
+    """Where the VLA (and Residual RL's proposal) reads object rows."""
+    return PERCEIVED_KEY if vla_perceives(cfg) else OBJECTS_KEY
+
+
+def scene_objects_key(cfg: DictConfig):
+    """The object rows of the scene a VLM is given (SARL's prompt space, ICL-VLM): perceived under the firewall."""
+    return PERCEIVED_KEY if observation(cfg) == "camera" else OBJECTS_KEY
+
+
+def perception_transforms(cfg: DictConfig, base: ManiSkillEnv, task: str | None = None) -> list:
+    """``[PerceptionTransform]`` when a part reads perceived rows (it goes first, on the ManiSkillEnv), else ``[]``.
+    A frame per decision (``perception.every=decision``) or per VLA query (``query``)."""
+    if not perceives(cfg):
+        return []
+    from ..transforms.perception import PerceptionTransform
+
+    specs = getattr(base.unwrapped, "OBJECTS", ())
+    if not specs:
+        raise ConfigError(
+            f"env.observation=camera / perception is not allowed for task={base.env_id}: perception looks for the "
+            "objects a task declares (OBJECTS on its class), and this one declares none"
+        )
+    p = cfg.get("perception") or {}
+    task = task or cfg.task
+    every = high_level_step(cfg, task) if p.get("every", "decision") == "decision" else int(cfg.outer_policy.policy_chunk_size)
+    return [PerceptionTransform(specs, every, camera=base.camera)]
+
+
+def scene_camera_size(cfg: DictConfig, size: int) -> int:
+    """The scene camera's side: ``perception.image_size`` while perceiving (one camera: a VLM that reads
+    images must read it at that size), else ``size``."""
+    if not perceives(cfg):
+        return int(size)
+    side = int((cfg.get("perception") or {}).get("image_size", 256))
+    from ..factories import vlm_image_size
+
+    vlm = vlm_image_size(cfg) if "vlm" in cfg else None
+    if vlm is not None and vlm != side:
+        raise ConfigError(
+            f"vlm.image_resolution={[vlm, vlm]} is not allowed with perception.image_size={side}: both read the one scene camera"
+        )
+    return side

@@ -35,7 +35,19 @@ from ..utils.failpoints import failpoint
 from ..utils.lifecycle import StopRequest
 from ..utils.rng import capture_rng, restore_rng
 from .learners import SoftQLearner
-from .parts import DEMO_SEED_BASE, TRAIN_SEED_STRIDE, Task, make_task, make_workers_env, network_kwargs, start_run
+from .parts import (
+    DEMO_SEED_BASE,
+    TRAIN_SEED_STRIDE,
+    Task,
+    make_task,
+    make_workers_env,
+    network_kwargs,
+    perception_transforms,
+    scene_camera_size,
+    scene_objects_key,
+    start_run,
+    vla_objects_key,
+)
 from .services import (
     Checkpointer,
     Evaluator,
@@ -53,9 +65,10 @@ from .services import (
 
 
 def camera_size(cfg: DictConfig) -> int:
-    """The scene camera's side: the Q-function's pixels, or with a state Q-function and a VLM that reads images, the VLM's."""
+    """The scene camera's side: the Q-function's pixels, or with a state Q-function and a VLM that reads images, the
+    VLM's; while perceiving, ``perception.image_size``."""
     size = vlm_image_size(cfg) if cfg.outer_policy.obs != "pixels" else None
-    return size or int(cfg.outer_policy.image_resolution[0])
+    return scene_camera_size(cfg, size or int(cfg.outer_policy.image_resolution[0]))
 
 
 def sarl_worker_transforms(cfg: DictConfig, base, vla, evaluation: bool, on_base_step=None) -> list:
@@ -72,6 +85,7 @@ def sarl_worker_transforms(cfg: DictConfig, base, vla, evaluation: bool, on_base
         image_key=IMAGE_KEY if pixels else VLM_IMAGE_KEY,
         on_base_step=on_base_step,
         episode_seeded=int(cfg.seed),
+        objects_key=vla_objects_key(cfg),
     )
     progress = cfg.env.reward_mode == "stage_progress"
     rewards = [StageProgressReward(base.stage_names, float(cfg.env.stage_bonus))] if progress else []
@@ -79,14 +93,20 @@ def sarl_worker_transforms(cfg: DictConfig, base, vla, evaluation: bool, on_base
     # with a batched GPU sim the diagnostic is off).
     sequence = prompt_oracle(cfg.task) if not evaluation and int(cfg.env.get("num_envs", 1)) == 1 else None
     oracle = [OraclePrompt(sequence)] if sequence is not None else []
-    return [vt, *rewards, *oracle, StepCounter(), RewardSum()]
+    return [*perception_transforms(cfg, base), vt, *rewards, *oracle, StepCounter(), RewardSum()]
 
 
 def make_sarl_env(cfg: DictConfig, workers: EnvBase, cache: PromptCache, vlm, instruction: str, vlm_free: bool = False):
     """SARL's env: the prompt space over the worker stacks ``workers`` (training's, or an evaluation pass's)."""
     op = cfg.outer_policy
     space = SemanticActionSpace(
-        vlm, cache, instruction, max_candidates=int(op.max_candidates), t_vlm=int(op.t_vlm), vlm_free=vlm_free
+        vlm,
+        cache,
+        instruction,
+        max_candidates=int(op.max_candidates),
+        t_vlm=int(op.t_vlm),
+        vlm_free=vlm_free,
+        objects_key=scene_objects_key(cfg),
     )
     return TransformedEnv(workers, Compose(space, ActionMask()), auto_unwrap=False)
 

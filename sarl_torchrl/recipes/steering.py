@@ -21,9 +21,9 @@ from torchrl.collectors import RandomPolicy
 from torchrl.envs import EnvBase, RewardSum, StepCounter
 
 from ..data import make_replay_buffer
-from ..envs.maniskill import OBJECTS_KEY
 from ..episodes import EpisodeCollector, ModePolicy
 from ..factories import high_level_step
+from ..modules.q_network import objects_key
 from ..modules.sac import make_sac_modules
 from ..transforms.noise import DSRLNoise
 from ..transforms.residual import ResidualAction
@@ -34,7 +34,16 @@ from ..utils.lifecycle import StopRequest
 from ..utils.rng import capture_rng, restore_rng
 from ..vla.base import CHUNK_KEY
 from .learners import SACLearner
-from .parts import TRAIN_SEED_STRIDE, Task, make_task, make_workers_env, network_kwargs, start_run
+from .parts import (
+    TRAIN_SEED_STRIDE,
+    Task,
+    make_task,
+    make_workers_env,
+    network_kwargs,
+    perception_transforms,
+    start_run,
+    vla_objects_key,
+)
 from .services import (
     Checkpointer,
     Evaluator,
@@ -65,6 +74,7 @@ def steering_worker_transforms(cfg: DictConfig, base, vla, evaluation: bool, on_
         render_image=op.obs == "pixels",
         on_base_step=on_base_step,
         episode_seeded=int(cfg.seed),
+        objects_key=vla_objects_key(cfg),
     )
     lo, hi = (float(x) for x in sac.action_range)
     if cfg.method == "dsrl":
@@ -72,10 +82,10 @@ def steering_worker_transforms(cfg: DictConfig, base, vla, evaluation: bool, on_
             vla.noise_shape, mode=str(op.noise_mode), action_range=(lo, hi), action_magnitude=float(op.action_magnitude)
         )
     else:
-        outer = ResidualAction(vla, instruction, hls, action_range=(lo, hi))
+        outer = ResidualAction(vla, instruction, hls, action_range=(lo, hi), objects_key=vla_objects_key(cfg))
     progress = cfg.env.reward_mode == "stage_progress"
     rewards = [StageProgressReward(base.stage_names, float(cfg.env.stage_bonus))] if progress else []
-    return [vt, outer, *rewards, StepCounter(), RewardSum()]
+    return [*perception_transforms(cfg, base), vt, outer, *rewards, StepCounter(), RewardSum()]
 
 
 def target_entropy(cfg: DictConfig, dim: int) -> float:
@@ -105,7 +115,7 @@ def make_steering_learner(cfg: DictConfig, task: Task, env) -> tuple[SACLearner,
         critic_lr=float(sac.critic_lr),
         temp_lr=float(sac.temp_lr),
     )
-    obs = [STATE_KEY, OBJECTS_KEY] + ([IMAGE_KEY] if op.obs == "pixels" else []) + ([CHUNK_KEY] if extra else [])
+    obs = [STATE_KEY, objects_key(str(op.obs))] + ([IMAGE_KEY] if op.obs == "pixels" else []) + ([CHUNK_KEY] if extra else [])
     text = [("next", "prompt")] if cfg.train.buffer_storage == "memory" else []  # memmap: one string per key (data/replay.py)
     done = [("next", k) for k in ("reward", "done", "terminated", "truncated")]
     return learner, actor, [*obs, "action", *[("next", k) for k in obs], *done, *text]

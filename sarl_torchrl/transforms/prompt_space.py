@@ -71,6 +71,7 @@ class SemanticActionSpace(Transform):
             prompt, and the VLM is never asked.
         mask_key, action_key, candidates_key: output / checked keys.
         prompt_key: where the chosen prompt's text is written for the VLA transform.
+        objects_key: the object rows of the scene the VLM is given (the perceived ones in a camera-only run).
     """
 
     def __init__(
@@ -86,6 +87,7 @@ class SemanticActionSpace(Transform):
         action_key: NestedKey = "action",
         candidates_key: NestedKey = "candidates",
         prompt_key: NestedKey = VLA_PROMPT_KEY,
+        objects_key: NestedKey = OBJECTS_KEY,
     ):
         cache = cache if isinstance(cache, PromptCache) else PromptCache(cache)
         if max_candidates < 1 or t_vlm < 1:
@@ -93,7 +95,7 @@ class SemanticActionSpace(Transform):
         super().__init__(
             in_keys=[], out_keys=[mask_key, candidates_key], in_keys_inv=[action_key], out_keys_inv=[action_key, prompt_key]
         )
-        self.prompt_key = prompt_key
+        self.prompt_key, self.objects_key = prompt_key, objects_key
         self.vlm, self.cache, self.instruction = vlm, cache, instruction
         self.max_candidates, self.t_vlm = int(max_candidates), int(t_vlm)
         self.vlm_free = bool(vlm_free)
@@ -120,7 +122,7 @@ class SemanticActionSpace(Transform):
 
     # -------------------------------------------------------------------- candidates
     def _scene(self, td: TensorDictBase, b: int, i: int) -> tuple[torch.Tensor | None, Scene | None]:
-        objects, state = td.get(OBJECTS_KEY, None), td.get(STATE_KEY, None)
+        objects, state = td.get(self.objects_key, None), td.get(STATE_KEY, None)
         image = td.get(VLM_IMAGE_KEY, None)  # rendered for the VLM; else the Q-function's pixels
         image = td.get(IMAGE_KEY, None) if image is None else image
         scene = None

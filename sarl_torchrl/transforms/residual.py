@@ -46,6 +46,7 @@ class ResidualAction(Transform):
         action_key: NestedKey = "action",
         proposal_key: NestedKey = CHUNK_KEY,
         planned_chunk_key: NestedKey = PLANNED_CHUNK_KEY,
+        objects_key: NestedKey = OBJECTS_KEY,
     ):
         if not 1 <= int(high_level_step) <= vla.chunk_size:
             raise ValueError(
@@ -56,6 +57,7 @@ class ResidualAction(Transform):
             raise ValueError(f"sac.action_range must be [low, high] with high > low, got {list(action_range)}")
         super().__init__(in_keys=[], out_keys=[proposal_key], in_keys_inv=[action_key], out_keys_inv=[action_key])
         self.vla, self.instruction, self.steps = vla, str(instruction), int(high_level_step)
+        self.objects_key = objects_key  # the VLA's object rows: the simulator's or the perceived ones
         self.low, self.high = low, high
         self.action_key, self.proposal_key, self.planned_chunk_key = action_key, proposal_key, planned_chunk_key
         self.base_action_dim = int(vla.action_dim)
@@ -68,7 +70,7 @@ class ResidualAction(Transform):
         return scale_to_range(action.float(), self.low, self.high).reshape(*action.shape[:-1], self.steps, self.base_action_dim)
 
     def _propose(self, td: TensorDictBase) -> TensorDictBase:
-        state, objects = td.get(STATE_KEY), td.get(OBJECTS_KEY, None)
+        state, objects = td.get(STATE_KEY), td.get(self.objects_key, None)
         batch = state.shape[:-1]
         b = int(batch.numel())
         objects = None if objects is None or not self.vla.needs_objects else objects.reshape(b, *objects.shape[-2:])

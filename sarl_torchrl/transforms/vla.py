@@ -78,6 +78,8 @@ class VLATransform(Transform):
             those T base actions are executed first instead of the VLA's first query (Residual RL
             executes the VLA's proposal plus its correction); later queries are the VLA's.
         on_base_step: optional ``callback(prompts, next_td)`` after every base step (videos).
+        objects_key: where the VLA's object rows are read: the simulator's ``("observation", "objects")``,
+            or :data:`~sarl_torchrl.envs.maniskill.PERCEIVED_KEY` (a camera-only run's perception).
         episode_seeded: a run seed; if set, each reset that carries an ``"episode_seed"`` (from an
             episode schedule) restarts the VLA's sampling generator from (this seed, the episode's
             seed), so an episode is the same whichever env worker plays it.
@@ -105,6 +107,7 @@ class VLATransform(Transform):
         on_base_step=None,
         episode_seeded: int | None = None,
         image_key: NestedKey = IMAGE_KEY,
+        objects_key: NestedKey = OBJECTS_KEY,
     ):
         if high_level_step < 1:
             raise ValueError(f"high_level_step must be >= 1, got {high_level_step}")
@@ -125,6 +128,7 @@ class VLATransform(Transform):
         self.action_key, self.prompt_key, self.base_steps_key, self.noise_key = action_key, prompt_key, base_steps_key, noise_key
         self.vla_prompt_key = vla_prompt_key
         self.planned_chunk_key = planned_chunk_key
+        self.objects_key = objects_key
         self._decision: dict | None = None
         self._bounds: tuple[torch.Tensor, torch.Tensor] | None = None
         self.num_vla_queries = 0
@@ -137,7 +141,7 @@ class VLATransform(Transform):
         return base_env_of(self)
 
     def _flat(self, td: TensorDictBase):
-        state, objects = td.get(STATE_KEY), td.get(OBJECTS_KEY, None)
+        state, objects = td.get(STATE_KEY), td.get(self.objects_key, None)
         batch = state.shape[:-1]
         b = int(batch.numel())
         return batch, b, state.reshape(b, -1), None if objects is None else objects.reshape(b, *objects.shape[-2:])

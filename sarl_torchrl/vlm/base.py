@@ -86,6 +86,9 @@ class VLM(ABC):
     """
 
     needs_image = False
+    #: Whether it reads the scene's object rows (``Scene.objects``): SceneVLM does (the simulator's, a
+    #: privileged part that ``env.observation=camera`` refuses); a VLM that sees images reads none.
+    reads_objects = False
     #: Draw call k's randomness from ``call_seed(self.seed, k)`` through ``self.reseed`` (stateless
     #: per call: the same answers in-process and behind a server that honours the request seed).
     seeds_per_call = False

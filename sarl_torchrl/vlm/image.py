@@ -75,6 +75,7 @@ class ImageVLM(SceneVLM):
     """
 
     needs_image = True
+    reads_objects = False  # what it perceives comes from the image (sarl_torchrl.perception), never Scene.objects
     #: Call k draws from ``call_seed(seed, k)``: served by ``sarl serve-vlm`` (which reseeds from each
     #: request's seed) it answers a ChatVLM run exactly as it answers in-process.
     seeds_per_call = True

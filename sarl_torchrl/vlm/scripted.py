@@ -65,6 +65,8 @@ class SceneVLM(VLM):
         primitives: offer motion/gripper primitives and "reset to home".
     """
 
+    reads_objects = True
+
     def __init__(self, noise: float = 0.3, seed: int = 0, primitives: bool = True):
         super().__init__()
         if noise < 0:

@@ -8,3 +8,4 @@ threads: 1
 host: 127.0.0.1
 port: 8000
 out: outputs/serve-vla       # summary.json (requests served, errors, mean inference time) is written here on shutdown
+record: false                # also <out>/requests.npz: each request's proprio and object rows (what clients sent)

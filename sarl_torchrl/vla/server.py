@@ -14,7 +14,9 @@ them), ``prompt``. Extensions, all announced in the metadata: ``noise`` (the ini
 that keep state between calls. The metadata says ``chunk_size``, ``action_dim``,
 ``noise_shape``, ``cameras``, ``needs_objects``, ``stateful``, the VLA class and its checkpoint
 digest. One VLA serves every connection, one request at a time. On shutdown (SIGINT/SIGTERM)
-``<out>/summary.json`` holds the requests served, the errors and the mean inference time.
+``<out>/summary.json`` holds the requests served, the errors and the mean inference time; with
+``record=true``, ``<out>/requests.npz`` holds each request's proprio (``state`` ``[R, 8]``) and
+object rows (``objects`` ``[R, N, 12]``): what clients sent (the camera firewall's test reads it).
 """
 
 from __future__ import annotations
@@ -55,9 +57,11 @@ class PolicyEndpoint:
     """One VLA answering openpi requests (``infer``, ``control``) and counting what it serves;
     :func:`~.policy_server.serve` calls them one at a time."""
 
-    def __init__(self, vla: VLA):
+    def __init__(self, vla: VLA, record: bool = False):
         self.vla = vla
         self.metadata = metadata_of(vla)
+        #: With ``record``, each request's proprio and object rows (what the server was sent), for ``requests.npz``.
+        self.received: dict[str, list] | None = {"state": [], "objects": []} if record else None
         self.stats = {
             "requests": 0,
             "resets": 0,
@@ -104,6 +108,10 @@ class PolicyEndpoint:
             if vla.noise_shape is None:
                 raise ValueError(f"{type(vla).__name__} has no initial noise: the request's 'noise' cannot be used")
             noise = torch.from_numpy(self._array(msg, "noise", tuple(vla.noise_shape)).astype(np.float32))[None]
+        if self.received is not None:
+            self.received["state"].append(state[0].numpy())
+            if objects is not None:
+                self.received["objects"].append(objects[0].numpy())
         t0 = time.perf_counter()
         with torch.no_grad():
             chunk = vla.act(state, objects, [prompt], noise=noise, **inputs)
@@ -135,7 +143,7 @@ def run(cfg: DictConfig) -> dict:
     vla = make_vla(cfg, int(cfg.seed))
     if type(vla).__name__ == "OpenPIVLA":
         raise ValueError("vla=openpi cannot be served: serve the VLA the client would reach")
-    endpoint = PolicyEndpoint(vla)
+    endpoint = PolicyEndpoint(vla, record=bool(cfg.get("record", False)))
     print(
         f"sarl serve-vla: {type(vla).__name__} on ws://{cfg.host}:{cfg.port} (chunk {vla.chunk_size}, "
         f"noise {vla.noise_shape}, cameras {list(vla.cameras)})",
@@ -157,4 +165,7 @@ def run(cfg: DictConfig) -> dict:
         "infer_mean_ms": st["infer_ms_total"] / max(1, st["requests"]),
     }
     write_summary(Path(cfg.out), summary)
+    if endpoint.received is not None:  # record=true: what each request carried (an audit of what left the client)
+        rec = {k: np.stack(v) for k, v in endpoint.received.items() if v}
+        np.savez(Path(cfg.out) / "requests.npz", **rec)
     return summary

@@ -9,14 +9,16 @@ VLA's tokens mean what they meant on the privileged rows):
 - :meth:`ObjectTracker.update` (a perceived frame): each detection goes to the declared object of
   its colour and shape; among several alike (PlateAndBin's two white plates) the nearest to where
   that object was last seen, else the nearest in size, else left to right (image left is -y);
-- an object not seen, or seen with under 60% of the pixels of its fullest view (the arm in front of
-  it), keeps its last row (occluded, it has not moved); one never seen yet
+- an object not seen, seen with under 60% of the pixels of its fullest view, or seen at a size far
+  from its declared one (a part of it: the arm in front), keeps its last row (occluded, it has not
+  moved); one never seen yet
   gets its declared size and colour at the origin of the table, with ``seen`` false;
 - :meth:`ObjectTracker.track` (a base step without a frame): the held object moves with the TCP
-  (its offset from the TCP when it was taken, and the TCP's yaw change since; frames do not move it
-  while held, the hand hides part of it); an object is picked up when the fingers close on
-  something near it (the grammar's held test on the tracked rows) and falls straight down onto what
-  is under it when released. Nothing else moves without a new frame.
+  (closed fingers centre it: under the TCP, at the height it was taken at, turned with the hand;
+  frames do not move it while held, the hand hides part of it); an object is picked up when the fingers stop closing
+  with something between them (their width in the grammar's "closed on something" band and
+  unchanged for a step; a closing gripper passes every width) near it, and falls straight down onto
+  what is under it when they open again. Nothing else moves without a new frame.
 """
 
 from __future__ import annotations
@@ -28,6 +30,10 @@ from ..envs.tasks import objects as O
 from ..vla.grammar import closed_on_something
 from .detect import HELD_RADIUS, Detection
 
+#: Finger-gap change (m) per base step below which the fingers are still (blocked by what they hold).
+STILL_WIDTH = 0.0005
+#: Opening (m) beyond the grasp's width at which the fingers have let go.
+RELEASE_GAP = 0.004
 #: Share of an object's fullest view below which a detection is taken as an occluded view and not used.
 VISIBLE = 0.6
 
@@ -61,7 +67,9 @@ class ObjectTracker:
         self.seen = np.zeros(len(self.specs), bool)
         self.best_px = np.zeros(len(self.specs))  # pixels of each object's fullest view so far
         self.held: int | None = None
-        self._grip: tuple[np.ndarray, float, np.ndarray, float] | None = None  # TCP pos/yaw, object pos/yaw at grasp
+        self._width: float | None = None  # the gripper opening at the last step
+        self._held_width = 0.0  # ... when it took what it holds
+        self._dz = 0.0  # the held object's height under the TCP
 
     # ------------------------------------------------------------------ frames
     def update(self, dets: list[Detection], held: int | None, state) -> None:
@@ -69,10 +77,10 @@ class ObjectTracker:
         state = _np(state)
         assigned = self.assign(dets)
         for slot, j in assigned.items():
-            if slot == self.held and closed_on_something(state[7]):
+            if slot == self.held:
                 continue  # the hand hides part of what it holds: the grasp offset places it better
             d = dets[j]
-            if d.pixels < VISIBLE * self.best_px[slot]:
+            if d.pixels < VISIBLE * self.best_px[slot] or not self.plausible(slot, d):
                 continue  # mostly hidden (the arm in front): its last good view places it better
             self.best_px[slot] = max(self.best_px[slot], d.pixels) if self.seen[slot] else d.pixels
             self.rows[slot, :3] = d.position
@@ -80,14 +88,19 @@ class ObjectTracker:
             self.rows[slot, O.HALF] = d.half
             self.seen[slot] = True
         slot_of = {j: s for s, j in assigned.items()}
-        if held is not None and held in slot_of and slot_of[held] != self.held:
-            self._grasp(slot_of[held], state)
-        elif not closed_on_something(state[7]):
-            self._release()
-        elif self.held is None:
-            self._pick(state)  # closed on something not seen: the nearest tracked movable object
-        else:
-            self.track(state)  # still held: where the hand took it
+        self._gripper(state, slot_of.get(held) if held is not None else None)
+
+    def plausible(self, slot: int, d: Detection) -> bool:
+        """A view whose size is far from the declared object's is a part of it (the rest hidden): not used."""
+        want = sorted(self.specs[slot].half_size[:2])
+        got = sorted(d.half[:2])
+        lo, hi = (0.75, 1.3) if self.specs[slot].shape in ("plate", "bin") else (0.6, 1.6)
+        return all(lo <= g / max(w, 1e-6) <= hi for g, w in zip(got, want))
+
+    @property
+    def needs_look(self) -> bool:
+        """Whether a declared object has not been seen yet (a frame at the next VLA query, not the next decision)."""
+        return not bool(self.seen.all())
 
     def assign(self, dets: list[Detection]) -> dict[int, int]:
         """Declared object (slot) -> detection index, by colour and shape (see the module docstring)."""
@@ -122,29 +135,41 @@ class ObjectTracker:
 
     # ------------------------------------------------------------------ between frames
     def track(self, state) -> None:
-        """A base step without a frame: move the held object with the TCP; pick up or release."""
-        state = _np(state)
-        if not closed_on_something(state[7]):
-            self._release()
+        """A base step without a frame: pick up, release, and move the held object with the TCP."""
+        self._gripper(_np(state), None)
+
+    def _gripper(self, state: np.ndarray, seen_held: int | None) -> None:
+        """Fingers that stop closing on something take the movable object between them (the one a frame
+        sees held, else the nearest tracked one); fingers that open again release it. A closing
+        gripper passes every width on its way, so only a blocked one (width unchanged) holds."""
+        w, prev = float(state[7]), self._width
+        self._width = w
+        if self.held is not None:
+            if not closed_on_something(w) or w > self._held_width + RELEASE_GAP:
+                self._release()
+            else:
+                self._move_held(state)
             return
-        if self.held is None:
-            self._pick(state)
+        if prev is None or not closed_on_something(w) or abs(w - prev) > STILL_WIDTH:
             return
-        tcp0, tyaw0, pos0, yaw0 = self._grip
-        dyaw = _yaw_of(state[3:7]) - tyaw0
-        c, s = np.cos(dyaw), np.sin(dyaw)
-        off = pos0 - tcp0
-        off = np.array([c * off[0] - s * off[1], s * off[0] + c * off[1], off[2]])
-        self.rows[self.held, :3] = state[:3] + off
-        self.rows[self.held, 3:7] = _quat_z(yaw0 + dyaw)
+        slot = seen_held if seen_held is not None else self._nearest_movable(state)
+        if slot is not None:
+            self._grasp(slot, state)
+            self._held_width = w
+
+    def _move_held(self, state: np.ndarray) -> None:
+        """Closed fingers centre what they hold: it sits under the TCP at the height it was taken at,
+        turned with the hand."""
+        self.rows[self.held, :3] = [state[0], state[1], state[2] + self._dz]
+        self.rows[self.held, 3:7] = _quat_z(_yaw_of(state[3:7]))
 
     def _release(self) -> None:
         """Open fingers: what was held falls straight down onto what is under it (a receptacle's
         floor or top, a cube's top, else the table)."""
         if self.held is None:
             return
-        i, self.held, self._grip = self.held, None, None
-        self.best_px[i] = 0.0  # it is somewhere new: its next view is its best
+        i, self.held = self.held, None
+        self.best_px[i] *= 0.5  # it is somewhere new, maybe partly hidden: a smaller view of it counts
         x, y = self.rows[i, :2]
         support = 0.0
         for j, s in enumerate(self.specs):
@@ -158,16 +183,15 @@ class ObjectTracker:
                 support = max(support, top)
         self.rows[i, 2] = support + self.rows[i, 9]
 
-    def _pick(self, state: np.ndarray) -> None:
+    def _nearest_movable(self, state: np.ndarray) -> int | None:
         movable = [i for i, s in enumerate(self.specs) if s.shape in O.MOVABLE_SHAPES and self.seen[i]]
         near = [(np.linalg.norm(self.rows[i, :3] - state[:3]), i) for i in movable]
         near = [x for x in near if x[0] < HELD_RADIUS]
-        if near:
-            self._grasp(min(near)[1], state)
+        return min(near)[1] if near else None
 
     def _grasp(self, slot: int, state: np.ndarray) -> None:
         self.held = slot
-        self._grip = (state[:3].copy(), _yaw_of(state[3:7]), self.rows[slot, :3].copy(), _yaw_of(self.rows[slot, 3:7]))
+        self._dz = float(np.clip(self.rows[slot, 2] - state[2], -0.04, 0.02))  # what it holds, below or at the TCP
 
     def tensor(self) -> torch.Tensor:
         return torch.tensor(self.rows, dtype=torch.float32)

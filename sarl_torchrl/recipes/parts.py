@@ -226,7 +226,7 @@ def perception_transforms(cfg: DictConfig, base: ManiSkillEnv, task: str | None 
     p = cfg.get("perception") or {}
     task = task or cfg.task
     every = high_level_step(cfg, task) if p.get("every", "decision") == "decision" else int(cfg.outer_policy.policy_chunk_size)
-    return [PerceptionTransform(specs, every, camera=base.camera)]
+    return [PerceptionTransform(specs, every, retry=int(cfg.outer_policy.policy_chunk_size), camera=base.camera)]
 
 
 def scene_camera_size(cfg: DictConfig, size: int) -> int:

@@ -6,7 +6,8 @@ length: one frame per decision; the VLA's query period: one per query) it render
 (RGB and depth) and perceives (:func:`~sarl_torchrl.perception.perceive_rgbd`); on the base steps in
 between it tracks with proprio (:class:`~sarl_torchrl.perception.tracker.ObjectTracker`: the held
 object moves with the hand). A decision only ends early when its episode does, so frames fall on
-decision starts exactly. It writes ``[*B, N, 12]`` rows at :data:`PERCEIVED_KEY`, one per object the
+decision starts exactly; while a declared object has not been seen yet (the arm hides it at
+reset), the next frame comes at the next VLA query (``retry``) instead. It writes ``[*B, N, 12]`` rows at :data:`PERCEIVED_KEY`, one per object the
 task declares (``OBJECTS``), in the order of the privileged ``("observation", "objects")``.
 
 What it reads: the rendered frame, the camera's calibration, proprio at ``("observation", "state")``
@@ -35,21 +36,25 @@ class PerceptionTransform(Transform):
     Args:
         specs: the task's declared objects (``ManiSkillEnv.unwrapped.OBJECTS``).
         every: base steps between frames (>= 1).
+        retry: base steps to the next frame while a declared object has not been seen yet (the VLA's
+            query period: the arm hides an object at reset, and a decision's wait would act on a guess).
         camera: the scene camera (its calibration is :class:`~sarl_torchrl.perception.camera.Camera`'s).
         out_key: where the rows go.
 
     ``frames`` / ``render_s`` / ``perceive_s``: frames taken and the seconds they cost (run summaries report them).
     """
 
-    def __init__(self, specs, every: int, camera: str = "global", out_key=PERCEIVED_KEY):
-        if int(every) < 1:
-            raise ValueError(f"perception every must be >= 1 base step, got {every}")
+    def __init__(self, specs, every: int, retry: int | None = None, camera: str = "global", out_key=PERCEIVED_KEY):
+        if int(every) < 1 or (retry is not None and int(retry) < 1):
+            raise ValueError(f"perception every and retry must be >= 1 base step, got {every}, {retry}")
         super().__init__(in_keys=[STATE_KEY], out_keys=[out_key])
         self.specs, self.every, self.camera, self.out_key = tuple(specs), int(every), str(camera), out_key
+        self.retry = min(int(retry), self.every) if retry is not None else self.every
         if not self.specs:
             raise ValueError("PerceptionTransform needs the task's declared objects (its OBJECTS)")
         self._trackers: list[ObjectTracker] = []
         self._since: list[int] = []
+        self._wait: list[int] = []  # base steps from a frame to the next, per env
         self.frames, self.render_s, self.perceive_s = 0, 0.0, 0.0
 
     def _base(self):
@@ -68,6 +73,7 @@ class PerceptionTransform(Transform):
             dets, held = perceive_rgbd(rgb[i], depth[i], state[i])
             self._trackers[i].update(dets, held, state[i])
             self._since[i] = 0
+            self._wait[i] = self.retry if self._trackers[i].needs_look else self.every
         self.frames += 1
         self.render_s += t1 - t0
         self.perceive_s += time.perf_counter() - t1
@@ -80,7 +86,7 @@ class PerceptionTransform(Transform):
         n = int(tensordict_reset.batch_size.numel())
         if len(self._trackers) != n:
             self._trackers = [ObjectTracker(self.specs) for _ in range(n)]
-            self._since = [0] * n
+            self._since, self._wait = [0] * n, [self.every] * n
         mask = None if tensordict is None else tensordict.get("_reset", None)
         envs = list(range(n)) if mask is None else mask.reshape(-1).nonzero().reshape(-1).tolist() or list(range(n))
         for i in envs:
@@ -93,7 +99,7 @@ class PerceptionTransform(Transform):
         due = []
         for i, t in enumerate(self._trackers):
             self._since[i] += 1
-            if self._since[i] >= self.every:
+            if self._since[i] >= self._wait[i]:
                 due.append(i)
             else:
                 t.track(state[i])

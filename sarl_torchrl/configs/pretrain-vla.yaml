@@ -23,6 +23,7 @@ model:
   heads: 4
   head_hidden: 512
   rel_scale: 20.0         # object-TCP offsets in units of 5 cm (1.0 = metres)
+  yaw_features: raw        # raw (v4: sin/cos of 4x and 2x yaw for every object) | symmetric (v5: what each shape's symmetry leaves)
   prompt_tokens: false     # true: objects also cross-attend to the prompt's word embeddings (was not better here)
   integration_steps: 10    # Euler steps noise -> chunk
 train:
@@ -32,6 +33,12 @@ train:
   lr: 0.0006
   weight_decay: 0.0001
   threads: 2
+  perception_noise:        # noise of perceived object rows put into the training rows (v5; zeros: v4's clean rows)
+    pos_std: 0.0           # per-axis position std (m)
+    outlier_prob: 0.0      # share of rows with a larger error (occluded, stale)
+    outlier_std: 0.0       # its per-axis std (m)
+    yaw_std_deg: 0.0
+    size_std: 0.0          # half-extent std (m)
 eval:
   per_family: 30           # held-out segments per skill family
   push_in_bin: false       # true: also ask to push objects lying in a bin (walls stop them; the v4 card's first scores did)

@@ -96,27 +96,42 @@ def _yaw(q: torch.Tensor) -> torch.Tensor:
     return torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-def featurize(state: torch.Tensor, objects: torch.Tensor, rel_scale: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+def featurize(
+    state: torch.Tensor, objects: torch.Tensor, rel_scale: float = 1.0, yaw_features: str = "raw"
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Proprio ``[B, 10]`` and object ``[B, N, OBJ_FEATURES]`` features (positions in metres).
 
     Yaw enters as sin/cos of 4x and 2x the angle: a cube looks the same every quarter turn and
-    a bar every half turn, so the grasp yaw is a function of these. ``rel_scale`` multiplies
+    a bar every half turn, so the grasp yaw is a function of these. ``yaw_features="raw"`` (the v4
+    checkpoint's) gives every object both pairs, so a cube's 2x pair tells two of its four identical
+    poses apart, which a camera cannot (v4 acts differently on a cube turned by 90 degrees);
+    ``"symmetric"`` gives each shape only what its symmetry leaves: a cube or bin 4x in both pairs,
+    a bar 4x and 2x, a ball or plate none. ``rel_scale`` multiplies
     each object's offset from the TCP: placing on a cube needs ~1 cm precision, and offsets of
     0.01 fed as metres sit far below the scale a freshly initialised layer resolves."""
     tcp = state[:, :3]
     tyaw = _yaw(state[:, 3:7])
     proprio = torch.cat([tcp, state[:, 3:7], torch.sin(tyaw)[:, None], torch.cos(tyaw)[:, None], state[:, 7:8] * 10], -1)
     yaw = _yaw(objects[..., 3:7])
+    sin4, cos4, sin2, cos2 = torch.sin(4 * yaw), torch.cos(4 * yaw), torch.sin(2 * yaw), torch.cos(2 * yaw)
+    if yaw_features == "symmetric":
+        shape_id = objects[..., O.SHAPE].long()
+        quarter = (shape_id == O.SHAPES.index("cube")) | (shape_id == O.SHAPES.index("bin"))
+        none = (shape_id == O.SHAPES.index("ball")) | (shape_id == O.SHAPES.index("plate"))
+        sin2, cos2 = torch.where(quarter, sin4, sin2), torch.where(quarter, cos4, cos2)
+        sin4, cos4, sin2, cos2 = (torch.where(none, torch.zeros_like(v), v) for v in (sin4, cos4, sin2, cos2))
+    elif yaw_features != "raw":
+        raise ValueError(f"yaw_features must be 'raw' or 'symmetric', got {yaw_features!r}")
     colour = nn.functional.one_hot(objects[..., O.COLOUR].long().clamp(0, len(O.COLOUR_NAMES) - 1), len(O.COLOUR_NAMES))
     shape = nn.functional.one_hot(objects[..., O.SHAPE].long().clamp(0, len(O.SHAPES) - 1), len(O.SHAPES))
     feats = torch.cat(
         [
             objects[..., :3],
             (objects[..., :3] - tcp[:, None]) * rel_scale,
-            torch.sin(4 * yaw)[..., None],
-            torch.cos(4 * yaw)[..., None],
-            torch.sin(2 * yaw)[..., None],
-            torch.cos(2 * yaw)[..., None],
+            sin4[..., None],
+            cos4[..., None],
+            sin2[..., None],
+            cos2[..., None],
             objects[..., O.HALF] * 10,
             colour.float(),
             shape.float(),
@@ -139,6 +154,7 @@ class FlowNet(nn.Module):
         head_hidden: int = 512,
         prompt_tokens: bool = False,
         rel_scale: float = 1.0,
+        yaw_features: str = "raw",
     ):
         super().__init__()
         self.config = dict(
@@ -151,6 +167,9 @@ class FlowNet(nn.Module):
             prompt_tokens=prompt_tokens,
             rel_scale=rel_scale,
         )
+        if yaw_features != "raw":  # v4's config has no such key: its metadata (and digest) stay as they are
+            self.config["yaw_features"] = yaw_features
+        self.yaw_features = str(yaw_features)
         self.rel_scale = float(rel_scale)
         self.prompt_tokens = bool(prompt_tokens)
         if self.prompt_tokens:  # objects read the prompt's words (grounding) before the encoder
@@ -251,7 +270,7 @@ class FlowVLA(VLA):
         return vla
 
     def sample_chunk(self, state, objects, prompts: list[str], noise, obj_mask=None) -> torch.Tensor:
-        proprio, feats = featurize(state.float(), objects.float(), self.net.rel_scale)
+        proprio, feats = featurize(state.float(), objects.float(), self.net.rel_scale, self.net.yaw_features)
         if obj_mask is None:
             obj_mask = torch.ones(feats.shape[:2], dtype=torch.bool)
         words = word_mask = None

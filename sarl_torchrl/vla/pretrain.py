@@ -18,6 +18,7 @@ success rates, dataset size, timings), ``DIR/train_loss.csv`` and ``DIR/families
 from __future__ import annotations
 
 import collections
+import math
 import multiprocessing as mp
 import random
 import time
@@ -191,6 +192,39 @@ def keep_family_share(dataset: dict, family: str, keep: float, seed: int) -> dic
 
 
 # ----------------------------------------------------------------------------- 2. training
+class PerceptionNoise:
+    """What perception gets wrong, put into the object rows FlowVLA trains on (docs/results/perception:
+    millimetres on most rows, a few centimetres on an occluded or stale one, a degree or two of yaw).
+
+    Args:
+        pos_std: per-axis position noise (m) on every row.
+        outlier_prob: share of rows with a larger position error (an occluded view, a stale row).
+        outlier_std: that error's per-axis std (m).
+        yaw_std_deg: yaw noise (degrees), turning the row's quaternion about +z.
+        size_std: half-extent noise (m).
+    """
+
+    def __init__(self, pos_std=0.0, outlier_prob=0.0, outlier_std=0.0, yaw_std_deg=0.0, size_std=0.0):
+        self.pos_std, self.outlier_prob, self.outlier_std = float(pos_std), float(outlier_prob), float(outlier_std)
+        self.yaw_std, self.size_std = math.radians(float(yaw_std_deg)), float(size_std)
+        if min(self.pos_std, self.outlier_prob, self.outlier_std, self.yaw_std, self.size_std) < 0 or self.outlier_prob > 1:
+            raise ValueError("perception noise stds must be >= 0 and outlier_prob in [0, 1]")
+        self.active = any(v > 0 for v in (self.pos_std, self.outlier_prob * self.outlier_std, self.yaw_std, self.size_std))
+
+    def __call__(self, objects: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        o = objects.clone()
+        shape = o.shape[:-1]
+        o[..., 0:3] += torch.randn(*shape, 3, generator=gen) * self.pos_std
+        out = torch.rand(*shape, 1, generator=gen) < self.outlier_prob
+        o[..., 0:3] += out * torch.randn(*shape, 3, generator=gen) * self.outlier_std
+        half = torch.randn(*shape, generator=gen) * self.yaw_std / 2  # turn by d: q * (cos d/2, 0, 0, sin d/2)
+        c, s = torch.cos(half), torch.sin(half)
+        w, x, y, z = o[..., 3].clone(), o[..., 4].clone(), o[..., 5].clone(), o[..., 6].clone()
+        o[..., 3], o[..., 4], o[..., 5], o[..., 6] = w * c - z * s, x * c + y * s, y * c - x * s, z * c + w * s
+        o[..., 7:10] = (o[..., 7:10] + torch.randn(*shape, 3, generator=gen) * self.size_std).clamp_min(1e-3)
+        return o
+
+
 def train(cfg, dataset: dict, seed: int, out: Path):
     from .flow import FlowNet, PromptEncoder, featurize
 
@@ -205,13 +239,16 @@ def train(cfg, dataset: dict, seed: int, out: Path):
         head_hidden=int(m.head_hidden),
         prompt_tokens=bool(m.prompt_tokens),
         rel_scale=float(m.rel_scale),
+        yaw_features=str(m.get("yaw_features", "raw")),
     )
     data = dataset["data"]
     targets = chunk_targets(data["action"], data["segment"], int(m.chunk_size))
     encoder = PromptEncoder()
     emb = encoder(dataset["prompts"])
     words, word_mask = encoder.tokens(dataset["prompts"]) if net.prompt_tokens else (None, None)
-    proprio, feats = featurize(data["state"], data["objects"], net.rel_scale)
+    proprio, feats = featurize(data["state"], data["objects"], net.rel_scale, net.yaw_features)
+    noise = PerceptionNoise(**(cfg.train.get("perception_noise") or {}))
+    noise_gen = torch.Generator().manual_seed(seed + 1)  # its own stream: batches are drawn as without noise
     n = proprio.shape[0]
     steps, bs, k_t = int(cfg.train.steps), int(cfg.train.batch_size), int(cfg.train.time_samples)
     opt = torch.optim.AdamW(net.parameters(), lr=float(cfg.train.lr), weight_decay=float(cfg.train.weight_decay))
@@ -225,10 +262,13 @@ def train(cfg, dataset: dict, seed: int, out: Path):
     for step in bar:
         i = torch.randint(n, (bs,), generator=gen)
         pid = data["prompt"][i]
+        f = feats[i]
+        if noise.active:  # the rows a camera gives: re-featurized from noised object rows every step
+            f = featurize(data["state"][i], noise(data["objects"][i], noise_gen), net.rel_scale, net.yaw_features)[1]
         ctx = net.context(
             emb[pid],
             proprio[i],
-            feats[i],
+            f,
             data["mask"][i],
             None if words is None else words[pid],
             None if word_mask is None else word_mask[pid],

@@ -1,11 +1,13 @@
 """FlowVLA: offline loading, noise -> chunk determinism, TensorDict API, and that it learns."""
 
+import math
 import socket
 
 import pytest
 import torch
 from tensordict import NonTensorStack, TensorDict
 
+from sarl_torchrl.envs.tasks import objects as O
 from sarl_torchrl.vla.base import CHUNK_KEY, NOISE_KEY
 from sarl_torchrl.vla.flow import DEFAULT_CHECKPOINT, FlowNet, FlowVLA, PromptEncoder, featurize, save_flow_net
 
@@ -161,3 +163,39 @@ def test_rel_scale_scales_only_the_tcp_offsets_and_travels_in_the_checkpoint(tmp
     old.config.pop("rel_scale")
     save_flow_net(old.eval(), tmp_path / "old.safetensors", seed=0)
     assert FlowVLA.load(tmp_path / "old.safetensors").net.rel_scale == 1.0
+
+
+def test_symmetric_yaw_features_see_a_cube_turned_by_a_quarter_as_the_same_cube():
+    """v5's features: a camera cannot tell a cube's four identical poses apart, nor may the VLA."""
+    state = torch.zeros(1, 8)
+    state[:, 3] = 1.0
+
+    def cube(yaw, shape="cube"):
+        o = torch.zeros(1, 1, 12)
+        o[..., 3], o[..., 6] = math.cos(yaw / 2), math.sin(yaw / 2)
+        o[..., 7:10] = 0.02
+        o[..., 11] = O.SHAPES.index(shape)
+        return o
+
+    sym = [featurize(state, cube(y), 20.0, "symmetric")[1] for y in (0.3, 0.3 + math.pi / 2)]
+    raw = [featurize(state, cube(y), 20.0, "raw")[1] for y in (0.3, 0.3 + math.pi / 2)]
+    assert torch.allclose(*sym, atol=1e-6) and not torch.allclose(*raw, atol=1e-3)
+    bar = [featurize(state, cube(y, "bar"), 20.0, "symmetric")[1] for y in (0.3, 0.3 + math.pi / 2)]
+    assert not torch.allclose(*bar, atol=1e-3)  # a bar turned by a quarter is another pose
+    with pytest.raises(ValueError, match="yaw_features"):
+        featurize(state, cube(0.0), 20.0, "none")
+
+
+def test_perception_noise_moves_rows_by_its_stds_and_keeps_quaternions_unit():
+    from sarl_torchrl.vla.pretrain import PerceptionNoise
+
+    rows = torch.zeros(4000, 3, 12)
+    rows[..., 3], rows[..., 7:10] = 1.0, 0.02
+    noisy = PerceptionNoise(pos_std=0.002, yaw_std_deg=3.0, size_std=0.001)(rows, torch.Generator().manual_seed(0))
+    assert abs(float((noisy[..., :3] - rows[..., :3]).std()) - 0.002) < 1e-4
+    yaw = 2 * torch.atan2(noisy[..., 6], noisy[..., 3])
+    assert abs(float(yaw.std()) - math.radians(3.0)) < 2e-3
+    assert torch.allclose(noisy[..., 3:7].norm(dim=-1), torch.ones(4000, 3), atol=1e-6)
+    assert not PerceptionNoise().active
+    with pytest.raises(ValueError):
+        PerceptionNoise(outlier_prob=2.0)

@@ -223,9 +223,9 @@ def artefact_digests(cfg) -> dict[str, str | None]:
         "mani_skill": getattr(mani_skill, "__version__", None),
     }
     if vla.get("name") == "flow":
-        from ..vla.flow import DEFAULT_CHECKPOINT
+        from ..vla.flow import resolve_checkpoint
 
-        out["vla_checkpoint"] = _sha256_file(Path(vla.get("checkpoint") or DEFAULT_CHECKPOINT))
+        out["vla_checkpoint"] = _sha256_file(resolve_checkpoint(vla.get("checkpoint")))
     return out
 
 

@@ -34,11 +34,21 @@ PROPRIO_FEATURES = 3 + 4 + 2 + 1
 MAX_PROMPT_TOKENS = 16
 
 
+def resolve_checkpoint(path: str | Path | None = None) -> Path:
+    """A checkpoint path: None = the shipped default; a bare name of a shipped file (``flow_vla_v5.safetensors``)
+    is found in ``vla/checkpoints/`` from any working directory; anything else as given."""
+    if path is None:
+        return DEFAULT_CHECKPOINT
+    p = Path(path)
+    shipped = DEFAULT_CHECKPOINT.parent / p.name
+    return shipped if not p.exists() and p.parent == Path(".") and shipped.exists() else p
+
+
 def checkpoint_digest(path: str | Path | None = None) -> str:
     """First 16 hex digits of the checkpoint file's sha256: which FlowVLA made a result."""
     import hashlib
 
-    return hashlib.sha256(Path(path or DEFAULT_CHECKPOINT).read_bytes()).hexdigest()[:16]
+    return hashlib.sha256(resolve_checkpoint(path).read_bytes()).hexdigest()[:16]
 
 
 class PromptEncoder:
@@ -255,7 +265,7 @@ class FlowVLA(VLA):
         from safetensors import safe_open
         from safetensors.torch import load_file
 
-        path = Path(path or DEFAULT_CHECKPOINT)
+        path = resolve_checkpoint(path)
         if not path.exists():
             raise FileNotFoundError(f"FlowVLA checkpoint not found: {path} (make one with `sarl pretrain-vla`)")
         with safe_open(str(path), framework="pt") as f:

@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup vulkan lint test test-fast test-long demo oracle-all premise pretrain-vla many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-sarl-paper-discount-results compare-prompt-embedding-results compare-prompt-grounded-results compare-sparse-results compare-image-vlm-results sarl-variants-table clean
+.PHONY: setup vulkan lint test test-fast test-long demo oracle-all premise pretrain-vla pretrain-vla-v5 compare-camera-results many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-sarl-paper-discount-results compare-prompt-embedding-results compare-prompt-grounded-results compare-sparse-results compare-image-vlm-results sarl-variants-table clean
 
 setup: $(STAMP) vulkan
 
@@ -103,6 +103,28 @@ COMPARE := docs/results/compare
 compare-results: setup
 	$(BIN)/sarl compare protocol=grid task=all 'methods=[sarl,dsrl,residual,icl_vlm,zero_shot]' seeds=[0,1,2] jobs=2 out=$(COMPARE)
 	rm -rf $(COMPARE)/*/*/*/checkpoint $(COMPARE)/*/*/*/logs
+
+# The camera-only grid (issue 61; docs/results/compare_camera): +experiment=grid_camera (the firewall on,
+# FlowVLA v5 on perceived rows, SARL's Q on perceived rows, ImageVLM), its prompt-oracle ceiling and
+# zero-shot on the 50 premise layouts, and seed 0 with one part camera-only at a time. Resumable: a run
+# already made is kept, so it is split across sessions.
+CAMERA := docs/results/compare_camera
+compare-camera-results: setup
+	for m in prompt_oracle zero_shot; do for t in $$($(BIN)/python -c "from sarl_torchrl.envs.tasks import TASKS; print(*TASKS)"); do \
+	  [ -f $(CAMERA)/premise/$$m-flow_v5/$$t/summary.json ] && continue; \
+	  $(BIN)/sarl eval method=$$m vla=flow_v5 env.observation=camera task=$$t eval.num_evaluations=50 seed=0 out=$(CAMERA)/premise/$$m-flow_v5/$$t || exit 1; \
+	done; done
+	$(BIN)/sarl compare protocol=grid_camera task=all 'methods=[sarl,icl_vlm,zero_shot]' seeds=[0,1,2] jobs=2 ceiling=$(CAMERA)/premise/prompt_oracle-flow_v5 out=$(CAMERA)
+	rm -rf $(CAMERA)/*/*/*/checkpoint $(CAMERA)/*/*/*/logs
+
+# Re-make FlowVLA v5 (sarl_torchrl/vla/checkpoints/flow_vla_v5.safetensors): v4's recipe with yaw features
+# by shape symmetry and perception noise in the object rows it trains on.
+pretrain-vla-v5: setup
+	$(BIN)/sarl pretrain-vla seed=0 out=outputs/pretrain_vla_v5 model.yaw_features=symmetric \
+	  train.perception_noise.pos_std=0.0015 train.perception_noise.outlier_prob=0.05 train.perception_noise.outlier_std=0.015 \
+	  train.perception_noise.yaw_std_deg=2.0 train.perception_noise.size_std=0.001
+	cp outputs/pretrain_vla_v5/flow_vla.safetensors sarl_torchrl/vla/checkpoints/flow_vla_v5.safetensors
+	$(BIN)/python scripts/checkpoint_card.py outputs/pretrain_vla_v5 --card sarl_torchrl/vla/checkpoints/flow_vla_v5.json --checkpoint sarl_torchrl/vla/checkpoints/flow_vla_v5.safetensors
 
 # SARL beside the grid: the prompt-embedding Q head, and the paper's sparse success reward. The
 # prompt-embedding, prompt-grounded and image-VLM grids were made at the paper's discount 1 - 1/H

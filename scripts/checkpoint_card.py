@@ -40,6 +40,17 @@ def pooled(score_dirs: list[str], digest: str) -> tuple[dict, dict, list[dict], 
     return rates, {f: sum(r["family"] == f for r in rows) for f in rates}, how, temps.pop()
 
 
+def _departures(cfg: dict) -> str:
+    """The overrides a run made beyond v4's recipe (FlowVLA v5's yaw features and perception noise)."""
+    extra = []
+    if cfg["model"].get("yaw_features", "raw") != "raw":
+        extra.append(f"model.yaw_features={cfg['model']['yaw_features']}")
+    for k, v in (cfg["train"].get("perception_noise") or {}).items():
+        if v:
+            extra.append(f"train.perception_noise.{k}={v}")
+    return (" " + " ".join(extra)) if extra else " (configs/pretrain-vla.yaml defaults)"
+
+
 def main(
     run_dir: str, *score_dirs: str, card: str = "sarl_torchrl/vla/checkpoints/flow_vla.json", checkpoint: str | None = None
 ) -> None:
@@ -53,7 +64,7 @@ def main(
         family, segments = s["family_success"], {f: cfg["eval"]["per_family"] for f in s["family_success"]}
         scorings, temperature = [], cfg["eval"].get("noise_temperature", 1.0)
     out = {
-        "command": f"sarl pretrain-vla seed={s['seed']} out=DIR (configs/pretrain-vla.yaml defaults)",
+        "command": f"sarl pretrain-vla seed={s['seed']} out=DIR" + _departures(cfg),
         "seed": s["seed"],
         "family_success": family,
         "family_segments": segments,

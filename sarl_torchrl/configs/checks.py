@@ -163,7 +163,7 @@ CROSS_CHECKS = (
         "env.observation",
         "camera only with parts that read no simulator state: outer_policy.obs=perceived, perception.vla "
         "null or true, a VLM that reads no object rows (not vlm=scene)",
-        None,
+        "camera outer_policy.obs=state",
     ),
 )
 
@@ -317,7 +317,7 @@ def markdown_table() -> str:
     for key, allowed, bad in CROSS_CHECKS:
         both = key in ("task", "outer_policy.high_level_step")
         lines.append(
-            f"| `{key}` | train{', eval' if both else ''} | {allowed} | "
+            f"| `{key}` | train{', eval' if both or key == 'env.observation' else ''} | {allowed} | "
             + (f"`{key}={bad}`" if bad else "`task=PickCube-v1` (no decision length of its own)")
             + " |"
         )

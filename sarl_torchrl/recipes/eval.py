@@ -30,7 +30,15 @@ from ..utils.outputs import write_csv, write_run, write_summary, write_video
 from ..utils.run_dir import claimed_run
 from ..vla.base import prompts_from, set_strings
 from .methods import rebuild, run_config
-from .parts import each_task, first_layout, observation, perception_transforms, scene_camera_size, vla_objects_key
+from .parts import (
+    each_task,
+    first_layout,
+    observation,
+    perception_cost,
+    perception_transforms,
+    scene_camera_size,
+    vla_objects_key,
+)
 from .services import Evaluator, Video
 
 METHODS = ("zero_shot", "prompt_oracle")
@@ -141,6 +149,7 @@ def run_prompting(
         "vla": vla,
         "wall": time.perf_counter() - t0,
         "workers": workers,
+        "perception": None if workers > 1 else perception_cost(env, sum(r["decisions"] for r in rows)),
         "vla_queries": vt.num_vla_queries if vt is not None else None,
         "policy_chunk_size": vt.policy_chunk_size
         if vt is not None
@@ -196,6 +205,8 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
         "vla_queries": run["vla_queries"],
         "base_steps": base_total,
         "env_workers": run["workers"],
+        "observation": observation(cfg),
+        "perception": run["perception"],
         "wall_time_s": wall,
         "base_steps_per_s": base_total / wall,
         "layouts": "evaluation layouts: episode i reset with seed EVAL_SEED_BASE + i, as in every method's evaluation"

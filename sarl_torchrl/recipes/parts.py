@@ -243,3 +243,24 @@ def scene_camera_size(cfg: DictConfig, size: int) -> int:
             f"vlm.image_resolution={[vlm, vlm]} is not allowed with perception.image_size={side}: both read the one scene camera"
         )
     return side
+
+
+def perception_cost(env, decisions: int | None = None) -> dict | None:
+    """What perceiving cost in ``env`` (the in-process stack; worker processes keep their own count):
+    frames, seconds rendering and perceiving, frames per decision; None when nothing perceives here."""
+    from ..transforms.perception import PerceptionTransform
+
+    found, node = [], env
+    while node is not None:
+        tr = getattr(node, "transform", None)
+        found += [t for t in (list(tr.transforms) if hasattr(tr, "transforms") else [tr]) if isinstance(t, PerceptionTransform)]
+        node = getattr(node, "base_env", None)
+    if not found:
+        return None
+    p = found[0]
+    return {
+        "frames": p.frames,
+        "render_s": round(p.render_s, 2),
+        "perceive_s": round(p.perceive_s, 2),
+        "frames_per_decision": None if not decisions else round(p.frames / decisions, 3),
+    }

@@ -42,6 +42,8 @@ from .parts import (
     make_task,
     make_workers_env,
     network_kwargs,
+    observation,
+    perception_cost,
     perception_transforms,
     scene_camera_size,
     scene_objects_key,
@@ -299,6 +301,16 @@ def evaluate_checkpoint(run_cfg: DictConfig, cfg: DictConfig, run: SARLRun, rows
         run.env.close()
 
 
+def _latency(vlm) -> dict | None:
+    """A VLM that times its calls (LLMVLM): how many, mean and 95th percentile seconds."""
+    lat = getattr(vlm, "latencies", None)
+    if not lat:
+        return None
+    import numpy as np
+
+    return {"calls": len(lat), "mean": round(float(np.mean(lat)), 3), "p95": round(float(np.percentile(lat, 95)), 3)}
+
+
 def summary_extras(cfg: DictConfig, run: SARLRun, has_oracle: bool, demo_successes) -> dict:
     """SARL's keys of ``summary.json``: VLM calls and faults, the candidate diagnostic, the final cache."""
     by_t = [h / c if c else None for h, c in zip(run.diag["hits"], run.diag["counts"])]
@@ -318,6 +330,9 @@ def summary_extras(cfg: DictConfig, run: SARLRun, has_oracle: bool, demo_success
             "client_retries": dict(getattr(run.vlm, "retries", {})),  # ChatVLM: retried requests by reason
         },
         "eval_grow_cache": bool(cfg.eval.grow_cache),
+        "vlm_latency_s": _latency(run.vlm),
+        "observation": observation(cfg),
+        "perception_training": perception_cost(run.env, sum(run.diag["counts"]) or None),
         "candidate_diagnostic": None
         if not has_oracle
         else {

@@ -141,6 +141,11 @@ def make_vlm(cfg: DictConfig, seed: int, record_to: str | Path | None = None):
     (``record_to``, e.g. ChatVLM) records to ``record_to`` unless ``vlm.record_to`` says where."""
     from .vlm.base import VLM
 
+    if cfg.get("env", {}).get("observation") == "camera" and getattr(vlm_class(cfg), "reads_objects", False):
+        raise ConfigError(
+            f"vlm={cfg.vlm.get('name', cfg.vlm.get('_target_'))} is not allowed with env.observation=camera: "
+            f"{vlm_class(cfg).__name__} reads the simulator's object rows; use vlm=image (pixels) or a served VLM"
+        )
     return track(_build("vlm", cfg, seed, BUILTIN_VLMS, VLM, defaults={"record_to": record_to}))
 
 

@@ -20,6 +20,7 @@ from torchrl.data import TensorDictReplayBuffer
 from sarl_torchrl.cli import main
 from sarl_torchrl.configs.checks import ConfigError, validate
 from sarl_torchrl.envs.maniskill import OBJECTS_KEY, ManiSkillEnv
+from sarl_torchrl.factories import make_vlm
 from sarl_torchrl.transforms.perception import PerceptionTransform
 from sarl_torchrl.vlm.base import VLM
 
@@ -180,10 +181,12 @@ def test_the_env_lets_no_object_row_out_and_refuses_privileged_parts():
 
     refused = {
         "outer_policy.obs=state": "outer_policy.obs=state is not allowed with env.observation=camera",
-        "vlm=scene": "vlm=scene is not allowed with env.observation=camera",
         "perception.vla=false": "perception.vla=false is not allowed with env.observation=camera",
     }
     for override, message in refused.items():
         cfg = load_config("train", ["env.observation=camera", "outer_policy.obs=perceived", "vlm=image", override])
         with pytest.raises(ConfigError, match=message.replace(".", r"\.")):
             validate(cfg, "train")
+    cfg = load_config("train", ["env.observation=camera", "outer_policy.obs=perceived", "vlm=scene"])
+    with pytest.raises(ConfigError, match=r"vlm=scene is not allowed with env\.observation=camera"):
+        make_vlm(cfg, 0)  # refused where it is built

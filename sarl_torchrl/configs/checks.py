@@ -248,7 +248,8 @@ def validate(cfg: DictConfig, command: str) -> None:
 
 
 def _check_firewall(cfg: DictConfig, command: str) -> None:
-    """``env.observation=camera``: refuse, naming it, each part that would read the simulator's object rows."""
+    """``env.observation=camera``: refuse, naming it, each part that would read the simulator's object rows
+    (a VLM that does is refused where it is built: ``factories.make_vlm``)."""
     camera = OmegaConf.select(cfg, "env.observation", default="state") == "camera"
     obs = OmegaConf.select(cfg, "outer_policy.obs", default=None) if command == "train" else None
     perceived_vla = OmegaConf.select(cfg, "perception.vla", default=None)
@@ -268,14 +269,6 @@ def _check_firewall(cfg: DictConfig, command: str) -> None:
             "outer_policy.obs=pixels is not allowed with perception (env.observation=camera, perception.vla=true): "
             "the scene camera then renders at perception.image_size, not the Q-function's 64 px"
         )
-    if camera and "vlm" in cfg and cfg.get("method") in ("sarl", "icl_vlm"):
-        from ..factories import vlm_class
-
-        if getattr(vlm_class(cfg), "reads_objects", False):
-            raise ConfigError(
-                f"vlm={cfg.vlm.get('name', cfg.vlm.get('_target_'))} is not allowed with env.observation=camera: "
-                f"{vlm_class(cfg).__name__} reads the simulator's object rows; use vlm=image (pixels) or a served VLM"
-            )
 
 
 def _check_task(cfg: DictConfig, command: str) -> None:

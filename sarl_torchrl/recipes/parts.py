@@ -251,10 +251,10 @@ def perception_cost(env, decisions: int | None = None) -> dict | None:
     from ..transforms.perception import PerceptionTransform
 
     found, node = [], env
-    while node is not None:
-        tr = getattr(node, "transform", None)
+    while isinstance(node, TransformedEnv):  # not into a ParallelEnv: its workers' stacks are theirs
+        tr = node.transform
         found += [t for t in (list(tr.transforms) if hasattr(tr, "transforms") else [tr]) if isinstance(t, PerceptionTransform)]
-        node = getattr(node, "base_env", None)
+        node = node.base_env
     if not found:
         return None
     p = found[0]

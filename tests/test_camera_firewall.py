@@ -22,6 +22,7 @@ from sarl_torchrl.configs.checks import ConfigError, validate
 from sarl_torchrl.envs.maniskill import OBJECTS_KEY, ManiSkillEnv
 from sarl_torchrl.factories import make_vlm
 from sarl_torchrl.transforms.perception import PerceptionTransform
+from sarl_torchrl.transforms.vla import base_env_of
 from sarl_torchrl.vlm.base import VLM
 
 COMMON = [
@@ -50,18 +51,20 @@ class Audit:
 
     def __init__(self):
         self.truth: list[torch.Tensor] = []
+        self._distinct = torch.zeros(0, 12)
         self.leaks = {"vla": 0, "vlm": 0, "replay": 0}
         self.checked = {"vla": 0, "vlm": 0, "replay": 0}
 
     def record(self, env: ManiSkillEnv) -> None:
-        self.truth.append(env.unwrapped.object_features().reshape(-1, 12).detach().cpu().clone())
+        rows = env.unwrapped.object_features().reshape(-1, 12).detach().cpu().clone()
+        self.truth.append(rows)
+        self._distinct = torch.cat([self._distinct, rows]).unique(dim=0)  # what checks compare against
 
     def leaked(self, rows: torch.Tensor) -> bool:
         if not self.truth or rows is None:
             return False
-        truth = torch.cat(self.truth).unique(dim=0)
         rows = rows.detach().reshape(-1, 12).float().cpu()
-        return bool(((rows[:, None] - truth[None]).abs().amax(-1) < 1e-6).any())
+        return bool(((rows[:, None] - self._distinct[None]).abs().amax(-1) < 1e-6).any())
 
     def check(self, where: str, rows) -> None:
         if rows is None:
@@ -120,7 +123,7 @@ def _leak_sim_rows(monkeypatch):
     """The planted reader: "perception" that copies the simulator's rows into the perceived key."""
 
     def write(self, td):
-        rows = self._base().unwrapped.object_features()
+        rows = base_env_of(self).unwrapped.object_features()
         return td.set(self.out_key, rows.reshape(*td.batch_size, *rows.shape[-2:]).to(td.device))
 
     monkeypatch.setattr(PerceptionTransform, "_write", write)

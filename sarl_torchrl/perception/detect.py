@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from ..envs.tasks import objects as O
-from ..vla.grammar import closed_on_something
+from ..vla.grammar import closed_on_something, held_object
 from .camera import Camera
 
 #: Shapes that hold others (SceneVLM's own list).
@@ -167,19 +167,11 @@ def perceive_rgbd(image, depth, state=None) -> tuple[list[Detection], int | None
     cam = Camera(rgb.shape[:2])
     dets = [r for r in (_in_3d(d, dep, cam) for d in dets) if r is not None]
     held = None
-    if state is not None:
-        s = np.asarray(state.detach().cpu() if isinstance(state, torch.Tensor) else state, dtype=np.float64).reshape(-1)
-        if closed_on_something(s[7]):
-            near = [
-                (np.linalg.norm(np.asarray(d.position) - s[:3]), i) for i, d in enumerate(dets) if d.shape in O.MOVABLE_SHAPES
-            ]
-            near = [x for x in near if x[0] < HELD_RADIUS]
-            held = min(near)[1] if near else None
+    if state is not None and dets:  # the grammar's own test, on the perceived rows
+        held = held_object(torch.as_tensor(state, dtype=torch.float32).reshape(-1), pseudo_rows(dets))
     return dets, held
 
 
-#: Distance (m) from the TCP within which a movable object is the held one (the grammar's held_object).
-HELD_RADIUS = 0.05
 #: Depth band (m) under a blob's highest points that counts as its top face.
 _TOP_BAND = 0.006
 

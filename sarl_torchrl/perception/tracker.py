@@ -27,8 +27,8 @@ import numpy as np
 import torch
 
 from ..envs.tasks import objects as O
-from ..vla.grammar import closed_on_something
-from .detect import HELD_RADIUS, Detection
+from ..vla.grammar import HELD_RADIUS, closed_on_something
+from .detect import Detection
 
 #: Finger-gap change (m) per base step below which the fingers are still (blocked by what they hold).
 STILL_WIDTH = 0.0005

@@ -45,7 +45,6 @@ from .parts import (
     observation,
     perception_cost,
     perception_transforms,
-    scene_camera_size,
     scene_objects_key,
     start_run,
     vla_objects_key,
@@ -68,9 +67,9 @@ from .services import (
 
 def camera_size(cfg: DictConfig) -> int:
     """The scene camera's side: the Q-function's pixels, or with a state Q-function and a VLM that reads images, the
-    VLM's; while perceiving, ``perception.image_size``."""
+    VLM's (while perceiving, ``make_base_env`` makes it ``perception.image_size``)."""
     size = vlm_image_size(cfg) if cfg.outer_policy.obs != "pixels" else None
-    return scene_camera_size(cfg, size or int(cfg.outer_policy.image_resolution[0]))
+    return size or int(cfg.outer_policy.image_resolution[0])
 
 
 def sarl_worker_transforms(cfg: DictConfig, base, vla, evaluation: bool, on_base_step=None) -> list:

@@ -28,6 +28,7 @@ from ..envs.maniskill import PERCEIVED_KEY
 from ..envs.tasks import objects as O
 from ..perception import perceive_rgbd
 from ..perception.tracker import ObjectTracker
+from .vla import base_env_of
 
 
 class PerceptionTransform(Transform):
@@ -57,15 +58,9 @@ class PerceptionTransform(Transform):
         self._wait: list[int] = []  # base steps from a frame to the next, per env
         self.frames, self.render_s, self.perceive_s = 0, 0.0, 0.0
 
-    def _base(self):
-        env = self.parent
-        while hasattr(env, "base_env"):
-            env = env.base_env
-        return env
-
     def _look(self, state: torch.Tensor, envs: list[int]) -> None:
         t0 = time.perf_counter()
-        rgb, depth = self._base().render_cameras((self.camera,), depth=True)[self.camera]
+        rgb, depth = base_env_of(self).render_cameras((self.camera,), depth=True)[self.camera]
         t1 = time.perf_counter()
         n = len(self._trackers)
         rgb, depth, state = rgb.reshape(n, *rgb.shape[-3:]), depth.reshape(n, *depth.shape[-3:]), state.reshape(n, -1)

@@ -203,6 +203,10 @@ def closed_on_something(width: float) -> bool:
     return 0.004 <= float(width) <= S.OPEN_WIDTH - 0.01
 
 
+#: Distance (m) from the TCP within which the movable object is the one between the closed fingers.
+HELD_RADIUS = 0.05
+
+
 def held_object(state: torch.Tensor, objects: torch.Tensor) -> int | None:
     """Row of the movable object between the fingers (one env: state [8], objects [N, 12])."""
     if not closed_on_something(state[7]):
@@ -211,7 +215,7 @@ def held_object(state: torch.Tensor, objects: torch.Tensor) -> int | None:
     d = (objects[:, :3] - state[:3]).norm(dim=-1)
     d = torch.where(movable, d, torch.full_like(d, float("inf")))
     i = int(d.argmin())
-    return i if float(d[i]) < 0.05 else None
+    return i if float(d[i]) < HELD_RADIUS else None
 
 
 def _movable(objects: torch.Tensor) -> torch.Tensor:

@@ -41,13 +41,18 @@ def pooled(score_dirs: list[str], digest: str) -> tuple[dict, dict, list[dict], 
 
 
 def _departures(cfg: dict) -> str:
-    """The overrides a run made beyond v4's recipe (FlowVLA v5's yaw features and perception noise)."""
-    extra = []
-    if cfg["model"].get("yaw_features", "raw") != "raw":
-        extra.append(f"model.yaw_features={cfg['model']['yaw_features']}")
-    for k, v in (cfg["train"].get("perception_noise") or {}).items():
-        if v:
-            extra.append(f"train.perception_noise.{k}={v}")
+    """The run's settings that differ from configs/pretrain-vla.yaml (v5: yaw features, fine-tuning from v4)."""
+    from omegaconf import OmegaConf
+
+    defaults = OmegaConf.to_container(OmegaConf.load(Path(__file__).parents[1] / "sarl_torchrl/configs/pretrain-vla.yaml"))
+
+    def flat(d, prefix=""):
+        for k, v in d.items():
+            yield from flat(v, f"{prefix}{k}.") if isinstance(v, dict) else [(f"{prefix}{k}", v)]
+
+    ours, base = dict(flat(cfg)), dict(flat(defaults))
+    skip = {"out", "seed", "data.load", "data.save", "eval.checkpoint", "command", "method", "task"}
+    extra = [f"{k}={v}" for k, v in ours.items() if k not in skip and k in base and v != base[k]]
     return (" " + " ".join(extra)) if extra else " (configs/pretrain-vla.yaml defaults)"
 
 

@@ -19,8 +19,8 @@ number edited by hand, or a folder that changed since), so no table can drift fr
   methods as columns, and the prompt-oracle ceiling where the grid names one.
 - ``families``: ``sarl pretrain-vla`` runs (``family_success``); one row per skill family. A
   folder that holds a ``summary.json`` is one run (with its scripted demos' rates, where
-  recorded); otherwise one column per run under it and their pool, weighted by each run's
-  segments per family (``eval.per_family``).
+  recorded); otherwise one column per run under it and, where all are re-scores of one checkpoint
+  (one ``vla_checkpoint``), their pool, weighted by each run's segments per family (``eval.per_family``).
 - ``faults``: runs against a fault-injecting ``sarl serve-vlm``; one row per fault name, with what
   each server run injected (``faults_injected``) and what each client run counted in training and
   in evaluation and retried (``vlm_faults``).
@@ -165,7 +165,8 @@ def table_families(folder: Path) -> str:
     n = {name: int(s["config"]["eval"]["per_family"]) for name, s in runs}
     families = list(dict.fromkeys(f for _, s in runs for f in s["family_success"]))
     head = ["family", *(f"`{name}` ({n[name]} each)" for name, _ in runs)]
-    pooled = len(runs) > 1
+    digests = {s.get("vla_checkpoint") for _, s in runs}
+    pooled = len(runs) > 1 and len(digests) == 1 and None not in digests  # re-scores of one checkpoint; else side by side
     scripted = not pooled and runs[0][1].get("scripted_family_success")
     head += [f"pooled ({sum(n.values())})"] if pooled else []
     head += ["scripted demos kept"] if scripted else []

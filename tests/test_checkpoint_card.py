@@ -49,3 +49,13 @@ def test_pooling_refuses_another_checkpoint_or_mixed_temperatures(tmp_path):
     hot = _score_dir(tmp_path, "c", "abc", 2, [("push", True)], temperature=1.0)
     with pytest.raises(ValueError, match="temperatures"):
         card.pooled([a, hot], "abc")
+
+
+def test_the_card_command_lists_every_setting_that_departs_from_the_pretraining_defaults():
+    from omegaconf import OmegaConf
+
+    cfg = OmegaConf.to_container(OmegaConf.load(Path(__file__).parents[1] / "sarl_torchrl/configs/pretrain-vla.yaml"))
+    assert card._departures(cfg) == " (configs/pretrain-vla.yaml defaults)"
+    cfg["model"]["yaw_features"], cfg["train"]["init_from"], cfg["train"]["steps"] = "symmetric", "flow_vla.safetensors", 5000
+    cfg["out"], cfg["data"]["load"] = "elsewhere", "demos.pt"  # where a run wrote and read: not a setting
+    assert card._departures(cfg) == " model.yaw_features=symmetric train.steps=5000 train.init_from=flow_vla.safetensors"

@@ -395,3 +395,21 @@ def test_a_scored_segment_is_one_vla_transform_decision_equal_to_the_segment_loo
     finally:
         env.close()
     assert checked >= 2
+
+
+def test_init_from_starts_from_a_checkpoint_with_other_yaw_features_and_refuses_another_architecture():
+    """`train.init_from`: v5 is fine-tuned from v4 (same FlowNet, yaw features by symmetry)."""
+    from safetensors.torch import load_file
+
+    from sarl_torchrl.vla.flow import DEFAULT_CHECKPOINT, FlowNet, checkpoint_digest
+    from sarl_torchrl.vla.pretrain import init_weights
+
+    kw = dict(chunk_size=10, d_model=128, layers=2, heads=4, head_hidden=512, rel_scale=20.0)
+    net = FlowNet(**kw, yaw_features="symmetric")
+    assert init_weights(net, "flow_vla.safetensors") == checkpoint_digest(DEFAULT_CHECKPOINT)
+    theirs = load_file(str(DEFAULT_CHECKPOINT))
+    assert all(torch.equal(v, theirs[k]) for k, v in net.state_dict().items())
+    with pytest.raises(ValueError, match=r"differs from model\.\* in \['d_model'"):
+        init_weights(FlowNet(**{**kw, "d_model": 64}), "flow_vla.safetensors")
+    with pytest.raises(FileNotFoundError, match="init_from"):
+        init_weights(net, "no_such_checkpoint.safetensors")

@@ -45,12 +45,15 @@ def test_families_pools_each_run_by_its_segments_per_family(tmp_path):
 
     for name, per_family, pick in (("a", 10, 0.5), ("b", 30, 0.9)):
         (tmp_path / name).mkdir()
-        s = {"family_success": {"pick": pick}, "config": {"eval": {"per_family": per_family}}}
+        s = {"family_success": {"pick": pick}, "config": {"eval": {"per_family": per_family}}, "vla_checkpoint": "abc"}
         (tmp_path / name / "summary.json").write_text(json.dumps(s))
     table = RT.table_families(tmp_path)
     assert "| pick | 50% | 90% | **80%** |" in table  # (0.5 * 10 + 0.9 * 30) / 40
     one = RT.table_families(tmp_path / "a")  # a folder holding a summary.json is one run: no pool
     assert "pooled" not in one and "| pick | 50% |" in one
+    s["vla_checkpoint"] = "def"  # b re-scored another checkpoint: side by side, never pooled
+    (tmp_path / "b" / "summary.json").write_text(json.dumps(s))
+    assert "pooled" not in RT.table_families(tmp_path) and "| pick | 50% | 90% |" in RT.table_families(tmp_path)
 
 
 def test_faults_lines_up_what_the_server_injected_and_the_client_counted(tmp_path):

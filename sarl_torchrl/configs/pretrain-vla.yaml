@@ -33,6 +33,7 @@ train:
   lr: 0.0006
   weight_decay: 0.0001
   threads: 2
+  init_from: null         # a checkpoint (path or shipped name) to fine-tune from; null = fresh weights
   perception_noise:        # noise of perceived object rows put into the training rows (v5; zeros: v4's clean rows)
     pos_std: 0.0           # per-axis position std (m)
     outlier_prob: 0.0      # share of rows with a larger error (occluded, stale)

@@ -18,6 +18,7 @@ success rates, dataset size, timings), ``DIR/train_loss.csv`` and ``DIR/families
 from __future__ import annotations
 
 import collections
+import json
 import math
 import multiprocessing as mp
 import random
@@ -225,6 +226,29 @@ class PerceptionNoise:
         return o
 
 
+def init_weights(net, path) -> str:
+    """Start ``net`` from a checkpoint's weights (``train.init_from``): fine-tuning keeps what the
+    checkpoint learnt that a fresh run may not relearn (v5 from v4). The architecture must match;
+    ``yaw_features`` may differ (same feature width, other values). Returns the checkpoint's digest."""
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    from .flow import checkpoint_digest, resolve_checkpoint
+
+    p = resolve_checkpoint(path)
+    if not p.exists():
+        raise FileNotFoundError(f"train.init_from: checkpoint not found: {p}")
+    with safe_open(str(p), framework="pt") as f:
+        theirs = json.loads((f.metadata() or {}).get("config", "{}"))
+    ours = {k: v for k, v in net.config.items() if k != "yaw_features"}
+    theirs.pop("yaw_features", None)
+    if theirs != ours:
+        diff = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
+        raise ValueError(f"train.init_from={path}: its FlowNet differs from model.* in {diff}")
+    net.load_state_dict(load_file(str(p)))
+    return checkpoint_digest(p)
+
+
 def train(cfg, dataset: dict, seed: int, out: Path):
     from .flow import FlowNet, PromptEncoder, featurize
 
@@ -241,6 +265,8 @@ def train(cfg, dataset: dict, seed: int, out: Path):
         rel_scale=float(m.rel_scale),
         yaw_features=str(m.get("yaw_features", "raw")),
     )
+    if cfg.train.get("init_from"):
+        init_weights(net, cfg.train.init_from)
     data = dataset["data"]
     targets = chunk_targets(data["action"], data["segment"], int(m.chunk_size))
     encoder = PromptEncoder()
@@ -420,7 +446,7 @@ def score(cfg: DictConfig, ckpt: Path, out: Path, scenes: list[str], seed: int) 
 
 
 def run(cfg: DictConfig) -> dict:
-    from .flow import save_flow_net
+    from .flow import checkpoint_digest, save_flow_net
 
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -487,6 +513,8 @@ def run(cfg: DictConfig) -> dict:
         "demo_segments": n_segments,
         "demo_prompts": len(dataset["prompts"]),
         "final_loss": loss_rows[-1]["loss_ema"],
+        "init_from": cfg.train.get("init_from"),
+        "init_from_checkpoint": None if not cfg.train.get("init_from") else checkpoint_digest(cfg.train.init_from),
         "checkpoint": str(ckpt),
         "wall_time_s": wall,
         "data_time_s": t_data,

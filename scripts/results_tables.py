@@ -21,6 +21,8 @@ number edited by hand, or a folder that changed since), so no table can drift fr
   folder that holds a ``summary.json`` is one run (with its scripted demos' rates, where
   recorded); otherwise one column per run under it and, where all are re-scores of one checkpoint
   (one ``vla_checkpoint``), their pool, weighted by each run's segments per family (``eval.per_family``).
+- ``cells``: runs laid out ``SETTING/TASK/``; one row per task, one column per setting, its final
+  success rate (and episodes evaluated): a ceiling beside another, a candidate beside the shipped one.
 - ``faults``: runs against a fault-injecting ``sarl serve-vlm``; one row per fault name, with what
   each server run injected (``faults_injected``) and what each client run counted in training and
   in evaluation and retried (``vlm_faults``).
@@ -167,7 +169,7 @@ def table_families(folder: Path) -> str:
     head = ["family", *(f"`{name}` ({n[name]} each)" for name, _ in runs)]
     digests = {s.get("vla_checkpoint") for _, s in runs}
     pooled = len(runs) > 1 and len(digests) == 1 and None not in digests  # re-scores of one checkpoint; else side by side
-    scripted = not pooled and runs[0][1].get("scripted_family_success")
+    scripted = len(runs) == 1 and runs[0][1].get("scripted_family_success")
     head += [f"pooled ({sum(n.values())})"] if pooled else []
     head += ["scripted demos kept"] if scripted else []
     lines = _lines(head)
@@ -200,7 +202,29 @@ def table_faults(folder: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def table_cells(folder: Path) -> str:
+    """One row per task, one column per setting: runs laid out ``SETTING/TASK/summary.json``."""
+    cells: dict[str, dict[str, dict]] = {}
+    for run, s in _runs(folder):
+        setting, _, task_dir = run.rpartition("/")
+        if not setting or task_dir != s.get("task"):
+            raise ValueError(f"{folder}/{run}: a cells table needs runs at SETTING/TASK (this run's task is {s.get('task')!r})")
+        cells.setdefault(setting, {})[s["task"]] = s
+    if not cells:
+        raise ValueError(f"{folder} holds no run")
+    tasks = sorted({t for col in cells.values() for t in col})
+    lines = _lines(["task", *(f"`{c}`" for c in cells)])
+    for t in tasks:
+        row = []
+        for col in cells.values():
+            s = col.get(t)
+            row.append("–" if s is None else f"{_pct(s['final_success_rate'])}% ({s['episodes']})")
+        lines.append(f"| `{t}` | " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
 KINDS = {
+    "cells": table_cells,
     "runs": table_runs,
     "grid": table_grid,
     "headline": table_headline,

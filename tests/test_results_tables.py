@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 
@@ -68,3 +70,19 @@ def test_faults_lines_up_what_the_server_injected_and_the_client_counted(tmp_pat
     table = RT.table_faults(tmp_path).splitlines()
     assert table[0] == "| fault | `client` training | `client` evaluation | `client` retries | `server` injected |"
     assert table[2:] == ["| empty | 1 | 1 | 0 | 2 |", "| timeout | 0 | 0 | 3 | 3 |"]
+
+
+def test_cells_lays_settings_side_by_side_per_task_and_refuses_another_layout(tmp_path):
+    import json
+
+    for setting, task, rate in (("v4", "T-b", 0.9), ("v4", "T-a", 1.0), ("v5", "T-b", 0.86)):
+        (tmp_path / setting / task).mkdir(parents=True)
+        (tmp_path / setting / task / "summary.json").write_text(
+            json.dumps({"task": task, "final_success_rate": rate, "episodes": 50})
+        )
+    table = RT.table_cells(tmp_path)
+    assert table.splitlines()[0] == "| task | `v4` | `v5` |"
+    assert table.splitlines()[2:] == ["| `T-a` | 100% (50) | – |", "| `T-b` | 90% (50) | 86% (50) |"]
+    (tmp_path / "v5" / "T-b").rename(tmp_path / "v5" / "elsewhere")
+    with pytest.raises(ValueError, match="SETTING/TASK"):
+        RT.table_cells(tmp_path)

@@ -1,7 +1,7 @@
 # @package _global_
 # The camera-only grid (docs/results/compare_camera): the published grid's protocol with the firewall
-# on (env.observation=camera: no simulator object row leaves the env). The VLA, FlowVLA v5 (pretrained
-# with yaw features by shape symmetry and perception noise: vla=flow_v5), reads the rows perception
+# on (env.observation=camera: no simulator object row leaves the env). The VLA, FlowVLA v5 (v4 fine-tuned
+# with yaw features by shape symmetry: vla=flow_v5), reads the rows perception
 # estimates from the scene camera's RGB-D (a frame per decision, tracked with proprio between VLA queries); SARL's Q-function reads them too (outer_policy.obs=perceived); the VLM is
 # ImageVLM (pixels and the gripper reading). Only the task's reward and success code read the simulator.
 defaults:

@@ -16,7 +16,10 @@ in its observation, SARL's 32-slot cache with 4-candidate masks.
 Also timed: ``rb.sample()`` of the recipes' replay buffer (1,800 DSRL transitions, batch 256), and
 a DSRL update as a run makes it (``learn(rb.sample())`` from a buffer holding each transition's
 prompt text) with the recipes' ``TextAsideStorage`` against a stock ``LazyTensorStorage``.
-Also timed, as "before": the plain set-up (``fast=False``: per-tensor Adam, stock ``SoftUpdate``).
+Also timed, as "before": the plain set-up (``fast=False``: per-tensor Adam, stock ``SoftUpdate``); for
+SARL's pixel Q-function (the paper's 64x64 image through its 4x32 conv trunk, one trunk shared by the
+10 heads), "before" is the loss as it was: s and s' through the online trunk in one batch with a graph,
+NCHW tensors (hand-written; the project's now runs s' without a graph, channels-last).
 Prints a table (ratio = project / hand-written, all measured interleaved in this process) and
 writes ``docs/results/benchmarks/learner.json``. Not a test: the numbers depend on the machine.
 
@@ -335,10 +338,104 @@ def soft_q_case():
     return fns, check
 
 
+class HandPixelSoftQ:
+    """Plain-PyTorch pixel ``SemanticSoftQLoss`` step: the same PixelEncoder trunk and heads (same initial
+    weights), one fused Adam over both, ``torch._foreach_lerp_`` targets. ``joint=True`` is the loss as it was
+    before: s and s' through the online trunk in one batch with a graph (the backward also runs over s')."""
+
+    def __init__(self, learner: SoftQLearner, encoder, head, joint: bool = False, softmax_temp: float = 0.03):
+        self.encoder = copy.deepcopy(encoder.module)
+        self.encoder.load_state_dict(_module_state(learner.loss.encoder_params))  # the learner's initial weights
+        self.target_encoder = copy.deepcopy(self.encoder)
+        for p in self.target_encoder.parameters():
+            p.requires_grad_(False)
+        self.kinds = _mlp_layers(head.module)
+        self.q = _stacked(learner.loss.qvalue_network_params, "module.")
+        self.q_target = [p.detach().clone() for p in self.q]
+        self.joint, self.gamma, self.tau, self.temp = joint, SAC["gamma"], SAC["tau"], softmax_temp
+        self.enc_params = list(self.encoder.parameters())
+        self.optim = torch.optim.Adam([*self.enc_params, *self.q], lr=SAC["critic_lr"], fused=True)
+        self.ensemble = torch.vmap(lambda p, f: _mlp(self.kinds, p, f), in_dims=(0, None))
+
+    def step(self, img, s, a, img2, s2, mask2, r, term):
+        b = s.shape[0]
+        if self.joint:
+            q_both = self.ensemble(self.q, self.encoder(torch.cat([img, img2]), torch.cat([s, s2])))
+            q, next_online = q_both[:, :b], q_both[:, b:].detach().mean(0)
+        else:
+            q = self.ensemble(self.q, self.encoder(img, s))
+            with torch.no_grad():
+                next_online = self.ensemble(self.q, self.encoder(img2, s2)).mean(0)
+        with torch.no_grad():
+            term = term.squeeze(-1)
+            mask2 = mask2 | (term.unsqueeze(-1) & ~mask2.any(-1, keepdim=True))
+            pi = torch.softmax(torch.where(mask2, next_online / self.temp, -torch.inf), -1)
+            qbar = self.ensemble(self.q_target, self.target_encoder(img2, s2)).min(0).values
+            y = r.squeeze(-1) + self.gamma * (~term) * torch.where(mask2, pi * qbar, 0.0).sum(-1)
+        q_taken = q.gather(-1, a.view(1, b, 1).expand(q.shape[0], b, 1)).squeeze(-1)
+        loss = (q_taken - y).pow(2).mean()
+        self.optim.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optim.step()
+        with torch.no_grad():
+            torch._foreach_lerp_(self.q_target, self.q, self.tau)
+            torch._foreach_lerp_(list(self.target_encoder.parameters()), self.enc_params, self.tau)
+        return loss
+
+
+def _module_state(params) -> dict:
+    """A functional module's parameters (TensorDictParams) as an ``nn.Module`` state dict."""
+    return {k.removeprefix("module."): v.detach().clone() for k, v in params.flatten_keys(".").items()}
+
+
+def pixel_batch(b: int) -> TensorDict:
+    td = soft_q_batch(b)
+    for sub in (td, td["next"]):
+        sub["observation", "image"] = torch.randint(0, 256, (b, 3, 64, 64), dtype=torch.uint8)
+        del sub["observation", "objects"]
+    return td
+
+
+def pixel_case(channels_last: bool = True):
+    """SARL's pixel Q-function (the paper's 4x32 conv trunk, latent 50, one trunk shared by 10 heads)."""
+    encoder, head = make_semantic_q(CACHE, obs="pixels", hidden_dims=HIDDEN)
+    encoder.module.channels_last = channels_last
+    kw = dict(num_qs=NUM_QS, softmax_temp=0.03, gamma=SAC["gamma"], critic_reduction="min", tau=SAC["tau"], lr=SAC["critic_lr"])
+    learner = SoftQLearner(encoder, head, **kw)
+    hand = HandPixelSoftQ(learner, encoder, head)
+    before = HandPixelSoftQ(learner, encoder, head, joint=True)
+    before.encoder.channels_last = before.target_encoder.channels_last = False  # and NCHW, as it was
+    batch = pixel_batch(BATCH)
+    n = batch["next"]
+    hand_args = (
+        batch["observation", "image"],
+        batch["observation", "state"],
+        batch["action"],
+        n["observation", "image"],
+        n["observation", "state"],
+        n["action_mask"],
+        n["reward"],
+        n["terminated"],
+    )
+    fns = {
+        "project": lambda: learner.learn(batch.clone(False)),
+        "plain": lambda: before.step(*hand_args),  # "before": the joint s/s' pass with a graph, NCHW
+        "hand": lambda: hand.step(*hand_args),
+    }
+
+    def check():
+        for _ in range(2):
+            lq, lh = learner.learn(batch.clone(False))["loss_qvalue"].detach(), hand.step(*hand_args).detach()
+        return {"loss_qvalue": [float(lq), float(lh)]}
+
+    return fns, check
+
+
 CASES = {
     "dsrl (SACLoss, 7-d)": lambda: sac_case("dsrl"),
     "residual (SACLoss, 70-d + 70-d obs)": lambda: sac_case("residual"),
     "sarl (SemanticSoftQLoss, k=32)": soft_q_case,
+    "sarl pixels (SemanticSoftQLoss, 64x64 + 4x32 conv)": pixel_case,
 }
 
 

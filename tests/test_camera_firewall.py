@@ -133,12 +133,13 @@ def _leak_sim_rows(monkeypatch):
     "args",
     [
         ["train", "method=sarl", "vlm=image", *TRAIN],
+        ["train", "method=sarl", "vlm=image", *[o.replace("=perceived", "=pixels") for o in TRAIN]],
         ["train", "method=dsrl", *TRAIN],
         ["train", "method=residual", *TRAIN],
         ["train", "method=icl_vlm", "vlm=image", *TRAIN],
         ["eval", "method=prompt_oracle", *COMMON],
     ],
-    ids=["sarl", "dsrl", "residual", "icl_vlm", "prompt_oracle"],  # zero-shot: over serve-vla, below
+    ids=["sarl", "sarl_pixels", "dsrl", "residual", "icl_vlm", "prompt_oracle"],  # zero-shot: over serve-vla, below
 )
 def test_no_simulator_row_reaches_a_vla_a_vlm_or_the_replay_buffer(args, audit, tmp_path):
     assert main([*args, f"out={tmp_path}"]) == 0

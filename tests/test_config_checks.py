@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from sarl_torchrl.cli import main
-from sarl_torchrl.configs.checks import RULES, markdown_table
+from sarl_torchrl.configs.checks import RULES, ConfigError, markdown_table, validate
 
 
 @pytest.mark.parametrize("rule", RULES, ids=lambda r: r.key)
@@ -69,3 +69,18 @@ def test_many_env_settings_that_cannot_run_are_one_line(args, key, tmp_path, cap
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and key in err, err
     assert not any(tmp_path.iterdir())
+
+
+def test_a_pixel_q_function_is_allowed_under_the_camera_and_the_random_shift_only_on_sarls_pixels():
+    from sarl_torchrl.cli import load_config
+
+    validate(
+        load_config("train", ["env.observation=camera", "outer_policy.obs=pixels", "vlm=image", "sac.image_shift=4"]), "train"
+    )
+    for extra, why in (
+        (["outer_policy.obs=perceived"], "outer_policy.obs=perceived"),
+        (["method=dsrl", "outer_policy.obs=pixels"], "method=dsrl"),
+    ):
+        cfg = load_config("train", ["env.observation=camera", "vlm=image", "sac.image_shift=4", *extra])
+        with pytest.raises(ConfigError, match=rf"sac\.image_shift=4 is not allowed with .*{why}"):
+            validate(cfg, "train")

@@ -21,6 +21,34 @@ def test_pixel_encoder_is_the_papers_cnn():
         PixelEncoder(padding="FULL")
 
 
+def test_channels_last_is_the_same_network_and_the_random_shift_moves_each_image_within_its_pad():
+    from sarl_torchrl.modules.encoders import RandomShift
+
+    torch.manual_seed(0)
+    nchw = PixelEncoder(channels_last=False)
+    nhwc = PixelEncoder(channels_last=True)
+    nhwc.load_state_dict(nchw.state_dict())
+    img, state = torch.randint(0, 256, (6, 3, 64, 64), dtype=torch.uint8), torch.randn(6, 8)
+    assert torch.allclose(nchw(img, state), nhwc(img, state), atol=1e-5)
+    shift = RandomShift(4)
+    x = torch.zeros(64, 1, 16, 16)
+    x[:, :, 8, 8] = 1.0  # one bright pixel in the middle of every image
+    moved = shift(x)
+    assert moved.shape == x.shape and torch.equal(moved.sum((1, 2, 3)), torch.ones(64))  # moved, never lost or doubled
+    where = moved.reshape(64, -1).argmax(-1)
+    dy, dx = where // 16 - 8, where % 16 - 8
+    assert dy.abs().max() <= 4 and dx.abs().max() <= 4 and len({(int(a), int(b)) for a, b in zip(dy, dx)}) > 10
+    edge = torch.arange(16.0).view(1, 1, 1, 16).expand(8, 1, 16, 16)
+    assert set(shift(edge).unique().tolist()) <= set(range(16))  # the pad replicates the border: no new values
+    shift.eval()
+    assert torch.equal(shift(x), x)  # the policy reads unshifted images
+    with pytest.raises(ValueError, match="pad"):
+        RandomShift(0)
+    enc = PixelEncoder(shift_pad=4)
+    enc.eval()
+    assert torch.equal(enc(img, state), enc(img, state))
+
+
 def test_state_encoder_and_heads():
     enc = StateEncoder(num_objects=3, features="raw")
     assert enc(torch.randn(4, 8), torch.randn(4, 3, 12)).shape == (4, 8 + 36)

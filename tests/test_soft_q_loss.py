@@ -186,3 +186,33 @@ def test_dropout_heads_draw_their_own_masks_and_the_policy_reads_without_dropout
     out = loss(td)
     out["loss_qvalue"].backward()
     assert torch.isfinite(out["loss_qvalue"])
+
+
+class Recorded(nn.Linear):
+    """A learned encoder that records each call's batch size and whether it built a graph."""
+
+    calls: list
+
+    def forward(self, x):
+        self.calls.append((x.shape[0], torch.is_grad_enabled()))
+        return super().forward(x)
+
+
+def test_a_learned_encoder_runs_s_with_a_graph_and_s_next_without_and_gives_the_loss_by_hand():
+    """A pixel-style encoder with parameters: s' only feeds the target's policy, so it goes through the online
+    network without a graph (a backward over s' through a conv trunk would be wasted work)."""
+    torch.manual_seed(0)
+    lin = Recorded(2, 2)
+    lin.calls = []
+    enc = TensorDictModule(lin, in_keys=[("observation", "x")], out_keys=[FEATURES_KEY])
+    head = TensorDictModule(nn.Linear(2, 3), in_keys=[FEATURES_KEY], out_keys=["action_value"])
+    loss = SemanticSoftQLoss(enc, head, num_qs=2, softmax_temp=1.0, gamma=0.5)
+    assert loss.encoder_has_params
+    td = batch([0, 2], [0.25, 1.0], [False, False], [[True, False, True], [True, True, True]], b=2)
+    td["observation", "x"] = torch.randn(2, 2)
+    td["next", "observation", "x"] = torch.randn(2, 2)
+    out = loss(td.clone())
+    assert lin.calls == [(2, True), (2, False), (2, False)]  # s with a graph; s' online and s' target without
+    q = loss.action_values(td)  # by hand: Q(s), and the target from the online and target networks at s'
+    y, _ = loss.target(td)
+    assert out["loss_qvalue"].item() == pytest.approx((q[:, [0, 1], [0, 2]] - y).pow(2).mean().item(), rel=1e-6)

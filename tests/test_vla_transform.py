@@ -204,3 +204,25 @@ def test_a_pixel_vla_gets_its_cameras_rendered_at_every_query():
         plain.close()
     with pytest.raises(ValueError, match="no camera"):
         ManiSkillEnv(TASK, camera_sizes={"wrist": 64})
+
+
+def test_the_q_functions_image_is_the_frame_area_downsampled_and_the_vlm_keeps_the_whole_frame():
+    from sarl_torchrl.transforms.vla import VLM_IMAGE_KEY, downsample
+
+    frame = torch.arange(2 * 3 * 8 * 8, dtype=torch.float32).reshape(2, 3, 8, 8).to(torch.uint8)
+    small = downsample(frame, 2)
+    assert small.shape == (2, 3, 2, 2) and small.dtype == torch.uint8
+    assert small[1, 2, 0, 1].item() == round(frame[1, 2, :4, 4:].float().mean().item())  # one 4x4 block's mean
+    assert downsample(frame, 8) is frame and downsample(frame, None) is frame
+    with pytest.raises(ValueError, match="downsample"):
+        downsample(frame, 16)
+    env = ManiSkillEnv(TASK, image="on_demand", image_size=128)
+    try:
+        t = make(env, SkillVLA(), high_level_step=3, render_image=True, image_size=64, vlm_image_key=VLM_IMAGE_KEY)
+        check_env_specs(t)
+        td = t.reset()
+        q_img, vlm_img = td["observation", "image"], td[VLM_IMAGE_KEY]
+        assert q_img.shape == (3, 64, 64) and vlm_img.shape == (3, 128, 128)
+        assert torch.equal(q_img, downsample(vlm_img, 64))  # one render: the Q-function's is the VLM's, binned 2x2
+    finally:
+        env.close()

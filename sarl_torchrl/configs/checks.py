@@ -110,6 +110,7 @@ RULES: tuple[Rule, ...] = (
     Rule("outer_policy.t_vlm", "an integer >= 1", _int(1), "0", TRAIN),
     Rule("outer_policy.high_level_step", "null (the task's own) or an integer >= 1", _opt_int(1), "0", ("train", "eval")),
     Rule("outer_policy.policy_chunk_size", "an integer >= 1", _int(1), "0", ("train", "eval")),
+    Rule("sac.image_shift", "an integer >= 0 (pixels of DrQ's random shift; 0 = none)", _int(0), "-2", TRAIN),
     Rule("outer_policy.obs", "state, perceived or pixels", _one_of("state", "perceived", "pixels"), "rgb", TRAIN),
     Rule("env.observation", "state or camera", _one_of("state", "camera"), "depth", RUNS),
     Rule("perception.vla", "null (when env.observation=camera), true or false", lambda v: v is None or _bool(v), "1", RUNS),
@@ -239,6 +240,11 @@ def validate(cfg: DictConfig, command: str) -> None:
         )
     if method == "dsrl" and cfg.vla.get("name") == "skill":
         raise ConfigError("vla=skill is not allowed for method=dsrl: SkillVLA has no initial noise to steer (use vla=flow)")
+    if method is not None and int(cfg.sac.get("image_shift") or 0) > 0 and (method != "sarl" or cfg.outer_policy.obs != "pixels"):
+        raise ConfigError(
+            f"sac.image_shift={cfg.sac.image_shift} is not allowed with method={method}, outer_policy.obs={cfg.outer_policy.obs}: "
+            "it shifts the semantic Q-function's images (method=sarl, outer_policy.obs=pixels)"
+        )
     if method == "sarl":
         if int(cfg.outer_policy.action_dim) != int(cfg.outer_policy.cache_size):
             raise ConfigError(
@@ -262,12 +268,6 @@ def _check_firewall(cfg: DictConfig, command: str) -> None:
         raise ConfigError(
             "perception.vla=false is not allowed with env.observation=camera: the VLA would read the simulator's "
             "object rows; leave it null"
-        )
-    perceiving = camera or obs == "perceived" or bool(perceived_vla)
-    if perceiving and obs == "pixels":
-        raise ConfigError(
-            "outer_policy.obs=pixels is not allowed with perception (env.observation=camera, perception.vla=true): "
-            "the scene camera then renders at perception.image_size, not the Q-function's 64 px"
         )
 
 

@@ -15,8 +15,39 @@ import torch
 from torch import nn
 
 
+class RandomShift(nn.Module):
+    """DrQ's image augmentation (Kostrikov et al., 2020): pad each side by ``pad`` pixels (edge
+    replicated) and crop back at a random integer offset per image, only in training mode. In the
+    loss it is drawn afresh for s, s' and the target's s' (the target network runs in training mode
+    too); the policy's values are read in eval mode, unshifted."""
+
+    def __init__(self, pad: int):
+        super().__init__()
+        if int(pad) < 1:
+            raise ValueError(f"a random shift needs pad >= 1 pixel, got {pad}")
+        self.pad = int(pad)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.training:
+            return x
+        n, _, h, w = x.shape
+        p = self.pad
+        padded = nn.functional.pad(x, (p, p, p, p), mode="replicate")
+        dy = torch.randint(0, 2 * p + 1, (n, 1, 1), device=x.device)
+        dx = torch.randint(0, 2 * p + 1, (n, 1, 1), device=x.device)
+        rows = (torch.arange(h, device=x.device).view(1, h, 1) + dy).expand(n, h, w)
+        cols = (torch.arange(w, device=x.device).view(1, 1, w) + dx).expand(n, h, w)
+        flat = (rows * (w + 2 * p) + cols).reshape(n, 1, h * w).expand(n, x.shape[1], h * w)
+        return padded.flatten(2).gather(2, flat).reshape_as(x)
+
+
 class PixelEncoder(nn.Module):
-    """uint8 image ``[*B, 3, H, W]`` + proprio ``[*B, 8]`` -> features ``[*B, latent + 8]``."""
+    """uint8 image ``[*B, 3, H, W]`` + proprio ``[*B, 8]`` -> features ``[*B, latent + 8]``.
+
+    ``channels_last``: the convolutions run on NHWC tensors (oneDNN's fast path on CPU; the same
+    network and values up to float rounding; ``benchmarks/learner.py`` measures it). ``shift_pad``
+    > 0: :class:`RandomShift` before the first convolution (``sac.image_shift``; the paper's
+    setting is none)."""
 
     def __init__(
         self,
@@ -26,6 +57,8 @@ class PixelEncoder(nn.Module):
         padding: str = "VALID",
         latent_dim: int = 50,
         state_dim: int = 8,
+        channels_last: bool = True,
+        shift_pad: int = 0,
     ):
         super().__init__()
         if len(features) != len(strides):
@@ -44,11 +77,17 @@ class PixelEncoder(nn.Module):
             flat = self.conv(torch.zeros(1, 3, image_size, image_size)).shape[-1]
         # DrQ-style trunk: linear -> LayerNorm -> tanh keeps the latent bounded.
         self.trunk = nn.Sequential(nn.Linear(flat, latent_dim), nn.LayerNorm(latent_dim), nn.Tanh())
+        self.shift = RandomShift(shift_pad) if int(shift_pad) > 0 else None
+        self.channels_last = bool(channels_last)
         self.out_dim = latent_dim + state_dim
 
     def forward(self, image: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
         batch = image.shape[:-3]
         x = image.reshape(-1, *image.shape[-3:]).float() / 255.0 - 0.5
+        if self.shift is not None:
+            x = self.shift(x)
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
         z = self.trunk(self.conv(x)).reshape(*batch, -1)
         return torch.cat([z, state.to(z.dtype)], -1)
 

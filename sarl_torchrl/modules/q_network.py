@@ -223,6 +223,7 @@ def make_semantic_q(
     cnn_strides: Sequence[int] = (2, 2, 2, 2),
     cnn_padding: str = "VALID",
     cnn_latent_dim: int = 50,
+    image_shift: int = 0,
     state_dim: int = 8,
     layer_norm: bool = True,
     dropout: float = 0.0,
@@ -234,7 +235,7 @@ def make_semantic_q(
 ) -> tuple[TensorDictModule, TensorDictModule]:
     """(encoder, head) for ``obs="state"`` (proprio + the simulator's object rows), ``obs="perceived"``
     (proprio + the perceived rows, :data:`~sarl_torchrl.transforms.perception.PERCEIVED_KEY`) or
-    ``obs="pixels"`` (image + proprio);
+    ``obs="pixels"`` (image + proprio; ``image_shift`` > 0: DrQ's random shift in training mode);
     ``q_head="one_hot"`` (the paper's: one output per slot), ``"prompt_embedding"``
     (:class:`PromptEmbeddingHead`, reading the prompt cache ``prompts``) or
     ``"prompt_grounded"`` (:class:`PromptGroundedHead`, also given the task's ``object_names``).
@@ -246,7 +247,7 @@ def make_semantic_q(
         enc = StateEncoder(num_objects, state_dim, features=state_features)
         encoder = TensorDictModule(enc, in_keys=[STATE_KEY, objects_key(obs)], out_keys=[FEATURES_KEY])
     elif obs == "pixels":
-        enc = PixelEncoder(image_size, cnn_features, cnn_strides, cnn_padding, cnn_latent_dim, state_dim)
+        enc = PixelEncoder(image_size, cnn_features, cnn_strides, cnn_padding, cnn_latent_dim, state_dim, shift_pad=image_shift)
         encoder = TensorDictModule(enc, in_keys=[IMAGE_KEY, STATE_KEY], out_keys=[FEATURES_KEY])
     else:
         raise ValueError(f"obs must be 'state', 'perceived' or 'pixels', got {obs!r}")

@@ -187,13 +187,21 @@ class SemanticSoftQLoss(LossModule):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         k = self.tensor_keys
-        # One online pass over s and s' together (s' only feeds the policy in the target).
         keys = self.encoder.in_keys
-        b = tensordict.shape[0]
-        both = torch.cat([tensordict.select(*keys), tensordict.get("next").select(*keys)], 0)
-        q_both = self.action_values(both)  # [E, 2B, k]
-        q = q_both[:, :b]
-        y, v = self.target(tensordict, next_online=q_both[:, b:].detach().mean(0))
+        if self.encoder_has_params:
+            # A learned encoder (pixels): s' only feeds the target's policy, so it goes through the online
+            # network without a graph; a backward through the conv trunk over s' would be wasted work.
+            q = self.action_values(tensordict.select(*keys))  # [E, B, k]
+            with torch.no_grad():
+                next_online = self.action_values(tensordict.get("next").select(*keys)).mean(0)
+        else:
+            # One online pass over s and s' together: a parameter-free encoder's rows are cheap, and one
+            # batched head call is faster than two.
+            b = tensordict.shape[0]
+            both = torch.cat([tensordict.select(*keys), tensordict.get("next").select(*keys)], 0)
+            q_both = self.action_values(both)  # [E, 2B, k]
+            q, next_online = q_both[:, :b], q_both[:, b:].detach().mean(0)
+        y, v = self.target(tensordict, next_online=next_online)
         a = tensordict.get(k.action).long().reshape(q.shape[1:-1])
         q_taken = q.gather(-1, a.unsqueeze(0).unsqueeze(-1).expand(q.shape[0], *a.shape, 1)).squeeze(-1)  # [E, *B]
         loss = (q_taken - y.unsqueeze(0)).pow(2).mean()

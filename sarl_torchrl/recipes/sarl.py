@@ -66,24 +66,29 @@ from .services import (
 
 
 def camera_size(cfg: DictConfig) -> int:
-    """The scene camera's side: the Q-function's pixels, or with a state Q-function and a VLM that reads images, the
-    VLM's (while perceiving, ``make_base_env`` makes it ``perception.image_size``)."""
-    size = vlm_image_size(cfg) if cfg.outer_policy.obs != "pixels" else None
-    return size or int(cfg.outer_policy.image_resolution[0])
+    """The scene camera's side: a VLM's that reads images, else the Q-function's pixels (while perceiving,
+    ``make_base_env`` makes it ``perception.image_size``). A Q-function on pixels reads that frame
+    area-downsampled to ``outer_policy.image_resolution``."""
+    return vlm_image_size(cfg) or int(cfg.outer_policy.image_resolution[0])
 
 
 def sarl_worker_transforms(cfg: DictConfig, base, vla, evaluation: bool, on_base_step=None) -> list:
     """The transforms of each env worker (module level: worker processes build their stack from it)."""
     op = cfg.outer_policy
     pixels, vlm_size = op.obs == "pixels", vlm_image_size(cfg)
-    # The decision-end image: the Q-function's pixels (which a VLM that reads images reads too),
-    # or, with a state Q-function, an image for the VLM alone at its resolution.
+    q_side, frame_side = int(op.image_resolution[0]), int(base.image_spec.shape[-1])
+    # The decision-end image: the Q-function's pixels (which a VLM that reads images reads too when the
+    # camera renders at their size), or, with a state Q-function, an image for the VLM alone at its resolution.
+    # A larger frame (the VLM's, or perception's 256 px) is area-downsampled for the Q-function and kept whole
+    # for the VLM.
     vt = VLATransform(
         vla,
         high_level_step=high_level_step(cfg, cfg.task),
         policy_chunk_size=int(op.policy_chunk_size),
         render_image=pixels or vlm_size is not None,
         image_key=IMAGE_KEY if pixels else VLM_IMAGE_KEY,
+        image_size=q_side if pixels else None,
+        vlm_image_key=VLM_IMAGE_KEY if pixels and vlm_size is not None and frame_side != q_side else None,
         on_base_step=on_base_step,
         episode_seeded=int(cfg.seed),
         objects_key=vla_objects_key(cfg),
@@ -123,6 +128,7 @@ def make_sarl_learner(cfg: DictConfig, task: Task, cache: PromptCache) -> tuple[
     encoder, head = make_semantic_q(
         int(op.action_dim),
         **network_kwargs(cfg, task.base),
+        image_shift=int(cfg.sac.get("image_shift") or 0),
         q_head=str(op.get("q_head", "one_hot")),
         prompts=cache,
         object_names=getattr(task.base, "object_names", ()),
@@ -254,10 +260,11 @@ class SARLRun:
 def make_sarl_run(cfg: DictConfig) -> SARLRun:
     op, tr, out = cfg.outer_policy, cfg.train, Path(cfg.out)
     vlm_size = vlm_image_size(cfg)
-    if op.obs == "pixels" and vlm_size is not None and vlm_size != int(op.image_resolution[0]):
+    if op.obs == "pixels" and vlm_size is not None and vlm_size < int(op.image_resolution[0]):
         raise ConfigError(
             f"vlm.image_resolution={vlm_size} is not allowed with outer_policy.obs=pixels at "
-            f"outer_policy.image_resolution={int(op.image_resolution[0])}: one camera renders both (make them equal)"
+            f"outer_policy.image_resolution={int(op.image_resolution[0])}: one camera renders both, at the VLM's "
+            "size, and the Q-function reads it downsampled (make the VLM's at least as large)"
         )
     start_run(cfg)
     task = make_task(cfg, camera_size(cfg))

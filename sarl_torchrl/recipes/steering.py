@@ -72,6 +72,7 @@ def steering_worker_transforms(cfg: DictConfig, base, vla, evaluation: bool, on_
         high_level_step=hls,
         policy_chunk_size=int(op.policy_chunk_size),
         render_image=op.obs == "pixels",
+        image_size=int(op.image_resolution[0]) if op.obs == "pixels" else None,  # perception's 256-px frame, downsampled
         on_base_step=on_base_step,
         episode_seeded=int(cfg.seed),
         objects_key=vla_objects_key(cfg),

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
-from torchrl.data import Categorical, Composite, NonTensor, Unbounded
+from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
 from torchrl.data.vla.schema import IMAGE_KEY, STATE_KEY  # TorchRL's VLA vocabulary, one place
 from torchrl.envs.transforms import Transform
 
@@ -67,6 +67,10 @@ class VLATransform(Transform):
             (needs a :class:`~sarl_torchrl.envs.maniskill.ManiSkillEnv` with ``image="on_demand"``).
         image_key: where the rendered image goes: ``("observation", "image")`` (the Q-function's
             pixels), or :data:`VLM_IMAGE_KEY` for an image only the VLM reads.
+        image_size: the side of the image written at ``image_key``: the render area-downsampled to it
+            (the Q-function's 64 px from the 256-px frame perception reads). ``None``: as rendered.
+        vlm_image_key: also write the render as it is there (a VLM that reads the full frame while
+            ``image_key`` holds the Q-function's downsampled one); ``None``: not written.
         reset_home: the auxiliary controller for "reset to home" (``None`` disables routing;
             by default a :class:`ResetHomeController`).
         action_key, prompt_key, base_steps_key: keys of the base action, the prompt sent
@@ -107,6 +111,8 @@ class VLATransform(Transform):
         on_base_step=None,
         episode_seeded: int | None = None,
         image_key: NestedKey = IMAGE_KEY,
+        image_size: int | None = None,
+        vlm_image_key: NestedKey | None = None,
         objects_key: NestedKey = OBJECTS_KEY,
     ):
         if high_level_step < 1:
@@ -124,6 +130,8 @@ class VLATransform(Transform):
         self.policy_chunk_size = min(chunk, vla.chunk_size)
         self.render_image = bool(render_image)
         self.image_key = image_key
+        self.image_size = None if image_size is None else int(image_size)
+        self.vlm_image_key = vlm_image_key
         self.reset_home = ResetHomeController() if reset_home is True else (reset_home or None)
         self.action_key, self.prompt_key, self.base_steps_key, self.noise_key = action_key, prompt_key, base_steps_key, noise_key
         self.vla_prompt_key = vla_prompt_key
@@ -270,7 +278,7 @@ class VLATransform(Transform):
         next_tensordict.set(self.base_steps_key, steps)
         set_strings(next_tensordict, self.prompt_key, self._decision["prompts"])
         if self.render_image:
-            next_tensordict.set(self.image_key, self.base.render_image())
+            self._write_images(next_tensordict)
         self._decision = None
         return next_tensordict
 
@@ -294,8 +302,14 @@ class VLATransform(Transform):
             # expect every NonTensor key of the specs, actions included, in a reset's output.
             set_strings(tensordict_reset, self.vla_prompt_key, [""] * int(shape.numel()))
         if self.render_image:
-            tensordict_reset.set(self.image_key, self.base.render_image())
+            self._write_images(tensordict_reset)
         return tensordict_reset
+
+    def _write_images(self, td: TensorDictBase) -> None:
+        frame = self.base.render_image()
+        if self.vlm_image_key is not None:
+            td.set(self.vlm_image_key, frame)
+        td.set(self.image_key, downsample(frame, self.image_size))
 
     # --------------------------------------------------------------------------- specs
     def transform_input_spec(self, input_spec: Composite) -> Composite:
@@ -320,7 +334,12 @@ class VLATransform(Transform):
             base = self.base
             if not hasattr(base, "image_spec"):
                 raise TypeError("render_image=True needs a ManiSkillEnv base env (image='on_demand')")
-            observation_spec[self.image_key] = base.image_spec
+            spec = base.image_spec
+            if self.vlm_image_key is not None:
+                observation_spec[self.vlm_image_key] = spec
+            if self.image_size is not None:
+                spec = Bounded(0, 255, shape=(*spec.shape[:-2], self.image_size, self.image_size), dtype=torch.uint8, device=dev)
+            observation_spec[self.image_key] = spec
         return observation_spec
 
     def __repr__(self) -> str:
@@ -328,6 +347,18 @@ class VLATransform(Transform):
             f"{type(self).__name__}(vla={type(self.vla).__name__}, prompt={self.prompt!r}, "
             f"high_level_step={self.high_level_step}, policy_chunk_size={self.policy_chunk_size})"
         )
+
+
+def downsample(image: torch.Tensor, side: int | None) -> torch.Tensor:
+    """uint8 ``[*B, 3, H, W]`` area-averaged to ``[*B, 3, side, side]`` (rounded); as it is when ``side`` is None
+    or already its size. A 256-px frame to 64 px averages each 4x4 block: what a camera binning its pixels gives."""
+    if side is None or tuple(image.shape[-2:]) == (side, side):
+        return image
+    if image.shape[-2] < side or image.shape[-1] < side:
+        raise ValueError(f"cannot downsample a {tuple(image.shape[-2:])} image to {side} px: render at least that size")
+    flat = image.reshape(-1, *image.shape[-3:]).float()
+    out = torch.nn.functional.interpolate(flat, size=(side, side), mode="area").round().clamp(0, 255).to(torch.uint8)
+    return out.reshape(*image.shape[:-2], side, side)
 
 
 def vla_inputs(vla: VLA, base, batch: int) -> dict:

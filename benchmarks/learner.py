@@ -396,13 +396,15 @@ def pixel_batch(b: int) -> TensorDict:
     return td
 
 
-def pixel_case(channels_last: bool = True):
-    """SARL's pixel Q-function (the paper's 4x32 conv trunk, latent 50, one trunk shared by 10 heads)."""
+def pixel_case(compiled: bool = False):
+    """SARL's pixel Q-function (the paper's 4x32 conv trunk, latent 50, one trunk shared by 10 heads);
+    ``compiled``: the project's trunk under ``sac.compile=true`` (the hand-written step stays eager)."""
     encoder, head = make_semantic_q(CACHE, obs="pixels", hidden_dims=HIDDEN)
-    encoder.module.channels_last = channels_last
     kw = dict(num_qs=NUM_QS, softmax_temp=0.03, gamma=SAC["gamma"], critic_reduction="min", tau=SAC["tau"], lr=SAC["critic_lr"])
     learner = SoftQLearner(encoder, head, **kw)
     hand = HandPixelSoftQ(learner, encoder, head)
+    if compiled:
+        encoder.module.compile()  # after the hand-written copies: they stay eager
     before = HandPixelSoftQ(learner, encoder, head, joint=True)
     before.encoder.channels_last = before.target_encoder.channels_last = False  # and NCHW, as it was
     batch = pixel_batch(BATCH)
@@ -436,6 +438,7 @@ CASES = {
     "residual (SACLoss, 70-d + 70-d obs)": lambda: sac_case("residual"),
     "sarl (SemanticSoftQLoss, k=32)": soft_q_case,
     "sarl pixels (SemanticSoftQLoss, 64x64 + 4x32 conv)": pixel_case,
+    "sarl pixels, sac.compile=true": lambda: pixel_case(compiled=True),
 }
 
 

@@ -71,16 +71,26 @@ def test_many_env_settings_that_cannot_run_are_one_line(args, key, tmp_path, cap
     assert not any(tmp_path.iterdir())
 
 
-def test_a_pixel_q_function_is_allowed_under_the_camera_and_the_random_shift_only_on_sarls_pixels():
+def test_a_pixel_q_function_is_allowed_under_the_camera_and_its_shift_and_compile_only_on_sarls_pixels():
     from sarl_torchrl.cli import load_config
 
-    validate(
-        load_config("train", ["env.observation=camera", "outer_policy.obs=pixels", "vlm=image", "sac.image_shift=4"]), "train"
-    )
-    for extra, why in (
-        (["outer_policy.obs=perceived"], "outer_policy.obs=perceived"),
-        (["method=dsrl", "outer_policy.obs=pixels"], "method=dsrl"),
-    ):
-        cfg = load_config("train", ["env.observation=camera", "vlm=image", "sac.image_shift=4", *extra])
-        with pytest.raises(ConfigError, match=rf"sac\.image_shift=4 is not allowed with .*{why}"):
+    pixels = ["env.observation=camera", "outer_policy.obs=pixels", "vlm=image", "sac.image_shift=4", "sac.compile=true"]
+    validate(load_config("train", pixels), "train")
+    for key in ("sac.image_shift=4", "sac.compile=true"):
+        for extra, why in ((["outer_policy.obs=perceived"], "outer_policy.obs=perceived"), (["method=dsrl"], "method=dsrl")):
+            cfg = load_config("train", ["env.observation=camera", "vlm=image", "outer_policy.obs=pixels", key, *extra])
+            with pytest.raises(ConfigError, match=rf"{key.split('=')[0]}=\S+ is not allowed with .*{why}"):
+                validate(cfg, "train")
+
+
+def test_every_shipped_experiment_composes_and_passes_the_checks_for_every_method():
+    from sarl_torchrl.cli import load_config
+
+    experiments = sorted(p.stem for p in (Path(__file__).parents[1] / "sarl_torchrl/configs/experiment").glob("*.yaml"))
+    assert {"grid", "grid_camera", "grid_camera_pixels"} <= set(experiments)
+    for name in experiments:
+        for method in ("sarl", "dsrl", "residual", "icl_vlm", "zero_shot"):
+            cfg = load_config("train", [f"+experiment={name}", f"method={method}"])
             validate(cfg, "train")
+            if name == "grid_camera_pixels" and method == "sarl":
+                assert cfg.outer_policy.obs == "pixels" and cfg.env.observation == "camera" and cfg.sac.image_shift == 0

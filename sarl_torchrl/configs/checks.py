@@ -110,6 +110,7 @@ RULES: tuple[Rule, ...] = (
     Rule("outer_policy.t_vlm", "an integer >= 1", _int(1), "0", TRAIN),
     Rule("outer_policy.high_level_step", "null (the task's own) or an integer >= 1", _opt_int(1), "0", ("train", "eval")),
     Rule("outer_policy.policy_chunk_size", "an integer >= 1", _int(1), "0", ("train", "eval")),
+    Rule("sac.compile", "true or false", _bool, "fast", TRAIN),
     Rule("sac.image_shift", "an integer >= 0 (pixels of DrQ's random shift; 0 = none)", _int(0), "-2", TRAIN),
     Rule("outer_policy.obs", "state, perceived or pixels", _one_of("state", "perceived", "pixels"), "rgb", TRAIN),
     Rule("env.observation", "state or camera", _one_of("state", "camera"), "depth", RUNS),
@@ -244,6 +245,11 @@ def validate(cfg: DictConfig, command: str) -> None:
         raise ConfigError(
             f"sac.image_shift={cfg.sac.image_shift} is not allowed with method={method}, outer_policy.obs={cfg.outer_policy.obs}: "
             "it shifts the semantic Q-function's images (method=sarl, outer_policy.obs=pixels)"
+        )
+    if method is not None and bool(cfg.sac.get("compile", False)) and (method != "sarl" or cfg.outer_policy.obs != "pixels"):
+        raise ConfigError(
+            f"sac.compile=true is not allowed with method={method}, outer_policy.obs={cfg.outer_policy.obs}: "
+            "it compiles the semantic Q-function's conv trunk (method=sarl, outer_policy.obs=pixels)"
         )
     if method == "sarl":
         if int(cfg.outer_policy.action_dim) != int(cfg.outer_policy.cache_size):

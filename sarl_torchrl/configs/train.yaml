@@ -49,6 +49,7 @@ sac:
   cnn_strides: [2, 2, 2, 2]
   cnn_padding: VALID
   cnn_latent_dim: 50
+  compile: false            # sarl, obs=pixels: torch.compile the conv trunk (nn.Module.compile: same network and state-dict keys; ~5 s per process)
   image_shift: 0             # sarl, obs=pixels: DrQ's random shift in the loss, pad N px and crop back; 0 = the paper's (none)
   tau: 0.005
   critic_reduction: min

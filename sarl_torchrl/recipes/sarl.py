@@ -134,6 +134,8 @@ def make_sarl_learner(cfg: DictConfig, task: Task, cache: PromptCache) -> tuple[
         object_names=getattr(task.base, "object_names", ()),
         decision_horizon=task.decision_horizon if time_aware else None,
     )
+    if bool(sac.get("compile", False)):
+        encoder.module.compile()  # in place: the state dict (checkpoints) keeps its keys
     learner = SoftQLearner(
         encoder,
         head,

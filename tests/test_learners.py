@@ -118,3 +118,37 @@ def test_soft_q_learner_fast_steps_equal_the_plain_ones():
         runs[fast] = (outs, _state(learner.loss, [learner.optim]))
     _assert_same(dict(enumerate(runs[False][0])), dict(enumerate(runs[True][0])))
     _assert_same(runs[False][1], runs[True][1])
+
+
+def test_a_compiled_pixel_trunk_learns_what_the_eager_one_learns():
+    """``sac.compile=true``: the conv trunk under ``nn.Module.compile`` (needs a C++ compiler) gives the eager
+    trunk's losses and weights to float rounding, and keeps its state-dict keys (checkpoints load either way)."""
+    k, b = 6, 8
+    runs = {}
+    for compiled in (False, True):
+        torch.manual_seed(0)
+        encoder, head = make_semantic_q(
+            k, obs="pixels", image_size=16, cnn_features=(8, 8), cnn_strides=(2, 2), hidden_dims=(32,)
+        )
+        if compiled:
+            encoder.module.compile()
+        learner = SoftQLearner(encoder, head, num_qs=2, softmax_temp=0.1, gamma=0.9, critic_reduction="min", tau=0.05, lr=3e-3)
+        torch.manual_seed(1)
+
+        def obs():
+            return {
+                "observation": {"state": torch.randn(b, 8), "image": torch.randint(0, 256, (b, 3, 16, 16), dtype=torch.uint8)}
+            }
+
+        mask = torch.ones(b, k, dtype=torch.bool)
+        td = TensorDict(
+            {**obs(), "action": torch.randint(0, k, (b,)), "action_mask": mask,
+             "next": {**obs(), "action_mask": mask, "reward": torch.randn(b, 1), "done": torch.zeros(b, 1, dtype=torch.bool),
+                      "terminated": torch.zeros(b, 1, dtype=torch.bool)}},
+            [b],
+        )  # fmt: skip
+        losses = [learner.learn(td.clone())["loss_qvalue"].item() for _ in range(3)]
+        runs[compiled] = (losses, learner.loss.state_dict())
+    assert runs[True][0] == pytest.approx(runs[False][0], rel=1e-4)
+    assert runs[True][1].keys() == runs[False][1].keys()
+    assert all(torch.allclose(runs[True][1][n], runs[False][1][n], atol=1e-4) for n in runs[False][1].keys())

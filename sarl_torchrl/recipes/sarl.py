@@ -76,7 +76,8 @@ def sarl_worker_transforms(cfg: DictConfig, base, vla, evaluation: bool, on_base
     """The transforms of each env worker (module level: worker processes build their stack from it)."""
     op = cfg.outer_policy
     pixels, vlm_size = op.obs == "pixels", vlm_image_size(cfg)
-    q_side, frame_side = int(op.image_resolution[0]), int(base.image_spec.shape[-1])
+    q_side = int(op.image_resolution[0])
+    frame_side = int(base.image_spec.shape[-1]) if pixels else q_side  # (only a rendering base env has an image spec)
     # The decision-end image: the Q-function's pixels (which a VLM that reads images reads too when the
     # camera renders at their size), or, with a state Q-function, an image for the VLM alone at its resolution.
     # A larger frame (the VLM's, or perception's 256 px) is area-downsampled for the Q-function and kept whole

@@ -311,28 +311,34 @@ def soft_q_case():
         lr=SAC["critic_lr"],
         fast=False,
     )
-    hand = HandSoftQ(learner, encoder, head)
     batch = soft_q_batch(BATCH)
+    return soft_q_fns(learner, lambda: plain.learn(batch.clone(False)), HandSoftQ(learner, encoder, head), batch, "objects")
+
+
+def step_args(batch: TensorDict, obs: str) -> tuple:
+    """A soft-Q batch as the hand-written steps take it: (obs..., action, next obs..., next mask, reward,
+    terminated), obs = proprio and object rows (``obs="objects"``) or image and proprio (``"image"``)."""
+
+    def o(td):
+        return (
+            (td["observation", "state"], td["observation", obs])
+            if obs == "objects"
+            else (td["observation", obs], td["observation", "state"])
+        )
+
     n = batch["next"]
-    hand_args = (
-        batch["observation", "state"],
-        batch["observation", "objects"],
-        batch["action"],
-        n["observation", "state"],
-        n["observation", "objects"],
-        n["action_mask"],
-        n["reward"],
-        n["terminated"],
-    )
-    fns = {
-        "project": lambda: learner.learn(batch.clone(False)),
-        "plain": lambda: plain.learn(batch.clone(False)),
-        "hand": lambda: hand.step(*hand_args),
-    }
+    return (*o(batch), batch["action"], *o(n), n["action_mask"], n["reward"], n["terminated"])
+
+
+def soft_q_fns(learner, plain, hand, batch: TensorDict, obs: str):
+    """The timed steps of a soft-Q case (``plain``: its "before" step) and its check: the second step's
+    losses of the project and the hand-written step (after one Adam step each from the same weights)."""
+    args = step_args(batch, obs)
+    fns = {"project": lambda: learner.learn(batch.clone(False)), "plain": plain, "hand": lambda: hand.step(*args)}
 
     def check():
         for _ in range(2):
-            lq, lh = learner.learn(batch.clone(False))["loss_qvalue"].detach(), hand.step(*hand_args).detach()
+            lq, lh = learner.learn(batch.clone(False))["loss_qvalue"].detach(), hand.step(*args).detach()
         return {"loss_qvalue": [float(lq), float(lh)]}
 
     return fns, check
@@ -403,34 +409,13 @@ def pixel_case(compiled: bool = False):
     kw = dict(num_qs=NUM_QS, softmax_temp=0.03, gamma=SAC["gamma"], critic_reduction="min", tau=SAC["tau"], lr=SAC["critic_lr"])
     learner = SoftQLearner(encoder, head, **kw)
     hand = HandPixelSoftQ(learner, encoder, head)
+    before = HandPixelSoftQ(learner, encoder, head, joint=True)  # "before": the joint s/s' pass with a graph, NCHW
+    before.encoder.channels_last = before.target_encoder.channels_last = False
     if compiled:
-        encoder.module.compile()  # after the hand-written copies: they stay eager
-    before = HandPixelSoftQ(learner, encoder, head, joint=True)
-    before.encoder.channels_last = before.target_encoder.channels_last = False  # and NCHW, as it was
+        encoder.module.compile()  # after the hand-written copies (a copy of a compiled module calls the original's)
     batch = pixel_batch(BATCH)
-    n = batch["next"]
-    hand_args = (
-        batch["observation", "image"],
-        batch["observation", "state"],
-        batch["action"],
-        n["observation", "image"],
-        n["observation", "state"],
-        n["action_mask"],
-        n["reward"],
-        n["terminated"],
-    )
-    fns = {
-        "project": lambda: learner.learn(batch.clone(False)),
-        "plain": lambda: before.step(*hand_args),  # "before": the joint s/s' pass with a graph, NCHW
-        "hand": lambda: hand.step(*hand_args),
-    }
-
-    def check():
-        for _ in range(2):
-            lq, lh = learner.learn(batch.clone(False))["loss_qvalue"].detach(), hand.step(*hand_args).detach()
-        return {"loss_qvalue": [float(lq), float(lh)]}
-
-    return fns, check
+    before_args = step_args(batch, "image")
+    return soft_q_fns(learner, lambda: before.step(*before_args), hand, batch, "image")
 
 
 CASES = {

@@ -196,6 +196,20 @@ class HandSAC:
         return loss_actor, loss_q, loss_alpha
 
 
+def soft_q_backup(q, next_online, target_q, a, mask2, r, term, gamma, temp):
+    """The hand-written soft-Q loss from Q(s, .) ``[E, B, k]`` (with a graph), the online ensemble's mean
+    Q(s', .) and ``target_q()`` (the target ensemble at s', called without a graph)."""
+    b = q.shape[1]
+    with torch.no_grad():
+        term = term.squeeze(-1)
+        mask2 = mask2 | (term.unsqueeze(-1) & ~mask2.any(-1, keepdim=True))
+        pi = torch.softmax(torch.where(mask2, next_online / temp, -torch.inf), -1)
+        qbar = target_q().min(0).values
+        y = r.squeeze(-1) + gamma * (~term) * torch.where(mask2, pi * qbar, 0.0).sum(-1)
+    q_taken = q.gather(-1, a.view(1, b, 1).expand(q.shape[0], b, 1)).squeeze(-1)
+    return (q_taken - y).pow(2).mean()
+
+
 class HandSoftQ:
     """Plain-PyTorch SemanticSoftQLoss step on the same networks and initial weights as a :class:`SoftQLearner`."""
 
@@ -212,16 +226,17 @@ class HandSoftQ:
         b = s.shape[0]
         q_both = self.ensemble(self.q, self.encoder(torch.cat([s, s2]), torch.cat([o, o2])))
         q = q_both[:, :b]
-        with torch.no_grad():
-            term = term.squeeze(-1)
-            mask2 = mask2 | (term.unsqueeze(-1) & ~mask2.any(-1, keepdim=True))
-            logits = torch.where(mask2, q_both[:, b:].mean(0) / self.temp, -torch.inf)
-            pi = torch.softmax(logits, -1)
-            qbar = self.ensemble(self.q_target, self.encoder(s2, o2)).min(0).values
-            v = torch.where(mask2, pi * qbar, 0.0).sum(-1)
-            y = r.squeeze(-1) + self.gamma * (~term) * v
-        q_taken = q.gather(-1, a.view(1, b, 1).expand(q.shape[0], b, 1)).squeeze(-1)
-        loss = (q_taken - y).pow(2).mean()
+        loss = soft_q_backup(
+            q,
+            q_both[:, b:].mean(0),
+            lambda: self.ensemble(self.q_target, self.encoder(s2, o2)),
+            a,
+            mask2,
+            r,
+            term,
+            self.gamma,
+            self.temp,
+        )
         self.optim.zero_grad(set_to_none=True)
         loss.backward()
         self.optim.step()
@@ -372,14 +387,8 @@ class HandPixelSoftQ:
             q = self.ensemble(self.q, self.encoder(img, s))
             with torch.no_grad():
                 next_online = self.ensemble(self.q, self.encoder(img2, s2)).mean(0)
-        with torch.no_grad():
-            term = term.squeeze(-1)
-            mask2 = mask2 | (term.unsqueeze(-1) & ~mask2.any(-1, keepdim=True))
-            pi = torch.softmax(torch.where(mask2, next_online / self.temp, -torch.inf), -1)
-            qbar = self.ensemble(self.q_target, self.target_encoder(img2, s2)).min(0).values
-            y = r.squeeze(-1) + self.gamma * (~term) * torch.where(mask2, pi * qbar, 0.0).sum(-1)
-        q_taken = q.gather(-1, a.view(1, b, 1).expand(q.shape[0], b, 1)).squeeze(-1)
-        loss = (q_taken - y).pow(2).mean()
+        target = lambda: self.ensemble(self.q_target, self.target_encoder(img2, s2))  # noqa: E731
+        loss = soft_q_backup(q, next_online, target, a, mask2, r, term, self.gamma, self.temp)
         self.optim.zero_grad(set_to_none=True)
         loss.backward()
         self.optim.step()

@@ -345,16 +345,22 @@ def step_args(batch: TensorDict, obs: str) -> tuple:
     return (*o(batch), batch["action"], *o(n), n["action_mask"], n["reward"], n["terminated"])
 
 
-def soft_q_fns(learner, plain, hand, batch: TensorDict, obs: str):
-    """The timed steps of a soft-Q case (``plain``: its "before" step) and its check: the second step's
-    losses of the project and the hand-written step (after one Adam step each from the same weights)."""
+def soft_q_fns(learner, plain, hand, batch: TensorDict, obs: str, before=None):
+    """The timed steps of a soft-Q case and its check: the second step's losses of the project and the
+    hand-written step (after one Adam step each from the same weights). ``plain``: the plain set-up's step
+    (timed as "plain"); or ``before``: a hand-written step of the loss as it was (timed as "before"; the check
+    also compares its first loss with the hand-written step's: the same math from the same weights)."""
     args = step_args(batch, obs)
-    fns = {"project": lambda: learner.learn(batch.clone(False)), "plain": plain, "hand": lambda: hand.step(*args)}
+    third = {"plain": plain} if before is None else {"before": lambda: before.step(*args)}
+    fns = {"project": lambda: learner.learn(batch.clone(False)), **third, "hand": lambda: hand.step(*args)}
 
     def check():
-        for _ in range(2):
+        first = {}
+        for i in range(2):
             lq, lh = learner.learn(batch.clone(False))["loss_qvalue"].detach(), hand.step(*args).detach()
-        return {"loss_qvalue": [float(lq), float(lh)]}
+            if before is not None and i == 0:
+                first = {"first_step_before_vs_hand": [float(before.step(*args).detach()), float(lh)]}
+        return {"loss_qvalue": [float(lq), float(lh)], **first}
 
     return fns, check
 
@@ -422,9 +428,7 @@ def pixel_case(compiled: bool = False):
     before.encoder.channels_last = before.target_encoder.channels_last = False
     if compiled:
         encoder.module.compile()  # after the hand-written copies (a copy of a compiled module calls the original's)
-    batch = pixel_batch(BATCH)
-    before_args = step_args(batch, "image")
-    return soft_q_fns(learner, lambda: before.step(*before_args), hand, batch, "image")
+    return soft_q_fns(learner, None, hand, pixel_batch(BATCH), "image", before=before)
 
 
 CASES = {
@@ -461,12 +465,14 @@ def compare(fns: dict, steps: int, repeats: int, warmup: int) -> dict:
     The best round, not the median: the 2 cores are shared, and other load only ever adds time."""
     blocks = interleaved(fns, steps, repeats, warmup)
     ms = {k: min(v) for k, v in blocks.items()}
+    base = "plain" if "plain" in ms else "before"  # the plain set-up, or (pixels) the loss as it was
     return {
         "project_ms": ms["project"],
-        "plain_ms": ms["plain"],
+        f"{base}_ms": ms[base],
         "hand_ms": ms["hand"],
         "ratio": ms["project"] / ms["hand"],
-        "plain_ratio": ms["plain"] / ms["hand"],
+        f"{base}_ratio": ms[base] / ms["hand"],
+        "baseline": "plain set-up (fast=False)" if base == "plain" else "the loss before (joint s/s' pass with a graph, NCHW)",
         "median_ms": {k: statistics.median(v) for k, v in blocks.items()},
         "blocks_ms": blocks,
     }
@@ -527,9 +533,10 @@ def main() -> None:
                 checks[name] = check()
             r = compare(fns, args.steps, args.repeats, args.warmup)
             rows.append({"method": name, "threads": threads, **r})
+            b = "plain" if "plain_ms" in r else "before"
             print(
-                f"{name:38s} threads={threads}  project {r['project_ms']:7.2f} ms (plain set-up {r['plain_ms']:7.2f})  "
-                f"hand-written {r['hand_ms']:7.2f} ms  ratio {r['ratio']:.2f} (plain {r['plain_ratio']:.2f})",
+                f"{name:38s} threads={threads}  project {r['project_ms']:7.2f} ms ({r['baseline']}: {r[b + '_ms']:7.2f})  "
+                f"hand-written {r['hand_ms']:7.2f} ms  ratio {r['ratio']:.2f} ({b} {r[b + '_ratio']:.2f})",
                 flush=True,
             )
         rows.append({"method": "rb.sample() (batch 256 of 1800)", "threads": threads, "project_ms": sample_ms(200)})
@@ -542,10 +549,11 @@ def main() -> None:
         )
 
     print(
-        "\n| method | threads | project ms | hand-written ms | ratio | before (plain set-up) ms, ratio |\n|---|---|---|---|---|---|"
+        "\n| method | threads | project ms | hand-written ms | ratio | baseline ms, ratio (plain set-up; pixels: the loss before) |"
+        "\n|---|---|---|---|---|---|"
     )
     for r in rows:
-        if "before_ms" in r:
+        if "ratio_before_over_now" in r:
             print(f"| {r['method']} | {r['threads']} | {r['project_ms']:.1f} | | | {r['before_ms']:.1f} (stock storage) |")
             continue
         if "hand_ms" not in r:
@@ -553,7 +561,7 @@ def main() -> None:
             continue
         print(
             f"| {r['method']} | {r['threads']} | {r['project_ms']:.1f} | {r['hand_ms']:.1f} | {r['ratio']:.2f}x | "
-            f"{r['plain_ms']:.1f}, {r['plain_ratio']:.2f}x |"
+            f"{r.get('plain_ms', r.get('before_ms')):.1f}, {r.get('plain_ratio', r.get('before_ratio')):.2f}x |"
         )
     print("\nsecond-step losses (project, hand-written):", json.dumps(checks))
 

@@ -168,7 +168,9 @@ def table_families(folder: Path) -> str:
     families = list(dict.fromkeys(f for _, s in runs for f in s["family_success"]))
     head = ["family", *(f"`{name}` ({n[name]} each)" for name, _ in runs)]
     digests = {s.get("vla_checkpoint") for _, s in runs}
-    pooled = len(runs) > 1 and len(digests) == 1 and None not in digests  # re-scores of one checkpoint; else side by side
+    settings = {(ev.get("noise_temperature"), ev.get("push_in_bin")) for ev in (s["config"]["eval"] for _, s in runs)}
+    # re-scores of one checkpoint at one setting pool; anything else sits side by side
+    pooled = len(runs) > 1 and len(digests) == 1 and None not in digests and len(settings) == 1
     scripted = len(runs) == 1 and runs[0][1].get("scripted_family_success")
     head += [f"pooled ({sum(n.values())})"] if pooled else []
     head += ["scripted demos kept"] if scripted else []

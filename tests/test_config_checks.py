@@ -76,6 +76,9 @@ def test_a_pixel_q_function_is_allowed_under_the_camera_and_its_shift_and_compil
 
     pixels = ["env.observation=camera", "outer_policy.obs=pixels", "vlm=image", "sac.image_shift=4", "sac.compile=true"]
     validate(load_config("train", pixels), "train")
+    small = load_config("train", [*pixels, "perception.image_size=128", "outer_policy.image_resolution=[192,192]"])
+    with pytest.raises(ConfigError, match=r"perception\.image_size=128 is not allowed with outer_policy\.obs=pixels"):
+        validate(small, "train")
     for key in ("sac.image_shift=4", "sac.compile=true"):
         for extra, why in ((["outer_policy.obs=perceived"], "outer_policy.obs=perceived"), (["method=dsrl"], "method=dsrl")):
             cfg = load_config("train", ["env.observation=camera", "vlm=image", "outer_policy.obs=pixels", key, *extra])

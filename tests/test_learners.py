@@ -147,7 +147,9 @@ def test_a_compiled_pixel_trunk_learns_what_the_eager_one_learns():
                       "terminated": torch.zeros(b, 1, dtype=torch.bool)}},
             [b],
         )  # fmt: skip
+        frames = torch._dynamo.utils.counters["frames"]["ok"]
         losses = [learner.learn(td.clone())["loss_qvalue"].item() for _ in range(3)]
+        assert (torch._dynamo.utils.counters["frames"]["ok"] > frames) == compiled  # the trunk ran compiled (or not)
         runs[compiled] = (losses, learner.loss.state_dict())
     assert runs[True][0] == pytest.approx(runs[False][0], rel=1e-4)
     assert runs[True][1].keys() == runs[False][1].keys()

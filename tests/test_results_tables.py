@@ -53,6 +53,10 @@ def test_families_pools_each_run_by_its_segments_per_family(tmp_path):
     assert "| pick | 50% | 90% | **80%** |" in table  # (0.5 * 10 + 0.9 * 30) / 40
     one = RT.table_families(tmp_path / "a")  # a folder holding a summary.json is one run: no pool
     assert "pooled" not in one and "| pick | 50% |" in one
+    s["config"]["eval"]["noise_temperature"] = 1.0  # b scored at another temperature: not pooled
+    (tmp_path / "b" / "summary.json").write_text(json.dumps(s))
+    assert "pooled" not in RT.table_families(tmp_path)
+    s["config"]["eval"].pop("noise_temperature")
     s["vla_checkpoint"] = "def"  # b re-scored another checkpoint: side by side, never pooled
     (tmp_path / "b" / "summary.json").write_text(json.dumps(s))
     assert "pooled" not in RT.table_families(tmp_path) and "| pick | 50% | 90% |" in RT.table_families(tmp_path)

@@ -38,8 +38,12 @@ def test_channels_last_is_the_same_network_and_the_random_shift_moves_each_image
     where = moved.reshape(64, -1).argmax(-1)
     dy, dx = where // 16 - 8, where % 16 - 8
     assert dy.abs().max() <= 4 and dx.abs().max() <= 4 and len({(int(a), int(b)) for a, b in zip(dy, dx)}) > 10
-    edge = torch.arange(16.0).view(1, 1, 1, 16).expand(8, 1, 16, 16)
-    assert set(shift(edge).unique().tolist()) <= set(range(16))  # the pad replicates the border: no new values
+    ramp = torch.arange(1.0, 17.0).view(1, 1, 1, 16).expand(64, 1, 16, 16)  # columns 1..16
+    out = shift(ramp)
+    for shifted in out:  # each image is the ramp shifted by dx in [-4, 4], its border column repeated
+        dx = int(shifted[0, 0, 0]) - 1 if shifted[0, 0, 0] > 1 else int(shifted[0, 0, -1]) - 16
+        assert torch.equal(shifted[0, 0], (torch.arange(16.0) + dx).clamp(0, 15) + 1)
+        assert torch.equal(shifted[0, 0], shifted[0, -1])
     shift.eval()
     assert torch.equal(shift(x), x)  # the policy reads unshifted images
     with pytest.raises(ValueError, match="pad"):

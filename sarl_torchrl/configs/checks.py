@@ -275,6 +275,14 @@ def _check_firewall(cfg: DictConfig, command: str) -> None:
             "perception.vla=false is not allowed with env.observation=camera: the VLA would read the simulator's "
             "object rows; leave it null"
         )
+    perceiving = camera or obs == "perceived" or bool(perceived_vla)
+    side = int(OmegaConf.select(cfg, "perception.image_size", default=256) or 256)
+    q_side = int(OmegaConf.select(cfg, "outer_policy.image_resolution", default=[64, 64])[0])
+    if perceiving and obs == "pixels" and side < q_side:
+        raise ConfigError(
+            f"perception.image_size={side} is not allowed with outer_policy.obs=pixels at outer_policy.image_resolution="
+            f"{q_side}: the Q-function reads the scene camera's frame downsampled (make perception.image_size at least that)"
+        )
 
 
 def _check_task(cfg: DictConfig, command: str) -> None:

@@ -127,7 +127,8 @@ def _features(
             raise ValueError(f"obs={obs!r} needs num_objects")
         enc, keys = StateEncoder(num_objects, state_dim, features=state_features), [STATE_KEY, objects_key(obs)]
     elif obs == "pixels":
-        enc, keys = PixelEncoder(image_size, state_dim=state_dim, **cnn), [IMAGE_KEY, STATE_KEY]
+        # NCHW: SACLoss vmaps its critics, and a memory-format query on a tensor batched by vmap is not implemented
+        enc, keys = PixelEncoder(image_size, state_dim=state_dim, channels_last=False, **cnn), [IMAGE_KEY, STATE_KEY]
     else:
         raise ValueError(f"obs must be 'state', 'perceived' or 'pixels', got {obs!r}")
     return ObservationFeatures(enc, list(extra.values())), keys + list(extra)

@@ -241,16 +241,17 @@ def validate(cfg: DictConfig, command: str) -> None:
         )
     if method == "dsrl" and cfg.vla.get("name") == "skill":
         raise ConfigError("vla=skill is not allowed for method=dsrl: SkillVLA has no initial noise to steer (use vla=flow)")
-    if method is not None and int(cfg.sac.get("image_shift") or 0) > 0 and (method != "sarl" or cfg.outer_policy.obs != "pixels"):
-        raise ConfigError(
-            f"sac.image_shift={cfg.sac.image_shift} is not allowed with method={method}, outer_policy.obs={cfg.outer_policy.obs}: "
-            "it shifts the semantic Q-function's images (method=sarl, outer_policy.obs=pixels)"
-        )
-    if method is not None and bool(cfg.sac.get("compile", False)) and (method != "sarl" or cfg.outer_policy.obs != "pixels"):
-        raise ConfigError(
-            f"sac.compile=true is not allowed with method={method}, outer_policy.obs={cfg.outer_policy.obs}: "
-            "it compiles the semantic Q-function's conv trunk (method=sarl, outer_policy.obs=pixels)"
-        )
+    sac = cfg.get("sac") if method is not None else None
+    pixel_q = method == "sarl" and cfg.outer_policy.obs == "pixels"
+    for key, what in (
+        ("image_shift", "shifts the semantic Q-function's images"),
+        ("compile", "compiles the semantic Q-function's conv trunk"),
+    ):
+        if sac is not None and sac.get(key) and not pixel_q:
+            raise ConfigError(
+                f"sac.{key}={_show(cfg.sac[key])} is not allowed with method={method}, outer_policy.obs={cfg.outer_policy.obs}: "
+                f"it {what} (method=sarl, outer_policy.obs=pixels)"
+            )
     if method == "sarl":
         if int(cfg.outer_policy.action_dim) != int(cfg.outer_policy.cache_size):
             raise ConfigError(

@@ -76,20 +76,17 @@ def sarl_worker_transforms(cfg: DictConfig, base, vla, evaluation: bool, on_base
     """The transforms of each env worker (module level: worker processes build their stack from it)."""
     op = cfg.outer_policy
     pixels, vlm_size = op.obs == "pixels", vlm_image_size(cfg)
-    q_side = int(op.image_resolution[0])
-    frame_side = int(base.image_spec.shape[-1]) if pixels else q_side  # (only a rendering base env has an image spec)
-    # The decision-end image: the Q-function's pixels (which a VLM that reads images reads too when the
-    # camera renders at their size), or, with a state Q-function, an image for the VLM alone at its resolution.
-    # A larger frame (the VLM's, or perception's 256 px) is area-downsampled for the Q-function and kept whole
-    # for the VLM.
+    # The decision-end image: the Q-function's pixels, area-downsampled from the camera's frame (the VLM's size,
+    # or perception's 256 px), and the frame as it is for a VLM that reads images; with a state Q-function, an
+    # image for the VLM alone at its resolution.
     vt = VLATransform(
         vla,
         high_level_step=high_level_step(cfg, cfg.task),
         policy_chunk_size=int(op.policy_chunk_size),
         render_image=pixels or vlm_size is not None,
         image_key=IMAGE_KEY if pixels else VLM_IMAGE_KEY,
-        image_size=q_side if pixels else None,
-        vlm_image_key=VLM_IMAGE_KEY if pixels and vlm_size is not None and frame_side != q_side else None,
+        image_size=int(op.image_resolution[0]) if pixels else None,
+        vlm_image_key=VLM_IMAGE_KEY if pixels and vlm_size is not None else None,
         on_base_step=on_base_step,
         episode_seeded=int(cfg.seed),
         objects_key=vla_objects_key(cfg),

@@ -18,7 +18,6 @@ success rates, dataset size, timings), ``DIR/train_loss.csv`` and ``DIR/families
 from __future__ import annotations
 
 import collections
-import json
 import math
 import multiprocessing as mp
 import random
@@ -230,23 +229,19 @@ def init_weights(net, path) -> str:
     """Start ``net`` from a checkpoint's weights (``train.init_from``): fine-tuning keeps what the
     checkpoint learnt that a fresh run may not relearn (v5 from v4). The architecture must match;
     ``yaw_features`` may differ (same feature width, other values). Returns the checkpoint's digest."""
-    from safetensors import safe_open
-    from safetensors.torch import load_file
-
-    from .flow import checkpoint_digest, resolve_checkpoint
+    from .flow import FlowVLA, resolve_checkpoint
 
     p = resolve_checkpoint(path)
     if not p.exists():
         raise FileNotFoundError(f"train.init_from: checkpoint not found: {p}")
-    with safe_open(str(p), framework="pt") as f:
-        theirs = json.loads((f.metadata() or {}).get("config", "{}"))
+    start = FlowVLA.load(p)
     ours = {k: v for k, v in net.config.items() if k != "yaw_features"}
-    theirs.pop("yaw_features", None)
+    theirs = {k: v for k, v in start.net.config.items() if k != "yaw_features"}
     if theirs != ours:
         diff = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
         raise ValueError(f"train.init_from={path}: its FlowNet differs from model.* in {diff}")
-    net.load_state_dict(load_file(str(p)))
-    return checkpoint_digest(p)
+    net.load_state_dict(start.net.state_dict())
+    return start.checkpoint_digest
 
 
 def train(cfg, dataset: dict, seed: int, out: Path):

@@ -97,3 +97,18 @@ def test_every_shipped_experiment_composes_and_passes_the_checks_for_every_metho
             validate(cfg, "train")
             if name == "grid_camera_pixels" and method == "sarl":
                 assert cfg.outer_policy.obs == "pixels" and cfg.env.observation == "camera" and cfg.sac.image_shift == 0
+
+
+def test_sacs_steering_settings_are_the_authors_for_the_baselines_and_refused_elsewhere():
+    from sarl_torchrl.cli import load_config
+
+    for method in ("dsrl", "residual"):
+        cfg = load_config("train", [f"method={method}"])
+        validate(cfg, "train")
+        assert (cfg.sac.critic_reduction, cfg.sac.backup_entropy, cfg.sac.actor_head_init) == ("mean", False, "orthogonal")
+        assert cfg.train.warmup == "gaussian" and cfg.eval.deterministic is False
+    assert load_config("train", []).sac.critic_reduction == "min"  # SARL's own reduction is unchanged
+    for key in ("train.warmup=gaussian", "sac.backup_entropy=false", "sac.actor_head_init=orthogonal"):
+        for method in ("sarl", "icl_vlm"):
+            with pytest.raises(ConfigError, match=rf"{key.split('=')[0]}=\S+ is not allowed with method={method}"):
+                validate(load_config("train", [f"method={method}", key]), "train")

@@ -32,10 +32,20 @@ COMMON = [
     "video.enabled=false",
     "threads=1",
 ]
+# The steering baselines as recorded: stock SAC (min over critics, entropy backed up), nn.Linear heads,
+# a uniform warm-up and evaluation at the policy's mode (their defaults until DSRL's authors' choices
+# became the method configs' defaults, 2026-12-25): the rows prove the new settings left these unchanged.
+STEERING_AS_RECORDED = [
+    "sac.critic_reduction=min",
+    "sac.backup_entropy=true",
+    "sac.actor_head_init=default",
+    "train.warmup=uniform",
+    "eval.deterministic=true",
+]
 RUNS = {
     "sarl": ["method=sarl", "eval.vlm_free=true"],
-    "dsrl": ["method=dsrl"],
-    "residual": ["method=residual"],
+    "dsrl": ["method=dsrl", *STEERING_AS_RECORDED],
+    "residual": ["method=residual", *STEERING_AS_RECORDED],
     "icl_vlm": ["method=icl_vlm"],
 }
 WALL = ("wall_time_s",)

@@ -69,7 +69,7 @@ def test_sac_learner_fast_steps_equal_the_plain_ones(extra):
         torch.manual_seed(0)
         actor, q = make_sac_modules(dim, num_objects=N, hidden_dims=(32, 32), extra_keys={CHUNK_KEY: 70} if extra else None)
         learner = SACLearner(actor, q, action_spec=Bounded(-1.0, 1.0, (dim,)), fast=fast, **SAC)
-        assert type(learner.loss) is SACLoss and isinstance(learner.updater, SoftUpdate)
+        assert isinstance(learner.loss, SACLoss) and isinstance(learner.updater, SoftUpdate)
         assert isinstance(learner.updater, ForeachSoftUpdate) == fast
         torch.manual_seed(1)
         batches = [_sac_batch(dim, extra) for _ in range(4)]

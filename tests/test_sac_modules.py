@@ -53,6 +53,24 @@ def test_shapes_and_extra_inputs():
     assert actor.module[0].module.features.out_dim == 4 + 6 * 2 + 70  # geometry + the proposal
 
 
+def test_orthogonal_head_starts_the_policy_at_the_base():
+    """actor_head_init=orthogonal (DSRL's pi0 code): tanh(loc) ~ 0 and scale ~ 1 for any observation;
+    nn.Linear's default init does not (the policy starts off the base)."""
+    td = TensorDict(_obs(256, extra=True), [256])
+    td["observation", "state"] = torch.randn(256, 8) * 3
+    stats = {}
+    for init in ("default", "orthogonal"):
+        torch.manual_seed(0)
+        actor, _ = make_sac_modules(70, num_objects=2, extra_keys={CHUNK_KEY: 70}, actor_head_init=init)
+        with torch.no_grad():
+            out = actor.module[0](td.clone())
+        stats[init] = (float(out["loc"].tanh().abs().max()), float((out["scale"] - 1).abs().max()))
+    assert stats["orthogonal"][0] < 0.05 and stats["orthogonal"][1] < 0.05, stats
+    assert stats["default"][0] > 0.1 or stats["default"][1] > 0.1, stats
+    with pytest.raises(ValueError, match="actor_head_init"):
+        make_sac_modules(7, num_objects=2, actor_head_init="zeros")
+
+
 def test_sac_learns_a_contextual_bandit():
     """One-step problem: reward = -|a - a*(s)|^2 with a*(s) = the object's x offset from the TCP (x10)."""
     torch.manual_seed(0)

@@ -7,6 +7,7 @@ import torch
 from torchrl.objectives import SACLoss
 
 from sarl_torchrl.cli import load_config, main
+from sarl_torchrl.objectives import EnsembleSACLoss
 from sarl_torchrl.recipes.steering import make_steering_run
 
 TINY = [
@@ -40,8 +41,9 @@ def test_recipe_runs_a_few_episodes_with_torchrls_sac(tmp_path, method, dim):
         assert _csv(tmp_path / "again" / "evals.csv") == _csv(out / "evals.csv")
     cfg = load_config("train", [f"method={method}", *TINY, f"out={tmp_path / 'x'}"])
     run = make_steering_run(cfg)
-    assert type(run.learner.loss) is SACLoss  # the stock loss, not a copy
-    assert run.learner.loss.num_qvalue_nets == 2
+    loss = run.learner.loss  # the stock loss's subclass, at DSRL's authors' settings (objectives/ensemble_sac.py)
+    assert type(loss) is EnsembleSACLoss and isinstance(loss, SACLoss) and not loss.stock
+    assert (loss.critic_reduction, loss.backup_entropy, loss.num_qvalue_nets) == ("mean", False, 2)
     run.env.close()
 
 
@@ -95,7 +97,7 @@ def test_bad_settings_are_errors(tmp_path, capsys):
     assert "noise" in capsys.readouterr().err
     with pytest.raises(ValueError, match="action_dim"):
         main(["train", "method=residual", *TINY, "outer_policy.action_dim=7", f"out={tmp_path}"])
-    assert main(["train", "method=residual", *TINY, "sac.critic_reduction=mean", f"out={tmp_path}"]) == 2
+    assert main(["train", "method=residual", *TINY, "sac.critic_reduction=max", f"out={tmp_path}"]) == 2
     assert "sac.critic_reduction" in capsys.readouterr().err
 
 

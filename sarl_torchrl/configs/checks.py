@@ -142,6 +142,9 @@ RULES: tuple[Rule, ...] = (
     Rule("sac.softmax_temp", "a number > 0", _pos_float, "0", TRAIN),
     Rule("sac.discount", "null (1 - 1/H) or a number in (0, 1]", lambda v: v is None or (_pos_float(v) and v <= 1), "1.2", TRAIN),
     Rule("sac.critic_reduction", "min or mean", _one_of("min", "mean"), "max", TRAIN),
+    Rule("sac.backup_entropy", "true or false", _bool, "half", TRAIN),
+    Rule("sac.actor_head_init", "default or orthogonal", _one_of("default", "orthogonal"), "zeros", TRAIN),
+    Rule("train.warmup", "uniform, gaussian or base", _one_of("uniform", "gaussian", "base"), "normal", TRAIN),
     Rule("sac.dropout_rate", "a number in [0, 1)", lambda v: _nonneg_float(v) and v < 1, "1", TRAIN),
     Rule("sac.action_range", "[low, high] with low < high", _range, "[1,-1]", TRAIN),
     Rule("vlm.noise", "a number > 0", _pos_float, "0", TRAIN),
@@ -156,7 +159,11 @@ CROSS_CHECKS = (
     ("task", "a registered env id (train); an id, a list of ids or all (eval, oracle, compare)", "SARL-NoSuchTask-v1"),
     ("outer_policy.high_level_step", "set when the task has no decision length of its own (HIGH_LEVEL_STEP on its class)", None),
     ("outer_policy.action_dim", "equal to outer_policy.cache_size for method=sarl (one-hot over the cache)", "5"),
-    ("sac.critic_reduction", "min for method=dsrl or residual (TorchRL's SACLoss)", "mean"),
+    (
+        "train.warmup",
+        "uniform unless method=dsrl or residual; likewise sac.backup_entropy true and sac.actor_head_init default (SAC's settings)",
+        "gaussian method=sarl",
+    ),
     ("train.human_demos", "0 for method=dsrl (it cannot ingest action demos)", "1"),
     ("env.num_workers", "1 with train.human_demos > 0 (demos run in this process)", "2"),
     ("env.num_envs", "1 unless env.sim_backend=gpu (ManiSkill's CPU sim runs one env per process)", "4"),
@@ -217,11 +224,14 @@ def validate(cfg: DictConfig, command: str) -> None:
     if command in ("train", "eval"):
         _check_firewall(cfg, command)
     method = cfg.get("method") if command == "train" else None
-    if method in ("dsrl", "residual") and cfg.sac.critic_reduction != "min":
-        raise ConfigError(
-            f"sac.critic_reduction={cfg.sac.critic_reduction} is not allowed for method={method}: "
-            "TorchRL's SACLoss reduces its critics by min"
-        )
+    if method is not None and method not in ("dsrl", "residual"):
+        for key, default in (("sac.backup_entropy", True), ("sac.actor_head_init", "default"), ("train.warmup", "uniform")):
+            v = _get(cfg, key)
+            if v is not _MISSING and v != default:
+                raise ConfigError(
+                    f"{key}={_show(v)} is not allowed with method={method}: it sets SAC's "
+                    f"{key.split('.')[-1].replace('_', ' ')} (method=dsrl or residual)"
+                )
     if method == "dsrl" and int(cfg.train.human_demos) > 0:
         raise ConfigError(
             "train.human_demos must be 0 for method=dsrl: DSRL learns over the VLA's noise and cannot "

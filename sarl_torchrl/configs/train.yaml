@@ -52,7 +52,9 @@ sac:
   compile: false            # sarl, obs=pixels: torch.compile the conv trunk (nn.Module.compile: same network and state-dict keys; ~5 s per process)
   image_shift: 0             # sarl, obs=pixels: DrQ's random shift in the loss, pad N px and crop back; 0 = the paper's (none)
   tau: 0.005
-  critic_reduction: min
+  critic_reduction: min      # target (and, dsrl / residual, actor) reduction over the num_qs critics: min | mean
+  backup_entropy: true      # dsrl / residual: the TD target backs up -alpha log pi(a'|s') (stock SACLoss) | false (DSRL's pi0 code)
+  actor_head_init: default  # dsrl / residual: the actor's output layer: default (nn.Linear) | orthogonal (gain 0.01, zero bias: starts at the base)
   num_qs: 10
   dropout_rate: 0.0
   layer_norm: true          # LayerNorm after each hidden layer of the Q head
@@ -62,6 +64,8 @@ train:
   num_episodes: 100
   human_demos: 0            # operator demos (prompt-oracle sequences) seeded before learning
   learning_starts: 25       # episodes of uniformly random candidates first
+  warmup: uniform           # dsrl / residual, those episodes: uniform (the paper's table) | gaussian (DSRL: the base's N(0, I) noise; residual:
+                            # N(0, 1) in SAC's units around zero correction) | base (noise 0 / zero correction); modules/warmup.py
   multi_grad_step: 20       # gradient steps per new transition
   offline_multi_grad_step: 5   # gradient steps per transition collected before learning starts
   buffer_size: 10000         # decisions (100 episodes of 4 decisions = 400); allocated whole at first write

@@ -87,13 +87,37 @@ class ObservationFeatures(nn.Module):
         return torch.cat([z, *[e.reshape(*batch, -1).to(z.dtype) for e in extra]], -1)
 
 
-class GaussianPolicyNet(nn.Module):
-    """Observation -> (loc, scale): features, MLP, ``NormalParamExtractor``, in one module."""
+HEAD_INITS = ("default", "orthogonal")
 
-    def __init__(self, features: ObservationFeatures, action_dim: int, hidden: Sequence[int], layer_norm: bool, dropout: float):
+
+class GaussianPolicyNet(nn.Module):
+    """Observation -> (loc, scale): features, MLP, ``NormalParamExtractor``, in one module.
+
+    ``head_init="orthogonal"``: the output layer (loc and scale heads) orthogonal with gain 0.01 and
+    zero bias, as DSRL's pi0 code initialises its mean and log-std heads: the policy starts at
+    tanh(loc) ~ 0 with scale ~ 1 (``biased_softplus_1.0`` maps 0 to 1), i.e. DSRL starts at the
+    base's N(0, I)-like noise and Residual RL at zero correction. ``"default"``: ``nn.Linear``'s init.
+    """
+
+    def __init__(
+        self,
+        features: ObservationFeatures,
+        action_dim: int,
+        hidden: Sequence[int],
+        layer_norm: bool,
+        dropout: float,
+        head_init: str = "default",
+    ):
         super().__init__()
+        if head_init not in HEAD_INITS:
+            raise ValueError(f"sac.actor_head_init must be one of {HEAD_INITS}, got {head_init!r}")
         self.features = features
-        self.net = FlatMLP(mlp(features.out_dim, hidden, 2 * action_dim, layer_norm, dropout))
+        layers = mlp(features.out_dim, hidden, 2 * action_dim, layer_norm, dropout)
+        if head_init == "orthogonal":
+            head = [m for m in layers if isinstance(m, nn.Linear)][-1]
+            nn.init.orthogonal_(head.weight, gain=0.01)
+            nn.init.zeros_(head.bias)
+        self.net = FlatMLP(layers)
         self.params = NormalParamExtractor(scale_mapping="biased_softplus_1.0")
 
     def forward(self, *obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -150,8 +174,10 @@ def make_sac_modules(
     dropout: float = 0.0,
     state_features: str = "geometry",
     extra_keys: dict[NestedKey, int] | None = None,
+    actor_head_init: str = "default",
 ) -> tuple[ProbabilisticActor, ValueOperator]:
-    """(actor, qvalue) for ``SACLoss``. ``extra_keys``: observation keys -> flattened size to append."""
+    """(actor, qvalue) for ``SACLoss``. ``extra_keys``: observation keys -> flattened size to append;
+    ``actor_head_init``: :class:`GaussianPolicyNet`'s ``head_init``."""
     if action_dim < 1:
         raise ValueError(f"action_dim must be >= 1, got {action_dim}")
     extra = dict(extra_keys or {})
@@ -161,7 +187,9 @@ def make_sac_modules(
     # One TensorDictModule per network (features inside): SACLoss calls the critic 3 times per step
     # under vmap and the actor twice, and each TensorDictModule call costs Python time of its own.
     policy = TensorDictModule(
-        GaussianPolicyNet(actor_features, action_dim, hidden_dims, layer_norm, dropout), in_keys=keys, out_keys=["loc", "scale"]
+        GaussianPolicyNet(actor_features, action_dim, hidden_dims, layer_norm, dropout, actor_head_init),
+        in_keys=keys,
+        out_keys=["loc", "scale"],
     )
     actor = ProbabilisticActor(
         policy,

@@ -14,9 +14,9 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import TensorSpec
-from torchrl.objectives import SACLoss, SoftUpdate
+from torchrl.objectives import SoftUpdate
 
-from ..objectives import SemanticSoftQLoss
+from ..objectives import EnsembleSACLoss, SemanticSoftQLoss
 
 
 class ForeachSoftUpdate(SoftUpdate):
@@ -43,9 +43,11 @@ class ForeachSoftUpdate(SoftUpdate):
 
 
 class SACLearner:
-    """TorchRL's stock ``SACLoss`` + Adam + ``SoftUpdate`` (see the module docstring).
+    """TorchRL's ``SACLoss`` + Adam + ``SoftUpdate`` (see the module docstring).
 
-    ``fast=False``: the plain set-up (per-tensor Adam, stock ``SoftUpdate``), for comparisons."""
+    ``critic_reduction`` / ``backup_entropy``: :class:`~sarl_torchrl.objectives.EnsembleSACLoss`'s
+    (``"min"`` / ``True`` is the stock loss's arithmetic). ``fast=False``: the plain set-up
+    (per-tensor Adam, stock ``SoftUpdate``), for comparisons."""
 
     def __init__(
         self,
@@ -61,9 +63,11 @@ class SACLearner:
         actor_lr: float,
         critic_lr: float,
         temp_lr: float,
+        critic_reduction: str = "min",
+        backup_entropy: bool = True,
         fast: bool = True,
     ):
-        self.loss = SACLoss(
+        self.loss = EnsembleSACLoss(
             actor,
             qvalue,
             num_qvalue_nets=int(num_qs),
@@ -71,6 +75,8 @@ class SACLearner:
             alpha_init=float(alpha_init),
             target_entropy=float(target_entropy),
             action_spec=action_spec,
+            critic_reduction=str(critic_reduction),
+            backup_entropy=bool(backup_entropy),
         )
         self.loss.make_value_estimator(gamma=float(gamma))
         self.updater = (ForeachSoftUpdate if fast else SoftUpdate)(self.loss, tau=float(tau))

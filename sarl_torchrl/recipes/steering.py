@@ -4,11 +4,14 @@ Both keep the VLA's prompt fixed to the task instruction (as every published DSR
 evaluation does, paper Section 5) and learn a continuous outer action with stock SAC: **DSRL**'s is
 the VLA's initial noise (:class:`~sarl_torchrl.transforms.noise.DSRLNoise`), **Residual RL**'s a
 correction in ``sac.action_range`` added to the VLA's proposed actions, which the policy sees
-(:class:`~sarl_torchrl.transforms.residual.ResidualAction`). The learner: ``SACLoss`` with
-``sac.num_qs`` critics (reduced by min), target entropy ``-action_dim / 2`` unless
-``sac.target_entropy``, one fused Adam with a param group per part, ``SoftUpdate``. The schedule is
-SARL's (:mod:`~sarl_torchrl.recipes.sarl`); the warm-up samples uniformly in ``[-1, 1]``; evaluation
-acts with the policy's mode under ``eval.deterministic`` (the default here).
+(:class:`~sarl_torchrl.transforms.residual.ResidualAction`). The learner: ``SACLoss``
+(:class:`~sarl_torchrl.objectives.EnsembleSACLoss`) with ``sac.num_qs`` critics reduced by
+``sac.critic_reduction``, the entropy term in the backup unless ``sac.backup_entropy=false``, target
+entropy ``-action_dim / 2`` unless ``sac.target_entropy``, the actor's output layer at
+``sac.actor_head_init``, one fused Adam with a param group per part, ``SoftUpdate``. The schedule is
+SARL's (:mod:`~sarl_torchrl.recipes.sarl`); the warm-up acts by ``train.warmup``
+(:mod:`~sarl_torchrl.modules.warmup`); evaluation samples the policy, or acts with its mode under
+``eval.deterministic``. The method configs set DSRL's authors' choices (``configs/method/dsrl.yaml``).
 """
 
 from __future__ import annotations
@@ -17,7 +20,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from omegaconf import DictConfig
-from torchrl.collectors import RandomPolicy
 from torchrl.envs import EnvBase, RewardSum, StepCounter
 
 from ..data import make_replay_buffer
@@ -25,6 +27,7 @@ from ..episodes import EpisodeCollector, ModePolicy
 from ..factories import high_level_step
 from ..modules.q_network import objects_key
 from ..modules.sac import make_sac_modules
+from ..modules.warmup import warmup_policy
 from ..transforms.noise import DSRLNoise
 from ..transforms.residual import ResidualAction
 from ..transforms.stage_reward import StageProgressReward
@@ -102,7 +105,9 @@ def make_steering_learner(cfg: DictConfig, task: Task, env) -> tuple[SACLearner,
             f"outer_policy.action_dim={op.action_dim} but {cfg.method} here acts in {dim} dims; set it to null (derived) or to that value"
         )
     extra = {CHUNK_KEY: dim} if cfg.method == "residual" else {}
-    actor, qvalue = make_sac_modules(dim, extra_keys=extra, **network_kwargs(cfg, task.base))
+    actor, qvalue = make_sac_modules(
+        dim, extra_keys=extra, actor_head_init=str(sac.actor_head_init), **network_kwargs(cfg, task.base)
+    )
     learner = SACLearner(
         actor,
         qvalue,
@@ -115,6 +120,8 @@ def make_steering_learner(cfg: DictConfig, task: Task, env) -> tuple[SACLearner,
         actor_lr=float(sac.actor_lr),
         critic_lr=float(sac.critic_lr),
         temp_lr=float(sac.temp_lr),
+        critic_reduction=str(sac.critic_reduction),
+        backup_entropy=bool(sac.backup_entropy),
     )
     obs = [STATE_KEY, objects_key(str(op.obs))] + ([IMAGE_KEY] if op.obs == "pixels" else []) + ([CHUNK_KEY] if extra else [])
     text = [("next", "prompt")] if cfg.train.buffer_storage == "memory" else []  # memmap: one string per key (data/replay.py)
@@ -198,7 +205,9 @@ def main(cfg: DictConfig, manifest: dict) -> dict:
         run.load(checkpointer.load(rb))
     record = RunRecord(cfg, str(cfg.method), progress, manifest["wandb_id"], resumed)
     n_eps, starts = int(tr.num_episodes), int(tr.learning_starts)
-    policy = ModePolicy(actor, RandomPolicy(env.action_spec), starts, env.action_spec)  # warm-up: uniform over the box
+    op, sac = cfg.outer_policy, cfg.sac
+    warmup = warmup_policy(str(tr.warmup), cfg.method, env.action_spec, sac.action_range, float(op.action_magnitude))
+    policy = ModePolicy(actor, warmup, starts, env.action_spec)
     with StopRequest() as stop:
         stopper = Stopper(stop, checkpointer, rb, record, n_eps)
         evaluator = Evaluator(cfg, lambda: run.eval_workers(cfg), task.vla, progress.eval_rows, stop=stop, video=video)
@@ -247,8 +256,13 @@ def main(cfg: DictConfig, manifest: dict) -> dict:
             record.close()
             env.close()
             evaluator.close()
-    op, dim = cfg.outer_policy, int(env.action_spec.shape[-1])
+    dim = int(env.action_spec.shape[-1])
     extras = {
+        "critic_reduction": str(sac.critic_reduction),
+        "backup_entropy": bool(sac.backup_entropy),
+        "actor_head_init": str(sac.actor_head_init),
+        "warmup": str(tr.warmup),
+        "eval_sampled": not bool(cfg.eval.deterministic),
         "action_dim": dim,
         "target_entropy": target_entropy(cfg, dim),
         "action_range": list(cfg.sac.action_range),

@@ -7,9 +7,9 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 TORCH  := torch==2.13.0
 
-.PHONY: setup vulkan lint test test-fast test-long demo oracle-all premise pretrain-vla pretrain-vla-v5 llm compare-camera-results compare-camera-pixels-results steering-diagnostics-results many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-sarl-paper-discount-results compare-prompt-embedding-results compare-prompt-grounded-results compare-sparse-results compare-image-vlm-results sarl-variants-table clean
+.PHONY: setup vulkan browser lint test test-fast test-long demo oracle-all premise pretrain-vla pretrain-vla-v5 llm compare-camera-results compare-camera-pixels-results steering-diagnostics-results many-envs-results many-envs-rounds many-envs-eval-workers compare-results compare-sarl-paper-discount-results compare-prompt-embedding-results compare-prompt-grounded-results compare-sparse-results compare-image-vlm-results sarl-variants-table clean
 
-setup: $(STAMP) vulkan
+setup: $(STAMP) vulkan browser
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -20,6 +20,9 @@ $(STAMP): pyproject.toml
 
 vulkan: $(STAMP)
 	bash scripts/setup_vulkan.sh $(BIN)/python
+
+browser:
+	bash scripts/setup_browser.sh
 
 lint: setup
 	$(BIN)/ruff check .

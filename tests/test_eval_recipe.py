@@ -32,7 +32,16 @@ def test_prompt_oracle_with_skill_vla_solves_place_cube(tmp_path):
 
 
 def test_zero_shot_sends_the_instruction(tmp_path):
-    rc = main(["eval", "method=zero_shot", "vla=skill", "task=SARL-StackTower-v2", "eval.num_evaluations=1", f"out={tmp_path}"])
+    # the grid's reward (stage_progress, a transform on top of ManiSkill's sparse reward) is accepted here too
+    args = [
+        "eval",
+        "method=zero_shot",
+        "vla=skill",
+        "task=SARL-StackTower-v2",
+        "eval.num_evaluations=1",
+        "env.reward_mode=stage_progress",
+    ]
+    rc = main([*args, f"out={tmp_path}"])
     assert rc == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     assert set(s["prompt_sequence_example"].split(" | ")) == {"stack the red, green and blue cubes, red at the bottom"}

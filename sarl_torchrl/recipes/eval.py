@@ -31,6 +31,7 @@ from ..utils.run_dir import claimed_run
 from ..vla.base import prompts_from, set_strings
 from .methods import rebuild, run_config
 from .parts import (
+    base_reward_mode,
     each_task,
     first_layout,
     observation,
@@ -177,7 +178,7 @@ def run_task(task: str, cfg: DictConfig, out: Path) -> dict:
         task,
         cfg,
         policy_of,
-        reward_mode=cfg.env.reward_mode,
+        reward_mode=base_reward_mode(cfg),
         image_size=int(cfg.env.image_size),
         oracle=oracle,
         desc=f"{method} {cfg.vla.name} {task}",

@@ -25,7 +25,7 @@ from ..envs.oracle import OraclePolicy, oracle_plan
 from ..episodes import EpisodeCollector
 from ..factories import import_user_modules
 from ..utils.outputs import caption, write_run
-from .parts import EVAL_SEED_BASE, TRAIN_SEED_STRIDE, each_task
+from .parts import EVAL_SEED_BASE, TRAIN_SEED_STRIDE, base_reward_mode, each_task
 
 
 class _AfterStep(Transform):
@@ -44,7 +44,7 @@ def run_oracle_task(task: str, cfg: DictConfig, out: Path) -> dict:
     n = int(cfg.eval.num_evaluations)
     if n < 1:
         raise ValueError(f"eval.num_evaluations must be >= 1, got {n}")
-    base = ManiSkillEnv(task, sim_backend=cfg.env.sim_backend, reward_mode=cfg.env.reward_mode, image_size=cfg.env.image_size)
+    base = ManiSkillEnv(task, sim_backend=cfg.env.sim_backend, reward_mode=base_reward_mode(cfg), image_size=cfg.env.image_size)
     policy = OraclePolicy(base)
     frames: list[np.ndarray] = []
     shown = {"episode": 0, "t": 0}

@@ -75,12 +75,18 @@ def make_task(cfg: DictConfig, camera_size: int) -> Task:
     return Task(vla, base, hls, horizon, dh, gamma)
 
 
+def base_reward_mode(cfg: DictConfig) -> str:
+    """The reward mode the ManiSkill env itself computes: ``stage_progress`` is :class:`StageProgressReward`
+    on top of the sparse reward, not a ManiSkill mode."""
+    return "sparse" if cfg.env.reward_mode == "stage_progress" else str(cfg.env.reward_mode)
+
+
 def make_base_env(cfg: DictConfig, worker: int = 0, image_size: int | None = None, vla=None) -> ManiSkillEnv:
     """The run's ManiSkillEnv (a stage-progress reward is computed on top of the sparse one):
     ``env.num_envs`` sims in one process (ManiSkill's GPU sim batches them), as worker ``worker``,
     its camera at ``image_size`` (default: the Q-function's ``outer_policy.image_resolution``),
     with the cameras ``vla`` reads."""
-    reward = "sparse" if cfg.env.reward_mode == "stage_progress" else cfg.env.reward_mode
+    reward = base_reward_mode(cfg)
     n = int(cfg.env.get("num_envs", 1))
     size = scene_camera_size(cfg, int(cfg.outer_policy.image_resolution[0]) if image_size is None else int(image_size))
     # device="cpu": the tensordicts live where the learner and the VLA do (a GPU sim's tensors are moved).

@@ -95,6 +95,13 @@ RULES: tuple[Rule, ...] = (
     Rule("train.multi_grad_step", "an integer >= 0", _int(0), "-1", TRAIN),
     Rule("train.offline_multi_grad_step", "an integer >= 0", _int(0), "1.5", TRAIN),
     Rule("train.human_demos", "an integer >= 0", _int(0), "-1", TRAIN),
+    Rule(
+        "train.demos",
+        "null or a demo directory (demos.json + demos.safetensors)",
+        lambda v: v is None or _demo_dir(v),
+        "/no/such/dir",
+        TRAIN,
+    ),
     Rule("train.buffer_size", "an integer >= 1", _int(1), "0", TRAIN),
     Rule("train.buffer_storage", "memory or memmap", _one_of("memory", "memmap"), "disk", TRAIN),
     Rule("train.checkpoint_every", "an integer >= 1", _int(1), "0", TRAIN),
@@ -165,7 +172,8 @@ CROSS_CHECKS = (
         "gaussian method=sarl",
     ),
     ("train.human_demos", "0 for method=dsrl (it cannot ingest action demos)", "1"),
-    ("env.num_workers", "1 with train.human_demos > 0 (demos run in this process)", "2"),
+    ("env.num_workers", "1 with train.human_demos > 0 and no train.demos (demos run in this process)", "2"),
+    ("train.demos", "set only with method=sarl and train.human_demos > 0", "DIR train.human_demos=0"),
     ("env.num_envs", "1 unless env.sim_backend=gpu (ManiSkill's CPU sim runs one env per process)", "4"),
     ("vla", "a VLA with an initial noise (flow) for method=dsrl", "skill"),
     (
@@ -196,6 +204,13 @@ def _show(v) -> str:
         if isinstance(v, bool)
         else str(v)
     )
+
+
+def _demo_dir(v) -> bool:
+    from pathlib import Path
+
+    p = Path(str(v))
+    return (p / "demos.json").is_file() and (p / "demos.safetensors").is_file()
 
 
 def registered_tasks() -> set[str]:
@@ -244,7 +259,18 @@ def validate(cfg: DictConfig, command: str) -> None:
         )
     if method is not None and int(cfg.env.get("num_envs", 1)) > 1 and int(cfg.train.get("human_demos", 0)) > 0:
         raise ConfigError("train.human_demos > 0 needs env.num_envs=1: demo episodes run one env")
-    if method is not None and int(cfg.train.get("human_demos", 0)) > 0 and int(cfg.env.get("num_workers", 1)) > 1:
+    demos_file = cfg.train.get("demos") if method is not None else None
+    if demos_file and (method != "sarl" or int(cfg.train.get("human_demos", 0)) < 1):
+        raise ConfigError(
+            f"train.demos={demos_file} is not allowed with method={method}, train.human_demos={cfg.train.get('human_demos', 0)}: "
+            "it seeds SARL's cache and buffer with train.human_demos > 0 of its episodes"
+        )
+    if (
+        method is not None
+        and int(cfg.train.get("human_demos", 0)) > 0
+        and not demos_file
+        and int(cfg.env.get("num_workers", 1)) > 1
+    ):
         raise ConfigError(
             f"env.num_workers={cfg.env.num_workers} is not allowed with train.human_demos="
             f"{cfg.train.human_demos}: demo episodes run in the learner's process (use env.num_workers=1)"

@@ -62,7 +62,8 @@ sac:
   discount: null            # null = 1 - 1/H, H = decisions per episode (ceil(horizon / high_level_step))
 train:
   num_episodes: 100
-  human_demos: 0            # operator demos (prompt-oracle sequences) seeded before learning
+  human_demos: 0            # operator demos seeded before learning: the prompt oracle as a scripted operator, or from train.demos
+  demos: null               # sarl: a recorded demo directory (sarl console; data/demo_files.py): its first human_demos successful episodes
   learning_starts: 25       # episodes of uniformly random candidates first
   warmup: uniform           # dsrl / residual, those episodes: uniform (the paper's table) | gaussian (DSRL: the base's N(0, I) noise; residual:
                             # N(0, 1) in SAC's units around zero correction) | base (noise 0 / zero correction); modules/warmup.py

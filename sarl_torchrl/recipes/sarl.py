@@ -17,12 +17,15 @@ import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import torch
 from omegaconf import DictConfig
 from torchrl.envs import ActionMask, Compose, EnvBase, RewardSum, StepCounter, TransformedEnv
 
 from ..configs.checks import ConfigError
-from ..data import collect_demos, make_replay_buffer, transition
+from ..data import TRANSITION_KEYS, collect_demos, make_replay_buffer, transition
+from ..data.demo_files import load_demos, remap_to_cache
 from ..data.prompt_cache import PromptCache
+from ..data.replay import COLLECTED_BY, OBS_KEYS
 from ..envs.oracle import prompt_oracle
 from ..episodes import EpisodeCollector, ModePolicy
 from ..factories import high_level_step, make_vlm, vlm_image_size
@@ -281,8 +284,38 @@ def make_sarl_run(cfg: DictConfig) -> SARLRun:
     return SARLRun(task, vlm, cache, video, env, prompt_space(env), learner, actor, random_actor, rb)
 
 
+def demos_from_file(cfg: DictConfig, run: SARLRun) -> list[bool]:
+    """``train.demos=DIR``: the first ``train.human_demos`` successful episodes of a recorded demo file
+    (:mod:`~sarl_torchrl.data.demo_files`, e.g. from ``sarl console``) into the buffer, their prompts into
+    the cache (slots re-read by text); their successes (all true)."""
+    td, doc = load_demos(cfg.train.demos)
+    n = int(cfg.train.human_demos)
+    if doc.get("task") not in (None, cfg.task):
+        raise ValueError(f"train.demos={cfg.train.demos} was recorded on {doc['task']}, this run is {cfg.task}")
+    ok = [i for i, e in enumerate(doc["episodes"]) if e.get("success")]
+    if len(ok) < n:
+        raise ValueError(f"train.human_demos={n} but {cfg.train.demos} holds {len(ok)} successful episodes")
+    obs = [k for k in OBS_KEYS if k in run.env.observation_spec.keys(True)]
+    need = [*obs, *[("next", k) for k in obs]]
+    missing = [k for k in need if k not in td.keys(True)]
+    if missing:
+        raise ValueError(f"train.demos={cfg.train.demos} lacks {missing}, which this run's transitions hold")
+    pick = torch.tensor([e in ok[:n] for e in doc["episode_of"]])
+    td = remap_to_cache(td[pick], doc["cache_prompts"], run.cache)
+    other = [k for k in OBS_KEYS if k not in obs]  # observation keys this run does not store
+    td = td.select(*[k for k in TRANSITION_KEYS if k in td.keys(True) and k not in [*other, *[("next", o) for o in other]]])
+    td.set("collected_by", torch.full(td.batch_size, COLLECTED_BY["demo"], dtype=torch.long))
+    for i in range(td.shape[0]):  # one decision at a time, as the online transitions are written
+        t = td[i]
+        run.rb.extend((t if cfg.train.buffer_storage == "memory" else t.exclude(("next", "prompt"))).unsqueeze(0))
+    return [True] * n
+
+
 def ingest_demos(cfg: DictConfig, run: SARLRun, oracle) -> list[bool]:
-    """``train.human_demos`` operator episodes into the buffer (their prompts join the cache); their successes."""
+    """``train.human_demos`` operator episodes into the buffer (their prompts join the cache); their successes:
+    from ``train.demos`` (a recorded file) when set, else the prompt oracle as a scripted operator."""
+    if cfg.train.get("demos"):
+        return demos_from_file(cfg, run)
     if oracle is None:
         raise ValueError(
             f"train.human_demos needs an operator prompt sequence for {cfg.task} (a prompt_oracle method on its class)"

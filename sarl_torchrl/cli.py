@@ -22,6 +22,7 @@ COMMANDS = {
     "compare": "sarl_torchrl.grid.compare",
     "serve-vlm": "sarl_torchrl.vlm.server",
     "serve-vla": "sarl_torchrl.vla.server",
+    "console": "sarl_torchrl.console.app",
 }
 USAGE = f"usage: sarl <command> [key=value ...]\ncommands: {', '.join(COMMANDS)}"
 

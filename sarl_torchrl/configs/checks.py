@@ -224,6 +224,12 @@ def registered_tasks() -> set[str]:
 
 def validate(cfg: DictConfig, command: str) -> None:
     """Raise :class:`ConfigError` for the first value that is not allowed."""
+    if command == "console":  # a SARL train config under an operator: the train checks apply
+        if cfg.get("method") != "sarl":
+            raise ConfigError(
+                f"method={cfg.get('method')} is not allowed for sarl console: it runs SARL's env stack (method=sarl)"
+            )
+        command = "train"
     for rule in RULES:
         if command not in rule.commands:
             continue

@@ -1,0 +1,163 @@
+"""`sarl console`: the operator's web page over a :class:`~.session.ConsoleSession`, served on 127.0.0.1.
+
+FastAPI (already a dependency: ``serve-vlm``, ``serve-vla``) and uvicorn; the page is one static HTML
+file (``page.html``) that polls ``/api/state`` and the camera frame and posts the operator's actions.
+The same HTTP API is what a scripted operator uses (``tests/test_console.py``). Endpoints:
+
+- ``GET /``: the page; ``GET /api/state``: the session as JSON; ``GET /api/frame.png``: the scene camera.
+- ``POST /api/prompt`` ``{"text": ...}``: one decision under that prompt ("reset to home" is a prompt too).
+- ``POST /api/label`` ``{"success": bool, "stages": {...}}``: the episode's verdict; it ends there.
+- ``POST /api/reset``: abandon the episode. ``POST /api/pause`` / ``/api/resume``.
+- ``POST /api/record`` ``{"on": bool}``; ``POST /api/save`` ``{"path": optional}``: the demo directory.
+
+A request the session cannot do now answers 409 with ``{"error": message}``; a malformed one 400.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from fastapi import FastAPI, Request  # module level: the endpoints' annotations resolve here (postponed annotations)
+from fastapi.responses import HTMLResponse, JSONResponse, Response
+from omegaconf import DictConfig
+
+PAGE = Path(__file__).with_name("page.html")
+
+
+def make_app(session):
+    from .session import ConsoleError
+
+    app = FastAPI(title="sarl console")
+
+    def act(fn, *args):
+        try:
+            return JSONResponse(fn(*args))
+        except ConsoleError as err:
+            return JSONResponse({"error": str(err)}, status_code=409)
+
+    async def body(request: Request) -> dict:
+        try:
+            data = await request.json()
+        except ValueError:
+            data = None
+        if not isinstance(data, dict):
+            raise ValueError("the request body must be a JSON object")
+        return data
+
+    def bad(err: Exception):
+        return JSONResponse({"error": str(err)}, status_code=400)
+
+    @app.get("/", response_class=HTMLResponse)
+    def page():
+        return HTMLResponse(PAGE.read_text())
+
+    @app.get("/healthz")
+    def healthz():
+        return Response("ok", media_type="text/plain")
+
+    @app.get("/api/state")
+    def state():
+        return JSONResponse(session.state())
+
+    @app.get("/api/frame.png")
+    def frame():
+        try:
+            return Response(session.frame_png(), media_type="image/png", headers={"Cache-Control": "no-store"})
+        except ConsoleError as err:
+            return JSONResponse({"error": str(err)}, status_code=409)
+
+    @app.post("/api/prompt")
+    async def prompt(request: Request):
+        try:
+            text = (await body(request)).get("text")
+            if not isinstance(text, str):
+                raise ValueError('send {"text": "<prompt>"}')
+        except ValueError as err:
+            return bad(err)
+        from starlette.concurrency import run_in_threadpool
+
+        try:
+            return JSONResponse(await run_in_threadpool(session.send, text))
+        except ConsoleError as err:
+            return JSONResponse({"error": str(err)}, status_code=409)
+
+    @app.post("/api/label")
+    async def label(request: Request):
+        try:
+            data = await body(request)
+            if not isinstance(data.get("success"), bool):
+                raise ValueError('send {"success": true|false}')
+            stages = data.get("stages") or {}
+            if not isinstance(stages, dict) or not all(isinstance(v, bool) for v in stages.values()):
+                raise ValueError('"stages" must map stage names to true|false')
+        except ValueError as err:
+            return bad(err)
+        return act(session.label, data["success"], stages)
+
+    @app.post("/api/reset")
+    def reset():
+        return act(session.reset)
+
+    @app.post("/api/pause")
+    def pause():
+        return act(session.set_paused, True)
+
+    @app.post("/api/resume")
+    def resume():
+        return act(session.set_paused, False)
+
+    @app.post("/api/record")
+    async def record(request: Request):
+        try:
+            on = (await body(request)).get("on")
+            if not isinstance(on, bool):
+                raise ValueError('send {"on": true|false}')
+        except ValueError as err:
+            return bad(err)
+        return act(session.set_recording, on)
+
+    @app.post("/api/save")
+    async def save(request: Request):
+        try:
+            path = (await body(request)).get("path")
+        except ValueError as err:
+            return bad(err)
+        return act(session.save, path)
+
+    return app
+
+
+def run(cfg: DictConfig) -> dict:
+    """What the CLI calls: serve the console until interrupted; then ``<out>/summary.json``."""
+    import uvicorn
+
+    from ..utils.lifecycle import stop_signals_end_the_block
+    from ..utils.outputs import write_summary
+    from .session import ConsoleSession
+
+    session = ConsoleSession(cfg)
+    try:
+        app = make_app(session)
+        print(f"sarl console: {cfg.task} on http://{cfg.host}:{cfg.port}/", flush=True)
+        with stop_signals_end_the_block():
+            uvicorn.run(app, host=str(cfg.host), port=int(cfg.port), log_level=str(cfg.log_level))
+        st = session.state()
+    finally:
+        session.close()
+    summary = {
+        "command": "console",
+        "task": str(cfg.task),
+        "method": None,
+        "seed": int(cfg.seed),
+        "final_success_rate": None,
+        "episodes": st["labelled"],
+        "evals": [],
+        "labelled": st["labelled"],
+        "recorded": st["recorded"],
+        "recorded_successes": st["recorded_successes"],
+        "retries": st["retries"],
+        "demos": st["saved_to"],
+        "episode_log": session.episodes,
+    }
+    write_summary(Path(cfg.out), summary)
+    return summary

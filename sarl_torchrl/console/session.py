@@ -1,0 +1,258 @@
+"""ConsoleSession: one env under a person: prompts sent to the VLA, episodes labelled, demonstrations recorded.
+
+The paper's real-world SARL is an operator who "merely provides the VLA with periodic language
+instructions" to record three demonstrations per task, and labels success. The session runs SARL's own
+env stack (:func:`~sarl_torchrl.recipes.sarl.make_sarl_run`: perception, the VLA transform, the prompt
+space with its VLM, the reward), so what it records is exactly what SARL stores: each operator prompt
+is one decision, a transition with the prompt's cache slot, the candidate masks of s and s' and the
+reward. The operator's label ends an episode (early, when the env has not); a labelled episode joins
+the demonstration file while recording is on (:mod:`~sarl_torchrl.data.demo_files`). Demo episode ``i``
+is reset from ``DEMO_SEED_BASE + i`` (the layouts the scripted operator of ``train.human_demos`` uses).
+
+Every method is safe to call from the web server's threads: one lock serialises stepping, rendering and
+saving; a call that would step while the env is busy, paused, or waiting for a label fails with
+:class:`ConsoleError` and a message for the page.
+"""
+
+from __future__ import annotations
+
+import io
+import threading
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import DictConfig
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from ..data.demo_files import save_demos
+from ..data.replay import transition
+from ..episodes import EpisodeCollector
+from ..recipes.parts import DEMO_SEED_BASE
+
+
+class ConsoleError(RuntimeError):
+    """What the operator asked cannot be done now (the message says why)."""
+
+
+class _PromptPolicy(TensorDictModuleBase):
+    """The operator as a policy: the prompt the page sent, added to the cache, as the decision's slot."""
+
+    def __init__(self, space):
+        super().__init__()
+        self.space, self.pending = space, None
+        self.in_keys, self.out_keys = [], ["action"]
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        if self.pending is None:
+            raise ConsoleError("no prompt to send")
+        slot = self.space.cache.add([self.pending])[0]
+        return td.set("action", torch.tensor(slot))
+
+
+class ConsoleSession:
+    """See the module docstring. ``cfg``: a ``sarl console`` config (a SARL train config + host/port/out)."""
+
+    def __init__(self, cfg: DictConfig):
+        from ..recipes.sarl import make_sarl_run
+
+        self.cfg, self.out = cfg, Path(cfg.out)
+        self.run = make_sarl_run(cfg)
+        self.space, self.cache = self.run.space, self.run.cache
+        self.base = self.run.task.base
+        self.policy = _PromptPolicy(self.space)
+        self.lock = threading.Lock()
+        self.episode, self.stream = 0, None  # the demo episode playing (or about to start)
+        self.decisions: list[dict] = []  # this episode's: prompt, reward, success after it
+        self.steps: list[TensorDictBase] = []  # this episode's transitions
+        self.env_done: dict | None = None  # the env ended the episode (success or its time limit): awaiting a label
+        self.paused, self.recording = False, False
+        self.recorded: list[tuple[list[TensorDictBase], dict]] = []  # labelled episodes while recording
+        self.episodes: list[dict] = []  # every labelled episode (recorded or not)
+        self.retries = 0  # failed episodes while recording (a demonstration attempt that is tried again)
+        self.saved_to: str | None = None
+        self._frame: bytes | None = None
+
+    # ------------------------------------------------------------------ stepping
+    def _stream(self) -> EpisodeCollector:
+        if self.stream is None:
+            self.stream = EpisodeCollector(self.run.env, self.policy, base_seed=DEMO_SEED_BASE, next_index=[self.episode])
+            self._frame = None
+        return self.stream
+
+    def send(self, prompt: str) -> dict:
+        """Run one decision: the VLA follows ``prompt`` for the task's decision length."""
+        prompt = " ".join(str(prompt).split())
+        if not prompt:
+            raise ConsoleError("the prompt is empty")
+        if not self.lock.acquire(blocking=False):
+            raise ConsoleError("the robot is busy with the previous prompt")
+        try:
+            if self.paused:
+                raise ConsoleError("paused: resume first")
+            if self.env_done is not None:
+                raise ConsoleError("the episode has ended: label it (success or failure)")
+            t0 = time.perf_counter()
+            stream = self._stream()
+            self.policy.pending = prompt
+            try:
+                with self.space.operator():
+                    batch, finished = stream.step()
+            finally:
+                self.policy.pending = None
+            row = batch[0]
+            self.steps.append(transition(row, "demo"))
+            nxt = row.get("next")
+            self.decisions.append(
+                {
+                    "prompt": prompt,
+                    "reward": float(nxt.get("reward").sum()),
+                    "success": bool(nxt.get("success").all()),
+                    "seconds": round(time.perf_counter() - t0, 2),
+                }
+            )
+            if finished:
+                self.env_done = finished[0]
+            self._frame = None
+            return self.state()
+        finally:
+            self.lock.release()
+
+    def label(self, success: bool, stages: dict | None = None) -> dict:
+        """The operator's verdict on the episode; it ends here (early when the env has not ended it)."""
+        with self.lock:
+            if not self.steps:
+                raise ConsoleError("nothing to label: send a prompt first")
+            last = self.steps[-1]
+            if self.env_done is None:  # the operator ends it: the last decision is where the episode stops
+                last.set(("next", "done"), torch.ones_like(last.get(("next", "done"))))
+                last.set(("next", "terminated"), torch.full_like(last.get(("next", "terminated")), bool(success)))
+                last.set(("next", "truncated"), torch.full_like(last.get(("next", "truncated")), not bool(success)))
+            info = {
+                "episode": self.episode,
+                "layout_seed": DEMO_SEED_BASE + self.episode,
+                "success": bool(success),
+                "stages": dict(stages or {}),
+                "prompts": [d["prompt"] for d in self.decisions],
+                "decisions": len(self.decisions),
+                "env_success": bool(self.decisions[-1]["success"]),  # the simulator's success code (a real robot has none)
+                "ended_by": "env" if self.env_done is not None else "operator",
+                "recorded": self.recording,
+            }
+            self.episodes.append(info)
+            if self.recording:
+                self.recorded.append((list(self.steps), info))
+                self.retries += 0 if success else 1
+            self._next_episode()
+            return self.state()
+
+    def reset(self) -> dict:
+        """Abandon the episode (nothing is labelled or recorded) and set up the next layout."""
+        with self.lock:
+            self._next_episode()
+            return self.state()
+
+    def _next_episode(self) -> None:
+        if self.stream is not None:
+            self.stream.shutdown()
+            self.stream = None
+            self.episode += 1
+        self.decisions, self.steps, self.env_done, self._frame = [], [], None, None
+
+    def set_paused(self, paused: bool) -> dict:
+        self.paused = bool(paused)
+        return self.state()
+
+    def set_recording(self, on: bool) -> dict:
+        if on and self.steps:
+            raise ConsoleError("an episode is under way: label or reset it, then start recording")
+        self.recording = bool(on)
+        return self.state()
+
+    # ------------------------------------------------------------------ outputs
+    def save(self, path: str | Path | None = None) -> dict:
+        """Write the recorded episodes as a demo directory (``<out>/demos`` unless ``path``)."""
+        with self.lock:
+            if not self.recorded:
+                raise ConsoleError("no recorded episode to save (start recording, then label episodes)")
+            trans, episode_of, infos = [], [], []
+            for i, (steps, info) in enumerate(self.recorded):
+                trans += steps
+                episode_of += [i] * len(steps)
+                infos.append(info)
+            where = Path(path) if path else self.out / "demos"
+            vla = self.cfg.vla
+            save_demos(
+                where,
+                trans,
+                episode_of,
+                list(self.cache),
+                infos,
+                task=str(self.cfg.task),
+                instruction=str(self.base.instruction),
+                recorded_by="sarl console",
+                retries=self.retries,
+                vla=str(vla.get("name")),
+                vla_checkpoint=str(vla.get("checkpoint")) if vla.get("checkpoint") else None,
+                observation=str(self.cfg.env.observation),
+            )
+            self.saved_to = str(where)
+            return self.state()
+
+    def frame_png(self) -> bytes:
+        """What the person watches, as PNG (the last frame while the robot is busy): the env's view camera
+        (``render_frame``, the simulator's video camera) where it has one, else the scene camera."""
+        from PIL import Image
+
+        if not self.lock.acquire(blocking=False):
+            if self._frame is None:
+                raise ConsoleError("the robot is busy")
+            return self._frame
+        try:
+            if self._frame is None:
+                if hasattr(self.base, "render_frame"):
+                    f = self.base.render_frame()
+                    hwc = f.reshape(-1, *f.shape[-3:])[0]  # uint8 [H, W, 3]
+                else:
+                    img = self.base.render_image()  # uint8 [3, H, W]
+                    hwc = img.reshape(-1, *img.shape[-3:])[0].permute(1, 2, 0)
+                buf = io.BytesIO()
+                Image.fromarray(hwc.cpu().numpy()).save(buf, format="PNG")
+                self._frame = buf.getvalue()
+            return self._frame
+        finally:
+            self.lock.release()
+
+    def state(self) -> dict:
+        status = (
+            "paused"
+            if self.paused
+            else "waiting for a label"
+            if self.env_done is not None
+            else "running"
+            if self.lock.locked() and self.policy.pending is not None
+            else "ready"
+        )
+        return {
+            "task": str(self.cfg.task),
+            "instruction": str(self.base.instruction),
+            "episode": self.episode,
+            "status": status,
+            "recording": self.recording,
+            "decisions": list(self.decisions),
+            "env_ended": self.env_done is not None,
+            "labelled": len(self.episodes),
+            "recorded": len(self.recorded),
+            "recorded_successes": sum(1 for _, i in self.recorded if i["success"]),
+            "retries": self.retries,
+            "saved_to": self.saved_to,
+            "cache": [p for p in self.cache if p],
+        }
+
+    def close(self) -> None:
+        with self.lock:
+            if self.stream is not None:
+                self.stream.shutdown()
+                self.stream = None
+            self.run.env.close()

@@ -30,6 +30,7 @@ from ..data.demo_files import save_demos
 from ..data.replay import transition
 from ..episodes import EpisodeCollector
 from ..recipes.parts import DEMO_SEED_BASE
+from ..recipes.services import Video
 
 
 class ConsoleError(RuntimeError):
@@ -51,6 +52,39 @@ class _PromptPolicy(TensorDictModuleBase):
         return td.set("action", torch.tensor(slot))
 
 
+class EndFrame(Video):
+    """The view at an episode's last base step, taken before the collector resets the scene for the next one
+    (the page shows how the episode ended while it waits for the operator's label)."""
+
+    def __init__(self):
+        super().__init__()
+        self.last = None
+
+    def grabber(self, base):
+        def grab(_prompts, out):
+            if "done" in out.keys() and bool(out.get("done").all()):
+                self.last = _view(base)
+
+        return grab
+
+
+def _view(base) -> torch.Tensor:
+    """uint8 ``[H, W, 3]``: the env's view camera (``render_frame``) where it has one, else the scene camera."""
+    if hasattr(base, "render_frame"):
+        f = base.render_frame()
+        return f.reshape(-1, *f.shape[-3:])[0]
+    img = base.render_image()  # uint8 [3, H, W]
+    return img.reshape(-1, *img.shape[-3:])[0].permute(1, 2, 0)
+
+
+def _png(hwc: torch.Tensor) -> bytes:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(hwc.cpu().numpy()).save(buf, format="PNG")
+    return buf.getvalue()
+
+
 class ConsoleSession:
     """See the module docstring. ``cfg``: a ``sarl console`` config (a SARL train config + host/port/out)."""
 
@@ -58,7 +92,8 @@ class ConsoleSession:
         from ..recipes.sarl import make_sarl_run
 
         self.cfg, self.out = cfg, Path(cfg.out)
-        self.run = make_sarl_run(cfg)
+        self.end = EndFrame()
+        self.run = make_sarl_run(cfg, video=self.end)
         self.space, self.cache = self.run.space, self.run.cache
         self.base = self.run.task.base
         self.policy = _PromptPolicy(self.space)
@@ -112,9 +147,10 @@ class ConsoleSession:
                     "seconds": round(time.perf_counter() - t0, 2),
                 }
             )
-            if finished:
-                self.env_done = finished[0]
             self._frame = None
+            if finished:  # the scene is already the next layout's: show the episode's last view until it is labelled
+                self.env_done = finished[0]
+                self._frame = _png(self.end.last) if self.end.last is not None else None
             return self.state()
         finally:
             self.lock.release()
@@ -203,23 +239,13 @@ class ConsoleSession:
     def frame_png(self) -> bytes:
         """What the person watches, as PNG (the last frame while the robot is busy): the env's view camera
         (``render_frame``, the simulator's video camera) where it has one, else the scene camera."""
-        from PIL import Image
-
         if not self.lock.acquire(blocking=False):
             if self._frame is None:
                 raise ConsoleError("the robot is busy")
             return self._frame
         try:
             if self._frame is None:
-                if hasattr(self.base, "render_frame"):
-                    f = self.base.render_frame()
-                    hwc = f.reshape(-1, *f.shape[-3:])[0]  # uint8 [H, W, 3]
-                else:
-                    img = self.base.render_image()  # uint8 [3, H, W]
-                    hwc = img.reshape(-1, *img.shape[-3:])[0].permute(1, 2, 0)
-                buf = io.BytesIO()
-                Image.fromarray(hwc.cpu().numpy()).save(buf, format="PNG")
-                self._frame = buf.getvalue()
+                self._frame = _png(_view(self.base))
             return self._frame
         finally:
             self.lock.release()

@@ -260,7 +260,8 @@ class SARLRun:
         self.progress.load(saved["progress"])
 
 
-def make_sarl_run(cfg: DictConfig) -> SARLRun:
+def make_sarl_run(cfg: DictConfig, video: Video | None = None) -> SARLRun:
+    """The parts of a SARL run; ``video``: what watches the training env's base steps (the console's end frame)."""
     op, tr, out = cfg.outer_policy, cfg.train, Path(cfg.out)
     vlm_size = vlm_image_size(cfg)
     if op.obs == "pixels" and vlm_size is not None and vlm_size < int(op.image_resolution[0]):
@@ -272,7 +273,7 @@ def make_sarl_run(cfg: DictConfig) -> SARLRun:
     start_run(cfg)
     task = make_task(cfg, camera_size(cfg))
     vlm = make_vlm(cfg, int(cfg.seed), record_to=out / "vlm_transcript.jsonl")
-    cache, video = PromptCache(int(op.cache_size)), Video()
+    cache, video = PromptCache(int(op.cache_size)), (Video() if video is None else video)
     workers = make_workers_env(
         cfg, sarl_worker_transforms, camera_size(cfg), evaluation=False, task=task, on_base_step=video.grabber
     )

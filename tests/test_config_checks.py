@@ -90,11 +90,13 @@ def test_every_shipped_experiment_composes_and_passes_the_checks_for_every_metho
     from sarl_torchrl.cli import load_config
 
     experiments = sorted(p.stem for p in (Path(__file__).parents[1] / "sarl_torchrl/configs/experiment").glob("*.yaml"))
-    assert {"grid", "grid_camera", "grid_camera_pixels"} <= set(experiments)
+    assert {"grid", "grid_camera", "grid_camera_pixels", "paper_real"} <= set(experiments)
     for name in experiments:
         for method in ("sarl", "dsrl", "residual", "icl_vlm", "zero_shot"):
             cfg = load_config("train", [f"+experiment={name}", f"method={method}"])
             validate(cfg, "train")
+            if name == "paper_real":
+                assert cfg.train.human_demos == (3 if method == "sarl" else 0) and cfg.env.reward_mode == "sparse"
             if name == "grid_camera_pixels" and method == "sarl":
                 assert cfg.outer_policy.obs == "pixels" and cfg.env.observation == "camera" and cfg.sac.image_shift == 0
 
@@ -112,3 +114,14 @@ def test_sacs_steering_settings_are_the_authors_for_the_baselines_and_refused_el
         for method in ("sarl", "icl_vlm"):
             with pytest.raises(ConfigError, match=rf"{key.split('=')[0]}=\S+ is not allowed with method={method}"):
                 validate(load_config("train", [f"method={method}", key]), "train")
+
+
+def test_an_experiment_sets_per_task_values_and_the_command_line_wins():
+    from sarl_torchrl.cli import load_config
+
+    real = ["+experiment=paper_real"]
+    cfg = load_config("train", [*real, "task=SARL-RightPlateAndBin-v3"])
+    assert (cfg.outer_policy.cache_size, cfg.outer_policy.action_dim, cfg.sac.softmax_temp) == (100, 100, 0.5)
+    assert "per_task" not in cfg and "per_method" not in cfg  # the manifest holds values only
+    assert load_config("train", [*real, "task=SARL-StackTower-v2"]).outer_policy.cache_size == 32  # no entry: the file's
+    assert load_config("train", [*real, "task=SARL-RightPlateAndBin-v3", "sac.softmax_temp=0.3"]).sac.softmax_temp == 0.3

@@ -23,20 +23,24 @@ def load_config(command: str, overrides: list[str]):
     """The composed config of ``sarl <command> <overrides>``.
 
     An experiment file (``+experiment=grid``: ``configs/experiment/grid.yaml``) may hold
-    ``per_method: {<method>: [key=value, ...]}``: those overrides are applied for the run's method
-    before the command line's own (so the command line wins), and the key is then dropped, so a
-    run's manifest holds the values it ran with and nothing else.
+    ``per_method: {<method>: [key=value, ...]}`` and ``per_task: {<task id>: [key=value, ...]}``: those
+    overrides are applied for the run's method and task before the command line's own (so the command
+    line wins), and the keys are then dropped, so a run's manifest holds the values it ran with and
+    nothing else.
     """
     from hydra import compose, initialize_config_module
     from omegaconf import open_dict
 
     with initialize_config_module(config_module="sarl_torchrl.configs", version_base="1.3"):
         cfg = compose(config_name=command, overrides=overrides)
-        per_method = cfg.get("per_method")
-        if per_method is not None:
-            extra = list(per_method.get(cfg.get("method"), None) or [])
+        per_method, per_task = cfg.get("per_method"), cfg.get("per_task")
+        if per_method is not None or per_task is not None:
+            task = cfg.get("task")
+            extra = list((per_method or {}).get(cfg.get("method"), None) or [])
+            extra += list((per_task or {}).get(task, None) or []) if isinstance(task, str) else []
             if extra:
                 cfg = compose(config_name=command, overrides=[*extra, *overrides])
             with open_dict(cfg):
-                del cfg["per_method"]
+                for key in ("per_method", "per_task"):
+                    cfg.pop(key, None)
         return cfg

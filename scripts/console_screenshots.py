@@ -55,7 +55,9 @@ def main() -> int:
         try:
             wait = WebDriverWait(d, 300)
             d.get(f"http://127.0.0.1:{port}/")
-            wait.until(lambda d: d.execute_script("const i = document.getElementById('frame'); return i.complete && i.naturalWidth > 0"))
+            wait.until(
+                lambda d: d.execute_script("const i = document.getElementById('frame'); return i.complete && i.naturalWidth > 0")
+            )
             d.find_element(By.ID, "record").click()
             time.sleep(1)
             d.save_screenshot(str(a.out / "1_start.png"))

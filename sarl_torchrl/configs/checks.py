@@ -71,8 +71,8 @@ RULES: tuple[Rule, ...] = (
     Rule("env.sim_backend", "cpu, gpu or auto", _one_of("cpu", "gpu", "auto"), "cuda", RUNS),
     Rule(
         "env.reward_mode",
-        "sparse, stage_progress, dense or normalized_dense",
-        _one_of("sparse", "stage_progress", "dense", "normalized_dense"),
+        "sparse, stage_progress, dense, normalized_dense or operator",
+        _one_of("sparse", "stage_progress", "dense", "normalized_dense", "operator"),
         "shaped",
         RUNS,
     ),
@@ -174,6 +174,11 @@ CROSS_CHECKS = (
     ("train.human_demos", "0 for method=dsrl (it cannot ingest action demos)", "1"),
     ("env.num_workers", "1 with train.human_demos > 0 and no train.demos (demos run in this process)", "2"),
     ("train.demos", "set only with method=sarl and train.human_demos > 0", "DIR train.human_demos=0"),
+    (
+        "env.reward_mode",
+        "operator only for sarl train (a person labels its training episodes) with env.num_envs=1",
+        "operator method=dsrl",
+    ),
     ("env.num_envs", "1 unless env.sim_backend=gpu (ManiSkill's CPU sim runs one env per process)", "4"),
     ("vla", "a VLA with an initial noise (flow) for method=dsrl", "skill"),
     (
@@ -265,6 +270,14 @@ def validate(cfg: DictConfig, command: str) -> None:
         )
     if method is not None and int(cfg.env.get("num_envs", 1)) > 1 and int(cfg.train.get("human_demos", 0)) > 0:
         raise ConfigError("train.human_demos > 0 needs env.num_envs=1: demo episodes run one env")
+    if OmegaConf.select(cfg, "env.reward_mode", default=None) == "operator" and (
+        method != "sarl" or int(cfg.env.get("num_envs", 1)) > 1
+    ):
+        raise ConfigError(
+            f"env.reward_mode=operator is not allowed with {'sarl ' + command if method is None else 'method=' + str(method)}"
+            f"{', env.num_envs=' + str(cfg.env.num_envs) if int(cfg.env.get('num_envs', 1)) > 1 else ''}: "
+            "a person labels SARL's training episodes, one env at a time (sarl train method=sarl)"
+        )
     demos_file = cfg.train.get("demos") if method is not None else None
     if demos_file and (method != "sarl" or int(cfg.train.get("human_demos", 0)) < 1):
         raise ConfigError(

@@ -76,9 +76,9 @@ def make_task(cfg: DictConfig, camera_size: int) -> Task:
 
 
 def base_reward_mode(cfg: DictConfig) -> str:
-    """The reward mode the ManiSkill env itself computes: ``stage_progress`` is :class:`StageProgressReward`
-    on top of the sparse reward, not a ManiSkill mode."""
-    return "sparse" if cfg.env.reward_mode == "stage_progress" else str(cfg.env.reward_mode)
+    """The reward mode the ManiSkill env itself computes: ``stage_progress`` (:class:`StageProgressReward`) and
+    ``operator`` (:class:`OperatorReward`) are transforms over the sparse reward, not ManiSkill modes."""
+    return "sparse" if cfg.env.reward_mode in ("stage_progress", "operator") else str(cfg.env.reward_mode)
 
 
 def make_base_env(cfg: DictConfig, worker: int = 0, image_size: int | None = None, vla=None) -> ManiSkillEnv:

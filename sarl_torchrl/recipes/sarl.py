@@ -30,6 +30,7 @@ from ..envs.oracle import prompt_oracle
 from ..episodes import EpisodeCollector, ModePolicy
 from ..factories import high_level_step, make_vlm, vlm_image_size
 from ..modules import BoltzmannActor, make_semantic_q
+from ..transforms.operator_reward import OperatorReward
 from ..transforms.oracle_prompt import OraclePrompt
 from ..transforms.prompt_space import ORACLE_IN_CANDIDATES, SemanticActionSpace
 from ..transforms.stage_reward import StageProgressReward
@@ -96,6 +97,8 @@ def sarl_worker_transforms(cfg: DictConfig, base, vla, evaluation: bool, on_base
     )
     progress = cfg.env.reward_mode == "stage_progress"
     rewards = [StageProgressReward(base.stage_names, float(cfg.env.stage_bonus))] if progress else []
+    if cfg.env.reward_mode == "operator" and not evaluation:  # a person's labels (evaluation: the simulator's success)
+        rewards = [OperatorReward(Path(cfg.out) / "labels", base.stage_names)]
     # Training's candidate diagnostic reads the prompt the oracle sequence would send (one-env workers:
     # with a batched GPU sim the diagnostic is off).
     sequence = prompt_oracle(cfg.task) if not evaluation and int(cfg.env.get("num_envs", 1)) == 1 else None

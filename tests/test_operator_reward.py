@@ -8,6 +8,7 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.request
 from pathlib import Path
 
 import pytest
@@ -15,6 +16,7 @@ import torch
 from tensordict import TensorDict
 
 from sarl_torchrl.transforms.operator_reward import OperatorReward, read_label, write_label
+from tests.servers import free_port, sarl_server
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -74,25 +76,55 @@ def _pending(labels: Path, episode: int, proc, timeout=240) -> None:
     raise AssertionError(f"no label request for episode {episode}")
 
 
-def test_a_run_waits_for_labels_and_resumes_after_a_stop_while_waiting(tmp_path):
+def _post(base, path, data):
+    req = urllib.request.Request(base + path, data=json.dumps(data).encode(), headers={"Content-Type": "application/json"})
+    with urllib.request.urlopen(req, timeout=60) as r:
+        return json.loads(r.read())
+
+
+def _state(base):
+    with urllib.request.urlopen(base + "/api/state", timeout=60) as r:
+        return json.loads(r.read())
+
+
+def test_a_run_waits_for_the_consoles_labels_and_resumes_after_a_stop_while_waiting(tmp_path):
+    """The person labels through `sarl console run=DIR` (a real server process watching the run's files)."""
     out, labels = tmp_path / "run", tmp_path / "run" / "labels"
     proc = _train(out)
     _pending(labels, 0, proc)
-    write_label(labels, 0, True)
-    _pending(labels, 1, proc)
-    time.sleep(0.5)
-    assert proc.poll() is None  # waiting, not finished
-    proc.send_signal(signal.SIGINT)
-    time.sleep(0.5)
-    proc.send_signal(signal.SIGINT)  # a second one stops at once; the checkpoint after episode 0 stays
-    assert proc.wait(timeout=120) == 130
-    proc = _train(out, "resume=true")
-    _pending(labels, 1, proc)
-    write_label(labels, 1, False)
-    assert proc.wait(timeout=240) == 0, proc.stderr.read()[-1500:]
+    port = free_port()
+    with sarl_server("console", port, tmp_path / "console", b"ok", f"run={out}"):
+        base = f"http://127.0.0.1:{port}"
+        s = _state(base)
+        assert s["mode"] == "watch" and s["pending"]["episode"] == 0 and s["reward_mode"] == "operator"
+        assert s["decisions"] and all(c["q"] is None for c in s["decisions"][0]["candidates"])  # warm-up: uniform, no Q
+        assert s["decisions"][0]["chosen"] in [c["prompt"] for c in s["decisions"][0]["candidates"]]
+        assert _post(base, "/api/label", {"success": True})["pending"] is None
+        _pending(labels, 1, proc)
+        time.sleep(0.5)
+        assert proc.poll() is None  # waiting, not finished
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)  # a second one stops at once; the checkpoint after episode 0 stays
+        assert proc.wait(timeout=120) == 130
+        proc = _train(out, "resume=true")
+        _pending(labels, 1, proc)
+        assert _state(base)["pending"]["episode"] == 1
+        _post(base, "/api/label", {"success": False})
+        assert proc.wait(timeout=240) == 0, proc.stderr.read()[-1500:]
+        s = _state(base)
+        assert [e["success"] for e in s["episodes"]] == [True, False] and s["evals"]
     with open(out / "episodes.csv") as f:
         rows = list(csv.DictReader(f))
     assert [r["success"] for r in rows] == ["True", "False"]  # the person's labels, not the simulator's
     assert [float(r["return"]) for r in rows] == [1.0, 0.0]
     s = json.loads((out / "summary.json").read_text())
     assert s["resumed"] and s["config"]["env"]["reward_mode"] == "operator"
+
+
+def test_pause_holds_a_run_before_its_next_decision(tmp_path):
+    from sarl_torchrl.utils.operator_files import set_paused, wait_while_paused
+
+    set_paused(tmp_path, True)
+    threading.Timer(0.3, set_paused, (tmp_path, False)).start()
+    assert wait_while_paused(tmp_path, poll_s=0.01) >= 0.25 and not (tmp_path / "pause").exists()

@@ -8,6 +8,7 @@ host: 127.0.0.1
 port: 8770
 out: outputs/console
 log_level: warning
+run: null                  # a training run's directory: watch it (its curve, decisions, label requests) instead of driving an env
 logger:
   wandb: false
 video:

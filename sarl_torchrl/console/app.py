@@ -10,6 +10,10 @@ The same HTTP API is what a scripted operator uses (``tests/test_console.py``). 
 - ``POST /api/reset``: abandon the episode. ``POST /api/pause`` / ``/api/resume``.
 - ``POST /api/record`` ``{"on": bool}``; ``POST /api/save`` ``{"path": optional}``: the demo directory.
 
+With ``run=DIR`` the page watches a training run instead (:class:`~.session.RunWatcher`): ``/api/state``
+is its curve, last decisions and pending label request; ``/api/label`` answers that request; pause and
+resume hold the run before its next decision; the endpoints that drive an env answer 409.
+
 A request the session cannot do now answers 409 with ``{"error": message}``; a malformed one 400.
 """
 
@@ -34,6 +38,13 @@ def make_app(session):
             return JSONResponse(fn(*args))
         except ConsoleError as err:
             return JSONResponse({"error": str(err)}, status_code=409)
+
+    def driving(name: str):
+        """A session method that drives an env (not there when watching a run)."""
+        fn = getattr(session, name, None)
+        if fn is None:
+            raise ConsoleError("watching a run: the console does not drive its env (the run does)")
+        return fn
 
     async def body(request: Request) -> dict:
         try:
@@ -62,7 +73,7 @@ def make_app(session):
     @app.get("/api/frame.png")
     def frame():
         try:
-            return Response(session.frame_png(), media_type="image/png", headers={"Cache-Control": "no-store"})
+            return Response(driving("frame_png")(), media_type="image/png", headers={"Cache-Control": "no-store"})
         except ConsoleError as err:
             return JSONResponse({"error": str(err)}, status_code=409)
 
@@ -77,7 +88,7 @@ def make_app(session):
         from starlette.concurrency import run_in_threadpool
 
         try:
-            return JSONResponse(await run_in_threadpool(session.send, text))
+            return JSONResponse(await run_in_threadpool(driving("send"), text))
         except ConsoleError as err:
             return JSONResponse({"error": str(err)}, status_code=409)
 
@@ -96,7 +107,7 @@ def make_app(session):
 
     @app.post("/api/reset")
     def reset():
-        return act(session.reset)
+        return act(lambda: driving("reset")())
 
     @app.post("/api/pause")
     def pause():
@@ -114,7 +125,7 @@ def make_app(session):
                 raise ValueError('send {"on": true|false}')
         except ValueError as err:
             return bad(err)
-        return act(session.set_recording, on)
+        return act(lambda: driving("set_recording")(on))
 
     @app.post("/api/save")
     async def save(request: Request):
@@ -122,7 +133,7 @@ def make_app(session):
             path = (await body(request)).get("path")
         except ValueError as err:
             return bad(err)
-        return act(session.save, path)
+        return act(lambda: driving("save")(path))
 
     return app
 
@@ -135,6 +146,8 @@ def run(cfg: DictConfig) -> dict:
     from ..utils.outputs import write_summary
     from .session import ConsoleSession
 
+    if cfg.get("run"):
+        return watch(cfg)
     session = ConsoleSession(cfg)
     try:
         app = make_app(session)
@@ -160,4 +173,33 @@ def run(cfg: DictConfig) -> dict:
         "episode_log": session.episodes,
     }
     write_summary(Path(cfg.out), summary)
+    return summary
+
+
+def watch(cfg: DictConfig) -> dict:
+    """``sarl console run=DIR``: the page over a training run's files (:class:`~.session.RunWatcher`)."""
+    import uvicorn
+
+    from ..utils.lifecycle import stop_signals_end_the_block
+    from ..utils.outputs import write_summary
+    from .session import ConsoleError, RunWatcher
+
+    try:
+        watcher = RunWatcher(cfg.run)
+    except ConsoleError as err:
+        from ..configs.checks import ConfigError
+
+        raise ConfigError(str(err)) from err
+    print(f"sarl console: watching {cfg.run} on http://{cfg.host}:{cfg.port}/", flush=True)
+    with stop_signals_end_the_block():
+        uvicorn.run(make_app(watcher), host=str(cfg.host), port=int(cfg.port), log_level=str(cfg.log_level))
+    st = watcher.state()
+    summary = {
+        "command": "console",
+        "task": st["task"],
+        "method": st["method"],
+        "seed": int(cfg.seed),
+        "final_success_rate": None,
+    }
+    write_summary(Path(cfg.out), {**summary, "episodes": len(st["episodes"]), "evals": st["evals"], "watched": str(cfg.run)})
     return summary

@@ -16,7 +16,9 @@ saving; a call that would step while the env is busy, paused, or waiting for a l
 
 from __future__ import annotations
 
+import csv
 import io
+import json
 import threading
 import time
 from pathlib import Path
@@ -31,6 +33,8 @@ from ..data.replay import transition
 from ..episodes import EpisodeCollector
 from ..recipes.parts import DEMO_SEED_BASE
 from ..recipes.services import Video
+from ..transforms.operator_reward import label_path, write_label
+from ..utils.operator_files import PAUSE, read_decisions, set_paused
 
 
 class ConsoleError(RuntimeError):
@@ -282,3 +286,67 @@ class ConsoleSession:
                 self.stream.shutdown()
                 self.stream = None
             self.run.env.close()
+
+
+class RunWatcher:
+    """``sarl console run=DIR``: a training run seen through its run directory's files
+    (:mod:`~sarl_torchrl.utils.operator_files`): its curve so far, its last decisions (candidates, Q-values,
+    probabilities, the prompt chosen), a label request waiting for the person (``env.reward_mode=operator``),
+    and pause / resume. It builds no env: the run has it."""
+
+    def __init__(self, run_dir: str | Path):
+        self.dir = Path(run_dir)
+        if not (self.dir / "run.json").exists():
+            raise ConsoleError(f"run={self.dir} is not a run directory (no run.json)")
+        cfg = json.loads((self.dir / "run.json").read_text()).get("config", {})
+        self.task, self.method = cfg.get("task"), cfg.get("method")
+        self.reward_mode = (cfg.get("env") or {}).get("reward_mode")
+
+    def pending(self) -> dict | None:
+        p = self.dir / "labels" / "pending.json"
+        if not p.exists():
+            return None
+        req = json.loads(p.read_text())
+        return None if label_path(self.dir / "labels", req["episode"]).exists() else req
+
+    def label(self, success: bool, stages: dict | None = None) -> dict:
+        req = self.pending()
+        if req is None:
+            raise ConsoleError("the run is not waiting for a label")
+        write_label(self.dir / "labels", req["episode"], success, stages)
+        return self.state()
+
+    def set_paused(self, paused: bool) -> dict:
+        set_paused(self.dir, paused)
+        return self.state()
+
+    def state(self) -> dict:
+        def rows(name):
+            path = self.dir / name
+            if not path.exists():
+                return []
+            with open(path) as f:
+                return list(csv.DictReader(f))
+
+        episodes = [{"episode": int(r["episode"]), "success": r["success"] == "True"} for r in rows("episodes.csv")]
+        evals = [
+            {"episode": int(r["after_episode"]), "success": r["success"] == "True"}
+            for r in rows("evals.csv")
+            if r.get("pass", "primary") == "primary"
+        ]
+        by = {}
+        for e in evals:
+            by.setdefault(e["episode"], []).append(e["success"])
+        return {
+            "mode": "watch",
+            "run": str(self.dir),
+            "task": self.task,
+            "method": self.method,
+            "reward_mode": self.reward_mode,
+            "paused": (self.dir / PAUSE).exists(),
+            "finished": (self.dir / "summary.json").exists(),
+            "pending": self.pending(),
+            "episodes": episodes,
+            "evals": [{"episode": k, "success_rate": sum(v) / len(v)} for k, v in sorted(by.items())],
+            "decisions": read_decisions(self.dir, 12),
+        }

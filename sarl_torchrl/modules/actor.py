@@ -34,7 +34,8 @@ def masked_softmax(q: torch.Tensor, mask: torch.Tensor, temperature: float) -> t
 
 
 class BoltzmannActor(TensorDictModuleBase):
-    """Reads the candidate mask, writes ``"action"`` (slot index) and ``"action_probs"``.
+    """Reads the candidate mask, writes ``"action"`` (slot index), ``"action_probs"`` and (but uniformly)
+    ``"action_values"``, the Q-values the probabilities come from.
 
     Args:
         action_values: ``td -> Q [*B, k]`` (e.g. ``SemanticSoftQLoss.policy_values``, the online
@@ -64,7 +65,9 @@ class BoltzmannActor(TensorDictModuleBase):
         if self.uniform:
             probs = mask.float() / mask.float().sum(-1, keepdim=True)
         else:
-            probs = masked_softmax(self.action_values(tensordict), mask, self.temperature)
+            q = self.action_values(tensordict)
+            probs = masked_softmax(q, mask, self.temperature)
+            tensordict.set("action_values", q)  # what a person watching the run sees (sarl console run=DIR)
         if exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE) and not self.uniform:
             action = torch.where(mask, probs, torch.full_like(probs, -1.0)).argmax(-1)
         else:

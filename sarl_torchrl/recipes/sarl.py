@@ -37,6 +37,7 @@ from ..transforms.stage_reward import StageProgressReward
 from ..transforms.vla import IMAGE_KEY, VLM_IMAGE_KEY, VLATransform
 from ..utils.failpoints import failpoint
 from ..utils.lifecycle import StopRequest
+from ..utils.operator_files import DecisionLog, wait_while_paused
 from ..utils.rng import capture_rng, restore_rng
 from .learners import SoftQLearner
 from .parts import (
@@ -407,7 +408,7 @@ def main(cfg: DictConfig, manifest: dict) -> dict:
     with StopRequest() as stop:
         stopper = Stopper(stop, checkpointer, rb, record, n_eps)
         evaluator = Evaluator(cfg, lambda: run.eval_workers(cfg), task.vla, progress.eval_rows, stop=stop, video=video)
-        stream = None
+        stream, decisions = None, DecisionLog(out, cache)
 
         def evaluate_now(final: bool = False) -> None:
             with stopper.abandonable(run.state(), video):
@@ -431,7 +432,9 @@ def main(cfg: DictConfig, manifest: dict) -> dict:
                         gradient_steps(learner, rb, k, progress, vlm)
                     progress.offline_done = True
                 failpoint("episode")
+                wait_while_paused(out, on_wait=lambda: print("sarl train: paused (the console's pause)", flush=True))
                 batch, finished = stream.step()
+                decisions.write(batch, progress.episode)
                 on_policy = store_decisions(batch, rb, progress, starts, to_stored)
                 if progress.offline_done and on_policy:
                     stats = gradient_steps(learner, rb, int(tr.multi_grad_step) * on_policy, progress, vlm)

@@ -65,9 +65,14 @@ def test_a_scripted_operator_records_demonstrations_and_training_reads_them(cons
     assert _call(base, "/api/pause", {})[1]["status"] == "paused"
     assert _call(base, "/api/prompt", {"text": "pick up the red cube"}) == (409, {"error": "paused: resume first"})
     assert _call(base, "/api/resume", {})[1]["status"] == "ready"
-    demos = tmp_path / "demos"
-    code, s = _call(base, "/api/save", {"path": str(demos)})
+    assert _call(base, "/api/save", {"path": str(tmp_path / "elsewhere")})[0] == 409  # only inside the console's out
+    demos = out / "demos_http"
+    code, s = _call(base, "/api/save", {"path": "demos_http"})
     assert code == 200 and s["saved_to"] == str(demos)
+    req = urllib.request.Request(base + "/api/reset", data=b"{}", headers={"Content-Type": "text/plain"}, method="POST")
+    with pytest.raises(urllib.error.HTTPError) as err:  # a cross-site "simple" POST is not JSON: refused
+        urllib.request.urlopen(req, timeout=30)
+    assert err.value.code == 400
     doc = json.loads((demos / "demos.json").read_text())
     assert [e["success"] for e in doc["episodes"]] == [False, True] and doc["retries"] == 1
     assert doc["episodes"][1]["prompts"] == ["pick up the red cube", "place it on the green plate"]

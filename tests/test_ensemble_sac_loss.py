@@ -59,6 +59,16 @@ def _next_action(loss, td, seed):
         return compute_rsample_log_prob(loss.actor_network.get_dist(td.get("next").clone()))
 
 
+def test_the_own_target_at_stock_settings_is_the_stock_target():
+    """The subclass's own backup (what mean / no-entropy runs use) at min with the entropy backed up equals
+    TorchRL's: the same sample, reduction, entropy term and TD(0) estimate."""
+    batch, loss = _batch(), _loss()
+    torch.manual_seed(11)
+    stock = loss._compute_target_v2(batch.clone())
+    torch.manual_seed(11)
+    torch.testing.assert_close(loss._target(batch.clone()), stock, rtol=1e-6, atol=1e-6)
+
+
 def test_min_with_entropy_is_the_stock_loss_number_for_number():
     batch = _batch()
     outs = []

@@ -107,6 +107,7 @@ def test_a_run_waits_for_the_consoles_labels_and_resumes_after_a_stop_while_wait
         time.sleep(0.5)
         proc.send_signal(signal.SIGINT)  # a second one stops at once; the checkpoint after episode 0 stays
         assert proc.wait(timeout=120) == 130
+        (labels / "pending.json").unlink()  # the stopped run's request: the resumed run must ask again
         proc = _train(out, "resume=true")
         _pending(labels, 1, proc)
         assert _state(base)["pending"]["episode"] == 1

@@ -108,8 +108,9 @@ def test_demos_seed_the_buffer_and_the_cache(tmp_path):
 
 
 def test_demos_from_a_file_fill_the_buffer_and_cache_as_the_operator_did(tmp_path):
-    """train.demos=DIR: a recorded file (here written from the scripted operator's in-process episodes)
-    gives the buffer the same transitions and the cache the same prompts as recording them in the run."""
+    """train.demos=DIR: a recorded file (here written from the scripted operator's in-process episodes, the
+    first marked failed) gives the buffer the successful episode's transitions, the same prompt texts at
+    every slot, and the cache the prompts they use."""
     from sarl_torchrl.data.demo_files import save_demos
     from sarl_torchrl.envs.oracle import prompt_oracle
     from sarl_torchrl.recipes.sarl import ingest_demos
@@ -117,27 +118,30 @@ def test_demos_from_a_file_fill_the_buffer_and_cache_as_the_operator_did(tmp_pat
     args = [*TINY, "train.human_demos=2", "video.enabled=false"]
     cfg = load_config("train", [*args, f"out={tmp_path / 'a'}"])
     live = make_sarl_run(cfg)
-    successes = ingest_demos(cfg, live, prompt_oracle(cfg.task))
-    rows = live.rb[:]
+    assert ingest_demos(cfg, live, prompt_oracle(cfg.task)) == [True, True]
+    rows, cache = live.rb[:], list(live.cache)
     live.env.close()
-    assert successes == [True, True]
     ends = torch.nonzero(rows["next", "done"].reshape(-1)).flatten().tolist()
     episode_of = [sum(i > e for e in ends) for i in range(rows.shape[0])]
-    episodes = [{"success": True}, {"success": True}, {"success": False}]  # a failed attempt is not used
-    save_demos(tmp_path / "demos", [rows[i] for i in range(rows.shape[0])], episode_of, list(live.cache), episodes, task=cfg.task)
-    cfg = load_config("train", [*args, f"train.demos={tmp_path / 'demos'}", f"out={tmp_path / 'b'}"])
+    episodes = [{"success": False}, {"success": True}]  # a failed attempt is recorded, not trained on
+    save_demos(tmp_path / "demos", [rows[i] for i in range(rows.shape[0])], episode_of, cache, episodes, task=cfg.task)
+    cfg = load_config("train", [*TINY, "train.human_demos=1", f"train.demos={tmp_path / 'demos'}", f"out={tmp_path / 'b'}"])
     loaded = make_sarl_run(cfg)
-    assert ingest_demos(cfg, loaded, None) == [True, True]  # no oracle needed
+    assert ingest_demos(cfg, loaded, None) == [True]  # no oracle needed
     again = loaded.rb[:]
     loaded.env.close()
-    assert list(loaded.cache) == list(live.cache)
-    assert set(again.keys(True, True)) == set(rows.keys(True, True))
-    for k in rows.exclude(("next", "prompt")).keys(True, True):
-        assert torch.equal(again.get(k), rows.get(k)), k
-    assert again["next", "prompt"] == rows["next", "prompt"]
-    cfg = load_config("train", [*args, "train.human_demos=3", f"train.demos={tmp_path / 'demos'}", f"out={tmp_path / 'c'}"])
+    want = rows[torch.tensor([e == 1 for e in episode_of])]
+    assert again.shape == want.shape and set(again.keys(True, True)) == set(rows.keys(True, True))
+    for k in want.exclude(("next", "prompt"), "index", "action", "action_mask", ("next", "action_mask")).keys(True, True):
+        assert torch.equal(again.get(k), want.get(k)), k
+    assert [loaded.cache[int(a)] for a in again["action"]] == [cache[int(a)] for a in want["action"]]
+    for key in ("action_mask", ("next", "action_mask")):
+        got = [{loaded.cache[j] for j in torch.nonzero(m).flatten().tolist()} for m in again.get(key)]
+        assert got == [{cache[j] for j in torch.nonzero(m).flatten().tolist()} for m in want.get(key)], key
+    assert again["next", "prompt"] == want["next", "prompt"]
+    cfg = load_config("train", [*args, f"train.demos={tmp_path / 'demos'}", f"out={tmp_path / 'c'}"])
     short = make_sarl_run(cfg)
-    with pytest.raises(ValueError, match="holds 2 successful episodes"):
+    with pytest.raises(ValueError, match="holds 1 successful episodes"):
         ingest_demos(cfg, short, None)
     short.env.close()
     assert main(["train", *TINY, f"train.demos={tmp_path / 'demos'}", f"out={tmp_path / 'd'}"]) == 2  # human_demos=0

@@ -176,7 +176,7 @@ CROSS_CHECKS = (
     ("train.demos", "set only with method=sarl and train.human_demos > 0", "DIR train.human_demos=0"),
     (
         "env.reward_mode",
-        "operator only for sarl train (a person labels its training episodes) with env.num_envs=1",
+        "operator only for sarl train (a person labels its training episodes) with env.num_workers=1 and env.num_envs=1",
         "operator method=dsrl",
     ),
     ("env.num_envs", "1 unless env.sim_backend=gpu (ManiSkill's CPU sim runs one env per process)", "4"),
@@ -234,6 +234,14 @@ def validate(cfg: DictConfig, command: str) -> None:
             raise ConfigError(
                 f"method={cfg.get('method')} is not allowed for sarl console: it runs SARL's env stack (method=sarl)"
             )
+        if not cfg.get("run"):
+            if cfg.env.get("reward_mode") == "operator":
+                raise ConfigError(
+                    "env.reward_mode=operator is not allowed for sarl console: its own labels are the operator's "
+                    "(operator reward is for a training run the console watches: sarl console run=DIR)"
+                )
+            if int(cfg.env.get("num_workers", 1)) != 1 or int(cfg.env.get("num_envs", 1)) != 1:
+                raise ConfigError("env.num_workers and env.num_envs must be 1 for sarl console: a person steers one env")
         command = "train"
     for rule in RULES:
         if command not in rule.commands:
@@ -270,13 +278,12 @@ def validate(cfg: DictConfig, command: str) -> None:
         )
     if method is not None and int(cfg.env.get("num_envs", 1)) > 1 and int(cfg.train.get("human_demos", 0)) > 0:
         raise ConfigError("train.human_demos > 0 needs env.num_envs=1: demo episodes run one env")
-    if OmegaConf.select(cfg, "env.reward_mode", default=None) == "operator" and (
-        method != "sarl" or int(cfg.env.get("num_envs", 1)) > 1
-    ):
+    many = "env" in cfg and (int(cfg.env.get("num_envs", 1)) > 1 or int(cfg.env.get("num_workers", 1)) > 1)
+    if OmegaConf.select(cfg, "env.reward_mode", default=None) == "operator" and (method != "sarl" or many):
+        where = f"sarl {command}" if method is None else f"method={method}"
         raise ConfigError(
-            f"env.reward_mode=operator is not allowed with {'sarl ' + command if method is None else 'method=' + str(method)}"
-            f"{', env.num_envs=' + str(cfg.env.num_envs) if int(cfg.env.get('num_envs', 1)) > 1 else ''}: "
-            "a person labels SARL's training episodes, one env at a time (sarl train method=sarl)"
+            f"env.reward_mode=operator is not allowed with {where}{', several envs' if many else ''}: a person labels "
+            "SARL's training episodes, one env at a time (sarl train method=sarl, env.num_workers=1, env.num_envs=1)"
         )
     demos_file = cfg.train.get("demos") if method is not None else None
     if demos_file and (method != "sarl" or int(cfg.train.get("human_demos", 0)) < 1):

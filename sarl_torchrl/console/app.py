@@ -47,6 +47,9 @@ def make_app(session):
         return fn
 
     async def body(request: Request) -> dict:
+        # JSON only: a cross-site page can send a "simple" text/plain POST to 127.0.0.1, not an application/json one
+        if not request.headers.get("content-type", "").split(";")[0].strip() == "application/json":
+            raise ValueError("send the request as JSON (Content-Type: application/json)")
         try:
             data = await request.json()
         except ValueError:
@@ -85,12 +88,7 @@ def make_app(session):
                 raise ValueError('send {"text": "<prompt>"}')
         except ValueError as err:
             return bad(err)
-        from starlette.concurrency import run_in_threadpool
-
-        try:
-            return JSONResponse(await run_in_threadpool(driving("send"), text))
-        except ConsoleError as err:
-            return JSONResponse({"error": str(err)}, status_code=409)
+        return await threaded(lambda: driving("send")(text))
 
     @app.post("/api/label")
     async def label(request: Request):
@@ -103,19 +101,35 @@ def make_app(session):
                 raise ValueError('"stages" must map stage names to true|false')
         except ValueError as err:
             return bad(err)
-        return act(session.label, data["success"], stages)
+        return await threaded(session.label, data["success"], stages)
+
+    async def threaded(fn, *args):
+        """A session call that may wait for the env, off the event loop (the page keeps being answered)."""
+        from starlette.concurrency import run_in_threadpool
+
+        try:
+            return JSONResponse(await run_in_threadpool(fn, *args))
+        except ConsoleError as err:
+            return JSONResponse({"error": str(err)}, status_code=409)
+
+    async def json_only(request: Request):
+        try:
+            await body(request)
+        except ValueError as err:
+            return bad(err)
+        return None
 
     @app.post("/api/reset")
-    def reset():
-        return act(lambda: driving("reset")())
+    async def reset(request: Request):
+        return await json_only(request) or await threaded(lambda: driving("reset")())
 
     @app.post("/api/pause")
-    def pause():
-        return act(session.set_paused, True)
+    async def pause(request: Request):
+        return await json_only(request) or act(session.set_paused, True)
 
     @app.post("/api/resume")
-    def resume():
-        return act(session.set_paused, False)
+    async def resume(request: Request):
+        return await json_only(request) or act(session.set_paused, False)
 
     @app.post("/api/record")
     async def record(request: Request):
@@ -125,7 +139,7 @@ def make_app(session):
                 raise ValueError('send {"on": true|false}')
         except ValueError as err:
             return bad(err)
-        return act(lambda: driving("set_recording")(on))
+        return await threaded(lambda: driving("set_recording")(on))
 
     @app.post("/api/save")
     async def save(request: Request):
@@ -133,7 +147,7 @@ def make_app(session):
             path = (await body(request)).get("path")
         except ValueError as err:
             return bad(err)
-        return act(lambda: driving("save")(path))
+        return await threaded(lambda: driving("save")(path))
 
     return app
 

@@ -21,6 +21,7 @@ import io
 import json
 import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -112,13 +113,24 @@ class ConsoleSession:
         self.retries = 0  # failed episodes while recording (a demonstration attempt that is tried again)
         self.saved_to: str | None = None
         self._frame: bytes | None = None
+        self._start()
 
     # ------------------------------------------------------------------ stepping
-    def _stream(self) -> EpisodeCollector:
-        if self.stream is None:
-            self.stream = EpisodeCollector(self.run.env, self.policy, base_seed=DEMO_SEED_BASE, next_index=[self.episode])
-            self._frame = None
-        return self.stream
+    def _start(self) -> None:
+        """Lay out episode ``self.episode`` now (a collector's construction resets the env), so the page shows
+        the scene the next prompt acts on."""
+        self.stream = EpisodeCollector(self.run.env, self.policy, base_seed=DEMO_SEED_BASE, next_index=[self.episode])
+        self.decisions, self.steps, self.env_done, self._frame, self.end.last = [], [], None, None, None
+
+    @contextmanager
+    def _locked(self, what: str):
+        """The session's lock for a call that must not wait (the page asks again): busy is a refusal."""
+        if not self.lock.acquire(blocking=False):
+            raise ConsoleError(f"the robot is busy with the previous prompt; {what} when it is done")
+        try:
+            yield
+        finally:
+            self.lock.release()
 
     def send(self, prompt: str) -> dict:
         """Run one decision: the VLA follows ``prompt`` for the task's decision length."""
@@ -132,12 +144,18 @@ class ConsoleSession:
                 raise ConsoleError("paused: resume first")
             if self.env_done is not None:
                 raise ConsoleError("the episode has ended: label it (success or failure)")
+            if self.cache.slot(prompt) is None and self.cache.full:
+                raise ConsoleError(f"the prompt cache is full ({len(self.cache)} prompts): send a cached prompt")
             t0 = time.perf_counter()
-            stream = self._stream()
             self.policy.pending = prompt
             try:
                 with self.space.operator():
-                    batch, finished = stream.step()
+                    batch, finished = self.stream.step()
+            except Exception as err:  # the collector is spent: this episode cannot go on
+                self.stream.shutdown()
+                self.episode += 1
+                self._start()
+                raise ConsoleError(f"the decision failed ({type(err).__name__}: {err}); episode discarded, new layout") from err
             finally:
                 self.policy.pending = None
             row = batch[0]
@@ -160,15 +178,19 @@ class ConsoleSession:
             self.lock.release()
 
     def label(self, success: bool, stages: dict | None = None) -> dict:
-        """The operator's verdict on the episode; it ends here (early when the env has not ended it)."""
-        with self.lock:
+        """The operator's verdict on the episode; it ends here (early when the env has not ended it). The
+        last decision's sparse success reward becomes the label's (the simulator's success replaced by the
+        person's), and it is terminated on success, truncated otherwise."""
+        with self._locked("label it"):
             if not self.steps:
                 raise ConsoleError("nothing to label: send a prompt first")
             last = self.steps[-1]
-            if self.env_done is None:  # the operator ends it: the last decision is where the episode stops
-                last.set(("next", "done"), torch.ones_like(last.get(("next", "done"))))
-                last.set(("next", "terminated"), torch.full_like(last.get(("next", "terminated")), bool(success)))
-                last.set(("next", "truncated"), torch.full_like(last.get(("next", "truncated")), not bool(success)))
+            env_success = bool(self.decisions[-1]["success"])
+            reward = last.get(("next", "reward"))
+            last.set(("next", "reward"), reward + (float(success) - float(env_success)))
+            last.set(("next", "done"), torch.ones_like(last.get(("next", "done"))))
+            last.set(("next", "terminated"), torch.full_like(last.get(("next", "terminated")), bool(success)))
+            last.set(("next", "truncated"), torch.full_like(last.get(("next", "truncated")), not bool(success)))
             info = {
                 "episode": self.episode,
                 "layout_seed": DEMO_SEED_BASE + self.episode,
@@ -176,7 +198,7 @@ class ConsoleSession:
                 "stages": dict(stages or {}),
                 "prompts": [d["prompt"] for d in self.decisions],
                 "decisions": len(self.decisions),
-                "env_success": bool(self.decisions[-1]["success"]),  # the simulator's success code (a real robot has none)
+                "env_success": env_success,  # the simulator's success code (a real robot has none)
                 "ended_by": "env" if self.env_done is not None else "operator",
                 "recorded": self.recording,
             }
@@ -188,32 +210,31 @@ class ConsoleSession:
             return self.state()
 
     def reset(self) -> dict:
-        """Abandon the episode (nothing is labelled or recorded) and set up the next layout."""
-        with self.lock:
+        """Abandon the episode (nothing is labelled or recorded) and lay out the next one."""
+        with self._locked("reset"):
             self._next_episode()
             return self.state()
 
     def _next_episode(self) -> None:
-        if self.stream is not None:
-            self.stream.shutdown()
-            self.stream = None
-            self.episode += 1
-        self.decisions, self.steps, self.env_done, self._frame = [], [], None, None
+        self.stream.shutdown()
+        self.episode += 1
+        self._start()
 
     def set_paused(self, paused: bool) -> dict:
         self.paused = bool(paused)
         return self.state()
 
     def set_recording(self, on: bool) -> dict:
-        if on and self.steps:
-            raise ConsoleError("an episode is under way: label or reset it, then start recording")
-        self.recording = bool(on)
-        return self.state()
+        with self._locked("start recording"):
+            if on and self.steps:
+                raise ConsoleError("an episode is under way: label or reset it, then start recording")
+            self.recording = bool(on)
+            return self.state()
 
     # ------------------------------------------------------------------ outputs
     def save(self, path: str | Path | None = None) -> dict:
-        """Write the recorded episodes as a demo directory (``<out>/demos`` unless ``path``)."""
-        with self.lock:
+        """Write the recorded episodes as a demo directory (``<out>/demos`` unless ``path``, which must lie inside ``out``)."""
+        with self._locked("save"):
             if not self.recorded:
                 raise ConsoleError("no recorded episode to save (start recording, then label episodes)")
             trans, episode_of, infos = [], [], []
@@ -221,7 +242,9 @@ class ConsoleSession:
                 trans += steps
                 episode_of += [i] * len(steps)
                 infos.append(info)
-            where = Path(path) if path else self.out / "demos"
+            where = (self.out / path if path and not Path(path).is_absolute() else Path(path)) if path else self.out / "demos"
+            if not where.resolve().is_relative_to(self.out.resolve()):
+                raise ConsoleError(f"save path {where} is outside the console's out={self.out}")
             vla = self.cfg.vla
             save_demos(
                 where,
@@ -282,9 +305,7 @@ class ConsoleSession:
 
     def close(self) -> None:
         with self.lock:
-            if self.stream is not None:
-                self.stream.shutdown()
-                self.stream = None
+            self.stream.shutdown()
             self.run.env.close()
 
 

@@ -100,9 +100,9 @@ def load_demos(path: str | Path) -> tuple[TensorDict, dict]:
 
 def remap_to_cache(td: TensorDictBase, file_prompts: Sequence[str], cache: PromptCache) -> TensorDictBase:
     """``td``'s slots and masks, recorded under ``file_prompts``, rewritten for ``cache``: the same prompt
-    texts, the cache's slots. Each file prompt goes to the slot the cache already holds it in, else to its
-    own slot number when that is free (so a fresh cache of the file's size maps every slot to itself),
-    else to a free slot."""
+    texts, the cache's slots. Each prompt the transitions use (as an action or in a mask) goes to the slot
+    the cache already holds it in, else to its own slot number when that is free (so a fresh cache maps
+    every used slot to itself), else to a free slot; a full cache is an error before anything is added."""
     used = sorted({int(s) for s in td.get("action").reshape(-1).tolist()})
     for key in MASK_KEYS:
         if key in td.keys(True):
@@ -112,11 +112,14 @@ def remap_to_cache(td: TensorDictBase, file_prompts: Sequence[str], cache: Promp
     for s in used:
         if s >= len(file_prompts) or not file_prompts[s]:
             raise ValueError(f"the demos use slot {s}, which holds no prompt in the file's cache")
+    missing = {" ".join(file_prompts[s].split()) for s in used} - set(cache)
+    if len(missing) > len(cache) - cache.filled:
+        raise ValueError(
+            f"prompt cache is full: the demos need {len(missing)} more prompts, {len(cache) - cache.filled} are free"
+        )
     new = {}
-    for s, text in enumerate(file_prompts):
-        if not text:
-            continue
-        text = " ".join(text.split())
+    for s in used:  # only the prompts these transitions use (a console's cache also holds discarded attempts' candidates)
+        text = " ".join(file_prompts[s].split())
         if cache.slot(text) is None and s < len(cache) and not cache[s]:
             cache[s] = text
         new[s] = cache.add([text])[0]

@@ -49,8 +49,10 @@ class EnsembleSACLoss(SACLoss):
         return q.min(0)[0] if self.critic_reduction == "min" else q.mean(0)
 
     def _compute_target_v2(self, tensordict: TensorDictBase) -> Tensor:
-        if self.stock:
-            return super()._compute_target_v2(tensordict)
+        return super()._compute_target_v2(tensordict) if self.stock else self._target(tensordict)
+
+    def _target(self, tensordict: TensorDictBase) -> Tensor:
+        """The TD target under ``critic_reduction`` and ``backup_entropy`` (at min / True: the stock one's numbers)."""
         if self.skip_done_states:
             raise NotImplementedError("EnsembleSACLoss with a non-stock backup does not skip done states")
         tensordict = tensordict.clone(False)

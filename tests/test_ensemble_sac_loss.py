@@ -3,7 +3,6 @@ hand computation of the mean / no-entropy target and actor loss otherwise."""
 
 import pytest
 import torch
-from tensordict import TensorDict
 from torchrl.data import Bounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SACLoss
@@ -11,29 +10,13 @@ from torchrl.objectives.sac import compute_rsample_log_prob
 
 from sarl_torchrl.modules.sac import make_sac_modules
 from sarl_torchrl.objectives import EnsembleSACLoss
+from tests.sac_batches import sac_batch
 
 B, N, DIM, E, GAMMA, ALPHA = 12, 3, 4, 3, 0.9, 0.5
 
 
-def _obs():
-    return {"observation": {"state": torch.randn(B, 8), "objects": torch.randn(B, N, 12)}}
-
-
 def _batch():
-    return TensorDict(
-        {
-            **_obs(),
-            "action": torch.rand(B, DIM) * 2 - 1,
-            "next": {
-                **_obs(),
-                "reward": torch.randn(B, 1),
-                "done": torch.rand(B, 1) < 0.3,
-                "terminated": torch.rand(B, 1) < 0.2,
-                "truncated": torch.zeros(B, 1, dtype=torch.bool),
-            },
-        },
-        [B],
-    )
+    return sac_batch(B, N, DIM)
 
 
 def _loss(cls=EnsembleSACLoss, **kw):

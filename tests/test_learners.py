@@ -13,33 +13,18 @@ from sarl_torchrl.modules.q_network import make_semantic_q
 from sarl_torchrl.modules.sac import make_sac_modules
 from sarl_torchrl.recipes.learners import ForeachSoftUpdate, SACLearner, SoftQLearner
 from sarl_torchrl.vla.base import CHUNK_KEY
+from tests.sac_batches import sac_batch, sac_obs
 
 B, N = 16, 3
 SAC = dict(num_qs=3, gamma=0.9, tau=0.05, alpha_init=0.5, target_entropy=-1.0, actor_lr=1e-3, critic_lr=3e-3, temp_lr=3e-3)
 
 
 def _obs(extra):
-    d = {"observation": {"state": torch.randn(B, 8), "objects": torch.randn(B, N, 12)}}
-    if extra:
-        d["vla_action"] = {"chunk": torch.randn(B, 10, 7)}
-    return d
+    return sac_obs(B, N, extra)
 
 
 def _sac_batch(dim, extra):
-    return TensorDict(
-        {
-            **_obs(extra),
-            "action": torch.rand(B, dim) * 2 - 1,
-            "next": {
-                **_obs(extra),
-                "reward": torch.randn(B, 1),
-                "done": torch.rand(B, 1) < 0.3,
-                "terminated": torch.rand(B, 1) < 0.2,
-                "truncated": torch.zeros(B, 1, dtype=torch.bool),
-            },
-        },
-        [B],
-    )
+    return sac_batch(B, N, dim, extra)
 
 
 def _state(loss, optims):

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections import deque
 from pathlib import Path
 
 import torch
@@ -64,8 +65,8 @@ def read_decisions(out: str | Path, last: int = 20) -> list[dict]:
     path = Path(out) / DECISIONS
     if not path.exists():
         return []
-    with open(path) as f:
-        lines = f.readlines()[-last:]
+    with open(path) as f:  # the page polls this every 2 s: keep only the tail while reading, not the whole log
+        lines = deque(f, maxlen=last)
     return [json.loads(x) for x in lines if x.strip()]
 
 

@@ -187,6 +187,12 @@ CROSS_CHECKS = (
         "null or true, a VLM that reads no object rows (not vlm=scene)",
         "camera outer_policy.obs=state",
     ),
+    (
+        "env.robot",
+        "null, sim or a config with _target_ (a Robot subclass); with env.observation=camera, env.num_envs=1, env.reward_mode "
+        "sparse, stage_progress or operator; a user's robot: one env worker and no method=prompt_oracle",
+        "sim env.observation=state",
+    ),
 )
 
 
@@ -253,6 +259,8 @@ def validate(cfg: DictConfig, command: str) -> None:
             raise ConfigError(f"{rule.key} is a group here; it must be {rule.allowed}")
         if not rule.ok(v):
             raise ConfigError(f"{rule.key}={_show(v)} is not allowed: it must be {rule.allowed}")
+    if command in ("train", "eval"):
+        _check_robot(cfg, command)
     if command in ("train", "eval", "oracle", "compare") and "task" in cfg:
         _check_task(cfg, command)
     if command in ("train", "eval"):
@@ -348,10 +356,50 @@ def _check_firewall(cfg: DictConfig, command: str) -> None:
         )
 
 
+def user_robot(cfg: DictConfig) -> bool:
+    """Whether ``env.robot`` is a user's robot (not the sim behind the interface, not the plain sim)."""
+    r = OmegaConf.select(cfg, "env.robot", default=None)
+    return r is not None and r != "sim"
+
+
+def _check_robot(cfg: DictConfig, command: str) -> None:
+    """``env.robot``: a robot has a camera and a success detector, and is one env."""
+    robot = OmegaConf.select(cfg, "env.robot", default=None)
+    if robot is None:
+        return
+    if not (robot == "sim" or (isinstance(robot, DictConfig) and robot.get("_target_"))):
+        raise ConfigError(
+            f"env.robot={_show(robot)} is not allowed: it must be null, sim or a config with env.robot._target_=<module.RobotClass>"
+        )
+    where = "env.robot=sim" if robot == "sim" else f"env.robot._target_={robot._target_}"
+    if OmegaConf.select(cfg, "env.observation", default="state") != "camera":
+        raise ConfigError(
+            f"env.observation={cfg.env.get('observation', 'state')} is not allowed with {where}: a robot has no simulator state (env.observation=camera)"
+        )
+    if cfg.env.get("reward_mode") not in ("sparse", "stage_progress", "operator"):
+        raise ConfigError(
+            f"env.reward_mode={cfg.env.get('reward_mode')} is not allowed with {where}: a robot's reward is its success "
+            "detector's (sparse), its stage flags' (stage_progress) or a person's label (operator)"
+        )
+    if int(cfg.env.get("num_envs", 1)) != 1:
+        raise ConfigError(f"env.num_envs={cfg.env.num_envs} is not allowed with {where}: a robot is one env")
+    if robot == "sim":
+        return
+    workers = [int(cfg.env.get("num_workers", 1)), int(OmegaConf.select(cfg, "eval.num_workers", default=None) or 1)]
+    if max(workers) != 1:
+        raise ConfigError(
+            f"env.num_workers / eval.num_workers={workers} is not allowed with {where}: one robot is one env worker"
+        )
+    if cfg.get("method") == "prompt_oracle":
+        raise ConfigError(f"method=prompt_oracle is not allowed with {where}: the prompt oracle reads the simulator's plan")
+
+
 def _check_task(cfg: DictConfig, command: str) -> None:
     task = cfg.task
     tasks = [task] if isinstance(task, str) else list(task)
-    known = registered_tasks()
+    known = registered_tasks() | (
+        {str(task)} if user_robot(cfg) and isinstance(task, str) else set()
+    )  # a robot's task is its name
     for t in tasks:
         if t == "all" and command != "train" and isinstance(task, str):
             continue
@@ -387,7 +435,7 @@ def markdown_table() -> str:
     for key, allowed, bad in CROSS_CHECKS:
         both = key in ("task", "outer_policy.high_level_step")
         lines.append(
-            f"| `{key}` | train{', eval' if both or key == 'env.observation' else ''} | {allowed} | "
+            f"| `{key}` | train{', eval' if both or key in ('env.observation', 'env.robot') else ''} | {allowed} | "
             + (f"`{key}={bad}`" if bad else "`task=PickCube-v1` (no decision length of its own)")
             + " |"
         )

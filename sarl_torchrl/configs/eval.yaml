@@ -24,6 +24,8 @@ env:
   reward_mode: sparse
   image_size: 64
   observation: state        # state: the simulator's object rows leave the env | camera: only what a real robot has (train.yaml)
+  robot: null               # null: the ManiSkill sim | sim: the sim behind the robot interface | {_target_: my_robot.MyRobot, ...}:
+                            # a user's Robot (sarl_torchrl/envs/robot.py, docs/robot.md); needs env.observation=camera
 perception:                 # object rows from the scene camera's RGB-D (as in train.yaml)
   vla: null                 # null = when env.observation=camera
   every: decision           # decision | query

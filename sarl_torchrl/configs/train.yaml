@@ -92,6 +92,8 @@ env:
   stage_bonus: 1.0
   observation: state        # state: the simulator's object rows leave the env (privileged) | camera: only what a real robot has
                             # (camera images, proprio, instruction, reward, done, success); object rows come from perception
+  robot: null               # null: the ManiSkill sim | sim: the sim behind the robot interface | {_target_: my_robot.MyRobot, ...}:
+                            # a user's Robot (sarl_torchrl/envs/robot.py, docs/robot.md); needs env.observation=camera
 perception:                 # object rows from the scene camera's RGB-D (sarl_torchrl/perception; docs/results/perception)
   vla: null                 # the VLA reads perceived rows: null = when env.observation=camera; true under state: only the VLA camera-only
   every: decision           # a frame per decision, tracked with proprio between VLA queries | query: a frame at every VLA query

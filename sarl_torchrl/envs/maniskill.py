@@ -21,10 +21,8 @@ Output keys use TorchRL's VLA vocabulary (:mod:`torchrl.data.vla.schema`):
 - ``"language_instruction"``: the task instruction (``NonTensorData``).
 - ``"success"`` ``[*B, 1]`` and ``("stages", <name>)`` ``[*B, 1]``: the task's evaluation flags.
 - ``"episode_index"`` / ``"episode_seed"`` int64 ``[*B, 1]``: which episode of a schedule
-  (:meth:`ManiSkillEnv.schedule_episodes`) is running and the seed it was reset with (-1 when no
-  schedule is set). Episodes then depend on the schedule only, not on which worker runs them or
-  in which order: a collector over N workers plays the same episodes as one env playing them
-  one after another.
+  (:class:`~sarl_torchrl.envs.schedule.EpisodeSchedule`) is running and the seed it was reset with
+  (-1 when no schedule is set).
 
 With ``num_envs == 1`` (the CPU sim's only option) the batch size is ``[]``, so that TorchRL's
 ``ParallelEnv`` can run several of them in processes; with ``num_envs > 1`` (GPU sim) it is
@@ -44,6 +42,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, NonTensor, Unbounded
 from torchrl.data.vla.schema import IMAGE_KEY, INSTRUCTION_KEY, STATE_KEY
 from torchrl.envs import EnvBase
+
+from .schedule import EpisodeSchedule
 
 _FROZEN_IN: int | None = None  # the process whose heap _freeze_heap_once froze
 
@@ -104,7 +104,7 @@ def task_high_level_step(task: str) -> int | None:
     return None if value is None else int(value)
 
 
-class ManiSkillEnv(EnvBase):
+class ManiSkillEnv(EpisodeSchedule, EnvBase):
     """TorchRL env over a ManiSkill3 task.
 
     Args:
@@ -237,36 +237,8 @@ class ManiSkillEnv(EnvBase):
         )
         self.object_names = tuple(getattr(u, "object_names", ()))
         self._make_specs()
-        self._next_seed: int | None = None
         self.slot_offset = int(slot_offset)
-        self._schedule: tuple[int, list[int], int] | None = None
-        self._episode = torch.full((*batch, 1), -1, dtype=torch.long, device=self.device)
-        self._episode_seed = self._episode.clone()
-
-    def schedule_episodes(self, base_seed: int, next_index, stride: int) -> None:
-        """From the next reset on, slot ``g`` (``slot_offset + i``) plays episodes
-        ``next_index[g], next_index[g] + stride, ...``, episode ``e`` reset with seed ``base_seed + e``.
-
-        ``next_index`` lists every slot of the run (a ``ParallelEnv`` sends the same arguments to
-        all its workers; each takes its own slots), so a resumed run can restart each slot at the
-        episode it was playing.
-        """
-        mine = [int(next_index[self.slot_offset + i]) for i in range(self.num_envs)]
-        if int(stride) < 1:
-            raise ValueError(f"stride must be >= 1, got {stride}")
-        self._schedule = (int(base_seed), mine, int(stride))
-
-    def _scheduled_seeds(self, slots: list[int]):
-        """Advance the schedule for the slots being reset; the seed(s) to reset them with."""
-        base, nxt, stride = self._schedule
-        seeds = []
-        for i in slots:
-            e = nxt[i]
-            nxt[i] += stride
-            self._episode.view(-1)[i] = e
-            self._episode_seed.view(-1)[i] = base + e
-            seeds.append(base + e)
-        return seeds[0] if self.num_envs == 1 else seeds
+        self._init_schedule(batch)
 
     # ------------------------------------------------------------------ specs
     @property
@@ -337,6 +309,31 @@ class ManiSkillEnv(EnvBase):
         return self.render_cameras((self.camera,))[self.camera]
 
     @property
+    def simulated(self) -> bool:
+        """A simulator is behind it (the prompt oracle's diagnostics may read it); a ``RobotEnv``'s may not be."""
+        return True
+
+    @property
+    def declared_objects(self) -> tuple:
+        """The objects the task declares (``OBJECTS`` on its class: kind, size, colour), what perception looks for."""
+        return tuple(getattr(self._env, "OBJECTS", ()))
+
+    def calibration(self, name: str | None = None):
+        """Camera ``name``'s (default: the scene camera's) :class:`~sarl_torchrl.perception.camera.Calibration`,
+        from its configured pose and field of view: what a real camera's calibration gives, nothing more."""
+        from ..perception.camera import Calibration
+
+        name = self.camera if name is None else name
+        if name not in self._env._sensors:
+            raise KeyError(f"{self.env_id} has no camera {name!r}; cameras: {tuple(self._env._sensors)}")
+        config = self._env._sensors[name].config
+        if config.mount is not None or config.fov is None:
+            raise ValueError(
+                f"{self.env_id}'s camera {name!r} moves with the robot or has no fov: perception needs a fixed camera"
+            )
+        return Calibration.from_pose(config.pose.raw_pose, config.fov)
+
+    @property
     def cameras(self) -> tuple[str, ...]:
         """The env's sensor cameras (what :meth:`render_cameras` can render)."""
         return tuple(self._env._sensors)
@@ -402,10 +399,7 @@ class ManiSkillEnv(EnvBase):
             if idx.numel() == 0:
                 idx = torch.arange(self.num_envs)
             options["env_idx"] = idx.to(self._sim_device)
-        seed, self._next_seed = self._next_seed, None
-        if self._schedule is not None:
-            slots = options["env_idx"].tolist() if "env_idx" in options else list(range(self.num_envs))
-            seed = self._scheduled_seeds(slots)
+        seed = self._reset_seed(options["env_idx"].tolist() if "env_idx" in options else list(range(self.num_envs)))
         u.reset(seed=seed, options=options)
         out = self._observe()
         zeros = torch.zeros((*self.batch_size, 1), dtype=torch.bool, device=self.device)
@@ -427,14 +421,6 @@ class ManiSkillEnv(EnvBase):
         out["truncated"] = truncated
         out["done"] = terminated | truncated
         return out
-
-    def _set_seed(self, seed: int | None) -> None:
-        # Applied on the next reset: ManiSkill then derives every later episode seed from it.
-        # An explicit seed ends an episode schedule.
-        self._next_seed = None if seed is None else int(seed)
-        self._schedule = None
-        self._episode.fill_(-1)
-        self._episode_seed.fill_(-1)
 
     def close(self, *, raise_if_closed: bool = True):
         try:

@@ -27,7 +27,7 @@ import torch
 
 from ..envs.tasks import objects as O
 from ..vla.grammar import closed_on_something, held_object
-from .camera import Camera
+from .camera import Calibration, Camera
 
 #: Shapes that hold others (SceneVLM's own list).
 RECEPTACLES = ("plate", "bin")
@@ -98,13 +98,13 @@ def as_hwc(image) -> np.ndarray:
     return np.ascontiguousarray(a)
 
 
-def _blobs(rgb: np.ndarray):
+def _blobs(rgb: np.ndarray, calibration: Calibration | None = None):
     """Every palette-coloured object blob: (detections, robot pixels, pixels claimed by a blob, scale)."""
     import cv2
 
     h, w = rgb.shape[:2]
     scale = w / 256.0
-    cam = Camera((h, w))
+    cam = Camera((h, w), calibration)
     hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV).astype(np.int32)
     H, S, V = hsv[..., 0], hsv[..., 1], hsv[..., 2]
     kernel = np.ones((3, 3), np.uint8)
@@ -132,10 +132,11 @@ def _blobs(rgb: np.ndarray):
     return dets, robot, claimed, scale
 
 
-def perceive(image, gripper_m: float | None = None) -> tuple[list[Detection], int | None]:
+def perceive(image, gripper_m: float | None = None, calibration: Calibration | None = None) -> tuple[list[Detection], int | None]:
     """Objects in ``image`` (RGB only) and the index of the one in the gripper (see ImageVLM's
-    docstring); ``gripper_m``: the gripper opening (m), None when only pixels are read."""
-    dets, robot, claimed, scale = _blobs(as_hwc(image))
+    docstring); ``gripper_m``: the gripper opening (m), None when only pixels are read; ``calibration``:
+    the camera's (default: SARL-Bench's scene camera)."""
+    dets, robot, claimed, scale = _blobs(as_hwc(image), calibration)
     if gripper_m is not None and not closed_on_something(gripper_m):
         return dets, None  # open, or closed on nothing: whatever the hand hangs over is not held
     held = _held(dets, robot & ~claimed, claimed, scale)
@@ -154,17 +155,18 @@ def as_depth_m(depth) -> np.ndarray:
     return a.astype(np.float64) / 1000.0 if np.issubdtype(a.dtype, np.integer) else a.astype(np.float64)
 
 
-def perceive_rgbd(image, depth, state=None) -> tuple[list[Detection], int | None]:
+def perceive_rgbd(image, depth, state=None, calibration: Calibration | None = None) -> tuple[list[Detection], int | None]:
     """Objects in an RGB-D frame, each with its world position, yaw and size from the depth
     (:func:`_in_3d`), and the index of the held one: with proprio ``state`` ``[8]`` (TCP position,
     quaternion, gripper opening), the movable object within 5 cm of the TCP when the fingers are
-    closed on something (the grammar's ``held_object`` test), else None."""
+    closed on something (the grammar's ``held_object`` test), else None. ``calibration``: the camera's
+    (default: SARL-Bench's scene camera)."""
     rgb = as_hwc(image)
     dep = as_depth_m(depth)
     if dep.shape != rgb.shape[:2]:
         raise ValueError(f"depth {dep.shape} and image {rgb.shape[:2]} differ in size")
-    dets, _, _, _ = _blobs(rgb)
-    cam = Camera(rgb.shape[:2])
+    dets, _, _, _ = _blobs(rgb, calibration)
+    cam = Camera(rgb.shape[:2], calibration)
     dets = [r for r in (_in_3d(d, dep, cam) for d in dets) if r is not None]
     held = None
     if state is not None and dets:  # the grammar's own test, on the perceived rows

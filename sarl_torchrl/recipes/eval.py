@@ -23,7 +23,7 @@ from ..configs.checks import ConfigError
 from ..envs.maniskill import ManiSkillEnv, registered_horizon
 from ..envs.oracle import prompt_oracle
 from ..episodes import make_workers
-from ..factories import check_parts, high_level_step, import_user_modules, make_vla, vla_cameras
+from ..factories import check_parts, high_level_step, import_user_modules, make_vla
 from ..transforms.oracle_prompt import ORACLE_PROMPT_KEY, OraclePrompt
 from ..transforms.vla import VLA_PROMPT_KEY, VLATransform
 from ..utils.outputs import write_csv, write_run, write_summary, write_video
@@ -34,10 +34,10 @@ from .parts import (
     base_reward_mode,
     each_task,
     first_layout,
+    make_base_env,
     observation,
     perception_cost,
     perception_transforms,
-    scene_camera_size,
     vla_objects_key,
 )
 from .services import Evaluator, Video
@@ -77,15 +77,7 @@ def _prompting_worker(
     torch.set_num_threads(int(cfg.threads))
     import_user_modules(cfg)  # a spawned worker: the user's tasks register here too
     vla = make_vla(cfg, int(cfg.seed)) if vla is None else vla
-    base = ManiSkillEnv(
-        task,
-        sim_backend=cfg.env.sim_backend,
-        reward_mode=reward_mode,
-        image_size=scene_camera_size(cfg, image_size),
-        slot_offset=worker,
-        camera_sizes=vla_cameras(vla),
-        observation=observation(cfg),
-    )
+    base = make_base_env(cfg, worker, image_size, vla, task=task, reward_mode=reward_mode, num_envs=1)
     vt = VLATransform(
         vla,
         high_level_step=high_level_step(cfg, task),

@@ -81,26 +81,76 @@ def base_reward_mode(cfg: DictConfig) -> str:
     return "sparse" if cfg.env.reward_mode in ("stage_progress", "operator") else str(cfg.env.reward_mode)
 
 
-def make_base_env(cfg: DictConfig, worker: int = 0, image_size: int | None = None, vla=None) -> ManiSkillEnv:
-    """The run's ManiSkillEnv (a stage-progress reward is computed on top of the sparse one):
+def make_base_env(
+    cfg: DictConfig,
+    worker: int = 0,
+    image_size: int | None = None,
+    vla=None,
+    task: str | None = None,
+    reward_mode: str | None = None,
+    num_envs: int | None = None,
+) -> EnvBase:
+    """The run's base env: a ManiSkillEnv (a stage-progress reward is computed on top of the sparse one),
     ``env.num_envs`` sims in one process (ManiSkill's GPU sim batches them), as worker ``worker``,
     its camera at ``image_size`` (default: the Q-function's ``outer_policy.image_resolution``),
-    with the cameras ``vla`` reads."""
-    reward = base_reward_mode(cfg)
-    n = int(cfg.env.get("num_envs", 1))
+    with the cameras ``vla`` reads; or, with ``env.robot``, a :class:`~sarl_torchrl.envs.robot.RobotEnv`.
+    ``task``, ``reward_mode`` and ``num_envs`` default to the run's."""
+    reward = base_reward_mode(cfg) if reward_mode is None else reward_mode
+    task = cfg.task if task is None else task
+    n = int(cfg.env.get("num_envs", 1)) if num_envs is None else int(num_envs)
     size = scene_camera_size(cfg, int(cfg.outer_policy.image_resolution[0]) if image_size is None else int(image_size))
+    cameras = None if vla is None else vla_cameras(vla)
+    if cfg.env.get("robot") is not None:
+        from ..envs.robot import RobotEnv
+
+        return RobotEnv(make_robot(cfg, task, size, cameras), slot_offset=worker, owns_robot=cfg.env.robot == "sim")
     # device="cpu": the tensordicts live where the learner and the VLA do (a GPU sim's tensors are moved).
     return ManiSkillEnv(
-        cfg.task,
+        task,
         num_envs=n,
         sim_backend=cfg.env.sim_backend,
         reward_mode=reward,
         image_size=size,
         slot_offset=worker * n,
         device="cpu",
-        camera_sizes=None if vla is None else vla_cameras(vla),
+        camera_sizes=cameras,
         observation=observation(cfg),
     )
+
+
+_ROBOTS: dict[str, object] = {}  # a user's robot, one per process: training and evaluation share the hardware
+
+
+def make_robot(cfg: DictConfig, task: str, image_size: int, camera_sizes=None):
+    """``env.robot``: ``sim`` (:class:`~sarl_torchrl.envs.robot.SimRobot`: the task's sim behind the robot
+    interface, a new one per env like a ManiSkillEnv), or a config with ``_target_`` (the user's
+    :class:`~sarl_torchrl.envs.robot.Robot` subclass and its arguments), made once per process."""
+    from omegaconf import OmegaConf
+
+    from ..envs.robot import Robot, SimRobot
+
+    spec = cfg.env.robot
+    if spec == "sim":
+        return SimRobot(task, image_size=image_size, camera_sizes=camera_sizes, sim_backend=cfg.env.sim_backend)
+    if not (isinstance(spec, DictConfig) and spec.get("_target_")):
+        raise ConfigError(
+            f"env.robot={spec} is not allowed: it must be sim or a config with env.robot._target_=<module.RobotClass>"
+        )
+    key = OmegaConf.to_yaml(spec)
+    if key not in _ROBOTS:
+        import atexit
+
+        from hydra.utils import instantiate
+
+        robot = instantiate(spec)
+        if not isinstance(robot, Robot):
+            raise ConfigError(
+                f"env.robot._target_={spec._target_} is not allowed: it made a {type(robot).__name__}, not a "
+                "sarl_torchrl.envs.robot.Robot subclass"
+            )
+        atexit.register(robot.close)
+        _ROBOTS[key] = robot
+    return _ROBOTS[key]
 
 
 def make_workers_env(
@@ -223,7 +273,7 @@ def perception_transforms(cfg: DictConfig, base: ManiSkillEnv, task: str | None 
         return []
     from ..transforms.perception import PerceptionTransform
 
-    specs = getattr(base.unwrapped, "OBJECTS", ())
+    specs = base.declared_objects
     if not specs:
         raise ConfigError(
             f"env.observation=camera / perception is not allowed for task={base.env_id}: perception looks for the "
@@ -232,7 +282,8 @@ def perception_transforms(cfg: DictConfig, base: ManiSkillEnv, task: str | None 
     p = cfg.get("perception") or {}
     task = task or cfg.task
     every = high_level_step(cfg, task) if p.get("every", "decision") == "decision" else int(cfg.outer_policy.policy_chunk_size)
-    return [PerceptionTransform(specs, every, retry=int(cfg.outer_policy.policy_chunk_size), camera=base.camera)]
+    retry = int(cfg.outer_policy.policy_chunk_size)
+    return [PerceptionTransform(specs, every, retry=retry, camera=base.camera, calibration=base.calibration(base.camera))]
 
 
 def scene_camera_size(cfg: DictConfig, size: int) -> int:

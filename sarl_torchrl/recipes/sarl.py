@@ -101,8 +101,9 @@ def sarl_worker_transforms(cfg: DictConfig, base, vla, evaluation: bool, on_base
     if cfg.env.reward_mode == "operator" and not evaluation:  # a person's labels (evaluation: the simulator's success)
         rewards = [OperatorReward(Path(cfg.out) / "labels", base.stage_names)]
     # Training's candidate diagnostic reads the prompt the oracle sequence would send (one-env workers:
-    # with a batched GPU sim the diagnostic is off).
-    sequence = prompt_oracle(cfg.task) if not evaluation and int(cfg.env.get("num_envs", 1)) == 1 else None
+    # with a batched GPU sim the diagnostic is off; a real robot has no simulator to plan from).
+    sim = getattr(base, "simulated", True)
+    sequence = prompt_oracle(cfg.task) if sim and not evaluation and int(cfg.env.get("num_envs", 1)) == 1 else None
     oracle = [OraclePrompt(sequence)] if sequence is not None else []
     return [*perception_transforms(cfg, base), vt, *rewards, *oracle, StepCounter(), RewardSum()]
 
@@ -218,6 +219,7 @@ class SARLRun:
     random_actor: BoltzmannActor
     rb: object
     diag: dict = field(default_factory=lambda: {"hits": [], "counts": []})  # the candidate diagnostic, per decision index
+    decisions_here: int = 0  # training decisions this process ran (perception's frames per decision)
     counts: EvalCounts = field(default_factory=EvalCounts)
     progress: Progress = field(default_factory=Progress)
 
@@ -241,6 +243,7 @@ class SARLRun:
     def count_candidates(self, finished: dict) -> float | None:
         """Add a finished episode's decisions to the candidate diagnostic; its share of hits."""
         hits = [int(h) for h in finished["diagnostics"].get(ORACLE_IN_CANDIDATES, [])]  # per decision
+        self.decisions_here += int(finished["decisions"])
         for t, hit in enumerate(hits):
             if len(self.diag["hits"]) <= t:
                 self.diag["hits"].append(0)
@@ -321,9 +324,10 @@ def ingest_demos(cfg: DictConfig, run: SARLRun, oracle) -> list[bool]:
     from ``train.demos`` (a recorded file) when set, else the prompt oracle as a scripted operator."""
     if cfg.train.get("demos"):
         return demos_from_file(cfg, run)
-    if oracle is None:
+    if oracle is None or not getattr(run.task.base, "simulated", True):
         raise ValueError(
-            f"train.human_demos needs an operator prompt sequence for {cfg.task} (a prompt_oracle method on its class)"
+            f"train.human_demos needs an operator prompt sequence for {cfg.task} (a prompt_oracle method on its class, "
+            "in a sim), or demonstrations recorded with sarl console: train.demos=DIR"
         )
     scene = lambda: run.task.base.unwrapped  # noqa: E731
     n = int(cfg.train.human_demos)
@@ -376,7 +380,7 @@ def summary_extras(cfg: DictConfig, run: SARLRun, has_oracle: bool, demo_success
         "eval_grow_cache": bool(cfg.eval.grow_cache),
         "vlm_latency_s": _latency(run.vlm),
         "observation": observation(cfg),
-        "perception_training": perception_cost(run.env, sum(run.diag["counts"]) or None),
+        "perception_training": perception_cost(run.env, run.decisions_here or None),
         "candidate_diagnostic": None
         if not has_oracle
         else {

@@ -39,17 +39,21 @@ class PerceptionTransform(Transform):
         every: base steps between frames (>= 1).
         retry: base steps to the next frame while a declared object has not been seen yet (the VLA's
             query period: the arm hides an object at reset, and a decision's wait would act on a guess).
-        camera: the scene camera (its calibration is :class:`~sarl_torchrl.perception.camera.Camera`'s).
+        camera: the scene camera.
+        calibration: its :class:`~sarl_torchrl.perception.camera.Calibration` (the env's; default: SARL-Bench's scene camera).
         out_key: where the rows go.
 
     ``frames`` / ``render_s`` / ``perceive_s``: frames taken and the seconds they cost (run summaries report them).
     """
 
-    def __init__(self, specs, every: int, retry: int | None = None, camera: str = "global", out_key=PERCEIVED_KEY):
+    def __init__(
+        self, specs, every: int, retry: int | None = None, camera: str = "global", calibration=None, out_key=PERCEIVED_KEY
+    ):
         if int(every) < 1 or (retry is not None and int(retry) < 1):
             raise ValueError(f"perception every and retry must be >= 1 base step, got {every}, {retry}")
         super().__init__(in_keys=[STATE_KEY], out_keys=[out_key])
         self.specs, self.every, self.camera, self.out_key = tuple(specs), int(every), str(camera), out_key
+        self.calibration = calibration
         self.retry = min(int(retry), self.every) if retry is not None else self.every
         if not self.specs:
             raise ValueError("PerceptionTransform needs the task's declared objects (its OBJECTS)")
@@ -65,7 +69,7 @@ class PerceptionTransform(Transform):
         n = len(self._trackers)
         rgb, depth, state = rgb.reshape(n, *rgb.shape[-3:]), depth.reshape(n, *depth.shape[-3:]), state.reshape(n, -1)
         for i in envs:
-            dets, held = perceive_rgbd(rgb[i], depth[i], state[i])
+            dets, held = perceive_rgbd(rgb[i], depth[i], state[i], self.calibration)
             self._trackers[i].update(dets, held, state[i])
             self._since[i] = 0
             self._wait[i] = self.retry if self._trackers[i].needs_look else self.every

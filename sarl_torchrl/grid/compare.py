@@ -1,7 +1,8 @@
 """`sarl compare`: every method on every task and seed, then the paper's figure and a table.
 
-Each (task, method, seed) is one ``sarl train`` run in its own process (``jobs`` at a time,
-seed-major order), written to ``out/<task>/<method>/seed<s>/`` with ``resume=true``: a finished
+Each (task, method, seed) is one ``sarl train`` run in its own process, seed-major order, where
+``launcher`` puts it (:mod:`.launchers`: ``jobs`` at a time on this machine by default; tasks on a Ray
+cluster; Slurm jobs through submitit), written to ``out/<task>/<method>/seed<s>/`` with ``resume=true``: a finished
 run (its ``summary.json``, written atomically, exists) is kept, an interrupted one continues from
 its checkpoint, so ``sarl compare`` can be re-run until the grid is complete; a run whose training
 process is alive (it holds ``run.lock``) is left to it, so several compares can share a grid.
@@ -33,10 +34,7 @@ from __future__ import annotations
 
 import json
 import shlex
-import signal
-import subprocess
 import sys
-import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -49,6 +47,7 @@ from ..recipes.methods import METHODS
 from ..utils.lifecycle import RunInterrupted, StopRequest
 from ..utils.outputs import write_summary
 from ..utils.run_dir import RunDirError, read_json
+from .launchers import HELD, NOT_STARTED, STOPPED, make_launcher
 
 LABELS = {"sarl": "SARL", "dsrl": "DSRL", "residual": "Residual RL", "icl_vlm": "ICL-VLM", "zero_shot": "zero-shot"}
 COLOURS = {"sarl": "C0", "dsrl": "C1", "residual": "C2", "icl_vlm": "C3", "zero_shot": "0.4"}
@@ -157,63 +156,6 @@ def _check_manifest(d: Path, overrides: list[str]) -> None:
         )
 
 
-NOT_STARTED = "not started"
-STOPPED = "stopped"
-
-
-class _Children:
-    """The training processes running now; a stop request sends each one SIGINT, once."""
-
-    def __init__(self):
-        self.procs: set[subprocess.Popen] = set()
-        self.stopping = False
-        self._lock = threading.Lock()
-
-    def start(self, cmd: list[str], log) -> subprocess.Popen | None:
-        with self._lock:
-            if self.stopping:
-                return None
-            # Its own session: a terminal's Ctrl-C reaches the compare only, which passes on one SIGINT.
-            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-            self.procs.add(proc)
-            return proc
-
-    def done(self, proc: subprocess.Popen) -> None:
-        with self._lock:
-            self.procs.discard(proc)
-
-    def stop(self) -> None:
-        with self._lock:
-            self.stopping = True
-            for proc in self.procs:
-                proc.send_signal(signal.SIGINT)
-
-
-def _launch(cmd: list[str], d: Path, deadline: float | None, children: _Children) -> int | str | None:
-    """Run one training process unless a live process writes that run; None = skipped,
-    :data:`NOT_STARTED` = its turn came after ``deadline`` (``time.monotonic()``), :data:`STOPPED`
-    = a stop was requested before its turn.
-
-    The training process itself holds ``run.lock`` (an flock: it goes when that process dies), so
-    a compare killed meanwhile leaves no lock that looks stale while its child still writes.
-    """
-    from ..utils.run_dir import RunLock
-
-    if RunLock.held(d) or (d / "summary.json").exists():  # another compare runs or finished it
-        return None
-    if deadline is not None and time.monotonic() > deadline:
-        return NOT_STARTED
-    d.mkdir(parents=True, exist_ok=True)
-    with (d / "run.log").open("a") as f:
-        proc = children.start(cmd, f)
-        if proc is None:
-            return STOPPED
-        try:
-            return proc.wait()
-        finally:
-            children.done(proc)
-
-
 def run_grid(cfg: DictConfig, out: Path, tasks: list[str]) -> list[str]:
     """Run whatever is missing; returns the failures (as 'task/method/seed: log')."""
     todo = []
@@ -236,25 +178,30 @@ def run_grid(cfg: DictConfig, out: Path, tasks: list[str]) -> list[str]:
         return []
     failures, not_started, stopped = [], [], []
     limit = cfg.get("start_until_min")
-    deadline = None if limit is None else time.monotonic() + 60.0 * float(limit)
-    children = _Children()
+    deadline = None if limit is None else time.time() + 60.0 * float(limit)  # wall clock: a remote node checks it
+    launcher = make_launcher(cfg, out)
     with (
         StopRequest() as stop,
-        ThreadPoolExecutor(max_workers=max(1, int(cfg.jobs))) as pool,
-        tqdm(total=len(todo), desc="compare runs", unit="run") as bar,
+        ThreadPoolExecutor(max_workers=launcher.jobs or max(1, len(todo))) as pool,
+        tqdm(total=len(todo), desc=f"compare runs ({launcher.name})", unit="run") as bar,
     ):
-        stop.on_request(children.stop)
-        futures = {pool.submit(_launch, cmd, d, deadline, children): d for d, cmd in todo}
-        for fut, d in futures.items():
-            rc = fut.result()
-            if rc == NOT_STARTED:
-                not_started.append(str(d))
-            elif rc in (STOPPED, 130):  # not started after the stop request / checkpointed and stopped
-                stopped.append(str(d))
-            elif rc not in (0, None):
-                failures.append(f"{d}: exit {rc}, see {d / 'run.log'}")
-            bar.update(1)
-            bar.set_postfix(failed=len(failures), not_started=len(not_started))
+        stop.on_request(launcher.stop)
+        futures = {pool.submit(launcher.launch, cmd, d, deadline): d for d, cmd in todo}
+        try:
+            for fut, d in futures.items():
+                rc = fut.result()
+                if rc == NOT_STARTED:
+                    not_started.append(str(d))
+                elif rc in (STOPPED, 130):  # not started after the stop request / checkpointed and stopped
+                    stopped.append(str(d))
+                elif rc == HELD:
+                    failures.append(f"{d}: its run.lock stayed held (another process writes it), see {d / 'run.log'}")
+                elif rc not in (0, None):
+                    failures.append(f"{d}: {'exit ' if isinstance(rc, int) else ''}{rc}, see {d / 'run.log'}")
+                bar.update(1)
+                bar.set_postfix(failed=len(failures), not_started=len(not_started))
+        finally:
+            launcher.close()
     if stop.requested:
         raise RunInterrupted(
             f"stopped on {stop.signal_name}: {len(stopped)} run(s) checkpointed or not started "

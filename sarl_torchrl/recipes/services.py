@@ -13,6 +13,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import random
+import sys
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -94,6 +95,8 @@ class Checkpointer:
             load_buffer_state(rb, state["buffer"])
         if len(rb) != state["buffer_len"]:
             raise RunDirError(f"checkpoint {self.path}: buffer has {len(rb)} transitions, expected {state['buffer_len']}")
+        episode = (state.get("progress") or {}).get("episode")
+        print(f"resuming from {self.path} (after training episode {episode}, {len(rb)} transitions)", file=sys.stderr, flush=True)
         return state
 
 

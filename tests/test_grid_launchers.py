@@ -20,6 +20,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -34,9 +35,9 @@ METHODS = ["sarl", "zero_shot"]
 COMMON = [
     "vla=skill",
     "logger.wandb=false",
-    "train.num_episodes=3",
+    "train.num_episodes=2",
     "train.checkpoint_every=1",
-    "eval.eval_every=3",
+    "eval.eval_every=2",
     "eval.num_evaluations=1",
     "train.learning_starts=1",
     "train.multi_grad_step=2",
@@ -59,7 +60,7 @@ def _compare(out: Path, *launcher: str) -> list[str]:
         "video_seed=-1",
         "protocol=null",
         "ceiling=null",
-        "table_episodes=[3]",
+        "table_episodes=[2]",
         "common=[" + ",".join(f'"{c}"' for c in COMMON) + "]",
         *launcher,
         f"out={out}",
@@ -83,7 +84,7 @@ def _results(out: Path) -> dict:
 
 
 class _LocalGrid:
-    """The same grid on the local pool, started at once (it runs while the Ray cluster comes up)."""
+    """The same grid on the local pool, started at once (it runs beside the Ray grid)."""
 
     def __init__(self, out: Path):
         self.out = out
@@ -164,16 +165,16 @@ def _check_resumed_and_equal(proc, out: Path, killed: Path, local_grid: dict) ->
 
 
 @pytest.fixture(scope="module")
-def ray_cluster(local_grid, tmp_path_factory):
+def ray_cluster(tmp_path_factory):
     """A head (no CPUs: runs go to workers) and two 1-CPU worker nodes on 127.0.0.1."""
     token = tmp_path_factory.mktemp("ray") / "ray_token"
     token.write_text(secrets.token_hex(32))
     env = {
         **os.environ,
         "RAY_AUTH_TOKEN_PATH": str(token),
-        "RAY_health_check_period_ms": "500",  # a dead node is noticed in ~1 s, not ~15 s
-        "RAY_health_check_timeout_ms": "500",
-        "RAY_health_check_failure_threshold": "2",
+        "RAY_health_check_period_ms": "1000",  # a dead node is noticed in ~3 s, not ~15 s (a busy one is not taken for dead)
+        "RAY_health_check_timeout_ms": "1000",
+        "RAY_health_check_failure_threshold": "3",
         "RAY_health_check_initial_delay_ms": "0",
         "RAY_USAGE_STATS_ENABLED": "0",
     }
@@ -186,50 +187,65 @@ def ray_cluster(local_grid, tmp_path_factory):
         head = [ray, "start", "--head", f"--port={port}", "--num-cpus=0", "--include-dashboard=false", f"--temp-dir={temp}"]
         started = subprocess.run([*head, *common], env=env, capture_output=True, text=True)
         assert started.returncode == 0, started.stdout[-2000:] + started.stderr[-2000:]
-        workers = [
-            subprocess.Popen(
-                [ray, "start", f"--address={address}", "--num-cpus=1", *common],
-                env=env,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT,
-            )
-            for _ in range(2)
-        ]
-        for w in workers:
-            assert w.wait(timeout=120) == 0, w.stdout.read()
+        for _ in range(2):  # one after the other: a raylet must register within Ray's fixed 30 s, and CI's cores are busy
+            for _attempt in range(2):
+                w = subprocess.run(
+                    [ray, "start", f"--address={address}", "--num-cpus=1", *common], env=env, capture_output=True, text=True
+                )
+                if w.returncode == 0:
+                    break
+            assert w.returncode == 0, w.stdout[-2000:] + w.stderr[-2000:]
         yield address, env
     finally:
         subprocess.run([ray, "stop", "--force"], env=env, capture_output=True)
         shutil.rmtree(temp, ignore_errors=True)
 
 
-def test_a_ray_cluster_runs_the_grid_and_a_lost_nodes_run_resumes_on_the_other(local_grid, ray_cluster, tmp_path):
+def test_a_ray_cluster_runs_the_grid_and_a_lost_nodes_run_resumes_on_the_other(ray_cluster, local_grid, slurm_grid, tmp_path):
     address, env = ray_cluster
-    out = tmp_path / "ray_grid"
-    proc = subprocess.Popen(
-        _compare(out, "launcher.name=ray", f"launcher.address={address}"),
-        cwd=ROOT,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    killed = _kill_after_first_checkpoint(proc, out, "parent")  # the run's raylet: its node
-    _check_resumed_and_equal(proc, out, killed, local_grid)
+    grid = _KilledGrid(tmp_path / "ray_grid", "parent", "launcher.name=ray", f"launcher.address={address}", env=env)
+    killed = grid.check(local_grid)  # the run's raylet (its node) and every process under it were killed
     log = (killed / "run.log").read_text().splitlines()
     nodes = [line.split("ray node ")[1] for line in log if line.startswith("# sarl compare: started")]
     assert nodes[0] != nodes[1]  # retried on the node that was left
 
 
-def test_submitit_runs_the_grid_and_a_killed_jobs_run_is_resubmitted_and_resumes(tmp_path, local_grid):
-    out = tmp_path / "slurm_grid"
-    proc = subprocess.Popen(
-        _compare(out, "launcher.name=slurm", "launcher.slurm.executor=local"),
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    killed = _kill_after_first_checkpoint(proc, out, "pid")  # the submitit job's process and its training
-    _check_resumed_and_equal(proc, out, killed, local_grid)
-    assert (out / ".submitit").is_dir()
+class _KilledGrid:
+    """A grid under a launcher, with a thread that kills the process tree ``which`` of its first
+    SARL run to checkpoint (started at once: it runs beside the other grids of this module)."""
+
+    def __init__(self, out: Path, which: str, *launcher: str, env=None):
+        self.out = out
+        self.proc = subprocess.Popen(
+            _compare(out, *launcher), cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        )
+        self.killed, self.error = None, None
+
+        def kill():
+            try:
+                self.killed = _kill_after_first_checkpoint(self.proc, out, which)
+            except BaseException as err:  # noqa: BLE001 - reported by check()
+                self.error = err
+
+        self.killer = threading.Thread(target=kill, daemon=True)
+        self.killer.start()
+
+    def check(self, local_grid) -> Path:
+        self.killer.join(timeout=600)
+        if self.error is not None:
+            raise self.error
+        _check_resumed_and_equal(self.proc, self.out, self.killed, local_grid)
+        return self.killed
+
+
+@pytest.fixture(scope="module")
+def slurm_grid(tmp_path_factory):
+    grid = _KilledGrid(tmp_path_factory.mktemp("slurm") / "grid", "pid", "launcher.name=slurm", "launcher.slurm.executor=local")
+    yield grid
+    if grid.proc.poll() is None:
+        grid.proc.kill()
+
+
+def test_submitit_runs_the_grid_and_a_killed_jobs_run_is_resubmitted_and_resumes(slurm_grid, local_grid):
+    slurm_grid.check(local_grid)  # the submitit job's process (and its training) was killed
+    assert (slurm_grid.out / ".submitit").is_dir()

@@ -208,3 +208,44 @@ def test_a_served_flow_vla_at_a_noise_temperature_equals_in_process_draw_for_dra
             assert torch.equal(
                 client.act(state, objects, ["pick up the red cube"]), local.act(state, objects, ["pick up the red cube"])
             )
+
+
+def test_batch_true_answers_concurrent_runs_together_close_to_one_at_a_time(tmp_path):
+    """`serve-vla batch=true`: requests that wait while one is served share one `act` call; each answer
+    is its own (float rounding apart from the one-at-a-time answer), a bad request gets its own error."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from sarl_torchrl.vla.flow import FlowVLA
+    from sarl_torchrl.vla.server import PolicyEndpoint
+
+    local = FlowVLA.load(noise_temperature=0.0)
+    asks = [(*_obs(seed=i), torch.randn(1, 10, 7, generator=torch.Generator().manual_seed(100 + i))) for i in range(8)]
+    prompts = ["pick up the red cube", "place it on the green plate"]
+    with serve(tmp_path, "batch=true", "max_batch=4") as (port, summary):
+
+        def client(k):
+            c = OpenPIVLA(port=port)
+            try:
+                return [c.act(s, o, [prompts[(i + k) % 2]], noise=n) for i, (s, o, n) in enumerate(asks)]
+            finally:
+                c.close()
+
+        with ThreadPoolExecutor(4) as pool:
+            answers = list(pool.map(client, range(4)))
+    for k, got in enumerate(answers):
+        for i, (s, o, n) in enumerate(asks):
+            torch.testing.assert_close(got[i], local.act(s, o, [prompts[(i + k) % 2]], noise=n), atol=1e-5, rtol=0)
+    st = json.loads(summary.read_text())
+    assert st["requests"] == 32 and st["batched_requests"] == 32 and st["batches"] < 32  # some were answered together
+    endpoint = PolicyEndpoint(local)
+    s, o, n = asks[0]
+    good = {
+        "observation/state": s[0].numpy(),
+        "observation/objects": o[0].numpy(),
+        "prompt": "pick up the red cube",
+        "noise": n[0].numpy(),
+    }
+    replies = endpoint.infer_batch([good, {**good, "prompt": ""}, good])
+    assert isinstance(replies[1], ValueError) and "prompt" in str(replies[1])
+    assert replies[0]["server_timing"]["batch"] == 2
+    torch.testing.assert_close(torch.as_tensor(replies[0]["actions"]), torch.as_tensor(replies[2]["actions"]), atol=1e-5, rtol=0)

@@ -13,7 +13,8 @@ them), ``prompt``. Extensions, all announced in the metadata: ``noise`` (the ini
 ``[*noise_shape]`` a flow VLA integrates from: DSRL), and ``{"__ctrl__": "reset"}`` for VLAs
 that keep state between calls. The metadata says ``chunk_size``, ``action_dim``,
 ``noise_shape``, ``cameras``, ``needs_objects``, ``stateful``, the VLA class and its checkpoint
-digest. One VLA serves every connection, one request at a time. On shutdown (SIGINT/SIGTERM)
+digest. One VLA serves every connection, one request at a time (``batch=true``: the requests waiting
+meanwhile together, one ``act`` call; a grid's runs share one server). On shutdown (SIGINT/SIGTERM)
 ``<out>/summary.json`` holds the requests served, the errors and the mean inference time; with
 ``record=true``, ``<out>/requests.npz`` holds each request's proprio (``state`` ``[R, 8]``) and
 object rows (``objects`` ``[R, N, 12]``): what clients sent (the camera firewall's test reads it).
@@ -82,7 +83,8 @@ class PolicyEndpoint:
             raise ValueError(f"{key} must have shape {shape} (None: any), got {a.shape}")
         return a
 
-    def infer(self, msg: dict) -> dict:
+    def _parse(self, msg: dict) -> dict:
+        """One request's tensors (batch of 1), checked against what the VLA reads."""
         vla = self.vla
         if not isinstance(msg, dict):
             raise ValueError(f"a request must be a dict, got {type(msg).__name__}")
@@ -108,22 +110,63 @@ class PolicyEndpoint:
             if vla.noise_shape is None:
                 raise ValueError(f"{type(vla).__name__} has no initial noise: the request's 'noise' cannot be used")
             noise = torch.from_numpy(self._array(msg, "noise", tuple(vla.noise_shape)).astype(np.float32))[None]
-        if self.received is not None:
-            self.received["state"].append(state[0].numpy())
-            if objects is not None:
-                self.received["objects"].append(objects[0].numpy())
+        return {"msg": msg, "state": state, "objects": objects, "prompt": prompt, "inputs": inputs, "noise": noise}
+
+    @staticmethod
+    def _signature(r: dict) -> tuple:
+        """Requests that can share one ``act`` call: the same shapes, noise given or not."""
+        shapes = lambda t: None if t is None else tuple(t.shape)  # noqa: E731
+        images = tuple(sorted((c, tuple(v.shape)) for c, v in r["inputs"].get("images", {}).items()))
+        return (shapes(r["objects"]), r["noise"] is None, images, shapes(r["inputs"].get("qpos")))
+
+    def _act(self, group: list[dict]) -> list[dict]:
+        """One ``act`` call for requests of one signature; their answers."""
+        cat = lambda key: None if group[0][key] is None else torch.cat([r[key] for r in group])  # noqa: E731
+        inputs = {}
+        if "images" in group[0]["inputs"]:
+            inputs["images"] = {c: torch.cat([r["inputs"]["images"][c] for r in group]) for c in group[0]["inputs"]["images"]}
+        if "qpos" in group[0]["inputs"]:
+            inputs["qpos"] = torch.cat([r["inputs"]["qpos"] for r in group])
         t0 = time.perf_counter()
         with torch.no_grad():
-            chunk = vla.act(state, objects, [prompt], noise=noise, **inputs)
+            chunk = self.vla.act(cat("state"), cat("objects"), [r["prompt"] for r in group], noise=cat("noise"), **inputs)
         ms = (time.perf_counter() - t0) * 1000
         st = self.stats
-        st["requests"] += 1
-        st["with_noise"] += noise is not None
-        st["infer_ms_total"] += ms
-        st["observation_keys"] = sorted(set(st["observation_keys"]) | set(msg))
-        for c, img in inputs.get("images", {}).items():
-            st["image_shapes"][c] = list(img.shape[1:])
-        return {"actions": chunk[0].detach().float().cpu().numpy(), "server_timing": {"infer_ms": ms}}
+        for r in group:
+            if self.received is not None:
+                self.received["state"].append(r["state"][0].numpy())
+                if r["objects"] is not None:
+                    self.received["objects"].append(r["objects"][0].numpy())
+            st["requests"] += 1
+            st["with_noise"] += r["noise"] is not None
+            st["infer_ms_total"] += ms / len(group)
+            st["observation_keys"] = sorted(set(st["observation_keys"]) | set(r["msg"]))
+            for c, img in r["inputs"].get("images", {}).items():
+                st["image_shapes"][c] = list(img.shape[1:])
+        return [
+            {"actions": chunk[i].detach().float().cpu().numpy(), "server_timing": {"infer_ms": ms, "batch": len(group)}}
+            for i in range(len(group))
+        ]
+
+    def infer(self, msg: dict) -> dict:
+        return self._act([self._parse(msg)])[0]
+
+    def infer_batch(self, msgs: list[dict]) -> list:
+        """Several requests at once (``serve-vla batch=true``): one ``act`` per signature; a request
+        that does not parse gets its own error, the others their answers."""
+        out: list = [None] * len(msgs)
+        groups: dict[tuple, list[int]] = {}
+        parsed = {}
+        for i, m in enumerate(msgs):
+            try:
+                parsed[i] = self._parse(m)
+                groups.setdefault(self._signature(parsed[i]), []).append(i)
+            except Exception as err:  # noqa: BLE001 - that request's error goes back to its client
+                out[i] = err
+        for idx in groups.values():
+            for i, answer in zip(idx, self._act([parsed[i] for i in idx])):
+                out[i] = answer
+        return out
 
     def control(self, msg: dict) -> dict:
         ctrl = msg.get("__ctrl__")
@@ -149,7 +192,19 @@ def run(cfg: DictConfig) -> dict:
         f"noise {vla.noise_shape}, cameras {list(vla.cameras)})",
         flush=True,
     )
-    asyncio.run(serve(endpoint.metadata, endpoint.infer, endpoint.control, endpoint.stats, str(cfg.host), int(cfg.port)))
+    batch = bool(cfg.get("batch", False))
+    asyncio.run(
+        serve(
+            endpoint.metadata,
+            endpoint.infer,
+            endpoint.control,
+            endpoint.stats,
+            str(cfg.host),
+            int(cfg.port),
+            infer_batch=endpoint.infer_batch if batch else None,
+            max_batch=int(cfg.get("max_batch", 8)),
+        )
+    )
     st = endpoint.stats
     summary = {
         "command": "serve-vla",

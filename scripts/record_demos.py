@@ -1,0 +1,153 @@
+"""A scripted operator: records demonstrations through `sarl console`'s HTTP API, as a person would.
+
+    python scripts/record_demos.py --task SARL-StackTower-v2 --demos 3 --out DIR [console overrides ...]
+
+Starts a real ``sarl console`` process on 127.0.0.1 (``out=DIR``), turns recording on and, layout after
+layout, sends the prompt oracle's prompts for what it sees: the operator's eyes are a copy of the
+simulator laid out from the same seed (``DEMO_SEED_BASE + episode``, the console's layout; the console
+itself exposes no simulator state), its plan's prompts sent in order (open loop: the operator does not
+re-send a step it saw fail). An attempt that ends without success is labelled a failure (a retry,
+counted) and the next layout comes; once ``--demos`` successes are recorded it saves them to
+``DIR/demos`` (what ``train.demos=DIR/demos`` reads) and writes ``DIR/record.json`` (attempts,
+successes, retries, prompts sent). Progress on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _call(base: str, path: str, data: dict | None = None, timeout: float = 600) -> dict:
+    req = urllib.request.Request(
+        base + path,
+        data=None if data is None else json.dumps(data).encode(),
+        headers={"Content-Type": "application/json"},
+        method="GET" if data is None else "POST",
+    )
+    try:
+        with urllib.request.urlopen(req, timeout=timeout) as r:
+            return json.loads(r.read())
+    except urllib.error.HTTPError as err:
+        raise RuntimeError(f"{path}: {err.code} {err.read().decode()[:300]}") from None
+
+
+def oracle_prompts(task: str, episode: int) -> list[str]:
+    """What the operator would send on layout ``episode``: the prompt oracle's sequence on a copy of it."""
+    from sarl_torchrl.envs.maniskill import ManiSkillEnv
+    from sarl_torchrl.envs.oracle import oracle_prompts as prompts_of
+    from sarl_torchrl.envs.oracle import prompt_oracle
+    from sarl_torchrl.recipes.parts import DEMO_SEED_BASE
+
+    plan = prompt_oracle(task)
+    if plan is None:
+        raise SystemExit(f"{task} has no prompt oracle: a scripted operator cannot record it")
+    env = ManiSkillEnv(task)
+    try:
+        env.set_seed(DEMO_SEED_BASE + episode)
+        env.reset()
+        return prompts_of(list(plan(env.unwrapped)))  # open loop: a closed-loop plan's prompts in order
+    finally:
+        env.close()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--task", required=True)
+    ap.add_argument("--demos", type=int, default=3)
+    ap.add_argument("--max-attempts", type=int, default=12)
+    ap.add_argument("--out", required=True)
+    ap.add_argument("overrides", nargs="*", help="sarl console overrides (vla=..., env.observation=camera, ...)")
+    args = ap.parse_args()
+    out = Path(args.out).resolve()
+    if (out / "record.json").exists():
+        print(f"{out / 'record.json'} exists: kept", file=sys.stderr)
+        return
+    port = _port()
+    base = f"http://127.0.0.1:{port}"
+    cmd = [
+        sys.executable,
+        "-m",
+        "sarl_torchrl.cli",
+        "console",
+        f"task={args.task}",
+        f"port={port}",
+        f"out={out}",
+        *args.overrides,
+    ]
+    out.mkdir(parents=True, exist_ok=True)
+    log = (out / "console.log").open("w")
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    t0 = time.perf_counter()
+    try:
+        for _ in range(1200):
+            if proc.poll() is not None:
+                raise SystemExit(f"sarl console exited ({proc.returncode}); see {out / 'console.log'}")
+            try:
+                if urllib.request.urlopen(base + "/healthz", timeout=1).read() == b"ok":
+                    break
+            except OSError:
+                time.sleep(0.5)
+        _call(base, "/api/record", {"on": True})
+        attempts, sent = [], []
+        while sum(a["success"] for a in attempts) < args.demos:
+            if len(attempts) >= args.max_attempts:
+                raise SystemExit(
+                    f"{args.task}: {len(attempts)} attempts, {sum(a['success'] for a in attempts)} successes; giving up"
+                )
+            s = _call(base, "/api/state")
+            episode, prompts, success = s["episode"], oracle_prompts(args.task, s["episode"]), False
+            for p in prompts:
+                s = _call(base, "/api/prompt", {"text": p})
+                sent.append(p)
+                success = bool(s["decisions"][-1]["success"])  # what the operator sees happen
+                if s["env_ended"]:
+                    break
+            s = _call(base, "/api/label", {"success": success})
+            attempts.append({"episode": episode, "success": success, "prompts": prompts})
+            print(
+                f"{args.task}: layout {episode} {'success' if success else 'failure (a retry)'}; {s['recorded_successes']}/{args.demos}",
+                file=sys.stderr,
+                flush=True,
+            )
+        saved = _call(base, "/api/save", {"path": "demos"})
+        record = {
+            "command": "python " + " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
+            "task": args.task,
+            "console": cmd[2:],
+            "demos": args.demos,
+            "attempts": len(attempts),
+            "successes": sum(a["success"] for a in attempts),
+            "retries": saved["retries"],
+            "saved_to": saved["saved_to"],
+            "episodes": attempts,
+            "wall_time_s": round(time.perf_counter() - t0, 1),
+        }
+        (out / "record.json").write_text(json.dumps(record, indent=2))
+        print(json.dumps({k: record[k] for k in ("task", "attempts", "successes", "retries", "wall_time_s")}))
+    finally:
+        proc.send_signal(2)
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+
+
+if __name__ == "__main__":
+    main()

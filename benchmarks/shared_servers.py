@@ -1,4 +1,4 @@
-"""One `sarl serve-vla` shared by 1, 2 and 4 concurrent runs: queries/s and latency, one at a time vs batched.
+"""One `sarl serve-vla` (and one `sarl serve-vlm`) shared by 1, 2 and 4 concurrent runs: queries/s and latency.
 
     python benchmarks/shared_servers.py [--seconds 10] [--clients 1 2 4]
 
@@ -54,6 +54,65 @@ def _client(port: int, obs: list, seconds: float, start: float, k: int, out: mp.
     out.put(lat)
 
 
+def _vlm_client(port: int, images: list, seconds: float, start: float, k: int, out: mp.Queue) -> None:
+    torch.set_num_threads(1)
+    from sarl_torchrl.vlm.chat import ChatVLM
+
+    c = ChatVLM(model="sarl-vlm", base_url=f"http://127.0.0.1:{port}/v1", api_key_env=None, seed=k)
+    lat, i = [], 0
+    while time.time() < start:
+        time.sleep(0.001)
+    while time.time() < start + seconds:
+        t = time.perf_counter()
+        c.propose(images[(i + k) % len(images)], "put the red cube on the plate on the right and the blue cube in the bin", 4)
+        lat.append((time.perf_counter() - t) * 1000)
+        i += 1
+    out.put(lat)
+
+
+def _rows(ctx, target, args, clients, seconds: float, extra: dict) -> list[dict]:
+    rows = []
+    for n in clients:
+        q = ctx.Queue()
+        start = time.time() + 8.0  # every client connected and imported before the clock starts
+        procs = [ctx.Process(target=target, args=(*args, seconds, start, k, q)) for k in range(n)]
+        for p in procs:
+            p.start()
+        lats = [q.get(timeout=seconds + 120) for _ in procs]
+        for p in procs:
+            p.join()
+        all_ms = np.concatenate([np.asarray(x) for x in lats])
+        rows.append(
+            {
+                **extra,
+                "clients": n,
+                "queries": int(all_ms.size),
+                "queries_per_s": round(all_ms.size / seconds, 1),
+                "latency_p50_ms": round(float(np.percentile(all_ms, 50)), 2),
+                "latency_p95_ms": round(float(np.percentile(all_ms, 95)), 2),
+            }
+        )
+        print(json.dumps(rows[-1]), flush=True)
+    return rows
+
+
+def _serve_vlm(port: int, out: Path):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sarl_torchrl.cli", "serve-vlm", f"port={port}", f"out={out}"],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    for _ in range(480):
+        try:
+            if urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=1).read().strip() == b"ok":
+                return proc
+        except OSError:
+            time.sleep(0.25)
+    proc.kill()
+    raise RuntimeError("serve-vlm did not come up")
+
+
 def _serve(port: int, out: Path, batch: bool):
     proc = subprocess.Popen(
         [sys.executable, "-m", "sarl_torchrl.cli", "serve-vla", f"port={port}", f"out={out}", f"batch={str(batch).lower()}"],
@@ -77,17 +136,47 @@ def main() -> None:
     ap.add_argument("--clients", type=int, nargs="+", default=[1, 2, 4])
     ap.add_argument("--task", default="SARL-RightPlateAndBin-v3")
     ap.add_argument("--out", default=str(ROOT / "docs/results/shared_servers/vla_server.json"))
+    ap.add_argument("--vlm-out", default=str(ROOT / "docs/results/shared_servers/vlm_server.json"))
+    ap.add_argument("--only", choices=["vla", "vlm", "both"], default="both")
     args = ap.parse_args()
     from sarl_torchrl.envs.maniskill import ManiSkillEnv
 
-    env = ManiSkillEnv(args.task)
-    obs = []
+    env = ManiSkillEnv(args.task, image="on_demand", image_size=256)
+    obs, images = [], []
     for i in range(8):
         env.set_seed(i)
         td = env.reset()
         obs.append((td["observation", "state"][None].clone(), td["observation", "objects"][None].clone()))
+        images.append(env.render_image().clone())
     env.close()
     ctx = mp.get_context("spawn")
+    if args.only in ("vlm", "both"):
+        port = _free_port()
+        server = _serve_vlm(port, Path("/tmp") / f"sarl-shared-vlm-{port}")
+        try:
+            vlm_rows = _rows(ctx, _vlm_client, (port, images), args.clients, args.seconds, {"server": "serve-vlm (ImageVLM)"})
+        finally:
+            server.send_signal(2)
+            server.wait(timeout=60)
+        print("| clients | queries/s | p50 ms | p95 ms |\n|---|---|---|---|")
+        for r in vlm_rows:
+            print(f"| {r['clients']} | {r['queries_per_s']} | {r['latency_p50_ms']} | {r['latency_p95_ms']} |")
+        Path(args.vlm_out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.vlm_out).write_text(
+            json.dumps(
+                {
+                    "command": "python " + " ".join(sys.argv),
+                    "seconds_per_row": args.seconds,
+                    "task": args.task,
+                    "vlm": "image",
+                    "request": "propose, n=4, one 256-px image",
+                    "rows": vlm_rows,
+                },
+                indent=2,
+            )
+        )
+        if args.only == "vlm":
+            return
     rows, mean_batch = [], None
     for batch in (False, True):
         port = _free_port()

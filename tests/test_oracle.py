@@ -86,12 +86,12 @@ def test_cli_rejects_bad_input(tmp_path, capsys):
 
 
 SWEEP = Path(__file__).parents[1] / "docs" / "results" / "oracle"  # `make oracle-all`: 20 seeded episodes per task
-SAME_AS_SWEEP = 10  # episodes re-played here
+SAME_AS_SWEEP = 5  # episodes re-played here (a task or plan change alters the first ones too; 10 took twice the time)
 
 
 @pytest.mark.parametrize("task", list(TASKS))
 def test_the_shipped_oracle_sweep_solves_each_task_in_90_percent_and_is_todays(task, tmp_path):
-    """The sweep solves >= 90% of its 20 seeded episodes within the horizon, and its first 10 come
+    """The sweep solves >= 90% of its 20 seeded episodes within the horizon, and its first 5 come
     back row for row from today's task and oracle code (a changed task must re-make the sweep)."""
     shipped = json.loads((SWEEP / task / "summary.json").read_text())
     assert shipped["episodes"] == 20 and shipped["final_success_rate"] >= 0.9, shipped

@@ -20,7 +20,6 @@ import socket
 import subprocess
 import sys
 import time
-import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -34,17 +33,12 @@ def _port() -> int:
 
 
 def _call(base: str, path: str, data: dict | None = None, timeout: float = 600) -> dict:
-    req = urllib.request.Request(
-        base + path,
-        data=None if data is None else json.dumps(data).encode(),
-        headers={"Content-Type": "application/json"},
-        method="GET" if data is None else "POST",
-    )
-    try:
-        with urllib.request.urlopen(req, timeout=timeout) as r:
-            return json.loads(r.read())
-    except urllib.error.HTTPError as err:
-        raise RuntimeError(f"{path}: {err.code} {err.read().decode()[:300]}") from None
+    from sarl_torchrl.console.client import call
+
+    status, reply = call(base, path, data, timeout)
+    if status != 200:
+        raise RuntimeError(f"{path}: {status} {reply}")
+    return reply
 
 
 def oracle_prompts(task: str, episode: int) -> list[str]:

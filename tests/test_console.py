@@ -14,6 +14,7 @@ import urllib.request
 import pytest
 
 from sarl_torchrl.cli import main
+from sarl_torchrl.console.client import call
 from tests.servers import free_port, sarl_server
 
 TASK = "SARL-PlaceCubeOnPlate-v2"
@@ -28,17 +29,7 @@ def console(tmp_path_factory):
 
 
 def _call(base, path, data=None):
-    req = urllib.request.Request(
-        base + path,
-        data=None if data is None else json.dumps(data).encode(),
-        headers={"Content-Type": "application/json"},
-        method="GET" if data is None else "POST",
-    )
-    try:
-        with urllib.request.urlopen(req, timeout=120) as r:
-            return r.status, json.loads(r.read())
-    except urllib.error.HTTPError as err:
-        return err.code, json.loads(err.read())
+    return call(base, path, data)
 
 
 def test_a_scripted_operator_records_demonstrations_and_training_reads_them(console, tmp_path):

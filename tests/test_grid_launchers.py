@@ -185,7 +185,11 @@ def ray_cluster(tmp_path_factory):
     common = ["--node-ip-address=127.0.0.1", "--disable-usage-stats"]
     try:
         head = [ray, "start", "--head", f"--port={port}", "--num-cpus=0", "--include-dashboard=false", f"--temp-dir={temp}"]
-        started = subprocess.run([*head, *common], env=env, capture_output=True, text=True)
+        for _attempt in range(2):  # the head's raylet too must register within Ray's fixed 30 s
+            started = subprocess.run([*head, *common], env=env, capture_output=True, text=True)
+            if started.returncode == 0:
+                break
+            subprocess.run([ray, "stop", "--force"], env=env, capture_output=True)
         assert started.returncode == 0, started.stdout[-2000:] + started.stderr[-2000:]
         for _ in range(2):  # one after the other: a raylet must register within Ray's fixed 30 s, and CI's cores are busy
             for _attempt in range(2):

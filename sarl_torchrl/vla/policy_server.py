@@ -58,12 +58,16 @@ async def serve(
 
     async def batcher() -> None:
         """Answer what waits, together: a control message alone and in its turn, requests up to ``max_batch``."""
+        held = None  # a control message taken while filling a batch: it goes next, alone
         while True:
-            items = [await waiting.get()]
-            while not waiting.empty() and len(items) < max_batch and "__ctrl__" not in items[0][0]:
-                if "__ctrl__" in waiting._queue[0][0]:  # noqa: SLF001 - a control waits for the batch before it
+            items = [held or await waiting.get()]
+            held = None
+            while "__ctrl__" not in items[0][0] and len(items) < max_batch and not waiting.empty():
+                item = waiting.get_nowait()
+                if "__ctrl__" in item[0]:
+                    held = item
                     break
-                items.append(waiting.get_nowait())
+                items.append(item)
             msgs = [m for m, _ in items]
             try:
                 if "__ctrl__" in msgs[0]:

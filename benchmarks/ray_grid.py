@@ -16,7 +16,6 @@ import json
 import os
 import secrets
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -27,11 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 from test_grid_launchers import _compare, _results  # noqa: E402  (the test's grid, one definition)
 
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from sarl_torchrl.utils.local_server import free_port  # noqa: E402
 
 
 def main() -> None:
@@ -46,7 +41,7 @@ def main() -> None:
         token = Path(temp) / "token"
         token.write_text(secrets.token_hex(32))
         env = {**os.environ, "RAY_AUTH_TOKEN_PATH": str(token), "RAY_USAGE_STATS_ENABLED": "0"}
-        port = _port()
+        port = free_port()
         common = ["--node-ip-address=127.0.0.1", "--disable-usage-stats"]
         t0 = time.perf_counter()
         try:

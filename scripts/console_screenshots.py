@@ -10,12 +10,9 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import socket
-import subprocess
 import sys
 import tempfile
 import time
-import urllib.request
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -33,20 +30,11 @@ def main() -> int:
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    work = Path(tempfile.mkdtemp())
-    cmd = [sys.executable, "-m", "sarl_torchrl.cli", "console", f"task={a.task}", f"port={port}", f"out={work}", *a.overrides]
-    proc = subprocess.Popen(cmd, cwd=ROOT)
+    from sarl_torchrl.utils.local_server import free_port, sarl_server
+
+    port, work = free_port(), Path(tempfile.mkdtemp())
     a.out.mkdir(parents=True, exist_ok=True)
-    try:
-        for _ in range(600):
-            try:
-                urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=1)
-                break
-            except OSError:
-                time.sleep(0.5)
+    with sarl_server("console", port, work, None, f"task={a.task}", *a.overrides, cwd=ROOT, stdout=None, up_s=300):
         opts = webdriver.ChromeOptions()
         for arg in ("--headless=new", "--no-sandbox", "--disable-gpu", "--window-size=1100,720"):
             opts.add_argument(arg)
@@ -74,9 +62,6 @@ def main() -> int:
             d.save_screenshot(str(a.out / f"{len(a.prompts) + 2}_labelled.png"))
         finally:
             d.quit()
-    finally:
-        proc.terminate()
-        proc.wait(timeout=60)
     print("wrote", sorted(p.name for p in a.out.glob("*.png")))
     return 0
 

@@ -16,20 +16,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
-import subprocess
 import sys
 import time
-import urllib.request
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _call(base: str, path: str, data: dict | None = None, timeout: float = 600) -> dict:
@@ -41,23 +32,29 @@ def _call(base: str, path: str, data: dict | None = None, timeout: float = 600) 
     return reply
 
 
-def oracle_prompts(task: str, episode: int) -> list[str]:
-    """What the operator would send on layout ``episode``: the prompt oracle's sequence on a copy of it."""
-    from sarl_torchrl.envs.maniskill import ManiSkillEnv
-    from sarl_torchrl.envs.oracle import oracle_prompts as prompts_of
-    from sarl_torchrl.envs.oracle import prompt_oracle
-    from sarl_torchrl.recipes.parts import DEMO_SEED_BASE
+class OperatorsEyes:
+    """What the operator sees of layout ``episode``: a copy of the sim laid out from the console's seed, and the
+    prompt oracle's sequence for it (open loop: a closed-loop plan's prompts in order)."""
 
-    plan = prompt_oracle(task)
-    if plan is None:
-        raise SystemExit(f"{task} has no prompt oracle: a scripted operator cannot record it")
-    env = ManiSkillEnv(task)
-    try:
-        env.set_seed(DEMO_SEED_BASE + episode)
-        env.reset()
-        return prompts_of(list(plan(env.unwrapped)))  # open loop: a closed-loop plan's prompts in order
-    finally:
-        env.close()
+    def __init__(self, task: str):
+        from sarl_torchrl.envs.maniskill import ManiSkillEnv
+        from sarl_torchrl.envs.oracle import prompt_oracle
+
+        self.plan = prompt_oracle(task)
+        if self.plan is None:
+            raise SystemExit(f"{task} has no prompt oracle: a scripted operator cannot record it")
+        self.env = ManiSkillEnv(task)
+
+    def prompts(self, episode: int) -> list[str]:
+        from sarl_torchrl.envs.oracle import oracle_prompts
+        from sarl_torchrl.recipes.parts import DEMO_SEED_BASE
+
+        self.env.set_seed(DEMO_SEED_BASE + episode)
+        self.env.reset()
+        return oracle_prompts(list(self.plan(self.env.unwrapped)))
+
+    def close(self) -> None:
+        self.env.close()
 
 
 def main() -> None:
@@ -72,43 +69,29 @@ def main() -> None:
     if (out / "record.json").exists():
         print(f"{out / 'record.json'} exists: kept", file=sys.stderr)
         return
-    port = _port()
+    from sarl_torchrl.utils.local_server import free_port, sarl_server
+
+    port = free_port()
     base = f"http://127.0.0.1:{port}"
-    cmd = [
-        sys.executable,
-        "-m",
-        "sarl_torchrl.cli",
-        "console",
-        f"task={args.task}",
-        f"port={port}",
-        f"out={out}",
-        *args.overrides,
-    ]
     out.mkdir(parents=True, exist_ok=True)
-    log = (out / "console.log").open("w")
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    console = [f"task={args.task}", *args.overrides]
+    eyes = OperatorsEyes(args.task)
     t0 = time.perf_counter()
-    try:
-        for _ in range(1200):
-            if proc.poll() is not None:
-                raise SystemExit(f"sarl console exited ({proc.returncode}); see {out / 'console.log'}")
-            try:
-                if urllib.request.urlopen(base + "/healthz", timeout=1).read() == b"ok":
-                    break
-            except OSError:
-                time.sleep(0.5)
+    with (
+        (out / "console.log").open("w") as log,
+        sarl_server("console", port, out, b"ok", *console, cwd=ROOT, stdout=log, up_s=600),
+    ):
         _call(base, "/api/record", {"on": True})
-        attempts, sent = [], []
+        attempts = []
         while sum(a["success"] for a in attempts) < args.demos:
             if len(attempts) >= args.max_attempts:
                 raise SystemExit(
                     f"{args.task}: {len(attempts)} attempts, {sum(a['success'] for a in attempts)} successes; giving up"
                 )
             s = _call(base, "/api/state")
-            episode, prompts, success = s["episode"], oracle_prompts(args.task, s["episode"]), False
+            episode, prompts, success = s["episode"], eyes.prompts(s["episode"]), False
             for p in prompts:
                 s = _call(base, "/api/prompt", {"text": p})
-                sent.append(p)
                 success = bool(s["decisions"][-1]["success"])  # what the operator sees happen
                 if s["env_ended"]:
                     break
@@ -123,7 +106,7 @@ def main() -> None:
         record = {
             "command": "python " + " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
             "task": args.task,
-            "console": cmd[2:],
+            "console": ["console", f"port={port}", f"out={out}", *console],
             "demos": args.demos,
             "attempts": len(attempts),
             "successes": sum(a["success"] for a in attempts),
@@ -134,13 +117,7 @@ def main() -> None:
         }
         (out / "record.json").write_text(json.dumps(record, indent=2))
         print(json.dumps({k: record[k] for k in ("task", "attempts", "successes", "retries", "wall_time_s")}))
-    finally:
-        proc.send_signal(2)
-        try:
-            proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        log.close()
+    eyes.close()
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ import csv
 import helper_robots
 import pytest
 import torch
+from test_camera_firewall import TRAIN as CAMERA_TRAIN
 from torchrl.envs.utils import check_env_specs
 
 from sarl_torchrl.cli import main
@@ -25,24 +26,7 @@ from sarl_torchrl.recipes.parts import make_robot
 
 TASK = "SARL-PlaceCubeOnPlate-v2"
 LAB = [f"env.robot={{_target_:helper_robots.LabRobot,hardware:{TASK}}}", "task=lab-place", "outer_policy.high_level_step=60"]
-TRAIN = [
-    f"task={TASK}",
-    "method=sarl",
-    "vlm=image",
-    "env.observation=camera",
-    "outer_policy.obs=perceived",
-    "eval.num_evaluations=1",
-    "eval.eval_every=1",
-    "threads=1",
-    "video.enabled=false",
-    "logger.wandb=false",
-    "train.num_episodes=1",
-    "train.learning_starts=1",
-    "train.multi_grad_step=1",
-    "train.offline_multi_grad_step=1",
-    "sac.num_qs=2",
-    "sac.batch_size=4",
-]
+TRAIN = ["method=sarl", "vlm=image", *CAMERA_TRAIN]  # the camera firewall test's tiny camera-only SARL run
 
 
 def test_the_sim_behind_the_robot_interface_steps_like_the_sim():

@@ -199,7 +199,6 @@ class SlurmLauncher:
         self._jobs: set = set()
         self._lock = threading.Lock()
         self.stopping = False
-        self.resubmitted: list[str] = []
 
     def launch(self, cmd: list[str], d: Path, deadline: float | None) -> int | str | None:
         for attempt in range(self.max_retries + 1):
@@ -213,7 +212,10 @@ class SlurmLauncher:
             except self.submitit.core.utils.UncompletedJobError as err:  # killed / node lost / preempted: again
                 if self.stopping:
                     return STOPPED
-                self.resubmitted.append(f"{d}: {str(err).splitlines()[0][:200]}")
+                with (d / "run.log").open("a") as log:  # where the run's own story is read
+                    log.write(
+                        f"\n# sarl compare: slurm job {job.job_id} ended without a result ({str(err).splitlines()[0][:200]}); again\n"
+                    )
             finally:
                 with self._lock:
                     self._jobs.discard(job)

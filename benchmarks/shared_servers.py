@@ -16,23 +16,17 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
-import socket
 import subprocess
 import sys
 import time
-import urllib.request
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from sarl_torchrl.utils.local_server import free_port, sarl_server
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _client(port: int, obs: list, seconds: float, start: float, k: int, out: mp.Queue) -> None:
@@ -70,6 +64,21 @@ def _vlm_client(port: int, images: list, seconds: float, start: float, k: int, o
     out.put(lat)
 
 
+def _warm_up_vla(port: int, obs) -> None:
+    """One query before the clock: a server's first answer pays its one-off start-up (~2.6 s here)."""
+    from sarl_torchrl.vla.openpi import OpenPIVLA
+
+    c = OpenPIVLA(port=port)
+    c.act(*obs, ["pick up the red cube"], noise=torch.zeros(1, 10, 7))
+    c.close()
+
+
+def _warm_up_vlm(port: int, image) -> None:
+    from sarl_torchrl.vlm.chat import ChatVLM
+
+    ChatVLM(model="sarl-vlm", base_url=f"http://127.0.0.1:{port}/v1", api_key_env=None).propose(image, "warm up", 4)
+
+
 def _rows(ctx, target, args, clients, seconds: float, extra: dict) -> list[dict]:
     rows = []
     for n in clients:
@@ -96,40 +105,6 @@ def _rows(ctx, target, args, clients, seconds: float, extra: dict) -> list[dict]
     return rows
 
 
-def _serve_vlm(port: int, out: Path):
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "sarl_torchrl.cli", "serve-vlm", f"port={port}", f"out={out}"],
-        cwd=ROOT,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    for _ in range(480):
-        try:
-            if urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=1).read().strip() == b"ok":
-                return proc
-        except OSError:
-            time.sleep(0.25)
-    proc.kill()
-    raise RuntimeError("serve-vlm did not come up")
-
-
-def _serve(port: int, out: Path, batch: bool):
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "sarl_torchrl.cli", "serve-vla", f"port={port}", f"out={out}", f"batch={str(batch).lower()}"],
-        cwd=ROOT,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    for _ in range(480):
-        try:
-            urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=1)
-            return proc
-        except OSError:
-            time.sleep(0.25)
-    proc.kill()
-    raise RuntimeError("serve-vla did not come up")
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=10.0)
@@ -151,13 +126,12 @@ def main() -> None:
     env.close()
     ctx = mp.get_context("spawn")
     if args.only in ("vlm", "both"):
-        port = _free_port()
-        server = _serve_vlm(port, Path("/tmp") / f"sarl-shared-vlm-{port}")
-        try:
+        port = free_port()
+        with sarl_server(
+            "serve-vlm", port, Path("/tmp") / f"sarl-shared-vlm-{port}", None, cwd=ROOT, stdout=subprocess.DEVNULL, up_s=120
+        ):
+            _warm_up_vlm(port, images[0])
             vlm_rows = _rows(ctx, _vlm_client, (port, images), args.clients, args.seconds, {"server": "serve-vlm (ImageVLM)"})
-        finally:
-            server.send_signal(2)
-            server.wait(timeout=60)
         print("| clients | queries/s | p50 ms | p95 ms |\n|---|---|---|---|")
         for r in vlm_rows:
             print(f"| {r['clients']} | {r['queries_per_s']} | {r['latency_p50_ms']} | {r['latency_p95_ms']} |")
@@ -179,33 +153,14 @@ def main() -> None:
             return
     rows, mean_batch = [], None
     for batch in (False, True):
-        port = _free_port()
-        server = _serve(port, Path("/tmp") / f"sarl-shared-vla-{port}", batch)
-        try:
-            for n in args.clients:
-                q = ctx.Queue()
-                start = time.time() + 8.0  # every client connected and imported before the clock starts
-                procs = [ctx.Process(target=_client, args=(port, obs, args.seconds, start, k, q)) for k in range(n)]
-                for p in procs:
-                    p.start()
-                lats = [q.get(timeout=args.seconds + 120) for _ in procs]
-                for p in procs:
-                    p.join()
-                all_ms = np.concatenate([np.asarray(x) for x in lats])
-                row = {
-                    "batch": batch,
-                    "clients": n,
-                    "queries": int(all_ms.size),
-                    "queries_per_s": round(all_ms.size / args.seconds, 1),
-                    "latency_p50_ms": round(float(np.percentile(all_ms, 50)), 2),
-                    "latency_p95_ms": round(float(np.percentile(all_ms, 95)), 2),
-                }
-                rows.append(row)
-                print(json.dumps(row), flush=True)
-        finally:
-            server.send_signal(2)
-            server.wait(timeout=60)
-        summary = json.loads((Path("/tmp") / f"sarl-shared-vla-{port}" / "summary.json").read_text())
+        port = free_port()
+        out = Path("/tmp") / f"sarl-shared-vla-{port}"
+        with sarl_server(
+            "serve-vla", port, out, None, f"batch={str(batch).lower()}", cwd=ROOT, stdout=subprocess.DEVNULL, up_s=120
+        ):
+            _warm_up_vla(port, obs[0])
+            rows += _rows(ctx, _client, (port, obs), args.clients, args.seconds, {"batch": batch})
+        summary = json.loads((out / "summary.json").read_text())
         if batch:  # over every row of the batched server
             mean_batch = round(summary["batched_requests"] / max(1, summary["batches"]), 2)
     base = {r["clients"]: r["queries_per_s"] for r in rows if not r["batch"]}
